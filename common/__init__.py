@@ -1,0 +1,1 @@
+"""mazebot common layer: messages, topic registry, Zenoh bus, mazes, configuration, CLI."""

@@ -1,0 +1,292 @@
+"""The Zenoh bus: sessions from a typed config, typed publish/subscribe by topic, decode at
+the edge, liveliness tokens, latched state via queryables, clean close on SIGINT/SIGTERM.
+
+Received messages are decoded in the Zenoh callback (pure Python, no Zenoh calls, no
+blocking) and handed to the service's thread through a queue: the service's main loop does
+the work. A payload that does not decode is logged with its key, counted and dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator
+from types import FrameType
+from typing import Any, Literal
+
+import msgspec
+import zenoh
+
+from . import topics as T
+from .messages import decode, encode
+
+log = logging.getLogger("mazebot.bus")
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class BusConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """How a service joins the bus.
+
+    ``client`` (default) connects to routers in ``connect`` and retries until one is up, so
+    start order does not matter; ``peer`` talks to the endpoints directly.
+    """
+
+    mode: Literal["client", "peer"] = "client"
+    connect: list[str] = msgspec.field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    listen: list[str] = msgspec.field(default_factory=list)
+    namespace: str = T.DEFAULT_NAMESPACE
+    multicast_scouting: bool = False
+    lease_ms: int = 10000
+
+
+def zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    """The zenoh.Config of a client or peer session."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(cfg.mode))
+    conf.insert_json5("connect/endpoints", json.dumps(cfg.connect))
+    if cfg.mode == "client":
+        conf.insert_json5("connect/timeout_ms", "-1")
+    conf.insert_json5("connect/exit_on_failure", "false")
+    conf.insert_json5("connect/retry", json.dumps(
+        {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}))
+    conf.insert_json5("listen/endpoints", json.dumps(cfg.listen))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("scouting/delay", "0")
+    conf.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
+    return conf
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM: the first signal asks for a graceful stop, the second forces."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self._count = 0
+
+    def install(self) -> StopFlag:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, self._handle)
+            signal.signal(signal.SIGTERM, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self._count += 1
+        if self._count > 1:
+            raise KeyboardInterrupt(f"second signal {signum}: forced stop")
+        log.info("signal %d: stopping", signum)
+        self.event.set()
+
+    def is_set(self) -> bool:
+        return self.event.is_set()
+
+    def set(self) -> None:
+        self.event.set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self.event.wait(timeout)
+
+
+class TypedPublisher:
+    """Publishes one topic's message type on its key."""
+
+    def __init__(self, pub: zenoh.Publisher, topic: T.Topic, key: str) -> None:
+        self._pub = pub
+        self.topic = topic
+        self.key = key
+        self.sent = 0
+
+    def put(self, msg: msgspec.Struct) -> bytes:
+        if not isinstance(msg, self.topic.type):
+            raise TypeError(f"{self.key} carries {self.topic.type.__name__}, "
+                            f"not {type(msg).__name__}")
+        data = encode(msg)
+        self._pub.put(data)
+        self.sent += 1
+        return data
+
+    def put_raw(self, data: bytes) -> None:
+        """Publish bytes as they are (replay, or a repeated answer)."""
+        self._pub.put(data)
+        self.sent += 1
+
+    def matching(self) -> bool:
+        return bool(self._pub.matching_status.matching)
+
+
+Received = tuple[T.Topic, Any]
+
+
+class Bus:
+    """One Zenoh session of one service."""
+
+    def __init__(self, cfg: BusConfig, service: str) -> None:
+        self.cfg = cfg
+        self.service = service
+        self.ns = cfg.namespace
+        self.inbox: queue.Queue[Received] = queue.Queue()
+        self.rejected: Counter[str] = Counter()
+        self.received: Counter[str] = Counter()
+        self._session: zenoh.Session | None = None
+        self._keep: list[Any] = []
+
+    # ----- lifecycle ----------------------------------------------------------------------
+    def __enter__(self) -> Bus:
+        self._session = zenoh.open(zenoh_config(self.cfg))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._session is not None:
+            for ent in reversed(self._keep):
+                try:
+                    ent.undeclare()
+                except zenoh.ZError:  # already gone with a closed link
+                    pass
+            self._keep.clear()
+            self._session.close()
+            self._session = None
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError("bus is not open: use 'with Bus(...) as bus'")
+        return self._session
+
+    # ----- publish / subscribe -------------------------------------------------------------
+    def publisher(self, topic: T.Topic) -> TypedPublisher:
+        key = topic.key(self.ns)
+        pub = self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE)
+        self._keep.append(pub)
+        return TypedPublisher(pub, topic, key)
+
+    def subscribe(self, topic: T.Topic, callback: Callable[[T.Topic, Any], None] | None = None
+                  ) -> None:
+        """Subscribe to a topic; decoded messages go to ``callback`` (called in Zenoh's thread:
+        it must not block nor call Zenoh) or, by default, to :attr:`inbox`."""
+        key = topic.key(self.ns)
+        deliver = callback or (lambda t, m: self.inbox.put((t, m)))
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            payload = sample.payload.to_bytes()
+            try:
+                msg = decode(payload, topic.type)
+            except (msgspec.DecodeError, msgspec.ValidationError) as e:
+                self.rejected[topic.name] += 1
+                log.warning("%s: dropped malformed %s on %s (%d so far): %s", self.service,
+                            topic.type.__name__, str(sample.key_expr), self.rejected[topic.name],
+                            e)
+                return
+            self.received[topic.name] += 1
+            deliver(topic, msg)
+
+        self._keep.append(self.session.declare_subscriber(key, on_sample))
+
+    def subscribe_raw(self, key_expr: str,
+                      callback: Callable[[str, bytes, int | None], None]) -> None:
+        """Raw samples (key, payload bytes, zenoh timestamp ns or None), e.g. for the recorder."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            ts = sample.timestamp
+            callback(str(sample.key_expr), sample.payload.to_bytes(),
+                     None if ts is None else int(ts.get_time().timestamp() * 1e9))
+
+        self._keep.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def messages(self, stop: StopFlag, *, timeout_s: float = 0.1) -> Iterator[Received]:
+        """Yield received messages until ``stop`` is set (checks it every ``timeout_s``)."""
+        while not stop.is_set():
+            try:
+                yield self.inbox.get(timeout=timeout_s)
+            except queue.Empty:
+                continue
+
+    # ----- latched state -------------------------------------------------------------------
+    def serve(self, q: T.Queryable, supplier: Callable[[], msgspec.Struct | None]) -> None:
+        """Answer ``q`` with ``supplier()`` (must be cheap and non-blocking: it runs in
+        Zenoh's thread); no reply while it returns None."""
+        key = q.key(self.ns)
+
+        def on_query(query: zenoh.Query) -> None:
+            msg = supplier()
+            if msg is not None:
+                query.reply(key, encode(msg))
+
+        self._keep.append(self.session.declare_queryable(key, on_query))
+
+    def fetch(self, q: T.Queryable, *, timeout_s: float = 2.0) -> Any | None:
+        """The latched state behind ``q``, or None when nobody answers."""
+        key = q.key(self.ns)
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            try:
+                return decode(reply.ok.payload.to_bytes(), q.type)
+            except (msgspec.DecodeError, msgspec.ValidationError) as e:
+                self.rejected[q.name] += 1
+                log.warning("%s: dropped malformed reply on %s: %s", self.service, key, e)
+        return None
+
+    # ----- liveliness ----------------------------------------------------------------------
+    def declare_alive(self) -> None:
+        """Declare this service's liveliness token; call once its subscriptions exist."""
+        tok = self.session.liveliness().declare_token(T.alive_key(self.service, self.ns))
+        self._keep.append(tok)
+
+    def alive_services(self, *, timeout_s: float = 1.0) -> set[str]:
+        """Services whose liveliness tokens are visible now."""
+        names = set()
+        for reply in self.session.liveliness().get(T.alive_prefix(self.ns), timeout=timeout_s):
+            if reply.ok is not None:
+                names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        return names
+
+    def wait_alive(self, services: Iterable[str], *, timeout_s: float,
+                   stop: StopFlag | None = None) -> set[str]:
+        """Wait until every named service has a liveliness token; returns the ones missing
+        when ``timeout_s`` runs out (empty set on success)."""
+        wanted = set(services)
+        seen: set[str] = set()
+        changed = threading.Event()
+        lock = threading.Lock()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            with lock:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    seen.add(name)
+                else:
+                    seen.discard(name)
+            changed.set()
+
+        sub = self.session.liveliness().declare_subscriber(
+            T.alive_prefix(self.ns), on_token, history=True)
+        try:
+            deadline = time.monotonic() + timeout_s
+            while True:
+                with lock:
+                    missing = wanted - seen
+                if not missing or (stop is not None and stop.is_set()):
+                    return missing
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return missing
+                changed.wait(min(left, 0.1))
+                changed.clear()
+        finally:
+            sub.undeclare()
+
+
+def configure_logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")

@@ -1,0 +1,55 @@
+"""The ``mazebot`` command: one entry point, each subcommand in the module that owns it.
+
+Subcommands are imported lazily so ``mazebot maze show`` does not import pybullet.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+#: subcommand -> (module, function, summary). Functions take argv (list[str]) and return an
+#: exit code.
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "run": ("services.launch.run", "cli", "run the whole stack on a maze (the main job)"),
+    "up": ("services.launch.supervise", "cli_up", "start the stack under supervisord"),
+    "status": ("services.launch.supervise", "cli_status", "supervisor states and live services"),
+    "down": ("services.launch.supervise", "cli_down", "stop the stack"),
+    "router": ("common.router", "cli", "run a zenoh router"),
+    "maze": ("common.mazecli", "cli", "show or generate maze files"),
+    "sim": ("sim.node", "cli", "the pybullet simulator service"),
+    "range_detect": ("services.range_detect.node", "cli", "LIDAR scans to a tri-state wall map"),
+    "planner": ("services.planner.node", "cli", "the planner service"),
+    "controller": ("services.controller.node", "cli", "the PID controller service"),
+    "recorder": ("services.recorder.node", "cli", "record every message to MCAP"),
+    "explore": ("services.planner.explore", "cli", "grid-level exploration without physics"),
+    "bag": ("services.recorder.baginfo", "cli", "inspect a recorded MCAP (bag info)"),
+    "replay": ("services.recorder.replay", "cli", "replay a recording onto the bus"),
+    "plot": ("services.controller.plot", "cli", "plots from a recorded run (plot pid)"),
+    "bench": ("common.benchcli", "cli", "benchmarks: sim, range, planner"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: mazebot COMMAND [ARGS...]", "", "commands:"]
+    lines += [f"  {name:<13} {summary}" for name, (_, _, summary) in COMMANDS.items()]
+    lines += ["", "mazebot COMMAND --help shows the options of one command."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in COMMANDS:
+        print(f"mazebot: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module, func, _ = COMMANDS[name]
+    fn = getattr(importlib.import_module(module), func)
+    return int(fn(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

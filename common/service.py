@@ -1,0 +1,55 @@
+"""What every service process shares: the bus flags, config loading, the lifecycle."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import TypeVar
+
+from .bus import BusConfig, configure_logging
+from .config import deploy_path, load_config, override
+from .errors import MazebotError
+
+T = TypeVar("T")
+
+
+def add_bus_args(p: argparse.ArgumentParser) -> None:
+    """The flags every service takes to join the bus."""
+    g = p.add_argument_group("bus")
+    g.add_argument("--bus-config", type=Path, default=None,
+                   help="bus TOML (default deploy/bus.toml)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="endpoint to listen on (peer mode)")
+    g.add_argument("--mode", choices=("client", "peer"), default=None)
+    g.add_argument("--namespace", "--ns", default=None, help="robot namespace (default bot)")
+    g.add_argument("--log-level", default="INFO")
+
+
+def bus_config(args: argparse.Namespace) -> BusConfig:
+    path = args.bus_config or deploy_path("bus.toml")
+    cfg = load_config(path, BusConfig) if path.exists() else BusConfig()
+    return override(cfg, source="command line", connect=args.connect, listen=args.listen,
+                    mode=args.mode, namespace=args.namespace)
+
+
+def service_config(path: Path | None, default_name: str, typ: type[T]) -> T:
+    """A service's typed config from ``path`` or ``deploy/<default_name>``."""
+    p = path or deploy_path(default_name)
+    return load_config(p, typ)
+
+
+def run_cli(prog: str, main: Callable[[argparse.Namespace], int],
+            parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
+    """Parse flags, set up logging, run ``main``; a MazebotError becomes a clear message and
+    exit code 2."""
+    args = parser.parse_args(argv)
+    configure_logging(getattr(args, "log_level", "INFO"))
+    try:
+        return int(main(args) or 0)
+    except MazebotError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
