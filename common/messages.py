@@ -123,7 +123,9 @@ class Plan(msgspec.Struct, frozen=True, kw_only=True):
 
     ``path`` is the whole path of cells from the robot's cell (first) to a goal cell (last);
     empty when there is no path. ``next_x_m, next_y_m`` is the next waypoint, a cell centre
-    in the map frame (the robot's own cell centre when reached or no path).
+    in the map frame (the robot's own cell centre when reached or no path). ``cell`` is the
+    cell the robot is in (where the path starts), ``arrived`` the last cell whose centre the
+    robot reached (the traversal of a run is the sequence of distinct ``arrived`` values).
     """
 
     stamp_ns: Stamp
@@ -136,6 +138,7 @@ class Plan(msgspec.Struct, frozen=True, kw_only=True):
     map_version: int = 0
     replans: int = 0
     diagonal: bool = False
+    arrived: Cell = (0, 0)
 
     def __post_init__(self) -> None:
         _finite("plan waypoint", self.next_x_m, self.next_y_m)
