@@ -1,0 +1,60 @@
+"""``mazebot maze show FILE`` and ``mazebot maze gen ...``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import MazebotError
+from .mazegen import generate
+from .mazeio import load_maze, save_maze
+
+
+def show(path: Path | None) -> int:
+    maze = load_maze(path)
+    print(maze.to_ascii(), end="")
+    path_cells = maze.shortest_path(unknown_open=False)
+    print(f"name:   {maze.name}")
+    print(f"size:   {maze.width} x {maze.height} cells, {maze.cell_size_m:g} m each")
+    print(f"start:  {maze.start}")
+    print(f"goals:  {' '.join(str(g) for g in maze.goals)}")
+    if path_cells is None:
+        print("shortest path: none (goal unreachable)")
+        return 1
+    print(f"shortest path: {len(path_cells) - 1} moves")
+    print("  " + " ".join(f"({x},{y})" for x, y in path_cells))
+    return 0
+
+
+def gen(width: int, height: int, *, seed: int, braid: float, out: Path) -> int:
+    maze = generate(width, height, seed=seed, braid=braid)
+    save_maze(maze, out)
+    p = maze.shortest_path(unknown_open=False)
+    print(f"wrote {out}: {width}x{height}, seed {seed}, braid {braid:g}, "
+          f"shortest path {len(p) - 1 if p else 'none'} moves")
+    return 0
+
+
+def cli(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="mazebot maze", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("show", help="print a maze, its size, start, goals, shortest path")
+    s.add_argument("file", type=Path, nargs="?", default=None,
+                   help="maze file (ASCII, mms num or .maz); default the seed maze")
+    g = sub.add_parser("gen", help="generate a random maze")
+    g.add_argument("--width", type=int, required=True)
+    g.add_argument("--height", type=int, required=True)
+    g.add_argument("--seed", type=int, required=True)
+    g.add_argument("--braid", type=float, default=0.0,
+                   help="fraction of dead ends removed (0 perfect .. 1 none)")
+    g.add_argument("--out", type=Path, required=True,
+                   help="output file; .maz for binary, .num for mms num, else ASCII")
+    a = p.parse_args(argv)
+    try:
+        if a.cmd == "show":
+            return show(a.file)
+        return gen(a.width, a.height, seed=a.seed, braid=a.braid, out=a.out)
+    except (MazebotError, ValueError) as e:
+        print(f"mazebot maze: error: {e}", file=sys.stderr)
+        return 2
