@@ -1,0 +1,106 @@
+"""The bus through a real router: every registered topic crosses from one process to another
+decoded; malformed payloads are counted and dropped; liveliness and latched state work."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from common import topics as T
+from common.bus import Bus, BusConfig
+from common.maze import Maze
+from common.messages import (
+    Event,
+    LaserScan,
+    Odometry,
+    Plan,
+    VelocityCommand,
+)
+from tests.helpers import start_process
+
+
+def sample(topic: T.Topic, stamp: int) -> object:
+    m = Maze.empty(2, 2)
+    return {
+        "odom": Odometry(stamp_ns=stamp, x_m=0.5, y_m=0.5, yaw_rad=0.0),
+        "scan": LaserScan(stamp_ns=stamp, angle_min_rad=0.0, angle_increment_rad=0.5,
+                          range_min_m=0.12, range_max_m=3.5, ranges_m=[1.0, 2.0]),
+        "obstacles": m.to_wallmap(stamp_ns=stamp, version=1),
+        "planner": Plan(stamp_ns=stamp, status="exploring", path=[(0, 0)], next_x_m=0.5,
+                        next_y_m=0.5, planner="seed"),
+        "cmd_vel": VelocityCommand(stamp_ns=stamp, linear_mps=0.1, angular_radps=0.0),
+        "events": Event(stamp_ns=stamp, kind="info", source="test", message="hello"),
+    }[topic.name]
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_every_topic_crosses_processes_and_malformed_payloads_are_dropped(
+        router: str, bus: Bus, tmp_path: Path) -> None:
+    probe = start_process("probe", [sys.executable, "-m", "tests.bus_probe", "--connect",
+                                    router, "--namespace", "test"], log_dir=tmp_path)
+    try:
+        probe.wait_for_line("probe ready", timeout_s=20)
+        assert not bus.wait_alive(["probe"], timeout_s=10), "probe liveliness token"
+        for topic in T.TOPICS:
+            pub = bus.publisher(topic)
+            pub.put(sample(topic, 1))
+            probe.wait_for_line(f"RECV {topic.name} {topic.type.__name__} stamp=1 rejected=0",
+                                timeout_s=10)
+            pub.put_raw(b'{"stamp_ns": "not a number"}')
+            pub.put_raw(b"\xff\x00 garbage")
+            pub.put(sample(topic, 2))
+            probe.wait_for_line(f"RECV {topic.name} {topic.type.__name__} stamp=2 rejected=2",
+                                timeout_s=10)
+    finally:
+        code = probe.stop()
+    log = probe.log_text()
+    assert code == 0, log
+    assert "probe stopped" in log
+    for topic in T.TOPICS:
+        assert f"dropped malformed {topic.type.__name__} on test/{topic.suffix}" in log
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_latched_state_and_liveliness(bus_config: BusConfig) -> None:
+    maze = Maze.empty(3, 3, fill=0, boundary=1, name="m")
+    with Bus(bus_config, "server") as server, Bus(bus_config, "client") as client:
+        assert client.fetch(T.MAZE, timeout_s=0.5) is None  # nobody serves it yet
+        server.serve(T.MAZE, lambda: maze.to_info())
+        server.declare_alive()
+        assert not client.wait_alive(["server"], timeout_s=10), "server liveliness token"
+        info = client.fetch(T.MAZE, timeout_s=5)
+        assert info is not None and Maze.from_info(info).name == "m"
+        assert "server" in client.alive_services()
+    with Bus(bus_config, "after") as after:
+        assert after.wait_alive(["server"], timeout_s=0.5) == {"server"}
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_client_started_before_the_router_connects_once_it_is_up(tmp_path: Path) -> None:
+    """Start order does not matter: a client process started before the router retries,
+    connects once the router is up, and then receives."""
+    from tests.helpers import free_port, mazebot_cmd
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    probe = start_process("probe", [sys.executable, "-m", "tests.bus_probe", "--connect",
+                                    endpoint, "--namespace", "late"], log_dir=tmp_path)
+    router = None
+    try:
+        assert probe.popen.poll() is None, "client must keep retrying, not exit"
+        router = start_process("router", mazebot_cmd("router", "--listen", endpoint),
+                               log_dir=tmp_path)
+        router.wait_for_line("router ready", timeout_s=20)
+        probe.wait_for_line("probe ready", timeout_s=20)
+        with Bus(BusConfig(connect=[endpoint], namespace="late"), "late") as late:
+            assert not late.wait_alive(["probe"], timeout_s=15), "probe liveliness token"
+            late.publisher(T.EVENTS).put(sample(T.EVENTS, 7))  # type: ignore[arg-type]
+            probe.wait_for_line("RECV events Event stamp=7 rejected=0", timeout_s=10)
+    finally:
+        assert probe.stop() == 0, probe.log_text()
+        if router is not None:
+            assert router.stop() == 0, router.log_text()

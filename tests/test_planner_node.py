@@ -1,0 +1,100 @@
+"""The planner process through a real router: the test plays the simulator (odom) and range
+detection (obstacles, the latched map) and checks every Plan against the pure tracker."""
+
+from __future__ import annotations
+
+import pytest
+
+from common import topics as T
+from common.bus import Bus
+from common.maze import DIRECTION_ORDER, Maze
+from common.mazeio import load_maze
+from common.messages import Event, Odometry, Plan
+from services.planner.registry import make_planner
+from services.planner.tracker import Tracker
+from tests.helpers import get_from, wait_until
+
+TICK_NS = 100_000_000
+
+
+def sense(true: Maze, known: Maze, cell: tuple[int, int]) -> None:
+    for d in DIRECTION_ORDER:
+        known.set_wall(cell, d, true.wall(cell, d))
+
+
+def next_plan(bus: Bus, stamp_ns: int, events: list[Event]) -> Plan:
+    for _ in range(50):
+        topic, msg = get_from(bus.inbox, timeout_s=10, what=f"a plan stamped {stamp_ns}")
+        if topic is T.EVENTS:
+            events.append(msg)
+            continue
+        assert topic is T.PLANNER
+        assert msg.stamp_ns == stamp_ns, f"plan stamped {msg.stamp_ns}, want {stamp_ns}"
+        return msg
+    raise AssertionError("no plan among 50 messages")
+
+
+@pytest.mark.system
+@pytest.mark.timeout(90)
+def test_planner_node_answers_each_tick_like_the_tracker(bus: Bus, service) -> None:
+    true = load_maze()
+    known = true.unknown_copy()
+    sense(true, known, (0, 0))
+    latched = known.to_wallmap(stamp_ns=0, version=1, sensing="cell")
+    bus.serve(T.MAP, lambda: latched)
+    bus.subscribe(T.PLANNER)
+    bus.subscribe(T.EVENTS)
+    odom_pub, obst_pub = bus.publisher(T.ODOM), bus.publisher(T.OBSTACLES)
+    proc = service("planner", "--planner", "astar")
+    proc.wait_for_line("planner ready", timeout_s=30)
+    assert not bus.wait_alive(["planner"], timeout_s=10), "planner liveliness token"
+    wait_until(lambda: odom_pub.matching() and obst_pub.matching(), timeout_s=10,
+               what="the planner's odom and obstacles subscriptions to match")
+
+    oracle = Tracker(true, make_planner("astar"))
+    events: list[Event] = []
+    version = 1
+    # (x, y) per tick: centre of (0,0), past it, entering (1,0), its centre, then the goal.
+    poses = [(0.5, 0.5), (0.8, 0.5), (1.1, 0.5), (1.5, 0.5), (1.5, 0.8), (4.5, 4.5)]
+    for k, (x, y) in enumerate(poses):
+        stamp = k * TICK_NS
+        c = true.cell_at(x, y)
+        cx, cy = true.cell_center(c)
+        if abs(x - cx) + abs(y - cy) < 0.15 and any(
+                known.wall(c, d) != true.wall(c, d) for d in DIRECTION_ORDER):
+            sense(true, known, c)
+            version += 1
+        odom = Odometry(stamp_ns=stamp, x_m=x, y_m=y, yaw_rad=0.0)
+        obstacles = known.to_wallmap(stamp_ns=stamp, version=version, sensing="cell")
+        if k == 2:
+            obst_pub.put_raw(b'{"stamp_ns": 2, "width": "six"}')  # must not kill it
+        if k == 3:  # inputs may come in either order
+            obst_pub.put(obstacles)
+            odom_pub.put(odom)
+        else:
+            odom_pub.put(odom)
+            obst_pub.put(obstacles)
+        plan = next_plan(bus, stamp, events)
+        oracle.update_map(obstacles)
+        assert plan == oracle.step(odom).plan, f"tick {k}"
+        assert plan.path[0] == plan.cell == c and plan.path[-1] == (4, 4)
+        if k == 1:  # the simulator re-sends tick 1: the same answer again, no new search
+            odom_pub.put(odom)
+            assert next_plan(bus, stamp, events) == plan
+    assert [p for p in (plan.status, plan.arrived)] == ["reached", (4, 4)]
+    wait_until(lambda: bool(events) or _drain(bus, events), timeout_s=10,
+               what="the goal_reached event")
+    assert [e.kind for e in events] == ["goal_reached"] and events[0].source == "planner"
+    code = proc.stop()
+    log = proc.log_text()
+    assert code == 0, log[-2000:]
+    assert "picked up the latched wall map (version 1)" in log
+    assert "dropped malformed WallMap on test/obstacles" in log
+
+
+def _drain(bus: Bus, events: list[Event]) -> bool:
+    while not bus.inbox.empty():
+        topic, msg = bus.inbox.get_nowait()
+        if topic is T.EVENTS:
+            events.append(msg)
+    return bool(events)

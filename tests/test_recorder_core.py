@@ -1,0 +1,184 @@
+"""The recorder's pure core on real MCAP bytes: channels, schemas, times, bytes as received,
+malformed payloads, time-based flushing (what a SIGKILL leaves), the Foxglove conversion."""
+
+from __future__ import annotations
+
+import io
+import json
+from collections import Counter
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from common import topics as T
+from common.messages import Event, MazeInfo, Plan, encode
+from services.recorder import fxtypes as fx
+from services.recorder.foxglove import CHANNELS, FoxgloveScene, wall_categories
+from services.recorder.reader import read_bag
+from services.recorder.writer import BagWriter, stamp_of
+from tests.recorder_samples import (
+    TICK_NS,
+    assert_all_fields_present,
+    lockstep_run,
+    seed_maze,
+    validate,
+)
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def record_run(path: Path, ticks: int, **kw: object) -> tuple[BagWriter, Counter[str]]:
+    w = BagWriter(path, namespace="bot", metadata={"maze": "seed"}, **kw)  # type: ignore[arg-type]
+    w.record_maze(seed_maze().to_info())
+    sent: Counter[str] = Counter()
+    for topic, msg in lockstep_run(ticks):
+        w.record(topic.key("bot"), encode(msg))
+        sent[topic.key("bot")] += 1
+    return w, sent
+
+
+def test_every_key_gets_its_channel_schema_bytes_and_stamps(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    w, sent = record_run(path, 30)
+    w.finish()
+    payloads = {(t.key("bot"), m.stamp_ns): encode(m) for t, m in lockstep_run(30)}
+    counts: Counter[str] = Counter()
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            counts[channel.topic] += 1
+            assert schema is not None
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            validate(schema.data, message.data)
+            assert message.log_time == message.publish_time
+            topic = T.topic_for_key(channel.topic, "bot")
+            if topic is not None:
+                assert schema.name == f"mazebot.{topic.type.__name__}"
+                assert message.data == payloads[(channel.topic, message.log_time)]
+                assert message.log_time == msgspec.json.decode(message.data)["stamp_ns"]
+    for key, n in sent.items():
+        assert counts[key] == n, key
+    for name in CHANNELS:
+        assert counts[f"bot/{name}"] > 0, name
+    assert counts["bot/state/maze"] == 1
+    assert stamp_of(b'{"stamp_ns": 42, "x": 1}') == 42
+    assert stamp_of(b"junk") is None
+
+
+def test_malformed_payloads_are_recorded_raw_and_counted(tmp_path: Path) -> None:
+    w = BagWriter(tmp_path / "bad.mcap", namespace="bot", foxglove=False)
+    w.record("bot/odom", encode(next(m for t, m in lockstep_run(1) if t is T.ODOM)))
+    w.record("bot/odom", b"\xff not json")
+    w.record("bot/odom", b'{"stamp_ns": "x"}')
+    w.record("bot/custom", b'{"stamp_ns": 7, "anything": true}')
+    w.finish()
+    assert w.rejected == Counter({"bot/odom": 2})
+    bag = read_bag(tmp_path / "bad.mcap")
+    assert bag.complete
+    assert [m.data for m in bag.messages if m.topic == "bot/odom"][1:] == [
+        b"\xff not json", b'{"stamp_ns": "x"}']
+    custom = [m for m in bag.messages if m.topic == "bot/custom"]
+    assert custom[0].log_time_ns == 7
+    assert {c.topic: c.schema_name for c in bag.channels.values()}["bot/custom"] == ""
+    assert json.loads(bag.metadata["mazebot.recorder"]["rejected"]) == {"bot/odom": 2}
+
+
+def test_flush_every_interval_leaves_a_recoverable_prefix(tmp_path: Path) -> None:
+    """Copy the file's bytes without finishing it (what a SIGKILL leaves): everything
+    before the last time-based flush is recovered in file order."""
+    clock = FakeClock()
+    buf = io.BytesIO()
+    w = BagWriter(buf, namespace="bot", flush_interval_s=1.0, clock=clock)
+    stamps_at_flush: list[int] = []
+    for topic, msg in lockstep_run(40):
+        clock.t = msg.stamp_ns / 1e9  # one tick per 0.1 s of wall time
+        w.record(topic.key("bot"), encode(msg))
+        if w.maybe_flush():
+            stamps_at_flush.append(msg.stamp_ns)
+    assert len(stamps_at_flush) >= 3, stamps_at_flush
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(buf.getvalue())
+    bag = read_bag(killed)
+    assert not bag.complete and bag.chunks == len(stamps_at_flush)
+    odom = [m.log_time_ns for m in bag.messages if m.topic == "bot/odom"]
+    assert odom == list(range(0, stamps_at_flush[-1] + 1, TICK_NS))
+    assert bag.meta("maze") is None and bag.namespace == "bot"
+
+
+def test_foxglove_messages_match_their_schemas_with_every_field() -> None:
+    scene = FoxgloveScene()
+    out = scene.set_maze(seed_maze().to_info())
+    for t, m in lockstep_run(12):
+        out += scene.on_message(t, m)
+    out += scene.on_message(T.EVENTS, Event(stamp_ns=5, kind="collision", source="sim",
+                                            message="bump", x_m=1.0, y_m=2.0, cell=(1, 2)))
+    seen = Counter(d.channel for d in out)
+    assert set(seen) == set(CHANNELS)
+    for d in out:
+        schema = fx.schema_of(CHANNELS[d.channel])
+        validate(json.dumps(schema).encode(), d.data)
+        assert_all_fields_present(json.loads(d.data), schema)
+    log = json.loads([d for d in out if d.channel == "foxglove/log"][-1].data)
+    assert log["level"] == fx.LogLevel.ERROR and log["timestamp"] == {"sec": 0, "nsec": 5}
+    tf = json.loads([d for d in out if d.channel == "foxglove/tf"][0].data)
+    assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("map", "base_link")
+    assert tf["rotation"]["z"] == pytest.approx(np.sin(np.pi / 4))
+
+
+@pytest.mark.parametrize("typ", fx.TOP_LEVEL, ids=lambda t: t.__name__)
+def test_foxglove_schemas_are_complete_and_named(typ: type[msgspec.Struct]) -> None:
+    schema = fx.schema_of(typ)
+    assert schema["title"] == f"foxglove.{typ.__name__}"
+    assert schema["required"] == list(typ.__struct_fields__)
+    text = json.dumps(schema)
+    assert "$ref" not in text  # every nested type inlined, as Foxglove's own schemas
+
+    def walk(s: dict[str, object]) -> None:
+        if s.get("type") == "object" and s.get("title") not in ("time", "duration"):
+            props = s["properties"]
+            assert isinstance(props, dict)
+            assert s["required"] == list(props)
+            for p in props.values():
+                walk(p)
+        if s.get("type") == "array":
+            walk(s["items"])  # type: ignore[arg-type]
+
+    walk(schema)
+
+
+def test_wall_categories_known_unknown_missed_phantom() -> None:
+    truth = seed_maze()
+    mapped = truth.unknown_copy()
+    mapped.set_wall((0, 0), "S", 1)   # known
+    mapped.set_wall((0, 0), "E", 0)   # truth: wall -> missed
+    mapped.set_wall((0, 0), "N", 1)   # truth: open -> phantom
+    assert truth.wall((0, 0), "E") == 1 and truth.wall((0, 0), "N") == 0
+    cats = {k: int(h.sum() + v.sum()) for k, (h, v) in wall_categories(truth, mapped).items()}
+    total = int((truth.h == 1).sum() + (truth.v == 1).sum())
+    assert cats == {"known": 1, "unknown": total - 2, "missed": 1, "phantom": 1}
+    only_map = wall_categories(None, mapped)
+    assert int(only_map["known"][0].sum() + only_map["known"][1].sum()) == 2
+
+
+def test_plan_scene_only_on_change() -> None:
+    scene = FoxgloveScene()
+    p = Plan(stamp_ns=0, status="exploring", path=[(0, 0), (0, 1)], next_x_m=0.5,
+             next_y_m=0.5, planner="astar")
+    assert len(scene.on_message(T.PLANNER, p)) == 1
+    assert scene.on_message(T.PLANNER, msgspec.structs.replace(p, stamp_ns=1)) == []
+    empty = msgspec.structs.replace(p, stamp_ns=2, path=[], status="no_path")
+    (d,) = scene.on_message(T.PLANNER, empty)
+    assert json.loads(d.data)["entities"][0]["lines"] == []
+    info = seed_maze().to_info()
+    assert isinstance(info, MazeInfo)
