@@ -117,7 +117,7 @@ class TypedPublisher:
         self.sent += 1
 
     def matching(self) -> bool:
-        return bool(self._pub.matching_status.matching)
+        return bool(self._pub.matching_status.matching)  # type: ignore[attr-defined]
 
 
 Received = tuple[T.Topic, Any]

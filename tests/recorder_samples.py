@@ -3,6 +3,7 @@ tests: messages as the real services would publish them, in pipeline order per t
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Iterator
@@ -51,12 +52,16 @@ def lockstep_run(ticks: int, *, maze: Maze | None = None, scan_every: int = 2
             yield T.EVENTS, Event(stamp_ns=s, kind="info", source="test", message=f"tick {k}")
 
 
-def validate(schema_data: bytes, payload: bytes) -> None:
-    """The payload is valid JSON against the channel's JSON Schema (raises otherwise)."""
+@functools.lru_cache(maxsize=64)
+def _validator(schema_data: bytes) -> jsonschema.Draft202012Validator:
     schema = json.loads(schema_data)
     jsonschema.Draft202012Validator.check_schema(schema)
-    jsonschema.validate(json.loads(payload), schema,
-                        cls=jsonschema.Draft202012Validator)
+    return jsonschema.Draft202012Validator(schema)
+
+
+def validate(schema_data: bytes, payload: bytes) -> None:
+    """The payload is valid JSON against the channel's JSON Schema (raises otherwise)."""
+    _validator(bytes(schema_data)).validate(json.loads(payload))
 
 
 def assert_all_fields_present(value: Any, schema: dict[str, Any], path: str = "$") -> None:

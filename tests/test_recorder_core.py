@@ -100,19 +100,23 @@ def test_flush_every_interval_leaves_a_recoverable_prefix(tmp_path: Path) -> Non
     clock = FakeClock()
     buf = io.BytesIO()
     w = BagWriter(buf, namespace="bot", flush_interval_s=1.0, clock=clock)
-    stamps_at_flush: list[int] = []
+    flushed_counts: list[int] = []
+    order: list[tuple[str, bytes]] = []
     for topic, msg in lockstep_run(40):
         clock.t = msg.stamp_ns / 1e9  # one tick per 0.1 s of wall time
         w.record(topic.key("bot"), encode(msg))
+        order.append((topic.key("bot"), encode(msg)))
         if w.maybe_flush():
-            stamps_at_flush.append(msg.stamp_ns)
-    assert len(stamps_at_flush) >= 3, stamps_at_flush
+            flushed_counts.append(len(order))
+    assert len(flushed_counts) >= 3, flushed_counts
     killed = tmp_path / "killed.mcap"
     killed.write_bytes(buf.getvalue())
     bag = read_bag(killed)
-    assert not bag.complete and bag.chunks == len(stamps_at_flush)
+    assert not bag.complete and bag.chunks == len(flushed_counts)
+    recovered = [(m.topic, m.data) for m in bag.messages if "/foxglove/" not in m.topic]
+    assert recovered == order[:flushed_counts[-1]]
     odom = [m.log_time_ns for m in bag.messages if m.topic == "bot/odom"]
-    assert odom == list(range(0, stamps_at_flush[-1] + 1, TICK_NS))
+    assert odom == list(range(0, odom[-1] + 1, TICK_NS))
     assert bag.meta("maze") is None and bag.namespace == "bot"
 
 
@@ -161,9 +165,9 @@ def test_wall_categories_known_unknown_missed_phantom() -> None:
     truth = seed_maze()
     mapped = truth.unknown_copy()
     mapped.set_wall((0, 0), "S", 1)   # known
-    mapped.set_wall((0, 0), "E", 0)   # truth: wall -> missed
+    mapped.set_wall((0, 0), "W", 0)   # truth: wall -> missed
     mapped.set_wall((0, 0), "N", 1)   # truth: open -> phantom
-    assert truth.wall((0, 0), "E") == 1 and truth.wall((0, 0), "N") == 0
+    assert truth.wall((0, 0), "W") == 1 and truth.wall((0, 0), "N") == 0
     cats = {k: int(h.sum() + v.sum()) for k, (h, v) in wall_categories(truth, mapped).items()}
     total = int((truth.h == 1).sum() + (truth.v == 1).sum())
     assert cats == {"known": 1, "unknown": total - 2, "missed": 1, "phantom": 1}

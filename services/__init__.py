@@ -1,0 +1,1 @@
+"""mazebot services: range detection, planner, controller, recorder, launch."""

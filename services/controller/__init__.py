@@ -1,0 +1,1 @@
+"""The controller service: the seed's PID loops turning the planner's waypoint into cmd_vel."""

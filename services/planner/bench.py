@@ -1,0 +1,206 @@
+"""``mazebot bench planner``: planning times per planner, against a from-scratch BFS baseline.
+
+Scenario, per size (braided generated maze, start (0, 0), centre goals): the robot knows
+nothing (free space) and plans: the **first plan**. Then, repeatedly, it moves one cell along
+the current path and discovers **one wall**, the first wall of the true maze on that path, and
+plans again: a **replan after one wall discovery**. The sequence of maps and robot cells is
+fixed once (from the baseline's paths), so every planner and the baseline see the very same
+graphs. Each planner keeps its state between calls, as in the service (D* Lite repairs).
+
+Baseline: ``scipy.sparse.csgraph.breadth_first_order`` from scratch on each map: build the
+CSR graph of passable edges (vectorised numpy), run the BFS, read the path to the nearest goal.
+Times are wall-clock medians (``time.perf_counter_ns``), milliseconds; the ratio is planner
+time / baseline time (< 1: faster than the baseline).
+
+Also (``--explore N``): mean moves to the goal over N generated braided 16x16 mazes, per
+planner and sensing, with the grid-level explorer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from common.maze import Maze, edge_index
+from common.mazegen import generate
+from common.messages import WALL, Cell
+
+from .base import Edge, Planner
+from .explore import explore
+from .registry import PLANNERS, make_planner
+
+State = tuple[Cell, Edge | None]
+
+
+def csgraph_bfs(known: Maze, start: Cell, goals: Sequence[Cell]) -> list[Cell] | None:
+    """From-scratch BFS with scipy on the free-space graph of ``known`` (unknown = open)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+
+    w, h = known.width, known.height
+    idx = np.arange(w * h).reshape(h, w)  # idx[y, x]
+    east = known.v[:, 1:w] != WALL  # edge between (x, y) and (x + 1, y), shape (h, w - 1)
+    north = known.h[1:h, :] != WALL  # edge between (x, y) and (x, y + 1), shape (h - 1, w)
+    rows = np.concatenate([idx[:, :-1][east], idx[:-1, :][north]])
+    cols = np.concatenate([idx[:, 1:][east], idx[1:, :][north]])
+    graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)),
+                       shape=(w * h, w * h)).tocsr()
+    order, pred = breadth_first_order(graph, start[1] * w + start[0], directed=False,
+                                      return_predecessors=True)
+    hits = np.flatnonzero(np.isin(order, [g[1] * w + g[0] for g in goals]))
+    if len(hits) == 0:
+        return None
+    target = int(order[hits[0]])  # BFS order: the first goal reached is the nearest
+    path = [target]
+    while path[-1] != start[1] * w + start[0]:
+        path.append(int(pred[path[-1]]))
+    return [(n % w, n // w) for n in reversed(path)]
+
+
+def scenario(true: Maze, discoveries: int) -> list[State]:
+    """The fixed sequence (robot cell, wall discovered) of the bench: first plan, then moves
+    along the path with one wall found after each."""
+    known = true.unknown_copy()
+    cell = true.start
+    states: list[State] = [(cell, None)]
+    for _ in range(discoveries):
+        path = csgraph_bfs(known, cell, true.goals)
+        if path is None or len(path) < 3:
+            break
+        cell = path[1]
+        edge = _first_wall(true, path[1:])
+        if edge is None:
+            break
+        grid, j, i = edge
+        (known.h if grid == "h" else known.v)[j, i] = WALL
+        states.append((cell, edge))
+    return states
+
+
+def _first_wall(true: Maze, path: Sequence[Cell]) -> Edge | None:
+    for a, b in zip(path, path[1:], strict=False):
+        d = {(1, 0): "E", (0, 1): "N", (-1, 0): "W", (0, -1): "S"}[(b[0] - a[0], b[1] - a[1])]
+        if true.wall(a, d) == WALL:
+            return edge_index(a, d)
+    return None
+
+
+def _time_sequence(true: Maze, states: list[State],
+                   plan: Callable[[Maze, Cell], list[Cell] | None]) -> list[float]:
+    known = true.unknown_copy()
+    times: list[float] = []
+    for cell, edge in states:
+        if edge is not None:
+            grid, j, i = edge
+            (known.h if grid == "h" else known.v)[j, i] = WALL
+        t0 = time.perf_counter_ns()
+        path = plan(known, cell)
+        times.append((time.perf_counter_ns() - t0) / 1e6)
+        if path is None:
+            raise RuntimeError(f"no path at {cell}: the bench scenario is broken")
+    return times
+
+
+def _planner_fn(p: Planner, goals: Sequence[Cell]
+                ) -> Callable[[Maze, Cell], list[Cell] | None]:
+    def plan(known: Maze, cell: Cell) -> list[Cell] | None:
+        return p.plan(known, cell, goals)
+    return plan
+
+
+def bench_size(n: int, *, discoveries: int, planners: Sequence[str], seed: int = 1,
+               repeats: int = 3) -> list[dict[str, Any]]:
+    """Timings on one n x n maze: each sequence runs ``repeats`` times (a fresh planner each
+    time), per-call medians across the runs, then the median over the replans."""
+    true = generate(n, n, seed=seed, braid=0.5)
+    states = scenario(true, discoveries)
+    csgraph_bfs(Maze.empty(2, 2), (0, 0), [(1, 1)])  # import scipy outside the timings
+
+    def timed(make: Callable[[], Callable[[Maze, Cell], list[Cell] | None]]
+              ) -> tuple[float, float]:
+        runs = np.array([_time_sequence(true, states, make()) for _ in range(max(1, repeats))])
+        per_call = np.median(runs, axis=0)
+        replan = float(np.median(per_call[1:])) if len(per_call) > 1 else float("nan")
+        return float(per_call[0]), replan
+
+    def baseline() -> Callable[[Maze, Cell], list[Cell] | None]:
+        return lambda k, c: csgraph_bfs(k, c, true.goals)
+
+    b_first, b_replan = timed(baseline)
+    rows = [{"size": n, "planner": "csgraph-bfs", "first_ms": b_first, "replan_ms": b_replan,
+             "first_ratio": 1.0, "replan_ratio": 1.0, "replans": len(states) - 1}]
+    for name in planners:
+        first, replan = timed(lambda name=name: _planner_fn(make_planner(name), true.goals))
+        rows.append({"size": n, "planner": name, "first_ms": first, "replan_ms": replan,
+                     "first_ratio": first / b_first, "replan_ratio": replan / b_replan,
+                     "replans": len(states) - 1})
+    return rows
+
+
+def explore_means(count: int, *, size: int = 16, braid: float = 0.5) -> list[dict[str, Any]]:
+    mazes = [generate(size, size, seed=s, braid=braid) for s in range(count)]
+    out = []
+    for sensing in ("cell", "lidar"):
+        for name in PLANNERS:
+            rs = [explore(m, make_planner(name), sensing=sensing) for m in mazes]  # type: ignore[arg-type]
+            out.append({"planner": name, "sensing": sensing, "mazes": count,
+                        "reached": sum(r.reached for r in rs),
+                        "mean_moves": statistics.mean(r.moves for r in rs),
+                        "mean_optimal": statistics.mean(r.optimal_moves for r in rs)})
+    return out
+
+
+def check_floors(rows: list[dict[str, Any]]) -> list[str]:
+    """The issue's floors; returns the failures."""
+    fails = []
+    for r in rows:
+        if r["size"] == 16 and r["planner"] != "csgraph-bfs" and r["replan_ms"] >= 1.0:
+            fails.append(f"{r['planner']} replan on 16x16 took {r['replan_ms']:.3f} ms (>= 1)")
+        if r["size"] == 256 and r["planner"] == "dstar" and r["replan_ratio"] >= 1.0:
+            fails.append(f"dstar replan on 256x256 is {r['replan_ratio']:.2f}x the baseline")
+    return fails
+
+
+def cli(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="mazebot bench planner",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[16, 64, 256])
+    p.add_argument("--discoveries", type=int, default=20,
+                   help="wall discoveries (replans) per size")
+    p.add_argument("--repeats", type=int, default=3, help="runs of each sequence")
+    p.add_argument("--planners", nargs="+", choices=sorted(PLANNERS), default=list(PLANNERS))
+    p.add_argument("--explore", type=int, default=50, metavar="N",
+                   help="also explore N braided 16x16 mazes (0: skip)")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    rows: list[dict[str, Any]] = []
+    for n in args.sizes:
+        rows += bench_size(n, discoveries=args.discoveries, planners=args.planners,
+                           repeats=args.repeats)
+    means = explore_means(args.explore) if args.explore > 0 else []
+    fails = check_floors(rows)
+    if args.json:
+        print(json.dumps({"timings": rows, "explore": means, "floor_failures": fails}))
+    else:
+        print(f"{'size':>5} {'planner':<12} {'first ms':>9} {'x base':>7} "
+              f"{'replan ms':>10} {'x base':>7} {'replans':>7}")
+        for r in rows:
+            print(f"{r['size']:>5} {r['planner']:<12} {r['first_ms']:>9.3f} "
+                  f"{r['first_ratio']:>7.2f} {r['replan_ms']:>10.3f} {r['replan_ratio']:>7.2f} "
+                  f"{r['replans']:>7}")
+        if means:
+            print(f"\nexploration, {args.explore} braided 16x16 mazes (braid 0.5, 2x2 centre "
+                  "goal): mean moves")
+            for m in means:
+                print(f"  {m['planner']:<10} {m['sensing']:<6} {m['mean_moves']:7.2f} "
+                      f"(optimal {m['mean_optimal']:.2f}, reached {m['reached']}/{m['mazes']})")
+        for f in fails:
+            print(f"FLOOR FAILED: {f}", file=sys.stderr)
+    return 1 if fails else 0

@@ -1,0 +1,198 @@
+"""The grid-level explorer: the seed's exploration without physics.
+
+The robot starts knowing nothing (every edge unknown), senses, plans from its cell to the goal
+under the free-space assumption, moves one cell along the plan, senses again, replans, ...
+until it stands on a goal cell or no path is left (the report's "queue empty").
+
+Sensing:
+- ``cell``: the four walls of each cell the robot enters (the start cell too), as the seed's
+  range detection did;
+- ``lidar``: also the four walls of every cell reached by going straight from the robot's cell
+  through open walls, up to 3 cells, in each of the four directions (what a 3.5 m LIDAR sees
+  down corridors in a 1 m maze).
+
+``mazebot explore --maze FILE --planner P --sensing cell|lidar [--diagonal] [--json]`` prints
+the traversal, the move count and the shortest path in the final known map; exit 0 when the
+goal was reached, 1 when there is no path (or the move limit ran out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+
+from common.errors import MazebotError
+from common.maze import DIRECTION_ORDER, DIRECTIONS, Maze
+from common.mazeio import load_maze
+from common.messages import OPEN, Cell
+
+from .base import Grid, Planner, path_cost
+from .registry import PLANNERS, make_planner
+from .seed import SeedPlanner
+
+Sensing = Literal["cell", "lidar"]
+LIDAR_CELLS = 3
+
+
+class ExploreResult(msgspec.Struct, frozen=True, kw_only=True):
+    """What one exploration did. Cells are (x, y)."""
+
+    planner: str
+    sensing: str
+    diagonal: bool
+    reached: bool
+    status: str  # "reached", "no_path" or "move_limit"
+    traversed: list[Cell]
+    moves: int
+    distance_cells: float
+    shortest: list[Cell]
+    shortest_moves: int
+    optimal_moves: int
+    first_plan: list[Cell]
+    plans: list[list[Cell]]
+    known_edges: int
+
+
+def sense(true: Maze, known: Maze, cell: Cell, sensing: Sensing) -> int:
+    """Copy what the robot at ``cell`` senses from ``true`` into ``known``; returns the number
+    of edges that changed."""
+    changed = _sense_cell(true, known, cell)
+    if sensing == "lidar":
+        for d in DIRECTION_ORDER:
+            dx, dy = DIRECTIONS[d]
+            c = cell
+            for _ in range(LIDAR_CELLS):
+                if true.wall(c, d) != OPEN:
+                    break
+                c = (c[0] + dx, c[1] + dy)
+                changed += _sense_cell(true, known, c)
+    elif sensing != "cell":
+        raise ValueError(f"unknown sensing {sensing!r}: expected 'cell' or 'lidar'")
+    return changed
+
+
+def _sense_cell(true: Maze, known: Maze, cell: Cell) -> int:
+    return sum(known.set_wall(cell, d, true.wall(cell, d)) for d in DIRECTION_ORDER)
+
+
+def shortest_in(known: Maze, start: Cell, goals: Sequence[Cell], *,
+                diagonal: bool = False) -> list[Cell] | None:
+    """Shortest path (the seed's BFS) in a map, unknown walls open."""
+    return SeedPlanner(diagonal=diagonal).plan(known, start, goals)
+
+
+def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
+            max_moves: int | None = None) -> ExploreResult:
+    """Explore ``true`` from its start to its goals with ``planner``, one cell per move."""
+    goals = tuple(true.goals)
+    goal_set = set(goals)
+    known = true.unknown_copy()
+    limit = max_moves if max_moves is not None else 4 * true.width * true.height + 16
+    truth = Grid.from_maze(true, diagonal=planner.diagonal)
+    cell = true.start
+    sense(true, known, cell, sensing)
+    traversed = [cell]
+    plans: list[list[Cell]] = []
+    status = "move_limit"
+    for _ in range(limit + 1):
+        if cell in goal_set:
+            status = "reached"
+            break
+        if len(traversed) - 1 >= limit:
+            break
+        path = planner.plan(known, cell, goals)
+        if path is None:
+            status = "no_path"
+            break
+        plans.append(path)
+        nxt = path[1]
+        if truth.cost(cell, nxt) == float("inf"):
+            # Cannot happen with a correct planner: the robot's own cell is always sensed.
+            raise MazebotError(f"planner {planner.name} moved {cell} -> {nxt} through a wall")
+        cell = nxt
+        traversed.append(cell)
+        sense(true, known, cell, sensing)
+    shortest = shortest_in(known, true.start, goals, diagonal=planner.diagonal) or []
+    optimal = shortest_in(true, true.start, goals, diagonal=planner.diagonal)
+    return ExploreResult(
+        planner=planner.name, sensing=sensing, diagonal=planner.diagonal,
+        reached=status == "reached", status=status, traversed=traversed,
+        moves=len(traversed) - 1, distance_cells=round(path_cost(traversed), 6),
+        shortest=shortest, shortest_moves=max(len(shortest) - 1, 0),
+        optimal_moves=len(optimal) - 1 if optimal else -1,
+        first_plan=plans[0] if plans else [], plans=plans, known_edges=known.known_count())
+
+
+def _cells(cells: Sequence[Cell]) -> str:
+    return " ".join(f"({x},{y})" for x, y in cells)
+
+
+def report(r: ExploreResult) -> str:
+    """The human-readable summary ``mazebot explore`` prints."""
+    lines = [f"planner {r.planner}, sensing {r.sensing}"
+             + (", diagonal moves" if r.diagonal else "")]
+    if r.first_plan:
+        lines.append(f"first tentative plan: {_cells(r.first_plan)}")
+    lines.append(f"traversed: {_cells(r.traversed)}")
+    lines.append(f"moves: {r.moves}" + (f" (distance {r.distance_cells:g} cells)"
+                                        if r.diagonal else ""))
+    if r.status == "reached":
+        lines.append(f"goal reached at {r.traversed[-1]}")
+    elif r.status == "no_path":
+        lines.append(f"no path: every route from {r.traversed[-1]} to the goal is walled off "
+                     f"(the queue ran empty after {r.moves} moves)")
+    else:
+        lines.append(f"gave up: move limit reached after {r.moves} moves")
+    if r.shortest:
+        lines.append(f"shortest path found: {_cells(r.shortest)}, {r.shortest_moves} moves")
+    lines.append(f"optimal (whole maze known): {r.optimal_moves} moves")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    maze = load_maze(args.maze, check_reachable=False)
+    planner = make_planner(args.planner, diagonal=args.diagonal)
+    result = explore(maze, planner, sensing=args.sensing, max_moves=args.max_moves)
+    if args.json:
+        out = {"reached": result.reached, "status": result.status,
+               "traversed": [list(c) for c in result.traversed], "moves": result.moves,
+               "shortest": [list(c) for c in result.shortest],
+               "optimal_moves": result.optimal_moves,
+               "first_plan": [list(c) for c in result.first_plan],
+               "distance_cells": result.distance_cells, "planner": result.planner,
+               "sensing": result.sensing, "diagonal": result.diagonal}
+        print(json.dumps(out))
+    else:
+        print(report(result))
+    if not result.reached:
+        print(f"mazebot explore: goal not reached ({result.status})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mazebot explore", description=__doc__.split("\n\n")[0])
+    p.add_argument("--maze", type=Path, default=None,
+                   help="maze file (ASCII, mms num or .maz); default the seed maze")
+    p.add_argument("--planner", choices=sorted(PLANNERS), default="seed")
+    p.add_argument("--sensing", choices=("cell", "lidar"), default="cell")
+    p.add_argument("--diagonal", action="store_true", help="allow diagonal moves")
+    p.add_argument("--max-moves", type=int, default=None,
+                   help="give up after this many moves (default 4 * cells + 16)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return p
+
+
+def cli(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return main(args)
+    except MazebotError as e:
+        print(f"mazebot explore: error: {e}", file=sys.stderr)
+        return 2

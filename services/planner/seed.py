@@ -1,0 +1,48 @@
+"""The seed report's planner, exactly: breadth-first search with a FIFO queue.
+
+Read next to the report's "Poll the queue / Find the path if the goal is found / Search
+neighbours and queue them if cheaper": the start gets cost 0 and is queued; a cell is taken
+from the front of the queue and tested against the goals (the goal test happens when a cell
+is *taken*, not when it is queued); each neighbour, in the order +x, +y, -x, -y (the report's
+north, west, south, east in its own frame, which is why its tentative paths run along x
+first), is queued whenever a strictly cheaper cost to it is found, with the current cell as
+its parent. With diagonal moves the four diagonal neighbours follow, at cost sqrt(2) (a float:
+the report's ``int`` truncated its 0.707). The queue running empty is the report's "no path".
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from common.messages import Cell
+
+from .base import Planner
+
+
+class SeedPlanner(Planner):
+    name = "seed"
+    optimal = True  # for 4-moves: BFS with unit costs; with diagonals it is not guaranteed
+
+    def search(self, start: Cell, goals: tuple[Cell, ...]) -> list[Cell] | None:
+        assert self.grid is not None
+        grid = self.grid
+        goal_set = set(goals)
+        cost: dict[Cell, float] = {start: 0.0}
+        parent: dict[Cell, Cell] = {}
+        queue: deque[Cell] = deque([start])
+        while queue:
+            cur = queue.popleft()
+            if cur in goal_set:
+                path = [cur]
+                while path[-1] != start:
+                    path.append(parent[path[-1]])
+                return path[::-1]
+            cur_cost = cost[cur]
+            for n, step in grid.moves(cur):
+                new = cur_cost + step
+                if new < cost.get(n, math.inf):
+                    cost[n] = new
+                    parent[n] = cur
+                    queue.append(n)
+        return None

@@ -1,0 +1,152 @@
+"""A pure 2D LIDAR ray-caster over a :class:`Maze`, for tests and the bench.
+
+Geometry matches the simulator's walls: every WALL edge is a box centred on its cell edge,
+``wall_thickness_m`` thick, running the edge's length and (by default) extended by half the
+thickness at both ends so that corners are closed like posts. The scan follows
+:class:`common.messages.LaserScan`: robot frame, ray ``i`` at ``angle_min + i * increment``
+counter-clockwise from the robot's +x, the LIDAR at the robot centre (the odometry pose),
+Gaussian range noise, and a ray with no return in range carrying ``range_max_m + 1``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+
+import msgspec
+import numpy as np
+
+from common.maze import Maze
+from common.messages import WALL, Cell, LaserScan, Odometry
+
+Pose = tuple[float, float, float]  # x_m, y_m, yaw_rad in the map frame
+
+
+class ScanSpec(msgspec.Struct, frozen=True, kw_only=True):
+    """The LIDAR and wall geometry of a synthetic scan (defaults: TurtleBot3 LDS-01)."""
+
+    n_rays: int = 360
+    angle_min_rad: float = 0.0
+    range_min_m: float = 0.12
+    range_max_m: float = 3.5
+    noise_sigma_m: float = 0.01
+    wall_thickness_m: float = 0.05
+    extend_ends: bool = True
+
+    @property
+    def angle_increment_rad(self) -> float:
+        return 2.0 * math.pi / self.n_rays
+
+
+def wall_boxes(maze: Maze, *, thickness_m: float, extend_ends: bool = True) -> np.ndarray:
+    """Axis-aligned boxes (xmin, ymin, xmax, ymax), metres, one per WALL edge: shape (M, 4)."""
+    half = thickness_m / 2.0
+    ext = half if extend_ends else 0.0
+    boxes = []
+    for x0, y0, x1, y1 in maze.wall_segments(WALL):
+        if y0 == y1:  # horizontal edge
+            boxes.append((x0 - ext, y0 - half, x1 + ext, y0 + half))
+        else:
+            boxes.append((x0 - half, y0 - ext, x0 + half, y1 + ext))
+    return np.asarray(boxes, dtype=float).reshape(-1, 4)
+
+
+def cast(boxes: np.ndarray, x_m: float, y_m: float, angles_rad: np.ndarray, *,
+         range_max_m: float) -> np.ndarray:
+    """Exact distance along each world-frame ray to the nearest box, ``inf`` when there is
+    none within ``range_max_m`` (slab test, vectorised over rays x boxes)."""
+    near = ((boxes[:, 2] >= x_m - range_max_m) & (boxes[:, 0] <= x_m + range_max_m)
+            & (boxes[:, 3] >= y_m - range_max_m) & (boxes[:, 1] <= y_m + range_max_m))
+    b = boxes[near]
+    out = np.full(angles_rad.shape, np.inf)
+    if len(b) == 0:
+        return out
+    dx = np.cos(angles_rad)
+    dy = np.sin(angles_rad)
+    dx = np.where(np.abs(dx) < 1e-12, 1e-12, dx)[:, None]
+    dy = np.where(np.abs(dy) < 1e-12, 1e-12, dy)[:, None]
+    tx1 = (b[None, :, 0] - x_m) / dx
+    tx2 = (b[None, :, 2] - x_m) / dx
+    ty1 = (b[None, :, 1] - y_m) / dy
+    ty2 = (b[None, :, 3] - y_m) / dy
+    t_enter = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
+    t_exit = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
+    hit = (t_exit >= t_enter) & (t_enter >= 0.0)
+    t = np.where(hit, t_enter, np.inf).min(axis=1)
+    out[:] = np.where(t <= range_max_m, t, np.inf)
+    return out
+
+
+class ScanSynth:
+    """Noisy scans of one maze (the wall boxes are built once)."""
+
+    def __init__(self, maze: Maze, spec: ScanSpec | None = None, *,
+                 rng: np.random.Generator | None = None) -> None:
+        self.maze = maze
+        self.spec = spec or ScanSpec()
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.boxes = wall_boxes(maze, thickness_m=self.spec.wall_thickness_m,
+                                extend_ends=self.spec.extend_ends)
+        self._rel = self.spec.angle_min_rad + self.spec.angle_increment_rad * np.arange(
+            self.spec.n_rays)
+
+    def ranges(self, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+        """Noisy ranges, metres; no return as ``range_max_m + 1``."""
+        sp = self.spec
+        true = cast(self.boxes, x_m, y_m, yaw_rad + self._rel, range_max_m=sp.range_max_m)
+        r = true + self.rng.normal(0.0, sp.noise_sigma_m, true.shape) if sp.noise_sigma_m else true
+        r = np.where(np.isfinite(r) & (r <= sp.range_max_m), np.maximum(r, 0.0),
+                     sp.range_max_m + 1.0)
+        return r
+
+    def scan(self, x_m: float, y_m: float, yaw_rad: float, *, stamp_ns: int = 0) -> LaserScan:
+        sp = self.spec
+        return LaserScan(stamp_ns=stamp_ns, angle_min_rad=sp.angle_min_rad,
+                         angle_increment_rad=sp.angle_increment_rad,
+                         range_min_m=sp.range_min_m, range_max_m=sp.range_max_m,
+                         ranges_m=self.ranges(x_m, y_m, yaw_rad).tolist())
+
+
+def path_poses(maze: Maze, path: Sequence[Cell], *, step_m: float = 0.05,
+               turn_step_rad: float = 0.4) -> list[Pose]:
+    """Poses of a robot driving ``path`` cell centre to cell centre: it turns in place at
+    each centre (steps of at most ``turn_step_rad``) and drives straight in steps of at
+    most ``step_m``."""
+    if not path:
+        return []
+    x, y = maze.cell_center(path[0])
+    yaw = 0.0
+    if len(path) > 1:
+        nx, ny = maze.cell_center(path[1])
+        yaw = math.atan2(ny - y, nx - x)
+    poses: list[Pose] = [(x, y, yaw)]
+    for nxt in path[1:]:
+        tx, ty = maze.cell_center(nxt)
+        heading = math.atan2(ty - y, tx - x)
+        turn = math.remainder(heading - yaw, 2 * math.pi)
+        n_turn = math.ceil(abs(turn) / turn_step_rad)
+        for k in range(1, n_turn + 1):
+            poses.append((x, y, yaw + turn * k / n_turn))
+        yaw = heading
+        dist = math.hypot(tx - x, ty - y)
+        n = max(1, math.ceil(dist / step_m))
+        for k in range(1, n + 1):
+            poses.append((x + (tx - x) * k / n, y + (ty - y) * k / n, yaw))
+        x, y = tx, ty
+    return poses
+
+
+def drive(synth: ScanSynth, poses: Sequence[Pose], *, tick_ns: int = 100_000_000,
+          first_tick: int = 0) -> Iterator[tuple[LaserScan, Odometry]]:
+    """(scan, odom) pairs along ``poses``, tick k stamped ``k * tick_ns``."""
+    for k, (x, y, yaw) in enumerate(poses, start=first_tick):
+        stamp = k * tick_ns
+        yield (synth.scan(x, y, yaw, stamp_ns=stamp),
+               Odometry(stamp_ns=stamp, x_m=x, y_m=y, yaw_rad=yaw))
+
+
+def spin_poses(x_m: float, y_m: float, yaw_rad: float, *, turns: float = 1.0,
+               step_rad: float = 0.3) -> list[Pose]:
+    """Poses turning in place at (x, y) by ``turns`` full turns."""
+    n = max(1, math.ceil(abs(turns) * 2 * math.pi / step_rad))
+    return [(x_m, y_m, yaw_rad + turns * 2 * math.pi * k / n) for k in range(1, n + 1)]

@@ -1,0 +1,1 @@
+"""The MCAP recorder, bag info and replay (issue 7)."""

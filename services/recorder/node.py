@@ -1,0 +1,177 @@
+"""``mazebot recorder --out FILE.mcap``: record every message under the namespace to MCAP.
+
+The Zenoh callback only queues ``(key, bytes)``; a writer thread writes them in arrival order
+(:class:`~services.recorder.writer.BagWriter`) and flushes at least every ``flush_interval_s``
+of wall time. Another thread asks the simulator for the true maze until it answers. SIGINT or
+SIGTERM: the session closes, the queue is drained, the file gets its summary and index.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import threading
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+
+from common import topics as T
+from common.bus import Bus, BusConfig, StopFlag
+from common.config import override
+from common.errors import ConfigError, MazebotError
+from common.messages import MazeInfo
+from common.service import add_bus_args, bus_config, run_cli, service_config
+
+from .foxglove import SceneConfig
+from .writer import BagWriter, Compression
+
+log = logging.getLogger("mazebot.recorder")
+
+
+class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """``deploy/recorder.toml``."""
+
+    flush_interval_s: float = 0.5
+    chunk_size_bytes: int = 1 << 20
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    foxglove: bool = True
+    maze_retry_s: float = 1.0
+    scene: SceneConfig = msgspec.field(default_factory=SceneConfig)
+
+
+_MAZE = object()
+_END = object()
+Item = tuple[object, object]
+
+
+class WriterThread(threading.Thread):
+    """Drains the queue into the writer; stops on the end marker after writing the rest."""
+
+    def __init__(self, writer: BagWriter, q: queue.Queue[Item]) -> None:
+        super().__init__(name="mcap-writer", daemon=True)
+        self.writer = writer
+        self.q = q
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        w = self.writer
+        tick = min(max(w.flush_interval_s / 4, 0.01), 0.25)
+        try:
+            while True:
+                try:
+                    key, payload = self.q.get(timeout=tick)
+                except queue.Empty:
+                    w.maybe_flush()
+                    continue
+                if key is _END:
+                    return
+                if key is _MAZE:
+                    assert isinstance(payload, MazeInfo)
+                    w.record_maze(payload)
+                else:
+                    assert isinstance(key, str) and isinstance(payload, bytes)
+                    w.record(key, payload)
+                w.maybe_flush()
+        except (OSError, ValueError) as e:  # disk full, closed file: stop the recorder
+            self.error = e
+            log.error("recorder: writing failed: %s", e)
+
+
+def parse_meta(pairs: list[str]) -> dict[str, str]:
+    """``key=value`` flags to a dict (keys non-empty)."""
+    out: dict[str, str] = {}
+    for p in pairs:
+        k, sep, v = p.partition("=")
+        if not sep or not k.strip():
+            raise ConfigError(f"--meta {p!r}: expected key=value")
+        out[k.strip()] = v
+    return out
+
+
+def _fetch_maze(bus: Bus, q: queue.Queue[Item], stop: threading.Event, retry_s: float) -> None:
+    """Ask the simulator's queryable for the true maze until it answers (or stop)."""
+    while not stop.is_set():
+        info = bus.fetch(T.MAZE, timeout_s=retry_s)
+        if info is not None:
+            log.info("recorder: true maze %r (%dx%d) received", info.name, info.width,
+                     info.height)
+            q.put((_MAZE, info))
+            return
+        stop.wait(retry_s)
+
+
+def main(cfg: RecorderConfig, bus_cfg: BusConfig, out: Path, *,
+         metadata: dict[str, str] | None = None, overwrite: bool = False) -> int:
+    """Record until SIGINT/SIGTERM; returns the exit code."""
+    if out.exists() and not overwrite:
+        raise MazebotError(f"{out} exists; pass --overwrite to replace it")
+    if out.parent and not out.parent.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+    stop = StopFlag().install()
+    q: queue.Queue[Item] = queue.Queue()
+    writer = BagWriter(out, namespace=bus_cfg.namespace, metadata=metadata,
+                       chunk_size_bytes=cfg.chunk_size_bytes,
+                       compression=cfg.compression, flush_interval_s=cfg.flush_interval_s,
+                       foxglove=cfg.foxglove, scene=cfg.scene)
+    thread = WriterThread(writer, q)
+    thread.start()
+    fetch_stop = threading.Event()
+    with Bus(bus_cfg, "recorder") as bus:
+        bus.subscribe_raw(T.all_topics_key(bus.ns), lambda k, d, ts: q.put((k, d)))
+        fetcher = threading.Thread(target=_fetch_maze, name="maze-fetch", daemon=True,
+                                   args=(bus, q, fetch_stop, cfg.maze_retry_s))
+        fetcher.start()
+        bus.declare_alive()
+        log.info("recorder: recording %s/* to %s", bus.ns, out)
+        print(f"recorder ready: recording {bus.ns}/* to {out}", flush=True)
+        while not stop.wait(0.2):
+            if not thread.is_alive():
+                break
+        fetch_stop.set()
+        fetcher.join(timeout=cfg.maze_retry_s + 2.0)
+    # The session is closed: nothing more arrives. Write what is queued, then the summary.
+    q.put((_END, None))
+    thread.join()
+    if thread.error is not None:
+        print(f"recorder: error: {thread.error}", flush=True)
+        return 1
+    writer.finish()
+    total = sum(writer.counts.values())
+    print(f"recorder stopped: {total} messages on {len(writer.channels)} channels, "
+          f"{sum(writer.rejected.values())} malformed, {out} ({out.stat().st_size} bytes)",
+          flush=True)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mazebot recorder", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, help="MCAP file to write")
+    p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
+                   help="metadata to store in the recording, e.g. maze=FILE planner=astar "
+                        "(replay --into planner reads maze and planner from here)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    p.add_argument("--config", type=Path, default=None,
+                   help="recorder TOML (default deploy/recorder.toml)")
+    p.add_argument("--flush-interval", type=float, default=None, metavar="S",
+                   help="wall seconds between flushes (a kill loses at most this)")
+    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default=None)
+    p.add_argument("--no-foxglove", action="store_true",
+                   help="do not write the Foxglove channels")
+    add_bus_args(p)
+    return p
+
+
+def _run(args: argparse.Namespace) -> int:
+    cfg = service_config(args.config, "recorder.toml", RecorderConfig)
+    comp: Compression | None = args.compression
+    cfg = override(cfg, flush_interval_s=args.flush_interval, compression=comp,
+                   foxglove=False if args.no_foxglove else None)
+    return main(cfg, bus_config(args), args.out, metadata=parse_meta(args.meta),
+                overwrite=args.overwrite)
+
+
+def cli(argv: list[str] | None = None) -> int:
+    return run_cli("mazebot recorder", _run, build_parser(), argv)

@@ -1,0 +1,278 @@
+"""``mazebot replay FILE --into planner [--planner P] [--compare]``: the offline-debugging loop.
+
+A planner (started here as ``python -m common.cli planner --connect ... --namespace NS
+--planner P --maze M``, or the one already alive in NS) is fed exactly its recorded inputs in
+lockstep: for each tick k with a recorded plan, the recorded ``odom`` k and ``obstacles`` k
+bytes (first copy of each, in file order), then we wait for its ``planner`` k (re-sending the
+tick after ``resend_s`` like the simulator). With ``--compare`` every plan is compared with
+the recorded plan k, field by field, nothing ignored unless ``--ignore FIELD`` is given:
+"N/N plans identical" and exit 0, or the first differences and exit 1.
+
+The planner name and maze come from the recording's metadata (``--meta planner=... --meta
+maze=...`` given to the recorder) unless passed; without a maze path the recorded true maze
+(``<ns>/state/maze``) is written to a temporary file. A replay reproduces a run only from its
+first tick: a recording started mid-run feeds a fresh planner a history it did not see.
+A reused running planner must be fresh too (its map and counters carry over).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from common import topics as T
+from common.bus import Bus, BusConfig
+from common.errors import MazebotError
+from common.maze import Maze
+from common.mazeio import save_maze
+from common.messages import MazeInfo, Plan, decode
+
+from .reader import Bag
+from .replay import Progress, wait_matching
+
+log = logging.getLogger("mazebot.replay")
+
+INPUTS = (T.ODOM, T.OBSTACLES)
+DEFAULT_NAMESPACE = "replay"
+
+
+# ----- pure core -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Tick:
+    """One recorded planner tick: its inputs (topic name, bytes) in file order and the plan."""
+
+    stamp_ns: int
+    inputs: list[tuple[str, bytes]]
+    plan: bytes
+
+
+@dataclass
+class PlannerTicks:
+    ticks: list[Tick] = field(default_factory=list)
+    #: recorded plans whose inputs are not both in the recording (not replayed)
+    skipped: list[int] = field(default_factory=list)
+
+
+def planner_ticks(bag: Bag) -> PlannerTicks:
+    """Every stamp with a recorded plan, with the first recorded copy of each input."""
+    ns = bag.namespace
+    first: dict[tuple[str, int], bytes] = {}
+    order: list[tuple[str, int]] = []
+    plans: dict[int, bytes] = {}
+    for m in bag.messages:
+        t = T.topic_for_key(m.topic, ns)
+        if t is T.PLANNER:
+            plans.setdefault(m.log_time_ns, m.data)
+        elif t in INPUTS and (t.name, m.log_time_ns) not in first:
+            first[(t.name, m.log_time_ns)] = m.data
+            order.append((t.name, m.log_time_ns))
+    out = PlannerTicks()
+    by_stamp: dict[int, list[tuple[str, bytes]]] = {}
+    for name, stamp in order:
+        by_stamp.setdefault(stamp, []).append((name, first[(name, stamp)]))
+    for stamp in sorted(plans):
+        inputs = by_stamp.get(stamp, [])
+        if {n for n, _ in inputs} != {t.name for t in INPUTS}:
+            out.skipped.append(stamp)
+            continue
+        out.ticks.append(Tick(stamp, inputs, plans[stamp]))
+    return out
+
+
+def plan_differences(recorded: Plan, replayed: Plan, *, ignore: Sequence[str] = ()
+                     ) -> list[tuple[str, Any, Any]]:
+    """(field, recorded value, replayed value) for each field that differs."""
+    a, b = msgspec.structs.asdict(recorded), msgspec.structs.asdict(replayed)
+    return [(k, a[k], b[k]) for k in a if k not in ignore and a[k] != b[k]]
+
+
+@dataclass
+class Comparison:
+    total: int = 0
+    identical: int = 0
+    diffs: list[tuple[int, list[tuple[str, Any, Any]]]] = field(default_factory=list)
+
+    def add(self, stamp_ns: int, recorded: Plan, replayed: Plan, *,
+            ignore: Sequence[str] = ()) -> None:
+        self.total += 1
+        d = plan_differences(recorded, replayed, ignore=ignore)
+        if d:
+            self.diffs.append((stamp_ns, d))
+        else:
+            self.identical += 1
+
+    def report(self, *, max_diffs: int = 5, ignore: Sequence[str] = ()) -> str:
+        lines = [f"{self.identical}/{self.total} plans identical"
+                 + (f" (ignoring {', '.join(ignore)})" if ignore else "")]
+        if self.diffs:
+            fields = sorted({f for _, d in self.diffs for f, _, _ in d})
+            lines.append(f"{len(self.diffs)} plans differ, in: {', '.join(fields)}; "
+                         f"first {min(max_diffs, len(self.diffs))}:")
+            for stamp, d in self.diffs[:max_diffs]:
+                for f, a, b in d:
+                    lines.append(f"  tick {stamp / 1e9:.3f} s: {f}: recorded {_short(a)} "
+                                 f"!= replayed {_short(b)}")
+        return "\n".join(lines)
+
+
+def _short(v: Any, limit: int = 120) -> str:
+    s = repr(v)
+    return s if len(s) <= limit else s[:limit - 3] + "..."
+
+
+# ----- planner process -----------------------------------------------------------------------
+def _maze_file(bag: Bag, maze: str | None, tmp: Path) -> Path:
+    candidates = [maze] if maze else [bag.meta("maze")]
+    for c in candidates:
+        if c:
+            p = Path(c)
+            if p.exists():
+                return p
+            if maze:
+                raise MazebotError(f"--maze {maze}: no such file")
+            log.warning("replay: recorded maze path %s does not exist here", c)
+    for m in bag.messages:
+        if m.topic == T.MAZE.key(bag.namespace):
+            out = tmp / "recorded-maze.txt"
+            save_maze(Maze.from_info(decode(m.data, MazeInfo)), out)
+            log.info("replay: planner gets the recorded true maze (%s)", out)
+            return out
+    raise MazebotError(f"{bag.path}: no maze in the recording's metadata nor a recorded "
+                       "true maze; pass --maze FILE")
+
+
+def start_planner(bus_cfg: BusConfig, namespace: str, planner: str, maze: Path,
+                  log_path: Path, extra: Sequence[str] = ()) -> subprocess.Popen[bytes]:
+    args = [sys.executable, "-m", "common.cli", "planner", "--namespace", namespace,
+            "--planner", planner, "--maze", str(maze), "--mode", bus_cfg.mode]
+    for ep in bus_cfg.connect:
+        args += ["--connect", ep]
+    args += list(extra)
+    log.info("replay: starting %s", " ".join(args))
+    with open(log_path, "wb") as f:
+        return subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT)
+
+
+def stop_process(p: subprocess.Popen[bytes], *, timeout_s: float = 10.0) -> int:
+    """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+    steps = ((lambda: p.send_signal(signal.SIGINT), timeout_s), (p.terminate, 3.0),
+             (p.kill, 3.0))
+    for send, wait in steps:
+        if p.poll() is not None:
+            break
+        send()
+        try:
+            p.wait(timeout=wait)
+            break
+        except subprocess.TimeoutExpired:
+            continue
+    return int(p.returncode if p.returncode is not None else -9)
+
+
+def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None = None,
+                        planner: str | None = None, maze: str | None = None,
+                        compare: bool = False, ignore: Sequence[str] = (),
+                        max_diffs: int = 5, resend_s: float = 1.0, max_resends: int = 10,
+                        extra_args: Sequence[str] = (), progress: bool = True,
+                        start_timeout_s: float = 60.0) -> int:
+    """Feed a planner the recording's planner inputs; returns the exit code."""
+    bad = [f for f in ignore if f not in Plan.__struct_fields__]
+    if bad:
+        raise MazebotError(f"--ignore {', '.join(bad)}: not Plan fields "
+                           f"({', '.join(Plan.__struct_fields__)})")
+    pt = planner_ticks(bag)
+    if not pt.ticks:
+        raise MazebotError(f"{bag.path}: no recorded plan with its odom and obstacles inputs")
+    if pt.skipped:
+        log.warning("replay: %d recorded plans lack a recorded input and are skipped",
+                    len(pt.skipped))
+    ns = namespace or DEFAULT_NAMESPACE
+    cfg = msgspec.structs.replace(bus_cfg, namespace=ns)
+    comparison = Comparison()
+    with tempfile.TemporaryDirectory(prefix="mazebot-replay-") as tmpd, \
+            Bus(cfg, "replay") as bus:
+        tmp = Path(tmpd)
+        plans: queue.Queue[Plan] = queue.Queue()
+        bus.subscribe(T.PLANNER, lambda t, m: plans.put(m))
+        pubs = {t.name: bus.publisher(t) for t in INPUTS}
+        proc: subprocess.Popen[bytes] | None = None
+        if "planner" in bus.alive_services(timeout_s=1.0):
+            print(f"replay: using the planner already running in {ns}", flush=True)
+        else:
+            name = planner or bag.meta("planner")
+            if not name:
+                raise MazebotError(f"{bag.path}: no planner in the recording's metadata; "
+                                   "pass --planner NAME")
+            proc = start_planner(cfg, ns, name, _maze_file(bag, maze, tmp), tmp / "planner.log",
+                                 extra_args)
+        try:
+            missing = bus.wait_alive(["planner"], timeout_s=start_timeout_s)
+            if missing:
+                raise MazebotError("the planner did not come up in "
+                                   f"{start_timeout_s:.0f} s{_tail(tmp, proc)}")
+            unmatched = wait_matching(pubs.values(), timeout_s=10.0)
+            if unmatched:
+                raise MazebotError(f"the planner does not subscribe to {', '.join(unmatched)}")
+            print(f"replay ready: {len(pt.ticks)} planner ticks into {ns}/planner", flush=True)
+            bar = Progress(len(pt.ticks), label="replay planner") if progress else None
+            for n, tick in enumerate(pt.ticks, 1):
+                got = _feed(tick, pubs, plans, resend_s, max_resends, proc)
+                if got is None:
+                    raise MazebotError(f"the planner did not answer tick {tick.stamp_ns / 1e9:.3f}"
+                                       f" s after {max_resends} re-sends{_tail(tmp, proc)}")
+                if compare:
+                    comparison.add(tick.stamp_ns, decode(tick.plan, Plan), got, ignore=ignore)
+                if bar is not None:
+                    bar.update(n, tick.stamp_ns)
+            if bar is not None:
+                bar.close()
+        finally:
+            if proc is not None:
+                code = stop_process(proc)
+                if code not in (0, -2):
+                    log.warning("replay: the planner exited %d", code)
+    if not compare:
+        print(f"replayed {len(pt.ticks)} ticks into the planner; {len(pt.ticks)} plans received")
+        return 0
+    print(comparison.report(max_diffs=max_diffs, ignore=ignore))
+    return 0 if comparison.identical == comparison.total else 1
+
+
+def _feed(tick: Tick, pubs: dict[str, Any], plans: queue.Queue[Plan], resend_s: float,
+          max_resends: int, proc: subprocess.Popen[bytes] | None) -> Plan | None:
+    for _ in range(max_resends + 1):
+        for name, data in tick.inputs:
+            pubs[name].put_raw(data)
+        deadline = time.monotonic() + resend_s
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                p = plans.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                if proc is not None and proc.poll() is not None:
+                    return None
+                continue
+            if p.stamp_ns == tick.stamp_ns:
+                return p
+    return None
+
+
+def _tail(tmp: Path, proc: subprocess.Popen[bytes] | None) -> str:
+    if proc is None:
+        return ""
+    try:
+        text = (tmp / "planner.log").read_text(errors="replace")
+    except OSError:
+        return ""
+    state = "running" if proc.poll() is None else f"exited {proc.returncode}"
+    return f"\nplanner ({state}) log tail:\n{text[-2000:]}"

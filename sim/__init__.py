@@ -1,0 +1,5 @@
+"""The pybullet simulator service: maze world, TurtleBot3-Burger-like robot, LIDAR, odometry.
+
+``sim.core.Simulation`` runs without Zenoh (tests, benchmarks); ``sim.node`` wires it to the
+bus under the lockstep protocol of DESIGN.md.
+"""
