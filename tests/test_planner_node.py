@@ -98,3 +98,58 @@ def _drain(bus: Bus, events: list[Event]) -> bool:
         if topic is T.EVENTS:
             events.append(msg)
     return bool(events)
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_realtime_node_answers_each_odom_with_the_latest_map(bus: Bus, service) -> None:
+    m = Maze.empty(3, 3, fill=0, boundary=1, goals=[(2, 2)])
+    bus.subscribe(T.PLANNER)
+    bus.subscribe(T.EVENTS)
+    odom_pub, obst_pub = bus.publisher(T.ODOM), bus.publisher(T.OBSTACLES)
+    proc = service("planner", "--realtime", "--planner", "dstar", "--diagonal",
+                   "--maze", "-")  # "-" is not a file: a clear error, exit 2
+    wait_until(lambda: proc.popen.poll() is not None, timeout_s=20,
+               what="the planner to exit on a missing maze file")
+    assert proc.popen.returncode == 2 and "cannot read maze file" in proc.log_text()
+
+    from common.mazeio import save_maze
+    maze_file = proc.log_path.parent / "open3.txt"
+    save_maze(m, maze_file)
+    proc = service("planner", "--realtime", "--planner", "dstar", "--diagonal",
+                   "--maze", str(maze_file))
+    proc.wait_for_line("planner ready", timeout_s=30)
+    assert not bus.wait_alive(["planner"], timeout_s=10), "planner liveliness token"
+    wait_until(lambda: odom_pub.matching() and obst_pub.matching(), timeout_s=10,
+               what="the planner's odom and obstacles subscriptions to match")
+    obst_pub.put(m.to_wallmap(stamp_ns=0, version=3))
+    events: list[Event] = []
+    seen_map = 0
+    for k in range(40):  # stamps need not match in realtime: each odom gets one answer
+        odom_pub.put(Odometry(stamp_ns=(k + 5) * TICK_NS, x_m=0.5, y_m=0.5, yaw_rad=0.0))
+        plan = next_plan(bus, (k + 5) * TICK_NS, events)
+        assert plan.diagonal and plan.planner == "dstar" and plan.cell == (0, 0)
+        if plan.map_version == 0:  # the map has not arrived yet: free space, straight moves
+            assert seen_map == 0 and plan.path[-1] == (2, 2)
+            continue
+        assert plan.map_version == 3
+        assert plan.path == [(0, 0), (1, 1), (2, 2)]
+        assert (plan.next_x_m, plan.next_y_m) == (1.5, 1.5)
+        seen_map += 1
+        if seen_map == 3:
+            break
+    assert seen_map == 3, "the obstacles map never reached the planner"
+    assert proc.stop() == 0, proc.log_text()[-2000:]
+
+
+def test_config_file_errors_name_the_field(tmp_path, capsys: pytest.CaptureFixture[str]
+                                           ) -> None:
+    from services.planner.node import cli
+
+    bad = tmp_path / "planner.toml"
+    bad.write_text('planner = "astar"\narrive_tol = 0.1\n')
+    assert cli(["--config", str(bad)]) == 2
+    assert "planner.toml" in (err := capsys.readouterr().err) and "arrive_tol" in err
+    bad.write_text('planner = "bfs"\n')
+    assert cli(["--config", str(bad)]) == 2
+    assert "unknown planner 'bfs'" in capsys.readouterr().err

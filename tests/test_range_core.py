@@ -21,8 +21,15 @@ from services.range_detect.cell import sense_sides
 from services.range_detect.core import RangeDetector, RejectedInput
 from services.range_detect.lidar import Rays
 from services.range_detect.params import DetectorParams
-from services.range_detect.synth import (ScanSpec, ScanSynth, cast, drive, path_poses,
-                                         spin_poses, wall_boxes)
+from services.range_detect.synth import (
+    ScanSpec,
+    ScanSynth,
+    cast,
+    drive,
+    path_poses,
+    spin_poses,
+    wall_boxes,
+)
 
 GENERATED = [(6 + k % 5, 5 + k % 4, 100 + k, (0.0, 0.3, 0.6)[k % 3]) for k in range(20)]
 MAZE_IDS = ["seed"] + [f"gen{w}x{h}-s{s}-b{b:g}" for w, h, s, b in GENERATED]

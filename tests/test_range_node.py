@@ -3,8 +3,6 @@ fed synthetic scans and odometry tick by tick (lockstep), answered on ``obstacle
 
 from __future__ import annotations
 
-import queue
-
 import msgspec
 import numpy as np
 import pytest
@@ -141,8 +139,3 @@ def test_realtime_answers_every_odom() -> None:
     assert ticks.on_odom(odom) is not None and ticks.on_odom(odom) is not None
     assert isinstance(ticks.joiner, TickJoiner) and not ticks.joiner.lockstep
 
-
-def test_inbox_queue_type() -> None:
-    # bus.inbox is what next_map reads; keep the helper honest about its type.
-    assert isinstance(Bus.__init__.__annotations__, dict)
-    assert queue.Queue

@@ -60,7 +60,7 @@ def test_deploy_config_decodes_strictly() -> None:
 
 @pytest.mark.parametrize("raw, field", [
     ({"scan_hz": 3.0}, "scan_hz"),
-    ({"physics_hz": 250.0}, "substeps"),
+    ({"physics_hz": 245.0}, "substeps"),
     ({"lidar_height_m": 0.3}, "lidar_height_m"),
     ({"odom": "gps"}, "odom"),
     ({"no_such_option": 1}, "no_such_option"),

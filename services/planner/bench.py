@@ -24,6 +24,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -115,6 +116,10 @@ def _planner_fn(p: Planner, goals: Sequence[Cell]
     return plan
 
 
+def _fresh(name: str, goals: Sequence[Cell]) -> Callable[[Maze, Cell], list[Cell] | None]:
+    return _planner_fn(make_planner(name), goals)
+
+
 def bench_size(n: int, *, discoveries: int, planners: Sequence[str], seed: int = 1,
                repeats: int = 3) -> list[dict[str, Any]]:
     """Timings on one n x n maze: each sequence runs ``repeats`` times (a fresh planner each
@@ -137,7 +142,7 @@ def bench_size(n: int, *, discoveries: int, planners: Sequence[str], seed: int =
     rows = [{"size": n, "planner": "csgraph-bfs", "first_ms": b_first, "replan_ms": b_replan,
              "first_ratio": 1.0, "replan_ratio": 1.0, "replans": len(states) - 1}]
     for name in planners:
-        first, replan = timed(lambda name=name: _planner_fn(make_planner(name), true.goals))
+        first, replan = timed(partial(_fresh, name, true.goals))
         rows.append({"size": n, "planner": name, "first_ms": first, "replan_ms": replan,
                      "first_ratio": first / b_first, "replan_ratio": replan / b_replan,
                      "replans": len(states) - 1})

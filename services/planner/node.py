@@ -6,7 +6,7 @@ size, start and goals (the walls come from ``obstacles``). On start the node fet
 latched wall map (``topics.MAP``, served by range_detect) so a restarted planner picks up
 where it was. In lockstep it answers tick k when ``odom`` k and ``obstacles`` k have both
 arrived, and republishes its cached answer when the simulator resends a tick; in realtime it
-answers each ``odom`` with the latest ``obstacles``.
+answers each ``odom`` with the latest ``obstacles`` (if any came yet).
 """
 
 from __future__ import annotations
@@ -45,7 +45,10 @@ def main(cfg: PlannerConfig, bus_cfg: BusConfig, *, stop: StopFlag) -> int:
     maze = load_maze(cfg.maze or None, check_reachable=False)
     planner = make_planner(cfg.planner, diagonal=cfg.diagonal)
     tracker = Tracker(maze, planner, arrive_tol_m=cfg.arrive_tol_m)
-    joiner = TickJoiner(["odom", "obstacles"], lockstep=cfg.lockstep, trigger="odom")
+    # Lockstep: tick k needs odom k and obstacles k. Realtime: every odom is answered, with
+    # the latest obstacles if any came (else the latched or the all-unknown map).
+    joiner = (TickJoiner(["odom", "obstacles"], trigger="odom") if cfg.lockstep else
+              TickJoiner(["odom"], lockstep=False, trigger="odom", optional=["obstacles"]))
     bad_maps = 0
     with Bus(bus_cfg, "planner") as bus:
         bus.subscribe(topics.ODOM)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter, OrderedDict
+from typing import Any
 
 from common.lockstep import TickJoiner
 from common.messages import LaserScan, Odometry, WallMap, encode
@@ -30,6 +31,7 @@ class RangeTicks:
         self.joiner = TickJoiner(["odom"], lockstep=lockstep, trigger="odom", keep=keep)
         self.rejected: Counter[str] = Counter()
         self.latest: WallMap | None = None
+        self.late = 0
         self._scans: OrderedDict[int, LaserScan] = OrderedDict()
         self._poses: OrderedDict[int, Odometry] = OrderedDict()
         self._done: OrderedDict[int, None] = OrderedDict()
@@ -40,6 +42,9 @@ class RangeTicks:
             return
         pose = self._poses.get(stamp)
         if pose is not None:
+            self.late += 1
+            log.info("range_detect: scan stamped %d came after its odometry (%d so far)",
+                     stamp, self.late)
             self._integrate(scan, pose)
             return
         self._scans[stamp] = scan
@@ -53,12 +58,11 @@ class RangeTicks:
         if ready.repeat:
             return bytes(self.joiner.cached(ready.stamp_ns))
         stamp = ready.stamp_ns
+        self._poses[stamp] = odom  # for a scan of this tick that comes late (or again)
+        _trim(self._poses, self.keep)
         scan = self._scans.pop(stamp, None)
         if scan is not None:
             self._integrate(scan, odom)
-        else:
-            self._poses[stamp] = odom
-            _trim(self._poses, self.keep)
         msg = self.detector.wallmap(stamp)
         data = encode(msg)
         self.joiner.answered(stamp, data)
@@ -66,16 +70,17 @@ class RangeTicks:
         return data
 
     def _integrate(self, scan: LaserScan, odom: Odometry) -> None:
-        self._done[scan.stamp_ns] = None
-        _trim(self._done, self.keep)
         try:
             self.detector.update(scan, odom)
         except RejectedInput as e:
             self.rejected[e.reason] += 1
             log.warning("range_detect: rejected scan/pose stamped %d (%s, %d so far): %s",
                         scan.stamp_ns, e.reason, self.rejected[e.reason], e)
+            return
+        self._done[scan.stamp_ns] = None  # a re-sent copy is not integrated twice
+        _trim(self._done, self.keep)
 
 
-def _trim(d: OrderedDict[int, object], keep: int) -> None:
+def _trim(d: OrderedDict[int, Any], keep: int) -> None:
     while len(d) > keep:
         d.popitem(last=False)

@@ -1,0 +1,1 @@
+"""Running the whole stack: supervisord deployment, ``mazebot up/status/down/run``."""

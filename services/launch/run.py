@@ -1,0 +1,235 @@
+"""``mazebot run``: the main job. Start the stack under supervisord, show progress while the
+robot explores, wait for goal reached / no path / collision / timeout, stop everything
+cleanly, then summarise from the recording: ``run.mcap``, ``summary.json``, ``run.png``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from common import topics as T
+from common.bus import Bus, BusConfig, StopFlag, configure_logging
+from common.errors import MazebotError
+from common.maze import Maze
+from common.mazeio import load_maze
+from common.messages import Event, Plan
+
+from .config import StackConfig, load_stack_config, supervisor_env
+from .figures import plot_run
+from .summary import read_run, summarize, traversal
+from .supervise import LaunchError, Supervisor
+
+log = logging.getLogger("mazebot.run")
+
+EXIT_REACHED, EXIT_FAILED, EXIT_ERROR = 0, 1, 2
+
+
+@dataclass
+class Progress:
+    """What the monitor has seen on the bus."""
+
+    arrived: list[tuple[int, int]] = field(default_factory=list)
+    status: str = "starting"
+    sim_s: float = 0.0
+    collisions: int = 0
+    outcome: str = ""
+    message: str = ""
+    goal_wall_s: float = 0.0
+
+
+class StackRun:
+    """One run of the stack; usable from tests (start, watch, inspect, stop)."""
+
+    def __init__(self, cfg: StackConfig, out_dir: Path, *, quiet: bool = False) -> None:
+        self.cfg = cfg
+        self.out = out_dir.resolve()
+        self.maze: Maze = load_maze(cfg.maze_path())
+        self.quiet = quiet
+        self.progress = Progress()
+        self.supervisor: Supervisor | None = None
+        self.bus: Bus | None = None
+        self.t0 = 0.0
+
+    # ----- lifecycle -----------------------------------------------------------------------
+    def start(self) -> None:
+        self.t0 = time.monotonic()
+        self.out.mkdir(parents=True, exist_ok=True)
+        router = self.cfg.router
+        if router == "auto":
+            from .ports import free_loopback_endpoint
+
+            router = free_loopback_endpoint()
+        env = supervisor_env(self.cfg, self.out, local_router=router)
+        self.supervisor = Supervisor(self.out, env)
+        self.supervisor.start(foreground=True)
+        self._wait_router_log(timeout_s=30)
+        self.bus = Bus(BusConfig(connect=[env["MAZEBOT_CONNECT"]],
+                                 namespace=self.cfg.namespace), "run").__enter__()
+        self.bus.subscribe(T.EVENTS)
+        self.bus.subscribe(T.PLANNER)
+
+    def _wait_router_log(self, *, timeout_s: float) -> None:
+        path = self.out / "logs" / "router.log"
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if path.exists() and "router ready" in path.read_text(errors="replace"):
+                return
+            time.sleep(0.02)  # the router's log is the only readiness signal before a session
+        raise LaunchError(f"router not ready within {timeout_s}s; see {path}")
+
+    def watch(self, stop: StopFlag | None = None, *, until_arrived: int | None = None) -> str:
+        """Follow the run until it ends (returns the outcome) or, with ``until_arrived``, until
+        the robot has reached that many cell centres (returns "")."""
+        assert self.bus is not None
+        p = self.progress
+        stop = stop or StopFlag()
+        deadline = self.t0 + self.cfg.timeout_s
+        while not stop.is_set():
+            if time.monotonic() > deadline:
+                return self._end("timeout", f"wall-clock timeout after {self.cfg.timeout_s:g}s")
+            try:
+                topic, msg = self.bus.inbox.get(timeout=0.2)
+            except Exception:  # queue.Empty
+                continue
+            if isinstance(msg, Plan):
+                p.sim_s = msg.stamp_ns / 1e9
+                p.status = msg.status
+                cell = (int(msg.arrived[0]), int(msg.arrived[1]))
+                if not p.arrived or p.arrived[-1] != cell:
+                    p.arrived.append(cell)
+                    self._say(f"  t_sim={p.sim_s:7.1f}s  cell {cell}  moves {len(p.arrived) - 1}"
+                              f"  plan {len(msg.path) - 1 if msg.path else '-'} to go")
+                    if until_arrived is not None and len(p.arrived) >= until_arrived:
+                        return ""
+                if p.sim_s > self.cfg.max_sim_s:
+                    return self._end("timeout", f"simulated-time limit {self.cfg.max_sim_s:g}s")
+            elif isinstance(msg, Event):
+                if msg.kind == "goal_reached":
+                    p.goal_wall_s = time.monotonic() - self.t0
+                    return self._end("reached", msg.message)
+                if msg.kind == "no_path":
+                    return self._end("no_path", msg.message)
+                if msg.kind == "collision":
+                    p.collisions += 1
+                    self._say(f"  collision: {msg.message}")
+                    if self.cfg.stop_on_collision:
+                        return self._end("collision", msg.message)
+        return self._end("interrupted", "stopped by signal")
+
+    def _end(self, outcome: str, message: str) -> str:
+        self.progress.outcome, self.progress.message = outcome, message
+        if not self.progress.goal_wall_s:
+            self.progress.goal_wall_s = time.monotonic() - self.t0
+        return outcome
+
+    def stop(self) -> None:
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        if self.supervisor is not None:
+            self.supervisor.shutdown()
+            self.supervisor = None
+
+    def _say(self, text: str) -> None:
+        if not self.quiet:
+            print(text, flush=True)
+
+    # ----- results -------------------------------------------------------------------------
+    def finish(self) -> dict[str, Any]:
+        """Summarise from the recording; writes summary.json and run.png."""
+        rec = read_run(self.out / "run.mcap", self.cfg.namespace)
+        summary = summarize(rec, self.maze, planner=self.cfg.planner + (
+            "+diagonal" if self.cfg.diagonal else ""), sensing=self.cfg.sensing,
+            wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome)
+        summary["message"] = self.progress.message
+        summary["wall_time_total_s"] = round(time.monotonic() - self.t0, 3)
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        known = self.maze.unknown_copy()
+        if rec.last_map is not None:
+            known.update_from_wallmap(rec.last_map)
+        plot_run(self.maze, known, summary["traversed"], summary["shortest"],
+                 self.out / "run.png", trail=[(o.x_m, o.y_m) for o in rec.odoms[::5]],
+                 title=f"{self.maze.name}: {summary['planner']}, {self.cfg.sensing} sensing, "
+                       f"{summary['moves']} moves, {summary['collisions']} collisions")
+        return summary
+
+
+def run(cfg: StackConfig, out_dir: Path) -> int:
+    stack = StackRun(cfg, out_dir)
+    stop = StopFlag().install()
+    print(f"mazebot run: maze {stack.maze.name} ({stack.maze.width}x{stack.maze.height}), "
+          f"planner {cfg.planner}{' +diagonal' if cfg.diagonal else ''}, sensing "
+          f"{cfg.sensing}, {cfg.mode}; output {stack.out}", flush=True)
+    try:
+        stack.start()
+        outcome = stack.watch(stop)
+    finally:
+        stack.stop()
+    s = stack.finish()
+    print(f"\n{outcome}: {stack.progress.message}")
+    print(f"  traversed   {s['moves']} moves: "
+          + " ".join(f"({x},{y})" for x, y in s["traversed"]))
+    print(f"  shortest    {s['shortest_moves']} moves found "
+          f"(optimal with the maze known: {s['optimal_moves']})")
+    print(f"  collisions  {s['collisions']}")
+    print(f"  time        {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s wall "
+          f"({s['realtime_factor']:.1f}x real time, startup included)")
+    print(f"  wrote       {stack.out / 'run.mcap'}, summary.json, run.png")
+    if s["reached"]:
+        return EXIT_REACHED
+    why = {"no_path": "no path to the goal", "collision": "the robot hit a wall",
+           "timeout": "timed out"}.get(outcome, outcome)
+    print(f"mazebot run: goal not reached: {why}", file=sys.stderr)
+    return EXIT_FAILED
+
+
+def cli(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="mazebot run", description=__doc__)
+    p.add_argument("--config", type=Path, default=None, help="stack TOML (deploy/stack.toml)")
+    p.add_argument("--maze", default=None, help="maze file (default: the shipped seed maze)")
+    p.add_argument("--planner", default=None, help="seed | astar | dstar | floodfill")
+    p.add_argument("--diagonal", action="store_true", default=None)
+    p.add_argument("--sensing", choices=("cell", "lidar"), default=None)
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
+    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>)")
+    p.add_argument("--timeout", type=float, default=None, help="wall-clock limit, seconds")
+    p.add_argument("--router", default=None,
+                   help="router endpoint for this run (default: a free loopback port)")
+    p.add_argument("--keep-going", action="store_true",
+                   help="do not stop at the first collision")
+    p.add_argument("--log-level", default="WARNING")
+    a = p.parse_args(argv)
+    configure_logging(a.log_level)
+    try:
+        cfg = load_stack_config(a.config)
+        changes = {k: v for k, v in dict(maze=a.maze, planner=a.planner, diagonal=a.diagonal,
+                                         sensing=a.sensing, mode=a.mode,
+                                         timeout_s=a.timeout).items() if v is not None}
+        changes["router"] = a.router or "auto"
+        if a.keep_going:
+            changes["stop_on_collision"] = False
+        if a.maze is not None and not Path(a.maze).exists():
+            raise MazebotError(f"--maze: no such file {a.maze}")
+        cfg = msgspec.structs.replace(cfg, **changes)
+        from services.planner.registry import PLANNERS
+
+        if cfg.planner not in PLANNERS:
+            raise MazebotError(f"--planner: unknown planner {cfg.planner!r}; known: "
+                               f"{', '.join(PLANNERS)}")
+        out = a.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
+        return run(cfg, out)
+    except MazebotError as e:
+        print(f"mazebot run: error: {e}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+__all__ = ["StackRun", "run", "cli", "traversal"]

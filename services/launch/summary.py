@@ -1,0 +1,95 @@
+"""A run's summary, computed from what was recorded (the MCAP is the source of truth)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from common import topics as T
+from common.maze import Maze
+from common.messages import Cell, Event, Odometry, Plan, WallMap, decode
+from services.recorder.reader import read_bag
+
+
+@dataclass
+class RunRecord:
+    """What a recorded run holds, decoded."""
+
+    plans: list[Plan] = field(default_factory=list)
+    odoms: list[Odometry] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    last_map: WallMap | None = None
+    complete: bool = True
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def read_run(path: Path, namespace: str) -> RunRecord:
+    bag = read_bag(path)
+    rec = RunRecord(complete=bag.complete)
+    want: dict[str, type[msgspec.Struct]] = {
+        T.PLANNER.key(namespace): Plan, T.ODOM.key(namespace): Odometry,
+        T.EVENTS.key(namespace): Event, T.OBSTACLES.key(namespace): WallMap}
+    for m in bag.messages:
+        rec.counts[m.topic] = rec.counts.get(m.topic, 0) + 1
+        typ = want.get(m.topic)
+        if typ is None:
+            continue
+        try:
+            msg = decode(m.data, typ)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            continue  # counted in the recording's own statistics; not part of the summary
+        if isinstance(msg, Plan):
+            rec.plans.append(msg)
+        elif isinstance(msg, Odometry):
+            rec.odoms.append(msg)
+        elif isinstance(msg, Event):
+            rec.events.append(msg)
+        elif isinstance(msg, WallMap):
+            rec.last_map = msg
+    return rec
+
+
+def traversal(plans: list[Plan]) -> list[Cell]:
+    """Cells whose centres the robot reached, in order (distinct consecutive ``arrived``)."""
+    out: list[Cell] = []
+    for p in plans:
+        c = (int(p.arrived[0]), int(p.arrived[1]))
+        if not out or out[-1] != c:
+            out.append(c)
+    return out
+
+
+def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_time_s: float,
+              outcome: str) -> dict[str, Any]:
+    traversed = traversal(rec.plans)
+    known = maze.unknown_copy()
+    if rec.last_map is not None:
+        known.update_from_wallmap(rec.last_map)
+    shortest = known.shortest_path(maze.start, maze.goals, unknown_open=True) or []
+    optimal = maze.shortest_path(unknown_open=False) or []
+    collisions = sum(1 for e in rec.events if e.kind == "collision")
+    goal = next((e for e in rec.events if e.kind == "goal_reached"), None)
+    end_ns = goal.stamp_ns if goal else (rec.odoms[-1].stamp_ns if rec.odoms else 0)
+    sim_time_s = end_ns / 1e9
+    return {
+        "reached": goal is not None and collisions == 0,
+        "outcome": outcome,
+        "traversed": [list(c) for c in traversed],
+        "moves": max(len(traversed) - 1, 0),
+        "shortest": [list(c) for c in shortest],
+        "shortest_moves": max(len(shortest) - 1, 0),
+        "optimal_moves": max(len(optimal) - 1, 0),
+        "sim_time_s": round(sim_time_s, 3),
+        "wall_time_s": round(wall_time_s, 3),
+        "realtime_factor": round(sim_time_s / wall_time_s, 2) if wall_time_s > 0 else 0.0,
+        "collisions": collisions,
+        "planner": planner,
+        "sensing": sensing,
+        "maze": maze.name,
+        "ticks": len(rec.odoms),
+        "recording_complete": rec.complete,
+        "messages": rec.counts,
+    }

@@ -1,0 +1,216 @@
+"""Starting and stopping the stack under a real supervisord; ``mazebot up/status/down``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+import xmlrpc.client
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from supervisor.xmlrpc import SupervisorTransport
+
+from common.bus import Bus, BusConfig
+from common.config import deploy_path
+from common.errors import MazebotError
+
+from .config import StackConfig, load_stack_config, supervisor_env
+
+log = logging.getLogger("mazebot.launch")
+
+DEFAULT_RUN_DIR = Path("runs/stack")
+
+
+class LaunchError(MazebotError):
+    """The stack could not be started or stopped."""
+
+
+def supervisord_exe() -> str:
+    local = Path(sys.executable).with_name("supervisord")
+    found = str(local) if local.exists() else shutil.which("supervisord")
+    if not found:
+        raise LaunchError("supervisord not found: install mazebot with pip (it depends on "
+                          "supervisor)")
+    return found
+
+
+@dataclass
+class Supervisor:
+    """A supervisord running ``deploy/supervisord.conf`` for one run folder."""
+
+    run_dir: Path
+    env: dict[str, str]
+    popen: subprocess.Popen[bytes] | None = None
+
+    @property
+    def socket(self) -> Path:
+        return self.run_dir / "supervisor.sock"
+
+    def start(self, *, foreground: bool) -> None:
+        """Start supervisord; ``foreground`` keeps it a child of this process (``run``),
+        otherwise it daemonises (``up``)."""
+        (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        if len(str(self.socket)) > 100:
+            raise LaunchError(f"run folder path too long for a unix socket: {self.socket}")
+        args = [supervisord_exe(), "-c", str(deploy_path("supervisord.conf"))]
+        if foreground:
+            args.append("-n")
+        env = dict(os.environ)
+        env.update(self.env)
+        out = open(self.run_dir / "logs" / "supervisord.out", "ab")  # noqa: SIM115
+        self.popen = subprocess.Popen(args, env=env, stdout=out, stderr=subprocess.STDOUT,
+                                      start_new_session=True)
+        out.close()
+        if not foreground:
+            code = self.popen.wait(timeout=30)
+            if code != 0:
+                raise LaunchError(f"supervisord exited {code}; see "
+                                  f"{self.run_dir / 'logs' / 'supervisord.out'}")
+        self.wait_rpc(timeout_s=20)
+
+    def rpc(self) -> Any:
+        transport = SupervisorTransport(None, None, f"unix://{self.socket}")
+        return xmlrpc.client.ServerProxy("http://127.0.0.1", transport=transport)
+
+    def wait_rpc(self, *, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        last: Exception | None = None
+        while time.monotonic() < deadline:
+            if self.popen is not None and self.popen.poll() not in (None, 0):
+                raise LaunchError(f"supervisord exited {self.popen.returncode}; see "
+                                  f"{self.run_dir / 'logs'}")
+            try:
+                if self.rpc().supervisor.getState()["statename"] == "RUNNING":
+                    return
+            except (OSError, xmlrpc.client.Fault) as e:
+                last = e
+            time.sleep(0.05)  # polling a socket that does not exist yet: no event to wait on
+        raise LaunchError(f"supervisord did not answer on {self.socket} within {timeout_s}s: "
+                          f"{last}")
+
+    def processes(self) -> list[dict[str, Any]]:
+        return list(self.rpc().supervisor.getAllProcessInfo())
+
+    def process(self, name: str) -> dict[str, Any]:
+        return dict(self.rpc().supervisor.getProcessInfo(name))
+
+    def wait_running(self, names: list[str], *, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        states: dict[str, str] = {}
+        while time.monotonic() < deadline:
+            states = {p["name"]: p["statename"] for p in self.processes()}
+            bad = {n: s for n, s in states.items() if n in names and s in ("FATAL",)}
+            if bad:
+                raise LaunchError(f"programs failed to start: {bad}; logs in "
+                                  f"{self.run_dir / 'logs'}")
+            if all(states.get(n) == "RUNNING" for n in names):
+                return
+            time.sleep(0.05)  # supervisord has no push channel for state changes here
+        raise LaunchError(f"programs not RUNNING after {timeout_s}s: {states}")
+
+    def shutdown(self, *, timeout_s: float = 60.0) -> None:
+        """Stop every program (SIGINT, escalated by supervisord) and supervisord itself."""
+        try:
+            self.rpc().supervisor.shutdown()
+        except (OSError, xmlrpc.client.Fault) as e:
+            log.warning("supervisord shutdown over RPC failed: %s", e)
+            if self.popen is not None and self.popen.poll() is None:
+                self.popen.terminate()
+        if self.popen is not None:
+            try:
+                self.popen.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(timeout=10)
+        else:
+            deadline = time.monotonic() + timeout_s
+            while self.socket.exists() and time.monotonic() < deadline:
+                time.sleep(0.1)  # a daemonised supervisord removes its socket on exit
+
+
+def cli_up(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="mazebot up", description="start the stack under "
+                                "supervisord (daemonised)")
+    p.add_argument("--config", type=Path, default=None, help="stack TOML (deploy/stack.toml)")
+    p.add_argument("--run-dir", type=Path, default=DEFAULT_RUN_DIR)
+    p.add_argument("--services", nargs="+", default=None,
+                   help="run only these programs on this host (multi-host)")
+    p.add_argument("--print", action="store_true", help="print the programs and exit")
+    a = p.parse_args(argv)
+    try:
+        cfg = load_stack_config(a.config)
+        if a.services:
+            import msgspec
+
+            cfg = msgspec.structs.replace(cfg, services=a.services)
+        run_dir = a.run_dir.resolve()
+        env = supervisor_env(cfg, run_dir)
+        if a.print:
+            print_graph(cfg, env)
+            return 0
+        sup = Supervisor(run_dir, env)
+        sup.start(foreground=False)
+        sup.wait_running([s for s in cfg.services], timeout_s=30)
+        print(f"stack up: {', '.join(cfg.services)}; logs in {run_dir / 'logs'}")
+        return 0
+    except MazebotError as e:
+        print(f"mazebot up: error: {e}", file=sys.stderr)
+        return 2
+
+
+def print_graph(cfg: StackConfig, env: dict[str, str]) -> None:
+    """The process graph as data: each program and its command line, before anything runs."""
+    import configparser
+
+    parser = configparser.ConfigParser(interpolation=None)
+    parser.read(deploy_path("supervisord.conf"))
+    for section in parser.sections():
+        if not section.startswith("program:"):
+            continue
+        name = section.split(":", 1)[1]
+        cmd = parser[section]["command"]
+        for k, v in env.items():
+            cmd = cmd.replace(f"%(ENV_{k})s", v)
+        mark = "" if name in cfg.services else "  (not on this host)"
+        print(f"{name}: {cmd}{mark}")
+
+
+def cli_status(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="mazebot status")
+    p.add_argument("--run-dir", type=Path, default=DEFAULT_RUN_DIR)
+    p.add_argument("--config", type=Path, default=None)
+    a = p.parse_args(argv)
+    sup = Supervisor(a.run_dir.resolve(), {})
+    try:
+        procs = sup.processes()
+    except OSError as e:
+        print(f"mazebot status: no supervisord on {sup.socket}: {e}", file=sys.stderr)
+        return 1
+    for proc in procs:
+        print(f"{proc['name']:<13} {proc['statename']:<9} pid {proc['pid']:<7} "
+              f"{proc['description']}")
+    cfg = load_stack_config(a.config)
+    with Bus(BusConfig(connect=[cfg.router.replace("0.0.0.0", "127.0.0.1")],
+                       namespace=cfg.namespace), "status") as bus:
+        alive = sorted(bus.alive_services(timeout_s=2.0) - {"status"})
+    print(f"alive on the bus ({cfg.namespace}): {', '.join(alive) or 'none'}")
+    return 0
+
+
+def cli_down(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="mazebot down")
+    p.add_argument("--run-dir", type=Path, default=DEFAULT_RUN_DIR)
+    a = p.parse_args(argv)
+    sup = Supervisor(a.run_dir.resolve(), {})
+    if not sup.socket.exists():
+        print(f"mazebot down: no stack running in {a.run_dir}", file=sys.stderr)
+        return 1
+    sup.shutdown()
+    print("stack down")
+    return 0

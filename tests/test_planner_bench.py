@@ -1,0 +1,37 @@
+"""``mazebot bench planner`` on small sizes: the table, the baseline and the floors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from common.mazegen import generate
+from services.planner.bench import check_floors, cli, csgraph_bfs, scenario
+from services.planner.registry import make_planner
+
+
+def test_baseline_bfs_is_a_shortest_path_like_the_seed_planner() -> None:
+    true = generate(12, 9, seed=4, braid=0.5)
+    known = true.unknown_copy()
+    for cell, edge in scenario(true, 10):
+        if edge is not None:
+            grid, j, i = edge
+            (known.h if grid == "h" else known.v)[j, i] = 1
+        base = csgraph_bfs(known, cell, true.goals)
+        seed = make_planner("seed").plan(known, cell, true.goals)
+        assert base is not None and seed is not None
+        assert len(base) == len(seed) and base[0] == cell and base[-1] in true.goals
+
+
+@pytest.mark.timeout(60)
+def test_bench_cli_prints_timings_and_meets_the_16x16_floor(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli(["--sizes", "16", "--discoveries", "8", "--repeats", "1", "--explore", "2",
+                "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    names = [r["planner"] for r in out["timings"]]
+    assert names == ["csgraph-bfs", "seed", "astar", "dstar", "floodfill"]
+    assert all(r["replans"] == 8 for r in out["timings"])
+    assert out["floor_failures"] == [] == check_floors(out["timings"])
+    assert {(m["planner"], m["sensing"]) for m in out["explore"]} >= {("seed", "cell")}

@@ -1,0 +1,143 @@
+"""``mazebot replay``: the pure scheduling core (file order, equal stamps, offsets, topic
+selection, lockstep groups) and the real process republishing a recording, paced and in
+lockstep against a live answerer."""
+
+from __future__ import annotations
+
+import io
+import queue
+from pathlib import Path
+
+import pytest
+
+from common import topics as T
+from common.bus import Bus, BusConfig
+from common.messages import Plan, encode
+from services.recorder.reader import Bag, BagMessage, read_bag
+from services.recorder.replay import (
+    Progress,
+    bus_messages,
+    expected_answers,
+    pace,
+    tick_groups,
+)
+from services.recorder.writer import BagWriter
+from tests.helpers import mazebot_cmd, start_process
+from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze
+
+
+def make_bag(path: Path, ticks: int = 20) -> Bag:
+    w = BagWriter(path, namespace="bot")
+    w.record_maze(seed_maze().to_info())
+    for topic, msg in lockstep_run(ticks):
+        w.record(topic.key("bot"), encode(msg))
+    w.finish()
+    return read_bag(path)
+
+
+def test_bus_messages_keep_file_order_and_skip_foxglove_and_state(tmp_path: Path) -> None:
+    bag = make_bag(tmp_path / "r.mcap")
+    items = bus_messages(bag)
+    expected = [(t.name, encode(m)) for t, m in lockstep_run(20)]
+    assert [(t.name, m.data) for t, m in items] == expected
+    only = bus_messages(bag, topics=["odom", "bot/scan"])
+    assert {t.name for t, _ in only} == {"odom", "scan"}
+    late = bus_messages(bag, start_offset_s=1.0)
+    assert min(m.log_time_ns for _, m in late) == 10 * TICK_NS
+    with pytest.raises(KeyError, match="unknown topic"):
+        bus_messages(bag, topics=["nope"])
+
+
+def test_pace_keeps_file_order_for_equal_and_out_of_order_stamps() -> None:
+    msgs = [BagMessage("bot/odom", s, s, i, b"%d" % i)
+            for i, s in enumerate([0, 0, 100, 50, 100, 300])]
+    items = [(T.ODOM, m) for m in msgs]
+    times = list(pace(items, rate=2.0))
+    assert [m.data for _, _, m in times] == [m.data for m in msgs]
+    assert [at for at, _, _ in times] == pytest.approx([0, 0, 5e-8, 5e-8, 5e-8, 1.5e-7])
+
+
+def test_tick_groups_and_expected_answers(tmp_path: Path) -> None:
+    bag = make_bag(tmp_path / "r.mcap", ticks=4)
+    items = bus_messages(bag, topics=["odom", "scan"])
+    groups = tick_groups(items)
+    assert [g.stamp_ns for g in groups] == [k * TICK_NS for k in range(4)]
+    assert [t.name for t, _ in groups[0].items] == ["scan", "odom"]
+    answers = expected_answers(bag, {"odom", "scan"})
+    assert answers[0] == {"obstacles", "planner", "cmd_vel"}  # events never awaited
+
+
+def test_progress_bar() -> None:
+    s = io.StringIO()
+    bar = Progress(10, stream=s)
+    bar.update(5, 1_500_000_000, force=True)
+    bar.close()
+    assert "50.0% 5/10 msgs  t=1.5 s" in s.getvalue() and s.getvalue().endswith("\n")
+
+
+@pytest.mark.system
+@pytest.mark.timeout(90)
+def test_replay_republishes_the_recorded_bytes_under_a_remapped_namespace(
+        router: str, tmp_path: Path) -> None:
+    bag = make_bag(tmp_path / "r.mcap", ticks=30)
+    got: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    with Bus(BusConfig(connect=[router], namespace="other"), "pytest") as bus:
+        bus.subscribe_raw("other/*", lambda k, d, ts: got.put((k, d)))
+        proc = start_process("replay", mazebot_cmd(
+            "replay", str(bag.path), "--rate", "10", "--remap", "other", "--connect", router,
+            "--wait-subscribers", "10"), log_dir=tmp_path)
+        assert proc.popen.wait(timeout=60) == 0, proc.log_text()
+    log = proc.log_text()
+    assert "replay done" in log and "100.0%" in log
+    expected = [(f"other/{t.suffix}", encode(m)) for t, m in lockstep_run(30)]
+    received = []
+    while not got.empty():
+        received.append(got.get_nowait())
+    per_key = lambda xs: {k: [d for kk, d in xs if kk == k] for k, _ in xs}  # noqa: E731
+    assert per_key(received) == per_key(expected)
+
+
+@pytest.mark.system
+@pytest.mark.timeout(90)
+def test_lockstep_replay_waits_for_the_live_answer_and_resends(router: str,
+                                                               tmp_path: Path) -> None:
+    """Replay everything but ``planner``; this test answers as the planner, but ignores the
+    first copy of tick 3: the replay re-sends tick 3 and goes on only once answered."""
+    bag = make_bag(tmp_path / "r.mcap", ticks=8)
+    with Bus(BusConfig(connect=[router], namespace="ls"), "planner") as bus:
+        bus.subscribe(T.ODOM)
+        bus.subscribe_raw("ls/*", lambda k, d, ts: None)  # every replayed key has a subscriber
+        plans = bus.publisher(T.PLANNER)
+        bus.declare_alive()
+        proc = start_process("replay", mazebot_cmd(
+            "replay", str(bag.path), "--lockstep", "--topics", "odom", "scan", "obstacles",
+            "cmd_vel", "events", "--remap", "ls", "--resend", "0.3", "--connect", router,
+            "--wait-subscribers", "10"), log_dir=tmp_path)
+        seen: list[int] = []
+        answered: set[int] = set()
+        while len(answered) < 8:
+            try:
+                _, odom = bus.inbox.get(timeout=20)
+            except queue.Empty:
+                raise AssertionError(f"timed out waiting for odom; seen {seen}\n"
+                                     f"{proc.log_text()}") from None
+            k = odom.stamp_ns // TICK_NS
+            seen.append(k)
+            if k == 3 and seen.count(3) == 1:
+                continue  # drop the first copy: the replay must re-send it
+            plans.put(Plan(stamp_ns=odom.stamp_ns, status="exploring", path=[], next_x_m=0.5,
+                           next_y_m=0.5, planner="test"))
+            answered.add(k)
+        assert proc.popen.wait(timeout=30) == 0, proc.log_text()
+    assert seen == [0, 1, 2, 3, 3, 4, 5, 6, 7], seen
+    assert "re-sending" in proc.log_text()
+
+
+def test_replay_rejects_a_bag_without_bus_messages(tmp_path: Path) -> None:
+    from common.errors import MazebotError
+    from services.recorder.replay import replay
+
+    w = BagWriter(tmp_path / "e.mcap", namespace="bot")
+    w.finish()
+    with pytest.raises(MazebotError, match="no recorded bus messages"):
+        replay(read_bag(tmp_path / "e.mcap"), BusConfig(), progress=False)
