@@ -236,3 +236,13 @@ def test_replanning_on_16x16_is_under_a_millisecond(name: str) -> None:
     median_ms = 1000 * float(np.median(times[1:]))
     print(f"{name}: median replan on 16x16 {median_ms:.3f} ms over {len(times) - 1}")
     assert median_ms < 1.0
+
+
+def test_floodfill_prefers_going_straight_among_equal_steps() -> None:
+    m = _open_box(3, 3)
+    east = make_planner("floodfill")
+    east.plan(m, (0, 1), [(2, 2)])
+    assert east.plan(m, (1, 1), [(2, 2)]) == [(1, 1), (2, 1), (2, 2)]  # came heading +x
+    north = make_planner("floodfill")
+    north.plan(m, (1, 0), [(2, 2)])
+    assert north.plan(m, (1, 1), [(2, 2)]) == [(1, 1), (1, 2), (2, 2)]  # came heading +y

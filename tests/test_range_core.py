@@ -292,3 +292,39 @@ def test_lidar_meets_the_5ms_floor_on_16x16() -> None:
     print(f"lidar on 16x16: {r['mean_ms']:.3f} ms/scan mean, {r['p95_ms']:.3f} p95")
     assert r["integrated"] == len(pairs) and r["wrong"] == 0
     assert r["mean_ms"] < 5.0
+
+
+# ----- against the simulator's own LIDAR (pybullet) ------------------------------------------
+@pytest.mark.parametrize("name", ["seed", MAZE_IDS[5], MAZE_IDS[12]])
+def test_simulator_lidar_scans_are_read_without_errors(name: str) -> None:
+    """The synthetic caster agrees with the simulator's pybullet LIDAR on the same walls, and
+    the detector reads the simulator's scans with no false and no missed walls."""
+    pb = pytest.importorskip("pybullet")
+    from sim.lidar import Lidar
+    from sim.world import build_world
+
+    maze = maze_by_id(name)
+    client = pb.connect(pb.DIRECT)
+    try:
+        build_world(client, maze, thickness_m=0.05, height_m=0.2, wall_group=1)
+        lidar = Lidar(client, seed=MAZE_IDS.index(name), hit_mask=1)
+        exact = ScanSynth(maze, ScanSpec(noise_sigma_m=0.0))
+        path = maze.shortest_path(unknown_open=False)
+        assert path
+        poses = path_poses(maze, path)
+        differ = total = 0
+        for x, y, yaw in poses[::3]:
+            sim_r = np.where(np.isfinite(s := lidar.true_ranges(x, y, yaw)), s, 4.5)
+            ours = exact.ranges(x, y, yaw)
+            # pybullet works in float32 (~1 mm); rays grazing a box corner within a fraction
+            # of a millimetre may hit in one caster and miss in the other.
+            differ += int(np.count_nonzero(np.abs(sim_r - ours) > 5e-3))
+            total += len(ours)
+        assert differ <= total // 1000, f"{differ} of {total} rays differ by more than 5 mm"
+        pairs = [(lidar.scan(k, x, y, yaw), Odometry(stamp_ns=k, x_m=x, y_m=y, yaw_rad=yaw))
+                 for k, (x, y, yaw) in enumerate(poses)]
+    finally:
+        pb.disconnect(physicsClientId=client)
+    cell, lidar_det = run(maze, pairs, "cell"), run(maze, pairs, "lidar")
+    assert wrong_edges(cell, maze) == [] and wrong_edges(lidar_det, maze) == []
+    assert lidar_det.known() > cell.known()

@@ -186,3 +186,28 @@ def test_plan_scene_only_on_change() -> None:
     assert json.loads(d.data)["entities"][0]["lines"] == []
     info = seed_maze().to_info()
     assert isinstance(info, MazeInfo)
+
+
+def test_foxglove_layout_follows_map_and_plots_cmd_vel_and_errors() -> None:
+    from common.config import deploy_path
+    from common.messages import VelocityCommand
+
+    layout = json.loads(deploy_path("foxglove/layout.json").read_text())
+    panels = layout["configById"]
+    three_d = next(v for k, v in panels.items() if k.startswith("3D!"))
+    assert three_d["followTf"] == "map" and three_d["fixedFrame"] == "map"
+    assert set(three_d["topics"]) <= {f"{T.DEFAULT_NAMESPACE}/{c}" for c in CHANNELS}
+    plotted = {p["value"] for k, v in panels.items() if k.startswith("Plot!")
+               for p in v["paths"]}
+    key = T.CMD_VEL.key(T.DEFAULT_NAMESPACE)
+    for f in ("linear_mps", "angular_radps", "distance_error_m", "heading_error_rad"):
+        assert f in VelocityCommand.__struct_fields__
+        assert f'"{key}".{f}' in plotted, f
+
+    def ids(node: object) -> set[str]:
+        if isinstance(node, str):
+            return {node}
+        assert isinstance(node, dict)
+        return ids(node["first"]) | ids(node["second"])
+
+    assert ids(layout["layout"]) == set(panels)

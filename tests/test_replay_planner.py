@@ -60,10 +60,16 @@ def test_planner_ticks_take_the_first_copy_and_skip_incomplete(tmp_path: Path) -
         w.record(t.key("bot"), encode(m))
     w.record("bot/planner", encode(_plan(stamp_ns=9 * TICK_NS)))  # no inputs recorded
     w.finish()
-    pt = planner_ticks(read_bag(tmp_path / "r.mcap"))
+    bag = read_bag(tmp_path / "r.mcap")
+    pt = planner_ticks(bag)
     assert [t.stamp_ns for t in pt.ticks] == [k * TICK_NS for k in range(5)]
     assert pt.skipped == [9 * TICK_NS]
-    assert [n for n, _ in pt.ticks[0].inputs] == ["odom", "obstacles"]
+    assert all([n for n, _ in t.inputs] == ["odom", "obstacles"] for t in pt.ticks)
+    # Realtime: the planner answers each odom with the latest map, the one recorded before.
+    rt = planner_ticks(bag, realtime=True)
+    assert [t.stamp_ns for t in rt.ticks] == [k * TICK_NS for k in range(5)]
+    assert [n for n, _ in rt.ticks[0].inputs] == ["odom"]
+    assert [n for n, _ in rt.ticks[1].inputs] == ["obstacles", "odom"]
 
 
 def _drive(bus: Bus, maze: Maze, ticks: int) -> list[Plan]:

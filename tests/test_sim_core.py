@@ -249,3 +249,13 @@ def test_noise_is_seeded(seed_maze: Maze) -> None:
 
     assert first_scan(1) == first_scan(1)
     assert first_scan(1) != first_scan(2)
+
+
+def test_bench_measures_the_core(seed_maze: Maze) -> None:
+    from sim.bench import bench_maze, table
+
+    cfg = SimConfig()
+    row = bench_maze(seed_maze, cfg, ticks=20, scans=50, chunk=10)
+    assert row.collisions == 0, "the bench pattern must not touch a wall"
+    assert row.real_time_factor > 0 and row.ms_per_scan > 0 and row.wall_boxes == 25
+    assert "seed" in table([row], cfg)

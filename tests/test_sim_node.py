@@ -8,6 +8,7 @@ simulator published. Nothing sleeps: every wait is on a message with a timeout.
 from __future__ import annotations
 
 import math
+import signal
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -155,10 +156,12 @@ def test_two_lockstep_runs_give_identical_odometry(bus: Bus,
     driver = Driver(bus)
     commands = [(0.05 + 0.005 * k, 1.2 * math.sin(k / 4)) for k in range(30)]
     runs = []
-    for _ in range(2):
+    for sig in (signal.SIGTERM, signal.SIGINT):
         sim = start_sim(service)
         runs.append((driver.drive(commands), [driver.scan(k) for k in range(31)]))
-        assert sim.stop() == 0, sim.log_text()[-2000:]
+        sim.popen.send_signal(sig)  # either signal is a clean stop
+        assert sim.popen.wait(timeout=15) == 0, sim.log_text()[-2000:]
+        sim.stop()
         # Forget the first run's messages (its last tick may still be in flight).
         driver.odoms.clear()
         driver.scans.clear()

@@ -24,6 +24,8 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     namespace: str = "bot"
     router: str = "tcp/127.0.0.1:7447"
     connect: list[str] = msgspec.field(default_factory=list)
+    #: Zenoh router config (JSON5) for this host; "" = deploy/zenoh/router.json5.
+    router_config: str = ""
     services: list[str] = msgspec.field(default_factory=lambda: list(ALL_SERVICES))
     scan_hz: float = 10.0
     odom: Literal["truth", "wheel"] = "truth"
@@ -61,7 +63,9 @@ def supervisor_env(cfg: StackConfig, run_dir: Path, *, local_router: str | None 
         "MAZEBOT_RUN_DIR": str(run_dir),
         "MAZEBOT_ROUTER": router,
         "MAZEBOT_CONNECT": _connectable(router),
-        "MAZEBOT_ROUTER_FLAGS": " ".join(f"--connect {c}" for c in cfg.connect),
+        "MAZEBOT_ROUTER_FLAGS": " ".join(
+            [f"--connect {c}" for c in cfg.connect]
+            + ([f"--config {_project_file(cfg.router_config)}"] if cfg.router_config else [])),
         "MAZEBOT_NS": cfg.namespace,
         "MAZEBOT_MAZE": str(cfg.maze_path()),
         "MAZEBOT_PLANNER": cfg.planner,
@@ -76,6 +80,14 @@ def supervisor_env(cfg: StackConfig, run_dir: Path, *, local_router: str | None 
     for s in ALL_SERVICES:
         env[f"MAZEBOT_START_{s.upper()}"] = "true" if s in cfg.services else "false"
     return env
+
+
+def _project_file(name: str) -> Path:
+    """A path as given, or relative to the project (``deploy/...``) when it is not found."""
+    p = Path(name)
+    if p.is_absolute() or p.exists():
+        return p.resolve()
+    return deploy_path("").parent / p
 
 
 def _connectable(endpoint: str) -> str:

@@ -57,12 +57,12 @@ def plot_run(maze: Maze, known: Maze | None, traversed: Sequence[Sequence[int]],
     _path(a, maze, traversed, color="tab:blue", lw=2.5, marker="o", ms=4,
           label=f"traversed ({max(len(traversed) - 1, 0)} moves)")
     a.set_title("Path traversed")
-    a.legend(loc="upper right", fontsize=8)
+    a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=8)
     _draw_maze(b, maze, known)
     _path(b, maze, shortest, color="tab:red", lw=2.5, marker="o", ms=4,
           label=f"shortest found ({max(len(shortest) - 1, 0)} moves)")
     b.set_title("Shortest path found (final known map)")
-    b.legend(loc="upper right", fontsize=8)
+    b.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=8)
     if title:
         fig.suptitle(title)
     fig.savefig(out, dpi=90)

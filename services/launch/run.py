@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -152,7 +153,10 @@ class StackRun:
             wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome)
         summary["message"] = self.progress.message
         summary["wall_time_total_s"] = round(time.monotonic() - self.t0, 3)
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        text = json.dumps(summary, indent=2)
+        # One line per cell: [x, y] rather than three lines.
+        text = re.sub(r"\[\s+(-?\d+),\s+(-?\d+)\s+\]", r"[\1, \2]", text)
+        (self.out / "summary.json").write_text(text + "\n")
         known = self.maze.unknown_copy()
         if rec.last_map is not None:
             known.update_from_wallmap(rec.last_map)

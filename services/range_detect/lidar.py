@@ -5,9 +5,10 @@ For one scan (world-frame ray angles from the robot pose) and each edge of the g
 - a **hit** is a return whose end point lies on the edge: within ``wall_thickness/2 +
   hit_tol`` of the edge's centre line and inside its span shrunk by ``end_margin`` at both
   ends (so the posts and the perpendicular walls at the corners never count for it);
-- a **pass** is a ray whose free part (up to ``range - free_tol``, or ``range_max`` for a ray
-  with no return) crosses the edge's centre line inside the same shrunk span: had the wall
-  been there, the ray would have stopped on its face, before the centre line.
+- a **pass** is a ray whose free part (from ``range_min``, where the simulator starts its
+  rays, up to ``range - free_tol``, or ``range_max`` for a ray with no return) crosses the
+  edge's centre line inside the same shrunk span: had the wall been there, the ray would
+  have stopped on its face, before the centre line.
 
 Both are counted per edge with ``np.bincount`` over ray x grid-line arrays (no loop over
 edges), so a 360-ray scan of a 16 x 16 maze costs well under a millisecond. A scan's
@@ -38,7 +39,7 @@ class Evidence:
 @dataclass(frozen=True)
 class Rays:
     """One scan's rays in the map frame: origin (m), world angles (rad), measured ranges (m),
-    which rays returned a hit, and how far each ray is known free (m)."""
+    which rays returned a hit, and how far each ray is known free (m), from ``start_m``."""
 
     x_m: float
     y_m: float
@@ -46,6 +47,8 @@ class Rays:
     ranges_m: np.ndarray
     hit: np.ndarray
     free_m: np.ndarray
+    #: Rays are sensed from this distance on (the simulator starts them there).
+    start_m: float = 0.0
 
     @classmethod
     def build(cls, x_m: float, y_m: float, angles_rad: np.ndarray, ranges_m: np.ndarray, *,
@@ -54,7 +57,7 @@ class Rays:
         no_return = ranges_m > range_max_m
         free = np.where(hit, ranges_m - free_tol_m,
                         np.where(no_return, range_max_m - free_tol_m, 0.0))
-        return cls(x_m, y_m, angles_rad, ranges_m, hit, np.maximum(free, 0.0))
+        return cls(x_m, y_m, angles_rad, ranges_m, hit, np.maximum(free, 0.0), range_min_m)
 
 
 def evidence(rays: Rays, width: int, height: int, cell_size_m: float,
@@ -75,9 +78,10 @@ def evidence(rays: Rays, width: int, height: int, cell_size_m: float,
     v_hits = _hits(py, px, along_n=height, line_n=width + 1, band=band / s, lo=lo, hi=hi).T
 
     # Passes: free parts of rays crossing each grid line (rays x lines).
-    h_pass = _passes(rays.x_m / s, rays.y_m / s, dx, dy, rays.free_m / s,
+    start = rays.start_m / s
+    h_pass = _passes(rays.x_m / s, rays.y_m / s, dx, dy, start, rays.free_m / s,
                      along_n=width, line_n=height + 1, lo=lo, hi=hi)
-    v_pass = _passes(rays.y_m / s, rays.x_m / s, dy, dx, rays.free_m / s,
+    v_pass = _passes(rays.y_m / s, rays.x_m / s, dy, dx, start, rays.free_m / s,
                      along_n=height, line_n=width + 1, lo=lo, hi=hi).T
     return Evidence(h_hits, h_pass, v_hits, v_pass)
 
@@ -95,10 +99,11 @@ def _hits(along: np.ndarray, across: np.ndarray, *, along_n: int, line_n: int, b
     return np.bincount(flat, minlength=line_n * along_n).reshape(line_n, along_n)
 
 
-def _passes(a0: float, c0: float, da: np.ndarray, dc: np.ndarray, free: np.ndarray, *,
+def _passes(a0: float, c0: float, da: np.ndarray, dc: np.ndarray, start: float,
+            free: np.ndarray, *,
             along_n: int, line_n: int, lo: float, hi: float) -> np.ndarray:
-    """Counts (line_n, along_n) of rays whose free part crosses the line ``c = k`` at an
-    along-coordinate inside an edge's shrunk span (all in cell units)."""
+    """Counts (line_n, along_n) of rays whose free part (``start`` to ``free``) crosses the
+    line ``c = k`` at an along-coordinate inside an edge's shrunk span (all in cell units)."""
     lines = np.arange(line_n, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         d = (lines[None, :] - c0) / dc[:, None]
@@ -106,7 +111,7 @@ def _passes(a0: float, c0: float, da: np.ndarray, dc: np.ndarray, free: np.ndarr
     a = a0 + d * da[:, None]
     idx = np.floor(np.where(np.isfinite(a), a, -1.0))
     frac = a - idx
-    ok = ((d > 0.0) & (d < free[:, None]) & (idx >= 0) & (idx < along_n)
+    ok = ((d > start) & (d < free[:, None]) & (idx >= 0) & (idx < along_n)
           & (frac >= lo) & (frac <= hi))
     k = np.broadcast_to(np.arange(line_n), d.shape)
     flat = k[ok] * along_n + idx[ok].astype(np.intp)

@@ -5,7 +5,8 @@ Geometry matches the simulator's walls: every WALL edge is a box centred on its 
 thickness at both ends so that corners are closed like posts. The scan follows
 :class:`common.messages.LaserScan`: robot frame, ray ``i`` at ``angle_min + i * increment``
 counter-clockwise from the robot's +x, the LIDAR at the robot centre (the odometry pose),
-Gaussian range noise, and a ray with no return in range carrying ``range_max_m + 1``.
+Gaussian range noise with returns clipped into [range_min, range_max], and a ray with no
+return in range carrying ``range_max_m + 1`` (all as ``sim/lidar.py``).
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ def cast(boxes: np.ndarray, x_m: float, y_m: float, angles_rad: np.ndarray, *,
     ty2 = (b[None, :, 3] - y_m) / dy
     t_enter = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
     t_exit = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
-    hit = (t_exit >= t_enter) & (t_enter >= 0.0)
+    hit = (t_exit >= t_enter - 1e-9) & (t_enter >= 0.0)  # a ray grazing a corner hits it
     t = np.where(hit, t_enter, np.inf).min(axis=1)
     out[:] = np.where(t <= range_max_m, t, np.inf)
     return out
@@ -94,10 +95,11 @@ class ScanSynth:
         """Noisy ranges, metres; no return as ``range_max_m + 1``."""
         sp = self.spec
         true = cast(self.boxes, x_m, y_m, yaw_rad + self._rel, range_max_m=sp.range_max_m)
-        r = true + self.rng.normal(0.0, sp.noise_sigma_m, true.shape) if sp.noise_sigma_m else true
-        r = np.where(np.isfinite(r) & (r <= sp.range_max_m), np.maximum(r, 0.0),
-                     sp.range_max_m + 1.0)
-        return r
+        hit = np.isfinite(true)
+        noise = self.rng.normal(0.0, sp.noise_sigma_m, true.shape) if sp.noise_sigma_m else 0.0
+        # As the simulator: noisy returns stay within the valid range.
+        noisy = np.clip(np.where(hit, true, 0.0) + noise, sp.range_min_m, sp.range_max_m)
+        return np.where(hit, noisy, sp.range_max_m + 1.0)
 
     def scan(self, x_m: float, y_m: float, yaw_rad: float, *, stamp_ns: int = 0) -> LaserScan:
         sp = self.spec

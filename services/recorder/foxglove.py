@@ -194,7 +194,8 @@ class FoxgloveScene:
             return []
         self._last_plan = key
         c = self.cfg
-        s = (self.truth or self.mapped).cell_size_m if (self.truth or self.mapped) else 1.0
+        ref = self.truth or self.mapped
+        s = ref.cell_size_m if ref is not None else 1.0
         t = fx.Time.from_ns(msg.stamp_ns)
         points = [fx.Point3(x=(i + 0.5) * s, y=(j + 0.5) * s, z=0.03) for i, j in msg.path]
         lines = [fx.LinePrimitive(type=fx.LineType.LINE_STRIP, pose=fx.Pose(),

@@ -44,11 +44,7 @@ class SceneEntityDeletionType(enum.IntEnum):
     ALL = 1
 
 
-class _S(msgspec.Struct, frozen=True, kw_only=True):
-    pass
-
-
-class Time(_S):
+class Time(msgspec.Struct, frozen=True, kw_only=True):
     """A timestamp: seconds and nanoseconds."""
 
     sec: int
@@ -59,14 +55,14 @@ class Time(_S):
         return cls(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
-class Duration(_S):
+class Duration(msgspec.Struct, frozen=True, kw_only=True):
     """A duration: seconds and nanoseconds."""
 
     sec: int = 0
     nsec: int = 0
 
 
-class Vector3(_S):
+class Vector3(msgspec.Struct, frozen=True, kw_only=True):
     """A vector in 3D space that represents a direction only."""
 
     x: float = 0.0
@@ -74,7 +70,7 @@ class Vector3(_S):
     z: float = 0.0
 
 
-class Point3(_S):
+class Point3(msgspec.Struct, frozen=True, kw_only=True):
     """A point representing a position in 3D space."""
 
     x: float = 0.0
@@ -82,7 +78,7 @@ class Point3(_S):
     z: float = 0.0
 
 
-class Quaternion(_S):
+class Quaternion(msgspec.Struct, frozen=True, kw_only=True):
     """A quaternion representing a rotation in 3D space."""
 
     x: float = 0.0
@@ -96,14 +92,14 @@ class Quaternion(_S):
         return cls(z=math.sin(yaw_rad / 2.0), w=math.cos(yaw_rad / 2.0))
 
 
-class Pose(_S):
+class Pose(msgspec.Struct, frozen=True, kw_only=True):
     """A position and orientation for an object or reference frame in 3D space."""
 
     position: Vector3 = msgspec.field(default_factory=Vector3)
     orientation: Quaternion = msgspec.field(default_factory=Quaternion)
 
 
-class Color(_S):
+class Color(msgspec.Struct, frozen=True, kw_only=True):
     """A color in RGBA format, each component between 0 and 1."""
 
     r: float
@@ -112,14 +108,14 @@ class Color(_S):
     a: float
 
 
-class KeyValuePair(_S):
+class KeyValuePair(msgspec.Struct, frozen=True, kw_only=True):
     """A key with its associated value."""
 
     key: str
     value: str
 
 
-class ArrowPrimitive(_S):
+class ArrowPrimitive(msgspec.Struct, frozen=True, kw_only=True):
     """A primitive representing an arrow."""
 
     pose: Pose
@@ -130,7 +126,7 @@ class ArrowPrimitive(_S):
     color: Color
 
 
-class CubePrimitive(_S):
+class CubePrimitive(msgspec.Struct, frozen=True, kw_only=True):
     """A primitive representing a cube or rectangular prism."""
 
     pose: Pose
@@ -138,7 +134,7 @@ class CubePrimitive(_S):
     color: Color
 
 
-class SpherePrimitive(_S):
+class SpherePrimitive(msgspec.Struct, frozen=True, kw_only=True):
     """A primitive representing a sphere or ellipsoid."""
 
     pose: Pose
@@ -146,7 +142,7 @@ class SpherePrimitive(_S):
     color: Color
 
 
-class CylinderPrimitive(_S):
+class CylinderPrimitive(msgspec.Struct, frozen=True, kw_only=True):
     """A primitive representing a cylinder, elliptic cylinder, or truncated cone."""
 
     pose: Pose
@@ -156,7 +152,7 @@ class CylinderPrimitive(_S):
     color: Color
 
 
-class LinePrimitive(_S):
+class LinePrimitive(msgspec.Struct, frozen=True, kw_only=True):
     """A primitive representing a series of points connected by lines."""
 
     type: LineType
@@ -169,7 +165,7 @@ class LinePrimitive(_S):
     indices: list[int] = msgspec.field(default_factory=list)
 
 
-class TriangleListPrimitive(_S):
+class TriangleListPrimitive(msgspec.Struct, frozen=True, kw_only=True):
     """A primitive representing a set of triangles or a surface tiled by triangles."""
 
     pose: Pose
@@ -179,7 +175,7 @@ class TriangleListPrimitive(_S):
     indices: list[int] = msgspec.field(default_factory=list)
 
 
-class TextPrimitive(_S):
+class TextPrimitive(msgspec.Struct, frozen=True, kw_only=True):
     """A primitive representing a text label."""
 
     pose: Pose
@@ -190,7 +186,7 @@ class TextPrimitive(_S):
     text: str
 
 
-class ModelPrimitive(_S):
+class ModelPrimitive(msgspec.Struct, frozen=True, kw_only=True):
     """A primitive representing a 3D model file loaded from an external URL or embedded
     data."""
 
@@ -203,7 +199,7 @@ class ModelPrimitive(_S):
     data: bytes
 
 
-class SceneEntity(_S):
+class SceneEntity(msgspec.Struct, frozen=True, kw_only=True):
     """A visual element in a 3D scene. An entity may be composed of multiple primitives
     which all share the same frame of reference."""
 
@@ -223,7 +219,7 @@ class SceneEntity(_S):
     models: list[ModelPrimitive] = msgspec.field(default_factory=list)
 
 
-class SceneEntityDeletion(_S):
+class SceneEntityDeletion(msgspec.Struct, frozen=True, kw_only=True):
     """Command to remove previously published entities."""
 
     timestamp: Time
@@ -231,14 +227,14 @@ class SceneEntityDeletion(_S):
     id: str
 
 
-class SceneUpdate(_S):
+class SceneUpdate(msgspec.Struct, frozen=True, kw_only=True):
     """An update to the entities displayed in a 3D scene."""
 
     deletions: list[SceneEntityDeletion] = msgspec.field(default_factory=list)
     entities: list[SceneEntity] = msgspec.field(default_factory=list)
 
 
-class FrameTransform(_S):
+class FrameTransform(msgspec.Struct, frozen=True, kw_only=True):
     """A transform between two reference frames in 3D space."""
 
     timestamp: Time
@@ -248,7 +244,7 @@ class FrameTransform(_S):
     rotation: Quaternion
 
 
-class LaserScan(_S):
+class LaserScan(msgspec.Struct, frozen=True, kw_only=True):
     """A single scan from a planar laser range-finder."""
 
     timestamp: Time
@@ -260,7 +256,7 @@ class LaserScan(_S):
     intensities: list[float]
 
 
-class PosesInFrame(_S):
+class PosesInFrame(msgspec.Struct, frozen=True, kw_only=True):
     """An array of timestamped poses for an object or reference frame in 3D space."""
 
     timestamp: Time
@@ -268,7 +264,7 @@ class PosesInFrame(_S):
     poses: list[Pose]
 
 
-class Log(_S):
+class Log(msgspec.Struct, frozen=True, kw_only=True):
     """A log message."""
 
     timestamp: Time
@@ -280,7 +276,8 @@ class Log(_S):
 
 
 #: The top-level Foxglove types mazebot writes, by class.
-TOP_LEVEL: tuple[type[_S], ...] = (SceneUpdate, FrameTransform, LaserScan, PosesInFrame, Log)
+TOP_LEVEL: tuple[type[msgspec.Struct], ...] = (SceneUpdate, FrameTransform, LaserScan,
+                                               PosesInFrame, Log)
 
 
 def schema_name(typ: type[msgspec.Struct]) -> str:
@@ -288,7 +285,7 @@ def schema_name(typ: type[msgspec.Struct]) -> str:
     return f"foxglove.{typ.__name__}"
 
 
-_TITLES = {Time: "time", Duration: "duration"}
+_TITLES: dict[type, str] = {Time: "time", Duration: "duration"}
 _UINT_FIELDS = {("LinePrimitive", "indices"), ("TriangleListPrimitive", "indices"),
                 ("Log", "line")}
 

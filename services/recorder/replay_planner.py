@@ -10,7 +10,10 @@ the recorded plan k, field by field, nothing ignored unless ``--ignore FIELD`` i
 
 The planner name and maze come from the recording's metadata (``--meta planner=... --meta
 maze=...`` given to the recorder) unless passed; without a maze path the recorded true maze
-(``<ns>/state/maze``) is written to a temporary file. A replay reproduces a run only from its
+(``<ns>/state/maze``) is written to a temporary file. A recording of a realtime run (metadata ``mode=realtime``) is
+fed in file order to a ``--realtime`` planner, each odom after the maps recorded before it:
+close to, but not guaranteed to be, the order the planner saw. Recorded ``planner_flags``
+(e.g. ``--diagonal``) are passed on. A replay reproduces a run only from its
 first tick: a recording started mid-run feeds a fresh planner a history it did not see.
 A reused running planner must be fresh too (its map and counters carry over).
 """
@@ -64,29 +67,39 @@ class PlannerTicks:
     skipped: list[int] = field(default_factory=list)
 
 
-def planner_ticks(bag: Bag) -> PlannerTicks:
-    """Every stamp with a recorded plan, with the first recorded copy of each input."""
+def planner_ticks(bag: Bag, *, realtime: bool = False) -> PlannerTicks:
+    """The planner's recorded inputs cut into ticks to feed, in file order.
+
+    Each input message is fed once (the first copy of each (topic, stamp): a re-sent tick
+    repeats the same bytes). Lockstep: a tick is ready once ``odom`` k and ``obstacles`` k
+    have both been fed. Realtime (``realtime=True``): once ``odom`` k has been fed, after the
+    obstacles recorded before it, as the planner then answers odom with the latest map.
+    A tick whose recorded plan never becomes ready is listed in ``skipped``."""
     ns = bag.namespace
-    first: dict[tuple[str, int], bytes] = {}
-    order: list[tuple[str, int]] = []
     plans: dict[int, bytes] = {}
+    inputs: list[tuple[str, int, bytes]] = []
+    seen: set[tuple[str, int]] = set()
     for m in bag.messages:
         t = T.topic_for_key(m.topic, ns)
         if t is T.PLANNER:
             plans.setdefault(m.log_time_ns, m.data)
-        elif t in INPUTS and (t.name, m.log_time_ns) not in first:
-            first[(t.name, m.log_time_ns)] = m.data
-            order.append((t.name, m.log_time_ns))
+        elif t in INPUTS and (t.name, m.log_time_ns) not in seen:
+            seen.add((t.name, m.log_time_ns))
+            inputs.append((t.name, m.log_time_ns, m.data))
     out = PlannerTicks()
-    by_stamp: dict[int, list[tuple[str, bytes]]] = {}
-    for name, stamp in order:
-        by_stamp.setdefault(stamp, []).append((name, first[(name, stamp)]))
-    for stamp in sorted(plans):
-        inputs = by_stamp.get(stamp, [])
-        if {n for n, _ in inputs} != {t.name for t in INPUTS}:
-            out.skipped.append(stamp)
-            continue
-        out.ticks.append(Tick(stamp, inputs, plans[stamp]))
+    pending: list[tuple[str, bytes]] = []
+    fed: set[tuple[str, int]] = set()
+    done: set[int] = set()
+    for name, stamp, data in inputs:
+        pending.append((name, data))
+        fed.add((name, stamp))
+        ready = name == T.ODOM.name if realtime else all((t.name, stamp) in fed
+                                                          for t in INPUTS)
+        if ready and stamp in plans and stamp not in done:
+            out.ticks.append(Tick(stamp, pending, plans[stamp]))
+            done.add(stamp)
+            pending = []
+    out.skipped = sorted(set(plans) - done)
     return out
 
 
@@ -132,6 +145,12 @@ def _short(v: Any, limit: int = 120) -> str:
 
 
 # ----- planner process -----------------------------------------------------------------------
+def recorded_planner_flags(bag: Bag) -> list[str]:
+    """The planner flags recorded in the metadata (``planner_flags``, "none" for none)."""
+    flags = bag.meta("planner_flags") or ""
+    return [] if flags.strip() in ("", "none") else flags.split()
+
+
 def _maze_file(bag: Bag, maze: str | None, tmp: Path) -> Path:
     candidates = [maze] if maze else [bag.meta("maze")]
     for c in candidates:
@@ -191,7 +210,8 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
     if bad:
         raise MazebotError(f"--ignore {', '.join(bad)}: not Plan fields "
                            f"({', '.join(Plan.__struct_fields__)})")
-    pt = planner_ticks(bag)
+    realtime = bag.meta("mode") == "realtime"
+    pt = planner_ticks(bag, realtime=realtime)
     if not pt.ticks:
         raise MazebotError(f"{bag.path}: no recorded plan with its odom and obstacles inputs")
     if pt.skipped:
@@ -214,8 +234,11 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
             if not name:
                 raise MazebotError(f"{bag.path}: no planner in the recording's metadata; "
                                    "pass --planner NAME")
+            flags = list(extra_args) if extra_args else recorded_planner_flags(bag)
+            if realtime and "--realtime" not in flags:
+                flags.append("--realtime")
             proc = start_planner(cfg, ns, name, _maze_file(bag, maze, tmp), tmp / "planner.log",
-                                 extra_args)
+                                 flags)
         try:
             missing = bus.wait_alive(["planner"], timeout_s=start_timeout_s)
             if missing:

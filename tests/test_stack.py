@@ -1,0 +1,103 @@
+"""The whole stack through the real processes under a real supervisord (issue 8)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from services.launch.config import load_stack_config
+from services.launch.run import StackRun
+from services.recorder.reader import read_bag
+from tests.helpers import mazebot_cmd, python_env
+
+REPORT_TRAVERSAL = [(0, 0), (1, 0), (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (4, 1), (3, 1),
+                    (2, 1), (2, 2), (2, 3), (2, 2), (1, 2), (1, 3), (0, 3), (0, 4), (1, 4),
+                    (2, 4), (2, 5), (2, 6), (2, 7), (3, 7), (4, 7), (4, 6), (4, 7), (3, 7),
+                    (3, 6), (3, 5), (4, 5), (4, 4)]
+REPORT_SHORTEST = [(0, 0), (1, 0), (1, 1), (2, 1), (2, 2), (1, 2), (1, 3), (0, 3), (0, 4),
+                   (1, 4), (2, 4), (2, 5), (2, 6), (2, 7), (3, 7), (3, 6), (3, 5), (4, 5),
+                   (4, 4)]
+SUMMARY_KEYS = {"reached", "traversed", "moves", "shortest", "sim_time_s", "wall_time_s",
+                "collisions", "planner", "sensing"}
+
+
+def cells(rows: list[list[int]]) -> list[tuple[int, int]]:
+    return [(int(x), int(y)) for x, y in rows]
+
+
+def run_cli(out: Path, *args: str) -> tuple[subprocess.CompletedProcess[str], dict]:
+    proc = subprocess.run(mazebot_cmd("run", "--out", str(out), "--timeout", "240", *args),
+                          capture_output=True, text=True, env=python_env(), timeout=300)
+    summary_path = out / "summary.json"
+    assert summary_path.exists(), f"no summary.json; stdout:\n{proc.stdout}\n{proc.stderr}"
+    return proc, json.loads(summary_path.read_text())
+
+
+@pytest.mark.system
+@pytest.mark.timeout(320)
+def test_default_run_reproduces_the_report(tmp_path: Path) -> None:
+    out = tmp_path / "seed"
+    proc, s = run_cli(out)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert SUMMARY_KEYS <= set(s)
+    assert (s["planner"], s["sensing"]) == ("seed", "cell")
+    assert s["reached"] is True and s["collisions"] == 0
+    assert cells(s["traversed"]) == REPORT_TRAVERSAL and s["moves"] == 30
+    assert cells(s["shortest"]) == REPORT_SHORTEST and len(s["shortest"]) - 1 == 18
+    assert s["sim_time_s"] > 0 and s["wall_time_s"] > 0
+    png = (out / "run.png").read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 20_000
+    bag = read_bag(out / "run.mcap")
+    assert bag.complete, bag.error
+    topics = {c.topic for c in bag.channels.values()}
+    assert {"bot/odom", "bot/scan", "bot/obstacles", "bot/planner", "bot/cmd_vel"} <= topics
+    # Every service stopped cleanly (exit status 0) under supervisord.
+    log = (out / "logs" / "supervisord.log").read_text()
+    for name in ("router", "sim", "range_detect", "planner", "controller", "recorder"):
+        assert f"stopped: {name} (exit status 0)" in log, log
+
+
+@pytest.mark.system
+@pytest.mark.timeout(320)
+def test_lidar_run_with_the_best_planner_needs_at_most_20_moves(tmp_path: Path) -> None:
+    proc, s = run_cli(tmp_path / "lidar", "--planner", "astar", "--sensing", "lidar")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert s["reached"] is True and s["collisions"] == 0
+    assert s["moves"] <= 20, s["traversed"]
+    assert cells(s["traversed"])[-1] == (4, 4)
+
+
+@pytest.mark.system
+@pytest.mark.timeout(320)
+def test_planner_killed_mid_run_is_restarted_and_the_run_still_reaches_the_goal(
+        tmp_path: Path) -> None:
+    cfg = load_stack_config(None)
+    import msgspec
+
+    cfg = msgspec.structs.replace(cfg, router="auto", timeout_s=240)
+    stack = StackRun(cfg, tmp_path / "kill", quiet=True)
+    try:
+        stack.start()
+        assert stack.watch(until_arrived=8) == "", "robot did not reach 8 cell centres"
+        assert stack.supervisor is not None
+        before = stack.supervisor.process("planner")
+        assert before["statename"] == "RUNNING"
+        os.kill(before["pid"], signal.SIGKILL)
+        outcome = stack.watch()
+        after = stack.supervisor.process("planner")
+    finally:
+        stack.stop()
+    s = stack.finish()
+    assert outcome == "reached", stack.progress.message
+    assert after["pid"] != before["pid"], "supervisord did not restart the planner"
+    assert s["collisions"] == 0
+    assert cells(s["traversed"]) == REPORT_TRAVERSAL, "the restarted planner lost its place"
+    sup_log = (tmp_path / "kill" / "logs" / "supervisord.log").read_text()
+    assert "exited: planner (terminated by SIGKILL" in sup_log, sup_log
+    planner_log = (tmp_path / "kill" / "logs" / "planner.log").read_text()
+    assert planner_log.count("planner ready") == 2, planner_log
