@@ -211,3 +211,18 @@ def test_foxglove_layout_follows_map_and_plots_cmd_vel_and_errors() -> None:
         return ids(node["first"]) | ids(node["second"])
 
     assert ids(layout["layout"]) == set(panels)
+
+
+def test_recorder_never_clobbers_a_recording_by_default(tmp_path: Path) -> None:
+    from common.bus import BusConfig
+    from common.errors import MazebotError
+    from services.recorder.node import RecorderConfig, main, next_free
+
+    out = tmp_path / "run.mcap"
+    out.write_bytes(b"old")
+    with pytest.raises(MazebotError, match="exists; pass --overwrite"):
+        main(RecorderConfig(), BusConfig(), out)
+    assert out.read_bytes() == b"old"
+    assert next_free(out) == tmp_path / "run.1.mcap"
+    (tmp_path / "run.1.mcap").write_bytes(b"")
+    assert next_free(out) == tmp_path / "run.2.mcap"

@@ -101,3 +101,4 @@ def test_planner_killed_mid_run_is_restarted_and_the_run_still_reaches_the_goal(
     assert "exited: planner (terminated by SIGKILL" in sup_log, sup_log
     planner_log = (tmp_path / "kill" / "logs" / "planner.log").read_text()
     assert planner_log.count("planner ready") == 2, planner_log
+    assert "picked up the latched wall map" in planner_log, planner_log

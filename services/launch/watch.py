@@ -18,6 +18,7 @@ def watch(cfg: BusConfig, *, timeout_s: float, stop: StopFlag) -> int:
     with Bus(cfg, "watch") as bus:
         bus.subscribe(T.EVENTS)
         bus.subscribe(T.PLANNER)
+        bus.declare_alive()  # a simulator told to --await watch starts only now
         print("watch ready", flush=True)
         for _, msg in bus.messages(stop):
             if time.monotonic() > deadline:

@@ -102,11 +102,28 @@ def _fetch_maze(bus: Bus, q: queue.Queue[Item], stop: threading.Event, retry_s: 
         stop.wait(retry_s)
 
 
+def next_free(path: Path) -> Path:
+    """``path`` if free, else ``<stem>.<n><suffix>`` with the first free n (1, 2, ...)."""
+    if not path.exists():
+        return path
+    for n in range(1, 10_000):
+        p = path.with_name(f"{path.stem}.{n}{path.suffix}")
+        if not p.exists():
+            return p
+    raise MazebotError(f"{path}: no free name for a new recording")
+
+
 def main(cfg: RecorderConfig, bus_cfg: BusConfig, out: Path, *,
-         metadata: dict[str, str] | None = None, overwrite: bool = False) -> int:
+         metadata: dict[str, str] | None = None, overwrite: bool = False,
+         rotate: bool = False) -> int:
     """Record until SIGINT/SIGTERM; returns the exit code."""
-    if out.exists() and not overwrite:
-        raise MazebotError(f"{out} exists; pass --overwrite to replace it")
+    if out.exists() and rotate:
+        new = next_free(out)
+        log.warning("recorder: %s exists (restarted?): recording to %s", out, new)
+        out = new
+    elif out.exists() and not overwrite:
+        raise MazebotError(f"{out} exists; pass --overwrite to replace it or --rotate to "
+                           "record to a new numbered file next to it")
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
     stop = StopFlag().install()
@@ -152,7 +169,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                    help="metadata to store in the recording, e.g. maze=FILE planner=astar "
                         "(replay --into planner reads maze and planner from here)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    exists = p.add_mutually_exclusive_group()
+    exists.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    exists.add_argument("--rotate", action="store_true",
+                        help="if --out exists (e.g. a restart under supervisord), record to "
+                             "<stem>.1<suffix>, <stem>.2<suffix>, ... instead")
     p.add_argument("--config", type=Path, default=None,
                    help="recorder TOML (default deploy/recorder.toml)")
     p.add_argument("--flush-interval", type=float, default=None, metavar="S",
@@ -170,7 +191,7 @@ def _run(args: argparse.Namespace) -> int:
     cfg = override(cfg, flush_interval_s=args.flush_interval, compression=comp,
                    foxglove=False if args.no_foxglove else None)
     return main(cfg, bus_config(args), args.out, metadata=parse_meta(args.meta),
-                overwrite=args.overwrite)
+                overwrite=args.overwrite, rotate=args.rotate)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -10,12 +10,14 @@ the recorded plan k, field by field, nothing ignored unless ``--ignore FIELD`` i
 
 The planner name and maze come from the recording's metadata (``--meta planner=... --meta
 maze=...`` given to the recorder) unless passed; without a maze path the recorded true maze
-(``<ns>/state/maze``) is written to a temporary file. A recording of a realtime run (metadata ``mode=realtime``) is
-fed in file order to a ``--realtime`` planner, each odom after the maps recorded before it:
-close to, but not guaranteed to be, the order the planner saw. Recorded ``planner_flags``
-(e.g. ``--diagonal``) are passed on. A replay reproduces a run only from its
-first tick: a recording started mid-run feeds a fresh planner a history it did not see.
-A reused running planner must be fresh too (its map and counters carry over).
+(``<ns>/state/maze``) is written to a temporary file.
+
+A recording of a realtime run (metadata ``mode=realtime``) is fed in file order to a
+``--realtime`` planner, each odom after the maps recorded before it: close to, but not
+guaranteed to be, the order the planner saw. Recorded ``planner_flags`` (e.g.
+``--diagonal``) are passed on. A replay reproduces a run only from its first tick: a
+recording started mid-run feeds a fresh planner a history it did not see. A reused running
+planner must be fresh too (its map and counters carry over).
 """
 
 from __future__ import annotations
