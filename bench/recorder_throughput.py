@@ -58,7 +58,9 @@ def run(ticks: int, rays: int) -> Iterator[tuple[T.Topic, msgspec.Struct]]:
                 stamp_ns=s, angle_min_rad=-math.pi, angle_increment_rad=2 * math.pi / rays,
                 range_min_m=0.12, range_max_m=3.5,
                 ranges_m=[0.3 + 3.0 * abs(math.sin(0.05 * i + 0.01 * k)) for i in range(rays)])
-        yield T.ODOM, Odometry(stamp_ns=s, x_m=0.5 + 0.001 * k, y_m=0.5, yaw_rad=0.01 * k,
+        a = 0.01 * k  # driving a 3 m circle at 0.2 m/s (0.1 rad/s)
+        yield T.ODOM, Odometry(stamp_ns=s, x_m=3.0 + 2.0 * math.cos(a), y_m=4.0 + 2.0 * math.sin(a),
+                               yaw_rad=math.atan2(math.sin(a + math.pi / 2), math.cos(a + math.pi / 2)),
                                v_mps=0.2, w_radps=0.1)
         if k % 20 == 0:  # a new cell sensed every 2 s
             c = cells[(k // 20) % len(cells)]

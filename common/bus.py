@@ -173,24 +173,51 @@ class Bus:
     def subscribe(self, topic: T.Topic, callback: Callable[[T.Topic, Any], None] | None = None
                   ) -> None:
         """Subscribe to a topic; decoded messages go to ``callback`` (called in Zenoh's thread:
-        it must not block nor call Zenoh) or, by default, to :attr:`inbox`."""
-        key = topic.key(self.ns)
-        deliver = callback or (lambda t, m: self.inbox.put((t, m)))
+        it must not block nor call Zenoh) or, by default, to :attr:`inbox`.
+
+        Each subscriber has its own callback thread: messages of *different* topics
+        subscribed this way may reach the inbox out of publication order. Use
+        :meth:`subscribe_many` when that order matters."""
+        deliver = callback or self._to_inbox
 
         def on_sample(sample: zenoh.Sample) -> None:
-            payload = sample.payload.to_bytes()
-            try:
-                msg = decode(payload, topic.type)
-            except (msgspec.DecodeError, msgspec.ValidationError) as e:
-                self.rejected[topic.name] += 1
-                log.warning("%s: dropped malformed %s on %s (%d so far): %s", self.service,
-                            topic.type.__name__, str(sample.key_expr), self.rejected[topic.name],
-                            e)
-                return
-            self.received[topic.name] += 1
-            deliver(topic, msg)
+            self._deliver(topic, str(sample.key_expr), sample.payload.to_bytes(), deliver)
 
-        self._keep.append(self.session.declare_subscriber(key, on_sample))
+        self._keep.append(self.session.declare_subscriber(topic.key(self.ns), on_sample))
+
+    def subscribe_many(self, wanted: Iterable[T.Topic]) -> None:
+        """Subscribe to several topics so they reach :attr:`inbox` in publication order.
+
+        One wildcard subscriber on the namespace keeps the order of one publisher's
+        messages across keys (with one subscriber per topic, zenoh 1.10 delivered 299 of 300
+        scan/odom pairs swapped through a router); samples of other keys are ignored before
+        decoding."""
+        by_key = {t.key(self.ns): t for t in wanted}
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            topic = by_key.get(key)
+            if topic is not None:
+                self._deliver(topic, key, sample.payload.to_bytes(), self._to_inbox)
+
+        self._keep.append(self.session.declare_subscriber(T.all_topics_key(self.ns),
+                                                          on_sample))
+
+    def _to_inbox(self, topic: T.Topic, msg: Any) -> None:
+        self.inbox.put((topic, msg))
+
+    def _deliver(self, topic: T.Topic, key: str, payload: bytes,
+                 deliver: Callable[[T.Topic, Any], None]) -> None:
+        """Decode at the edge: a malformed payload is logged with its key, counted, dropped."""
+        try:
+            msg = decode(payload, topic.type)
+        except (msgspec.DecodeError, msgspec.ValidationError) as e:
+            self.rejected[topic.name] += 1
+            log.warning("%s: dropped malformed %s on %s (%d so far): %s", self.service,
+                        topic.type.__name__, key, self.rejected[topic.name], e)
+            return
+        self.received[topic.name] += 1
+        deliver(topic, msg)
 
     def subscribe_raw(self, key_expr: str,
                       callback: Callable[[str, bytes, int | None], None]) -> None:

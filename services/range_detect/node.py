@@ -19,7 +19,6 @@ from common import topics as T
 from common.bus import Bus, BusConfig, StopFlag
 from common.config import override
 from common.mazeio import load_maze
-from common.messages import decode
 from common.service import add_bus_args, bus_config, run_cli, service_config
 
 from .core import MODES, RangeDetector
@@ -39,35 +38,6 @@ class RangeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     detector: DetectorParams = msgspec.field(default_factory=DetectorParams)
 
 
-def subscribe_in_order(bus: Bus, topics: tuple[T.Topic, ...]) -> None:
-    """Subscribe to several topics so that they reach :attr:`Bus.inbox` in publication order.
-
-    Zenoh runs each subscriber's callbacks on its own thread, so with one subscriber per
-    topic a scan published just before its odometry is often delivered after it (measured
-    with zenoh 1.10 through a router: 299 of 300 scan/odom pairs swapped). One wildcard
-    subscriber keeps the order; samples of other topics are dropped before decoding.
-    Malformed payloads are logged, counted in ``bus.rejected`` and dropped, as
-    :meth:`Bus.subscribe` does.
-    """
-    wanted = {t.key(bus.ns): t for t in topics}
-
-    def on_raw(key: str, payload: bytes, _ts: int | None) -> None:
-        topic = wanted.get(key)
-        if topic is None:
-            return
-        try:
-            msg = decode(payload, topic.type)
-        except (msgspec.DecodeError, msgspec.ValidationError) as e:
-            bus.rejected[topic.name] += 1
-            log.warning("%s: dropped malformed %s on %s (%d so far): %s", bus.service,
-                        topic.type.__name__, key, bus.rejected[topic.name], e)
-            return
-        bus.received[topic.name] += 1
-        bus.inbox.put((topic, msg))
-
-    bus.subscribe_raw(T.all_topics_key(bus.ns), on_raw)
-
-
 def main(cfg: RangeConfig, bus_cfg: BusConfig, *, maze_path: Path | None = None,
          stop: StopFlag | None = None) -> int:
     """Run the service until ``stop`` (SIGINT/SIGTERM by default); returns the exit code."""
@@ -77,7 +47,7 @@ def main(cfg: RangeConfig, bus_cfg: BusConfig, *, maze_path: Path | None = None,
                         params=cfg.detector, start=maze.start, goals=maze.goals)
     ticks = RangeTicks(det, lockstep=cfg.lockstep)
     with Bus(bus_cfg, SERVICE) as bus:
-        subscribe_in_order(bus, (T.SCAN, T.ODOM))
+        bus.subscribe_many((T.SCAN, T.ODOM))
         pub = bus.publisher(T.OBSTACLES)
         bus.serve(T.MAP, lambda: ticks.latest or det.wallmap(0))
         bus.declare_alive()

@@ -51,9 +51,9 @@ class SceneConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     wall_thickness_m: float = 0.04
     path_thickness_m: float = 0.04
     waypoint_diameter_m: float = 0.12
-    trail_every: int = 5
-    trail_max_poses: int = 2000
-    trail_min_step_m: float = 0.02
+    trail_every: int = 10
+    trail_max_poses: int = 1000
+    trail_min_step_m: float = 0.05
 
 
 #: Derived channel name (under the namespace) -> Foxglove type.
@@ -223,8 +223,10 @@ class FoxgloveScene:
         last = self._last_trail_xy
         if last is None or (msg.x_m - last[0]) ** 2 + (msg.y_m - last[1]) ** 2 >= \
                 c.trail_min_step_m ** 2:
-            self._trail.append(fx.Pose(position=fx.Vector3(x=msg.x_m, y=msg.y_m, z=0.01),
-                                       orientation=rot))
+            # Rounded (1 mm, 1e-4): the whole trail is re-sent each time, keep it small.
+            self._trail.append(fx.Pose(
+                position=fx.Vector3(x=round(msg.x_m, 3), y=round(msg.y_m, 3), z=0.01),
+                orientation=fx.Quaternion(z=round(rot.z, 4), w=round(rot.w, 4))))
             self._last_trail_xy = (msg.x_m, msg.y_m)
             del self._trail[:-c.trail_max_poses]
         if self._odom_count % max(c.trail_every, 1) == 0:
