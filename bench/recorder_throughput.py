@@ -3,7 +3,7 @@
     /opt/mzv/bin/python bench/recorder_throughput.py [--ticks 3000] [--rays 360]
 
 1. In process: :class:`BagWriter` fed a lockstep run like the real stack's (odom, obstacles,
-   planner, cmd_vel every 0.1 s tick; a 360-ray scan every other tick, i.e. 5 Hz; the seed
+   planner, cmd_vel and a 360-ray scan every 0.1 s tick, as the sim publishes them; the seed
    maze): messages/s the writer sustains (decode, Foxglove conversion, zstd MCAP) and the
    file size per minute of simulation.
 2. End to end: a real router and a real ``mazebot recorder`` process; this script publishes
@@ -47,21 +47,21 @@ from services.recorder.writer import BagWriter  # noqa: E402
 TICK_NS = 100_000_000
 
 
-def run(ticks: int, rays: int) -> Iterator[tuple[T.Topic, msgspec.Struct]]:
+def run(ticks: int, rays: int, scan_every: int = 1) -> Iterator[tuple[T.Topic, msgspec.Struct]]:
     maze = load_maze(None)
     known = maze.unknown_copy()
     cells = list(maze.cells())
     for k in range(ticks):
         s = k * TICK_NS
-        if k % 2 == 0:
+        if k % scan_every == 0:
             yield T.SCAN, LaserScan(
                 stamp_ns=s, angle_min_rad=-math.pi, angle_increment_rad=2 * math.pi / rays,
                 range_min_m=0.12, range_max_m=3.5,
                 ranges_m=[0.3 + 3.0 * abs(math.sin(0.05 * i + 0.01 * k)) for i in range(rays)])
-        a = 0.01 * k  # driving a 3 m circle at 0.2 m/s (0.1 rad/s)
-        yield T.ODOM, Odometry(stamp_ns=s, x_m=3.0 + 2.0 * math.cos(a), y_m=4.0 + 2.0 * math.sin(a),
-                               yaw_rad=math.atan2(math.sin(a + math.pi / 2), math.cos(a + math.pi / 2)),
-                               v_mps=0.2, w_radps=0.1)
+        a = 0.01 * k  # driving a circle of radius 2 m at 0.2 m/s (0.1 rad/s)
+        yaw = math.atan2(math.cos(a), -math.sin(a))
+        yield T.ODOM, Odometry(stamp_ns=s, x_m=3.0 + 2.0 * math.cos(a),
+                               y_m=4.0 + 2.0 * math.sin(a), yaw_rad=yaw, v_mps=0.2, w_radps=0.1)
         if k % 20 == 0:  # a new cell sensed every 2 s
             c = cells[(k // 20) % len(cells)]
             for d in "ENWS":
