@@ -65,7 +65,8 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
         step_only: list[float] = []
         for c in range(0, ticks, chunk):
             t0 = time.perf_counter()
-            for _ in range(c, min(c + chunk, ticks)):
+            for k in range(c, min(c + chunk, ticks)):
+                sim.apply_command(0.0, 1.5 if (k // 20) % 2 == 0 else -1.5)
                 sim.step_tick()
             step_only.append((time.perf_counter() - t0) / (min(c + chunk, ticks) - c))
         per_scan: list[float] = []

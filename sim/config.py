@@ -27,7 +27,7 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     await_services: list[str] = msgspec.field(default_factory=list)
     await_timeout_s: Positive = 30.0
     # physics
-    physics_hz: Positive = 240.0
+    physics_hz: Positive = 120.0
     solver_iterations: Annotated[int, msgspec.Meta(ge=1)] = 10
     gravity_mps2: Positive = 9.81
     # world

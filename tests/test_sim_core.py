@@ -55,7 +55,7 @@ def test_deploy_config_decodes_strictly() -> None:
 
     cfg = load_config(deploy_path("sim.toml"), SimConfig)
     assert cfg == SimConfig(), "deploy/sim.toml should state the defaults"
-    assert cfg.substeps == 24 and cfg.ticks_per_scan == 1 and cfg.tick_ns == 100_000_000
+    assert cfg.substeps == 12 and cfg.ticks_per_scan == 1 and cfg.tick_ns == 100_000_000
 
 
 @pytest.mark.parametrize("raw, field", [

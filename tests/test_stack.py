@@ -50,6 +50,10 @@ def test_default_run_reproduces_the_report(tmp_path: Path) -> None:
     assert cells(s["traversed"]) == REPORT_TRAVERSAL and s["moves"] == 30
     assert cells(s["shortest"]) == REPORT_SHORTEST and len(s["shortest"]) - 1 == 18
     assert s["sim_time_s"] > 0 and s["wall_time_s"] > 0
+    # The controller on the report's traversal (issue 6): close to the straight segments
+    # between cell centres.
+    assert s["cross_track_mean_m"] <= 0.05 and s["cross_track_max_m"] <= 0.15, s
+    assert 0 < s["time_per_cell_mean_s"] <= s["time_per_cell_max_s"] < 15, s
     png = (out / "run.png").read_bytes()
     assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 20_000
     bag = read_bag(out / "run.mcap")

@@ -26,7 +26,7 @@ from common.messages import Event, Plan
 
 from .config import StackConfig, load_stack_config, supervisor_env
 from .figures import plot_run
-from .summary import read_run, summarize, traversal
+from .summary import read_run, recordings, summarize, traversal
 from .supervise import LaunchError, Supervisor
 
 log = logging.getLogger("mazebot.run")
@@ -147,7 +147,7 @@ class StackRun:
     # ----- results -------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:
         """Summarise from the recording; writes summary.json and run.png."""
-        rec = read_run(self.out / "run.mcap", self.cfg.namespace)
+        rec = read_run(recordings(self.out), self.cfg.namespace)
         summary = summarize(rec, self.maze, planner=self.cfg.planner + (
             "+diagonal" if self.cfg.diagonal else ""), sensing=self.cfg.sensing,
             wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome)
@@ -184,7 +184,8 @@ def run(cfg: StackConfig, out_dir: Path) -> int:
           + " ".join(f"({x},{y})" for x, y in s["traversed"]))
     print(f"  shortest    {s['shortest_moves']} moves found "
           f"(optimal with the maze known: {s['optimal_moves']})")
-    print(f"  collisions  {s['collisions']}")
+    print(f"  collisions  {s['collisions']}; cross-track mean {s['cross_track_mean_m']:.3f} m, "
+          f"max {s['cross_track_max_m']:.3f} m; {s['time_per_cell_mean_s']:.1f} s per cell")
     print(f"  time        {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s wall "
           f"({s['realtime_factor']:.1f}x real time, startup included)")
     print(f"  wrote       {stack.out / 'run.mcap'}, summary.json, run.png")

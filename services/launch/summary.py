@@ -11,6 +11,7 @@ import msgspec
 from common import topics as T
 from common.maze import Maze
 from common.messages import Cell, Event, Odometry, Plan, WallMap, decode
+from services.controller.metrics import cross_track, time_per_cell_s
 from services.recorder.reader import read_bag
 
 
@@ -26,9 +27,24 @@ class RunRecord:
     counts: dict[str, int] = field(default_factory=dict)
 
 
-def read_run(path: Path, namespace: str) -> RunRecord:
+def recordings(run_dir: Path) -> list[Path]:
+    """The run's MCAP files in order: run.mcap, then run.1.mcap, run.2.mcap, ... written by a
+    recorder that supervisord restarted."""
+    numbered = sorted(run_dir.glob("run.*.mcap"), key=lambda p: int(p.suffixes[0][1:])
+                      if p.suffixes[0][1:].isdigit() else 0)
+    return [p for p in [run_dir / "run.mcap", *numbered] if p.exists()]
+
+
+def read_run(paths: list[Path], namespace: str) -> RunRecord:
+    rec = RunRecord()
+    for path in paths:
+        _read_into(rec, path, namespace)
+    return rec
+
+
+def _read_into(rec: RunRecord, path: Path, namespace: str) -> None:
     bag = read_bag(path)
-    rec = RunRecord(complete=bag.complete)
+    rec.complete = rec.complete and bag.complete
     want: dict[str, type[msgspec.Struct]] = {
         T.PLANNER.key(namespace): Plan, T.ODOM.key(namespace): Odometry,
         T.EVENTS.key(namespace): Event, T.OBSTACLES.key(namespace): WallMap}
@@ -49,7 +65,6 @@ def read_run(path: Path, namespace: str) -> RunRecord:
             rec.events.append(msg)
         elif isinstance(msg, WallMap):
             rec.last_map = msg
-    return rec
 
 
 def traversal(plans: list[Plan]) -> list[Cell]:
@@ -74,6 +89,8 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
     goal = next((e for e in rec.events if e.kind == "goal_reached"), None)
     end_ns = goal.stamp_ns if goal else (rec.odoms[-1].stamp_ns if rec.odoms else 0)
     sim_time_s = end_ns / 1e9
+    xt = cross_track(rec.odoms, rec.plans)
+    per_cell = time_per_cell_s(rec.plans)
     return {
         "reached": goal is not None and collisions == 0,
         "outcome": outcome,
@@ -86,6 +103,10 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
         "wall_time_s": round(wall_time_s, 3),
         "realtime_factor": round(sim_time_s / wall_time_s, 2) if wall_time_s > 0 else 0.0,
         "collisions": collisions,
+        "cross_track_mean_m": round(xt.mean_m, 4),
+        "cross_track_max_m": round(xt.max_m, 4),
+        "time_per_cell_mean_s": round(sum(per_cell) / len(per_cell), 2) if per_cell else 0.0,
+        "time_per_cell_max_s": round(max(per_cell, default=0.0), 2),
         "planner": planner,
         "sensing": sensing,
         "maze": maze.name,
