@@ -68,7 +68,8 @@ class LaserScan(msgspec.Struct, frozen=True, kw_only=True):
                 raise ValueError(f"scan ranges must be finite and >= 0, got {r!r}")
 
     def angles_rad(self) -> list[float]:
-        return [self.angle_min_rad + i * self.angle_increment_rad for i in range(len(self.ranges_m))]
+        n = len(self.ranges_m)
+        return [self.angle_min_rad + i * self.angle_increment_rad for i in range(n)]
 
 
 class WallMap(msgspec.Struct, frozen=True, kw_only=True):

@@ -11,6 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from common import topics as T
+from common.maze import Maze
 from common.messages import (
     MESSAGE_TYPES,
     Event,
@@ -24,7 +25,6 @@ from common.messages import (
     encode,
     json_schema,
 )
-from common.maze import Maze
 
 finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6)
 stamps = st.integers(min_value=0, max_value=2**62)
