@@ -14,20 +14,18 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader
 
 from common import topics as T
 from common.errors import BagError
 from common.messages import Odometry, Plan, VelocityCommand, decode
 from common.service import run_cli
+from services.recorder.reader import iter_records, open_bag
 
 from .core import NS_PER_S
 from .metrics import cross_track
 
 log = logging.getLogger("mazebot.plot")
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 _WANTED = (T.CMD_VEL, T.ODOM, T.PLANNER)
 
 
@@ -44,14 +42,16 @@ class PidRun(msgspec.Struct, kw_only=True):
 def read_run(path: Path, *, namespace: str | None = None) -> PidRun:
     """The controller's messages in a recording; raises :class:`BagError` if ``path`` is not
     an MCAP file or holds no ``cmd_vel`` channel."""
-    try:
-        with open(path, "rb") as f:
-            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-                raise BagError(f"{path}: not an MCAP file (bad magic bytes)")
-            f.seek(0)
-            raw = _read_messages(path, f)
-    except OSError as e:
-        raise BagError(f"{path}: cannot read: {e.strerror}") from e
+    bag = open_bag(path)  # raises BagError naming the file when it is not MCAP
+    wanted_suffixes = {"/" + t.suffix for t in _WANTED}
+    raw: dict[str, list[bytes]] = {}
+    for m in iter_records(bag):
+        if any(m.topic.endswith(sfx) for sfx in wanted_suffixes):
+            raw.setdefault(m.topic, []).append(m.data)
+    if not bag.complete:
+        if not raw:
+            raise BagError(f"{path}: not a readable MCAP recording: {bag.error}")
+        log.warning("%s: recording ends early (%s); using what was complete", path, bag.error)
     namespaces = sorted({key[: -len(T.CMD_VEL.suffix) - 1] for key in raw
                          if key.endswith("/" + T.CMD_VEL.suffix)})
     if namespace is None:
@@ -77,22 +77,6 @@ def read_run(path: Path, *, namespace: str | None = None) -> PidRun:
         series[topic.name] = out
     return PidRun(namespace=namespace, commands=series["cmd_vel"], odoms=series["odom"],
                   plans=series["planner"], rejected=rejected)
-
-
-def _read_messages(path: Path, f: Any) -> dict[str, list[bytes]]:
-    """Payloads per channel topic, in file order, up to the last complete record."""
-    wanted_suffixes = {"/" + t.suffix for t in _WANTED}
-    raw: dict[str, list[bytes]] = {}
-    try:
-        for _schema, channel, message in NonSeekingReader(f).iter_messages(
-                log_time_order=False):
-            if any(channel.topic.endswith(s) for s in wanted_suffixes):
-                raw.setdefault(channel.topic, []).append(message.data)
-    except (McapError, EOFError, ValueError) as e:
-        if not raw:
-            raise BagError(f"{path}: not a readable MCAP recording: {e}") from e
-        log.warning("%s: recording ends early (%s); using what was complete", path, e)
-    return raw
 
 
 def plot_pid(run: PidRun, out: Path, *, title: str = "") -> None:
