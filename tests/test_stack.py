@@ -54,8 +54,9 @@ def test_default_run_reproduces_the_report(tmp_path: Path) -> None:
     # between cell centres.
     assert s["cross_track_mean_m"] <= 0.05 and s["cross_track_max_m"] <= 0.15, s
     assert 0 < s["time_per_cell_mean_s"] <= s["time_per_cell_max_s"] < 15, s
-    png = (out / "run.png").read_bytes()
-    assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 20_000
+    for figure in ("run.png", "pid.png"):
+        png = (out / figure).read_bytes()
+        assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 20_000, figure
     bag = read_bag(out / "run.mcap")
     assert bag.complete, bag.error
     topics = {c.topic for c in bag.channels.values()}

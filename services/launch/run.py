@@ -164,6 +164,11 @@ class StackRun:
                  self.out / "run.png", trail=[(o.x_m, o.y_m) for o in rec.odoms[::5]],
                  title=f"{self.maze.name}: {summary['planner']}, {self.cfg.sensing} sensing, "
                        f"{summary['moves']} moves, {summary['collisions']} collisions")
+        from services.controller.plot import plot_pid
+        from services.controller.plot import read_run as read_pid_run
+
+        plot_pid(read_pid_run(self.out / "run.mcap", namespace=self.cfg.namespace),
+                 self.out / "pid.png", title=f"{self.maze.name}: controller")
         return summary
 
 
@@ -188,7 +193,7 @@ def run(cfg: StackConfig, out_dir: Path) -> int:
           f"max {s['cross_track_max_m']:.3f} m; {s['time_per_cell_mean_s']:.1f} s per cell")
     print(f"  time        {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s wall "
           f"({s['realtime_factor']:.1f}x real time, startup included)")
-    print(f"  wrote       {stack.out / 'run.mcap'}, summary.json, run.png")
+    print(f"  wrote       {stack.out / 'run.mcap'}, summary.json, run.png, pid.png")
     if s["reached"]:
         return EXIT_REACHED
     why = {"no_path": "no path to the goal", "collision": "the robot hit a wall",
