@@ -24,7 +24,9 @@ def add_bus_args(p: argparse.ArgumentParser) -> None:
                    help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="endpoint to listen on (peer mode)")
-    g.add_argument("--mode", choices=("client", "peer"), default=None)
+    # --bus-mode, not --mode: services use --mode for lockstep|realtime.
+    g.add_argument("--bus-mode", dest="bus_mode", choices=("client", "peer"), default=None,
+                   help="zenoh session mode (default client of a router)")
     g.add_argument("--namespace", "--ns", default=None, help="robot namespace (default bot)")
     g.add_argument("--log-level", default="INFO")
 
@@ -33,7 +35,7 @@ def bus_config(args: argparse.Namespace) -> BusConfig:
     path = args.bus_config or deploy_path("bus.toml")
     cfg = load_config(path, BusConfig) if path.exists() else BusConfig()
     return override(cfg, source="command line", connect=args.connect, listen=args.listen,
-                    mode=args.mode, namespace=args.namespace)
+                    mode=args.bus_mode, namespace=args.namespace)
 
 
 def service_config(path: Path | None, default_name: str, typ: type[T]) -> T:

@@ -152,13 +152,8 @@ def main(cfg: SimConfig, maze: Maze, bus_cfg: BusConfig, *, stop: StopFlag,
 
 
 def parser() -> argparse.ArgumentParser:
-    # The bus group also defines --mode (client|peer); here --mode is the time mode, as the
-    # issue spells it, and the bus mode moves to --bus-mode.
-    p = argparse.ArgumentParser(prog="mazebot sim", description=__doc__.split("\n\n")[0],
-                                conflict_handler="resolve")
+    p = argparse.ArgumentParser(prog="mazebot sim", description=__doc__.split("\n\n")[0])
     add_bus_args(p)
-    p.add_argument("--bus-mode", dest="mode", choices=("client", "peer"), default=None,
-                   help="bus session mode (the bus flags' --mode)")
     p.add_argument("--maze", type=Path, default=None,
                    help="maze file (default: the shipped seed maze)")
     p.add_argument("--config", type=Path, default=None, help="default deploy/sim.toml")

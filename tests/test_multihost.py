@@ -4,6 +4,7 @@ its own router, the routers joined over a veth pair between two network namespac
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -78,6 +79,13 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
                     timeout=90)
             assert r.returncode == 0, f"mazebot up in {ns}: {r.stdout}{r.stderr}"
             up.append((ns, run_dir))
+        st = _in(ns_b, "common.cli", "status", "--run-dir", str(run_b), "--config",
+                 str(workstation), timeout=60)
+        assert st.returncode == 0, st.stdout + st.stderr
+        for name in ("router", "recorder", "range_detect", "planner", "controller"):
+            assert re.search(rf"^{name}\s+RUNNING", st.stdout, re.M), st.stdout
+        assert "alive on the bus (bot): controller, planner, range_detect, recorder" in \
+            st.stdout or "sim" in st.stdout, st.stdout
         w = _in(ns_b, "services.launch.watch", "--connect", f"tcp/127.0.0.1:{port_b}",
                 "--timeout", "200", timeout=230)
         assert w.returncode == 0, f"watch on the workstation:\n{w.stdout}{w.stderr}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 from pathlib import Path
@@ -61,6 +62,12 @@ def test_default_run_reproduces_the_report(tmp_path: Path) -> None:
     assert bag.complete, bag.error
     topics = {c.topic for c in bag.channels.values()}
     assert {"bot/odom", "bot/scan", "bot/obstacles", "bot/planner", "bot/cmd_vel"} <= topics
+    # Nothing lost at the fastest lockstep rate: one message per topic per tick, as many
+    # ticks as the simulator ran (the last tick may be cut by the shutdown).
+    counts = {t: s["messages"].get(f"bot/{t}", 0) for t in
+              ("odom", "scan", "obstacles", "planner", "cmd_vel")}
+    sim_ticks = int(re.search(r"sim: (\d+) ticks", (out / "logs" / "sim.log").read_text())[1])
+    assert all(sim_ticks - 1 <= n <= sim_ticks + 1 for n in counts.values()), (sim_ticks, counts)
     # Every service stopped cleanly (exit status 0) under supervisord.
     log = (out / "logs" / "supervisord.log").read_text()
     for name in ("router", "sim", "range_detect", "planner", "controller", "recorder"):

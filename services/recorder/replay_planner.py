@@ -176,7 +176,7 @@ def _maze_file(bag: Bag, maze: str | None, tmp: Path) -> Path:
 def start_planner(bus_cfg: BusConfig, namespace: str, planner: str, maze: Path,
                   log_path: Path, extra: Sequence[str] = ()) -> subprocess.Popen[bytes]:
     args = [sys.executable, "-m", "common.cli", "planner", "--namespace", namespace,
-            "--planner", planner, "--maze", str(maze), "--mode", bus_cfg.mode]
+            "--planner", planner, "--maze", str(maze), "--bus-mode", bus_cfg.mode]
     for ep in bus_cfg.connect:
         args += ["--connect", ep]
     args += list(extra)
