@@ -24,8 +24,7 @@ def centre(c: tuple[int, int]) -> tuple[float, float]:
 
 def join(bus: Bus, proc: Proc) -> tuple[object, object]:
     """Subscribe to the controller's outputs, wait until it is alive and hears us."""
-    bus.subscribe(T.CMD_VEL)
-    bus.subscribe(T.EVENTS)
+    bus.subscribe_many((T.CMD_VEL, T.EVENTS))  # one subscriber: the controller's order
     odom_pub = bus.publisher(T.ODOM)
     plan_pub = bus.publisher(T.PLANNER)
     proc.wait_for_line("controller ready", timeout_s=20)
@@ -36,7 +35,7 @@ def join(bus: Bus, proc: Proc) -> tuple[object, object]:
 
 
 def next_command(bus: Bus, stamp_ns: int) -> VelocityCommand:
-    """The next cmd_vel (events are collected aside); it must carry ``stamp_ns``."""
+    """The next cmd_vel (events before it are skipped); it must carry ``stamp_ns``."""
     while True:
         topic, msg = get_from(bus.inbox, timeout_s=10, what=f"cmd_vel stamped {stamp_ns}")
         if topic is T.CMD_VEL:

@@ -34,8 +34,7 @@ def main(cfg: ControllerConfig, bus_cfg: BusConfig, *, stop: StopFlag) -> int:
     with Bus(bus_cfg, SERVICE) as bus:
         cmd_pub = bus.publisher(T.CMD_VEL)
         event_pub = bus.publisher(T.EVENTS)
-        bus.subscribe(T.ODOM)
-        bus.subscribe(T.PLANNER)
+        bus.subscribe_many((T.ODOM, T.PLANNER))  # keeps publication order across topics
         bus.declare_alive()
         mode = "lockstep" if cfg.lockstep else "realtime"
         print(f"{SERVICE} ready ({mode}, namespace {bus_cfg.namespace})", flush=True)

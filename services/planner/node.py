@@ -51,8 +51,7 @@ def main(cfg: PlannerConfig, bus_cfg: BusConfig, *, stop: StopFlag) -> int:
               TickJoiner(["odom"], lockstep=False, trigger="odom", optional=["obstacles"]))
     bad_maps = 0
     with Bus(bus_cfg, "planner") as bus:
-        bus.subscribe(topics.ODOM)
-        bus.subscribe(topics.OBSTACLES)
+        bus.subscribe_many((topics.ODOM, topics.OBSTACLES))  # keeps publication order
         plans = bus.publisher(topics.PLANNER)
         events = bus.publisher(topics.EVENTS)
         latched = bus.fetch(topics.MAP, timeout_s=cfg.fetch_map_timeout_s)
