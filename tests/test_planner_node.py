@@ -42,8 +42,7 @@ def test_planner_node_answers_each_tick_like_the_tracker(bus: Bus, service) -> N
     sense(true, known, (0, 0))
     latched = known.to_wallmap(stamp_ns=0, version=1, sensing="cell")
     bus.serve(T.MAP, lambda: latched)
-    bus.subscribe(T.PLANNER)
-    bus.subscribe(T.EVENTS)
+    bus.subscribe_many((T.PLANNER, T.EVENTS))
     odom_pub, obst_pub = bus.publisher(T.ODOM), bus.publisher(T.OBSTACLES)
     proc = service("planner", "--planner", "astar")
     proc.wait_for_line("planner ready", timeout_s=30)
@@ -104,8 +103,7 @@ def _drain(bus: Bus, events: list[Event]) -> bool:
 @pytest.mark.timeout(60)
 def test_realtime_node_answers_each_odom_with_the_latest_map(bus: Bus, service) -> None:
     m = Maze.empty(3, 3, fill=0, boundary=1, goals=[(2, 2)])
-    bus.subscribe(T.PLANNER)
-    bus.subscribe(T.EVENTS)
+    bus.subscribe_many((T.PLANNER, T.EVENTS))
     odom_pub, obst_pub = bus.publisher(T.ODOM), bus.publisher(T.OBSTACLES)
     proc = service("planner", "--realtime", "--planner", "dstar", "--diagonal",
                    "--maze", "-")  # "-" is not a file: a clear error, exit 2

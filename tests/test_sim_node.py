@@ -40,8 +40,7 @@ class Driver:
         self.odom_copies: dict[int, list[Odometry]] = {}
         self.scans: dict[int, list[LaserScan]] = {}
         self.events: list[Event] = []
-        for topic in (T.ODOM, T.SCAN, T.EVENTS):
-            bus.subscribe(topic)
+        bus.subscribe_many((T.ODOM, T.SCAN, T.EVENTS))  # in the simulator's order
         self.cmd = bus.publisher(T.CMD_VEL)
         bus.declare_alive()  # the simulator is started with --await pytest
 
