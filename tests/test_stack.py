@@ -110,7 +110,10 @@ def test_planner_killed_mid_run_is_restarted_and_the_run_still_reaches_the_goal(
     assert s["collisions"] == 0
     assert cells(s["traversed"]) == REPORT_TRAVERSAL, "the restarted planner lost its place"
     sup_log = (tmp_path / "kill" / "logs" / "supervisord.log").read_text()
-    assert "exited: planner (terminated by SIGKILL" in sup_log, sup_log
+    assert "exited: planner (terminated by SIGKILL; not expected)" in sup_log, sup_log
+    guard_log = (tmp_path / "kill" / "logs" / "crashguard.log").read_text()
+    assert "planner exited unexpectedly" in guard_log and "restarting in 1 s (1/5)" in \
+        guard_log and "started planner again" in guard_log, guard_log
     planner_log = (tmp_path / "kill" / "logs" / "planner.log").read_text()
     assert planner_log.count("planner ready") == 2, planner_log
     assert "picked up the latched wall map" in planner_log, planner_log

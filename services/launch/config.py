@@ -32,6 +32,9 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     timeout_s: float = 600.0
     max_sim_s: float = 3600.0
     stop_on_collision: bool = True
+    #: A program that crashes is restarted after this delay, at most this many times.
+    restart_delay_s: float = 1.0
+    restart_limit: int = 5
     #: Services the simulator waits for (liveliness tokens) before its first tick.
     await_services: list[str] = msgspec.field(
         default_factory=lambda: ["range_detect", "planner", "controller", "recorder"])
@@ -75,6 +78,8 @@ def supervisor_env(cfg: StackConfig, run_dir: Path, *, local_router: str | None 
         "MAZEBOT_MODE": cfg.mode,
         "MAZEBOT_SIM_FLAGS": " ".join(sim_flags),
         "MAZEBOT_CONTROLLER_FLAGS": "--realtime" if cfg.mode == "realtime" else "",
+        "MAZEBOT_RESTART_DELAY_S": f"{cfg.restart_delay_s:g}",
+        "MAZEBOT_RESTART_LIMIT": str(cfg.restart_limit),
         "PYTHONUNBUFFERED": "1",
     }
     for s in ALL_SERVICES:
