@@ -117,3 +117,16 @@ def test_planner_killed_mid_run_is_restarted_and_the_run_still_reaches_the_goal(
     planner_log = (tmp_path / "kill" / "logs" / "planner.log").read_text()
     assert planner_log.count("planner ready") == 2, planner_log
     assert "picked up the latched wall map" in planner_log, planner_log
+
+
+@pytest.mark.system
+@pytest.mark.timeout(200)
+def test_realtime_run_steps_on_the_wall_clock(tmp_path: Path) -> None:
+    maze = tmp_path / "corridor.txt"
+    maze.write_text("o---o---o---o\n| S       G |\no---o---o---o\n")
+    proc, s = run_cli(tmp_path / "rt", "--maze", str(maze), "--mode", "realtime",
+                      "--planner", "astar")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert cells(s["traversed"]) == [(0, 0), (1, 0), (2, 0)] and s["collisions"] == 0
+    # Simulated time cannot run ahead of the wall clock in realtime mode (startup included).
+    assert 5.0 < s["sim_time_s"] <= s["wall_time_s"] * 1.05, s
