@@ -31,6 +31,25 @@ def add_bus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--log-level", default="INFO")
 
 
+def add_mode_args(p: argparse.ArgumentParser) -> None:
+    """The time mode every service takes: ``--mode lockstep|realtime``, with the shortcuts
+    ``--lockstep`` and ``--realtime``; unset keeps the service's config value."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--mode", dest="time_mode", choices=("lockstep", "realtime"), default=None,
+                   help="lockstep: answer each tick once, in step with the simulator; "
+                        "realtime: answer each odom with the latest inputs")
+    g.add_argument("--lockstep", dest="time_mode", action="store_const", const="lockstep",
+                   help="same as --mode lockstep")
+    g.add_argument("--realtime", dest="time_mode", action="store_const", const="realtime",
+                   help="same as --mode realtime")
+
+
+def lockstep_flag(args: argparse.Namespace) -> bool | None:
+    """``--mode`` as a config value: True for lockstep, False for realtime, None if unset."""
+    mode = getattr(args, "time_mode", None)
+    return None if mode is None else mode == "lockstep"
+
+
 def bus_config(args: argparse.Namespace) -> BusConfig:
     path = args.bus_config or deploy_path("bus.toml")
     cfg = load_config(path, BusConfig) if path.exists() else BusConfig()

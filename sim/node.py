@@ -24,7 +24,13 @@ from common.config import override
 from common.maze import Maze
 from common.mazeio import load_maze
 from common.messages import VelocityCommand
-from common.service import add_bus_args, bus_config, run_cli, service_config
+from common.service import (
+    add_bus_args,
+    add_mode_args,
+    bus_config,
+    run_cli,
+    service_config,
+)
 
 from .config import SimConfig
 from .core import Simulation
@@ -157,8 +163,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--maze", type=Path, default=None,
                    help="maze file (default: the shipped seed maze)")
     p.add_argument("--config", type=Path, default=None, help="default deploy/sim.toml")
-    p.add_argument("--mode", dest="sim_mode", choices=("lockstep", "realtime"), default=None,
-                   help="time mode (default from the config: lockstep)")
+    add_mode_args(p)
     p.add_argument("--tick-s", type=float, default=None, help="tick length, seconds")
     p.add_argument("--scan-hz", type=float, default=None, help="scans per second (10 or 5)")
     p.add_argument("--odom", choices=("truth", "wheel"), default=None)
@@ -175,10 +180,10 @@ def parser() -> argparse.ArgumentParser:
 
 def _main(args: argparse.Namespace) -> int:
     cfg = service_config(args.config, "sim.toml", SimConfig)
-    cfg = override(cfg, mode=args.sim_mode, tick_s=args.tick_s, scan_hz=args.scan_hz,
+    cfg = override(cfg, mode=args.time_mode, tick_s=args.tick_s, scan_hz=args.scan_hz,
                    odom=args.odom, seed=args.seed, await_services=args.await_services,
                    resend_s=args.resend_s)
-    maze = load_maze(args.maze)
+    maze = load_maze(args.maze, check_reachable=False)  # an unsolvable maze is a valid world
     stop = StopFlag().install()
     return main(cfg, maze, bus_config(args), stop=stop, max_ticks=args.max_ticks)
 

@@ -1,4 +1,5 @@
-"""``mazebot explore``: the report's numbers through the command, JSON output, exit codes."""
+"""``mazebot explore``: the report's numbers through the command, JSON output, exit codes;
+the sensing rules of the explorer."""
 
 from __future__ import annotations
 
@@ -6,10 +7,13 @@ import json
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from common.maze import DIRECTION_ORDER, Maze, edge_index
 from common.mazeio import save_maze
-from services.planner.explore import cli
+from common.messages import OPEN, UNKNOWN, WALL, Cell
+from services.planner.explore import cli, sense
 from tests.helpers import ROOT, mazebot_cmd, python_env
 from tests.test_planner import SEED_SHORTEST, SEED_TRAVERSAL, walled_goal_maze
 
@@ -50,3 +54,84 @@ def test_explore_bad_maze_file_is_an_error_naming_the_file(
     bad.write_text("hello\n")
     assert cli(["--maze", str(bad)]) == 2
     assert "bad.txt" in capsys.readouterr().err
+
+
+# ----- sensing ----------------------------------------------------------------------------------
+def _known_edges(m: Maze) -> set[tuple[str, int, int]]:
+    return ({("h", int(j), int(i)) for j, i in zip(*np.nonzero(m.h != UNKNOWN), strict=True)}
+            | {("v", int(j), int(i)) for j, i in zip(*np.nonzero(m.v != UNKNOWN), strict=True)})
+
+
+def _edges_of(cells: list[Cell]) -> set[tuple[str, int, int]]:
+    return {edge_index(c, d) for c in cells for d in DIRECTION_ORDER}
+
+
+def _sensed(true: Maze, cell: Cell, sensing: str) -> tuple[Maze, int]:
+    known = true.unknown_copy()
+    changed = sense(true, known, cell, sensing)  # type: ignore[arg-type]
+    return known, changed
+
+
+def _assert_learned_exactly(true: Maze, known: Maze, changed: int, cells: list[Cell]) -> None:
+    """``known`` holds the true four walls of ``cells`` and nothing else."""
+    expected = _edges_of(cells)
+    got = _known_edges(known)
+    assert got == expected, (f"learned beyond the cells {cells}: {sorted(got - expected)}; "
+                             f"missing {sorted(expected - got)}")
+    assert changed == len(expected)
+    assert np.array_equal(known.h[known.h != UNKNOWN], true.h[known.h != UNKNOWN])
+    assert np.array_equal(known.v[known.v != UNKNOWN], true.v[known.v != UNKNOWN])
+
+
+def test_lidar_senses_three_cells_down_an_open_corridor() -> None:
+    corridor = Maze.empty(6, 1, fill=OPEN, boundary=WALL, goals=[(5, 0)])
+    known, changed = _sensed(corridor, (0, 0), "lidar")
+    _assert_learned_exactly(corridor, known, changed, [(0, 0), (1, 0), (2, 0), (3, 0)])
+    # Cell 4 shares its west wall with cell 3 and nothing else is known about it.
+    assert [corridor.wall((4, 0), d) for d in "NES"] == [WALL, OPEN, WALL]
+    assert [known.wall((4, 0), d) for d in "WNES"] == [OPEN, UNKNOWN, UNKNOWN, UNKNOWN]
+    # Sensing again learns nothing new.
+    assert sense(corridor, known, (0, 0), "lidar") == 0
+    # Cell sensing: the robot's own cell only.
+    known, changed = _sensed(corridor, (0, 0), "cell")
+    _assert_learned_exactly(corridor, known, changed, [(0, 0)])
+
+
+def test_lidar_stops_at_the_first_wall() -> None:
+    corridor = Maze.empty(6, 1, fill=OPEN, boundary=WALL, goals=[(5, 0)])
+    corridor.set_wall((1, 0), "E", WALL)
+    known, changed = _sensed(corridor, (0, 0), "lidar")
+    # Cells 0 and 1; the wall between 1 and 2 is one of cell 1's walls, so it is known.
+    _assert_learned_exactly(corridor, known, changed, [(0, 0), (1, 0)])
+    assert known.wall((2, 0), "W") == WALL and known.wall((2, 0), "E") == UNKNOWN
+    # From the middle of the corridor, both ways: west to the wall at 1|2, east to the end.
+    known, changed = _sensed(corridor, (2, 0), "lidar")
+    _assert_learned_exactly(corridor, known, changed, [(2, 0), (3, 0), (4, 0), (5, 0)])
+
+
+def test_lidar_looks_in_all_four_directions() -> None:
+    # A 9x9 open room, the robot in the centre (4, 4); a different wall on each side, so
+    # each direction reaches its own depth: east 3 cells (the limit), north 1, west 0, south 2.
+    room = Maze.empty(9, 9, fill=OPEN, boundary=WALL, goals=[(8, 8)])
+    room.set_wall((4, 5), "N", WALL)
+    room.set_wall((4, 4), "W", WALL)
+    room.set_wall((4, 2), "S", WALL)
+    known, changed = _sensed(room, (4, 4), "lidar")
+    east = [(5, 4), (6, 4), (7, 4)]
+    north = [(4, 5)]
+    south = [(4, 3), (4, 2)]
+    _assert_learned_exactly(room, known, changed, [(4, 4), *east, *north, *south])
+    # Without walls: three cells each way, the cells four away are not learned.
+    room = Maze.empty(9, 9, fill=OPEN, boundary=WALL, goals=[(8, 8)])
+    known, changed = _sensed(room, (4, 4), "lidar")
+    cross = [(4 + s * k, 4) for s in (1, -1) for k in (1, 2, 3)] + \
+        [(4, 4 + s * k) for s in (1, -1) for k in (1, 2, 3)]
+    _assert_learned_exactly(room, known, changed, [(4, 4), *cross])
+    for far in ((8, 4), (0, 4), (4, 8), (4, 0)):
+        assert UNKNOWN in [known.wall(far, d) for d in DIRECTION_ORDER], far
+
+
+def test_unknown_sensing_is_an_error() -> None:
+    corridor = Maze.empty(2, 1, fill=OPEN, boundary=WALL, goals=[(1, 0)])
+    with pytest.raises(ValueError, match="unknown sensing 'sonar'"):
+        sense(corridor, corridor.unknown_copy(), (0, 0), "sonar")  # type: ignore[arg-type]

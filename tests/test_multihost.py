@@ -84,8 +84,9 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
         assert st.returncode == 0, st.stdout + st.stderr
         for name in ("router", "recorder", "range_detect", "planner", "controller"):
             assert re.search(rf"^{name}\s+RUNNING", st.stdout, re.M), st.stdout
-        assert "alive on the bus (bot): controller, planner, range_detect, recorder" in \
-            st.stdout or "sim" in st.stdout, st.stdout
+        # The robot host's simulator is seen across the two routers.
+        assert "alive on the bus (bot): controller, planner, range_detect, recorder, sim" \
+            in st.stdout, st.stdout
         w = _in(ns_b, "services.launch.watch", "--connect", f"tcp/127.0.0.1:{port_b}",
                 "--timeout", "200", timeout=230)
         assert w.returncode == 0, f"watch on the workstation:\n{w.stdout}{w.stderr}"

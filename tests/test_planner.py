@@ -17,6 +17,7 @@ from common.mazegen import generate
 from common.mazeio import load_maze
 from common.messages import OPEN, UNKNOWN, WALL, Cell
 from services.planner.base import SQRT2, Grid, changed_edges, path_cost, path_problems
+from services.planner.dstar import DStarLitePlanner
 from services.planner.explore import explore, sense
 from services.planner.registry import PLANNERS, make_planner
 
@@ -51,14 +52,19 @@ def test_lidar_sensing_reaches_the_seed_goal_in_at_most_20_moves(name: str) -> N
 
 
 def test_lidar_beats_seed_cell_sensing_on_generated_braided_mazes() -> None:
-    # 12 mazes here; `mazebot bench planner --explore 50` gives the figure over 50.
-    mazes = [generate(16, 16, seed=s, braid=0.5) for s in range(12)]
-    seed_moves = [explore(m, make_planner("seed"), sensing="cell").moves for m in mazes]
-    best = min(np.mean([explore(m, make_planner(n), sensing="lidar").moves for m in mazes])
-               for n in PLANNERS)
-    print(f"mean moves over 12 mazes: seed/cell {np.mean(seed_moves):.2f}, "
-          f"best/lidar {best:.2f}")
-    assert best < np.mean(seed_moves)
+    # The figure: 50 braided 16x16 mazes (`mazebot bench planner --explore 50` too).
+    mazes = [generate(16, 16, seed=s, braid=0.5) for s in range(50)]
+    runs = {("seed", "cell"): [explore(m, make_planner("seed"), sensing="cell") for m in mazes]}
+    runs |= {(n, "lidar"): [explore(m, make_planner(n), sensing="lidar") for m in mazes]
+             for n in sorted(PLANNERS)}
+    for (n, sensing), rs in runs.items():
+        assert all(r.reached for r in rs), f"{n}/{sensing} did not reach every goal"
+    mean = {k: float(np.mean([r.moves for r in rs])) for k, rs in runs.items()}
+    best = min((k for k in mean if k[1] == "lidar"), key=mean.__getitem__)
+    print(f"mean moves over {len(mazes)} braided 16x16 mazes: "
+          + ", ".join(f"{n}/{s} {v:.2f}" for (n, s), v in mean.items())
+          + f"; best with lidar: {best[0]} {mean[best]:.2f}")
+    assert mean[best] < mean["seed", "cell"], mean
 
 
 # ----- the graph and the diagonal rule -------------------------------------------------------
@@ -217,6 +223,51 @@ def test_dstar_repairs_match_astar_after_every_discovery(seed: int, braid: float
         cell = paths["dstar"][1]  # type: ignore[index]
         sense(true, known, cell, sensing)  # type: ignore[arg-type]
     assert cell in true.goals, f"seed {seed}: did not reach the goal"
+
+
+def _direction(a: Cell, b: Cell) -> str:
+    return next(d for d, step in DIRECTIONS.items() if step == (b[0] - a[0], b[1] - a[1]))
+
+
+def test_dstar_repairs_its_search_instead_of_starting_again() -> None:
+    # 64x64 braided mazes, fully known; the robot at the start has planned once, then finds a
+    # wall on its path: the first edge of the path whose closing makes the way longer (but
+    # leaves one). The repair must expand far fewer cells than a fresh D* Lite on the new map
+    # (summed over the mazes: under 1/5; each maze: under 1/2) and give a path as short.
+    # Measured: 0.12 summed, 0.02-0.25 per maze; a search from scratch would be ~1.
+    rows = []
+    for seed in range(8):
+        true = generate(64, 64, seed=seed, braid=0.5)
+        start, goals = true.start, true.goals
+        dstar = DStarLitePlanner()
+        path = dstar.plan(true, start, goals)
+        assert path is not None
+        before = path_cost(path)
+        astar = make_planner("astar")
+        for a, b in zip(path, path[1:], strict=False):
+            walled = true.copy()
+            walled.set_wall(a, _direction(a, b), WALL)
+            detour = astar.plan(walled, start, goals)
+            if detour is not None and path_cost(detour) > before:
+                break
+        else:
+            pytest.fail(f"seed {seed}: no wall on the path lengthens it")
+        done = dstar.expansions
+        repaired = dstar.plan(walled, start, goals)
+        repair = dstar.expansions - done
+        fresh = DStarLitePlanner()
+        scratch = fresh.plan(walled, start, goals)
+        assert repaired is not None and scratch is not None
+        assert path_problems(walled, repaired, start, goals) == [], (seed, repaired)
+        assert path_cost(repaired) == path_cost(scratch) == path_cost(detour), seed
+        assert fresh.expansions > 0
+        rows.append((seed, (a, b), repair, fresh.expansions))
+    print("D* Lite repair / fresh expansions:",
+          ", ".join(f"seed {s} wall {w}: {r}/{f}" for s, w, r, f in rows))
+    for s, w, r, f in rows:
+        assert r < f / 2, f"seed {s}, wall {w}: the repair expanded {r}, a fresh search {f}"
+    repair_total, fresh_total = sum(r[2] for r in rows), sum(r[3] for r in rows)
+    assert repair_total < fresh_total / 5, (repair_total, fresh_total)
 
 
 @pytest.mark.parametrize("name", sorted(PLANNERS))

@@ -1,11 +1,15 @@
 """``mazebot replay``: the pure scheduling core (file order, equal stamps, offsets, topic
-selection, lockstep groups) and the real process republishing a recording, paced and in
-lockstep against a live answerer."""
+selection, lockstep groups) and the real process republishing a recording, paced, looped and
+in lockstep against a live answerer; a dead endpoint fails in bounded time and a truncated
+recording exits 3 once replayed."""
 
 from __future__ import annotations
 
 import io
 import queue
+import subprocess
+import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -13,6 +17,7 @@ import pytest
 from common import topics as T
 from common.bus import Bus, BusConfig
 from common.messages import Plan, encode
+from services.recorder.baginfo import EXIT_TRUNCATED
 from services.recorder.reader import Bag, BagMessage, read_bag
 from services.recorder.replay import (
     Progress,
@@ -22,7 +27,7 @@ from services.recorder.replay import (
     tick_groups,
 )
 from services.recorder.writer import BagWriter
-from tests.helpers import mazebot_cmd, start_process
+from tests.helpers import free_port, mazebot_cmd, python_env, start_process, wait_until
 from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze
 
 
@@ -141,3 +146,88 @@ def test_replay_rejects_a_bag_without_bus_messages(tmp_path: Path) -> None:
     w.finish()
     with pytest.raises(MazebotError, match="no recorded bus messages"):
         replay(read_bag(tmp_path / "e.mcap"), BusConfig(), progress=False)
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_replay_to_a_dead_endpoint_fails_in_bounded_time_naming_it(tmp_path: Path) -> None:
+    bag = make_bag(tmp_path / "r.mcap", ticks=3)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    t0 = time.monotonic()
+    done = subprocess.run(mazebot_cmd("replay", str(bag.path), "--connect", endpoint,
+                                      "--connect-timeout", "2", "--no-progress"),
+                          capture_output=True, text=True, timeout=40, env=python_env())
+    elapsed = time.monotonic() - t0
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f"no zenoh router answered at {endpoint} within 2 s" in done.stderr, done.stderr
+    assert elapsed < 20, f"took {elapsed:.1f} s"
+
+
+def cut_bag(tmp_path: Path, *, ticks: int = 40, keep: float = 0.6) -> Path:
+    """A recording of several chunks without summary nor footer, cut at ``keep`` of its
+    bytes (a recorder killed mid-run)."""
+    full = tmp_path / "full.mcap"
+    w = BagWriter(full, namespace="bot", flush_interval_s=0.0)
+    w.record_maze(seed_maze().to_info())
+    for topic, msg in lockstep_run(ticks):
+        w.record(topic.key("bot"), encode(msg))
+        if msg.stamp_ns % 500_000_000 == 0:
+            w.flush()
+    w.flush()
+    data = full.read_bytes()
+    part = tmp_path / "part.mcap"
+    part.write_bytes(data[:int(len(data) * keep)])
+    return part
+
+
+@pytest.mark.system
+@pytest.mark.timeout(90)
+def test_replay_of_a_truncated_recording_publishes_what_it_recovered_and_exits_3(
+        router: str, tmp_path: Path) -> None:
+    part = cut_bag(tmp_path)
+    bag = read_bag(part)
+    assert not bag.complete and bag.chunks > 0
+    recovered = len(bus_messages(bag))
+    assert recovered > 0
+    got: queue.Queue[str] = queue.Queue()
+    with Bus(BusConfig(connect=[router], namespace="cut"), "pytest") as bus:
+        bus.subscribe_raw("cut/*", lambda k, d, ts: got.put(k))
+        done = subprocess.run(mazebot_cmd(
+            "replay", str(part), "--rate", "20", "--remap", "cut", "--connect", router,
+            "--wait-subscribers", "10", "--no-progress"),
+            capture_output=True, text=True, timeout=60, env=python_env())
+        assert done.returncode == EXIT_TRUNCATED, done.stdout + done.stderr
+        wait_until(lambda: got.qsize() >= recovered, timeout_s=10,
+                   what=f"the {recovered} recovered messages")
+    assert f"replay done: {recovered} messages published" in done.stdout, done.stdout
+    assert "is truncated" in done.stderr and f"exit {EXIT_TRUNCATED}" in done.stderr
+
+
+@pytest.mark.system
+@pytest.mark.timeout(90)
+def test_loop_replays_the_recording_again_until_interrupted(router: str,
+                                                            tmp_path: Path) -> None:
+    bag = make_bag(tmp_path / "r.mcap", ticks=3)
+    expected = Counter((f"loop/{t.suffix}", encode(m)) for t, m in lockstep_run(3))
+    got: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    with Bus(BusConfig(connect=[router], namespace="loop"), "pytest") as bus:
+        bus.subscribe_raw("loop/*", lambda k, d, ts: got.put((k, d)))
+        proc = start_process("replay", mazebot_cmd(
+            "replay", str(bag.path), "--loop", "--rate", "2", "--remap", "loop",
+            "--connect", router, "--wait-subscribers", "10", "--no-progress"),
+            log_dir=tmp_path)
+        seen: Counter[tuple[str, bytes]] = Counter()
+        deadline = time.monotonic() + 30
+        while any(seen[k] < 2 * n for k, n in expected.items()):
+            try:
+                item = got.get(timeout=max(deadline - time.monotonic(), 0.0))
+            except (queue.Empty, ValueError):
+                item = None
+            if item is None or time.monotonic() > deadline:
+                raise AssertionError(f"timed out waiting for a second pass; got {seen}\n"
+                                     f"{proc.log_text()}")
+            assert item in expected, item
+            seen[item] += 1
+        assert proc.popen.poll() is None, "the looping replay ended by itself"
+        assert proc.stop() == 0, proc.log_text()
+    assert "replay done" in proc.log_text()

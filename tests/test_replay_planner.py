@@ -1,12 +1,20 @@
-"""``mazebot replay FILE --into planner --compare``: a run of the real planner, recorded by
-the real recorder, is fed back to a fresh planner and every plan is reproduced; another
-planner algorithm reports the differences and exits 1."""
+"""``mazebot replay FILE --into planner``: a run of the real planner, recorded by the real
+recorder, is fed back to a fresh planner and every plan is reproduced (comparing is the
+default); another planner algorithm reports the real differences (the planner field left
+out) and exits 1; with no ``--connect`` the replay brings its own router; a truncated
+recording exits 3; a dead endpoint, an unknown planner or a planner that exits at once fail
+in bounded time."""
 
 from __future__ import annotations
 
 import math
+import re
+import socket
 import subprocess
+import time
 from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -14,14 +22,23 @@ import msgspec
 import pytest
 
 from common import topics as T
-from common.bus import Bus
+from common.bus import Bus, BusConfig
 from common.maze import Maze
 from common.mazeio import seed_maze_path
 from common.messages import Odometry, Plan, encode
+from services.recorder.baginfo import EXIT_TRUNCATED
 from services.recorder.reader import read_bag
 from services.recorder.replay_planner import Comparison, plan_differences, planner_ticks
 from services.recorder.writer import BagWriter
-from tests.helpers import get_from, mazebot_cmd, python_env, wait_until
+from tests.helpers import (
+    Proc,
+    free_port,
+    get_from,
+    mazebot_cmd,
+    python_env,
+    start_process,
+    wait_until,
+)
 from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze
 
 NS = "test"
@@ -106,41 +123,197 @@ def _drive(bus: Bus, maze: Maze, ticks: int) -> list[Plan]:
     return plans
 
 
+@dataclass(frozen=True)
+class RecordedRun:
+    path: Path
+    plans: int
+
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> RecordedRun:
+    """A run of the real astar planner driven to the goal, recorded by the real recorder
+    through a real router (stopped before the replays, which bring their own)."""
+    tmp = tmp_path_factory.mktemp("recorded-run")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = start_process("router", mazebot_cmd("router", "--listen", endpoint), log_dir=tmp)
+    procs: list[Proc] = []
+
+    def service(name: str, *args: str) -> Proc:
+        procs.append(start_process(name, mazebot_cmd(name, "--connect", endpoint,
+                                                     "--namespace", NS, *args), log_dir=tmp))
+        return procs[-1]
+
+    out = tmp / "run.mcap"
+    try:
+        router.wait_for_line("router ready", timeout_s=20)
+        maze = seed_maze()
+        with Bus(BusConfig(connect=[endpoint], namespace=NS), "pytest") as bus:
+            bus.serve(T.MAZE, lambda: maze.to_info())
+            bus.subscribe(T.PLANNER)
+            planner = service("planner", "--planner", "astar", "--maze", str(seed_maze_path()))
+            rec = service("recorder", "--out", str(out), "--meta", f"maze={seed_maze_path()}",
+                          "--meta", "planner=astar")
+            planner.wait_for_line("planner ready", timeout_s=30)
+            rec.wait_for_line("recorder ready", timeout_s=30)
+            assert not bus.wait_alive(["planner", "recorder"], timeout_s=10), "liveliness"
+            plans = _drive(bus, maze, 400)
+            assert plans[-1].status == "reached", f"no goal in {len(plans)} ticks"
+            assert len({tuple(p.arrived) for p in plans}) > 5 and plans[-1].replans > 1
+
+            def recorded_all() -> bool:
+                counts = Counter(m.topic for m in read_bag(out).messages)
+                return counts[T.PLANNER.key(NS)] >= len(plans)
+
+            wait_until(recorded_all, timeout_s=20, what="every plan flushed to the recording")
+            assert rec.stop() == 0, rec.log_text()
+    finally:
+        for p in reversed(procs):
+            p.stop()
+        code = router.stop()
+    assert code == 0, router.log_text()
+    return RecordedRun(out, len(plans))
+
+
+def replay(path: Path, *extra: str, timeout_s: float = 120
+           ) -> tuple[subprocess.CompletedProcess[str], float]:
+    """``mazebot replay PATH --into planner --no-progress EXTRA...``: (result, seconds)."""
+    t0 = time.monotonic()
+    done = subprocess.run(mazebot_cmd("replay", str(path), "--into", "planner",
+                                      "--no-progress", *extra),
+                          capture_output=True, text=True, timeout=timeout_s, env=python_env())
+    return done, time.monotonic() - t0
+
+
+def _differing_fields(stdout: str) -> set[str]:
+    m = re.search(r"plans differ, in: ([a-z_, ]+);", stdout)
+    assert m is not None, stdout
+    return set(m[1].split(", "))
+
+
 @pytest.mark.system
 @pytest.mark.timeout(150)
-def test_replay_into_planner_reproduces_every_plan(bus: Bus, service: Any, router: str,
-                                                   tmp_path: Path) -> None:
-    maze = seed_maze()
-    bus.serve(T.MAZE, lambda: maze.to_info())
-    bus.subscribe(T.PLANNER)
-    out = tmp_path / "run.mcap"
-    planner = service("planner", "--planner", "astar", "--maze", str(seed_maze_path()))
-    rec = service("recorder", "--out", str(out), "--meta", f"maze={seed_maze_path()}",
-                  "--meta", "planner=astar")
-    planner.wait_for_line("planner ready", timeout_s=30)
-    rec.wait_for_line("recorder ready", timeout_s=30)
-    assert not bus.wait_alive(["planner", "recorder"], timeout_s=10), "liveliness tokens"
-    plans = _drive(bus, maze, 400)
-    assert plans[-1].status == "reached", f"run did not reach the goal in {len(plans)} ticks"
-    assert len({tuple(p.arrived) for p in plans}) > 5 and plans[-1].replans > 1
-
-    def recorded_all() -> bool:
-        return Counter(m.topic for m in read_bag(out).messages)[T.PLANNER.key(NS)] >= len(plans)
-
-    wait_until(recorded_all, timeout_s=20, what="every plan flushed to the recording")
-    assert rec.stop() == 0, rec.log_text()
-
-    def replay(*extra: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            mazebot_cmd("replay", str(out), "--into", "planner", "--connect", router,
-                        "--namespace", "again", "--no-progress", *extra),
-            capture_output=True, text=True, timeout=120, env=python_env())
-
-    same = replay("--compare")
+def test_replay_into_the_recorded_planner_reproduces_every_plan(
+        recorded_run: RecordedRun, router: str) -> None:
+    """No --compare flag: comparing is the default."""
+    n = recorded_run.plans
+    same, _ = replay(recorded_run.path, "--connect", router, "--namespace", "again")
     assert same.returncode == 0, same.stdout + same.stderr
-    assert f"{len(plans)}/{len(plans)} plans identical" in same.stdout, same.stdout
+    assert f"{n}/{n} plans identical" in same.stdout, same.stdout
+    assert "ignoring" not in same.stdout
 
-    other = replay("--compare", "--planner", "floodfill")
+
+@pytest.mark.system
+@pytest.mark.timeout(150)
+def test_replay_into_another_planner_lists_the_real_differences(
+        recorded_run: RecordedRun, router: str) -> None:
+    """floodfill explores the seed maze otherwise than astar: the paths differ. The planner
+    field, different in every plan, is left out and the output says so."""
+    other, _ = replay(recorded_run.path, "--connect", router, "--namespace", "again",
+                      "--compare", "--planner", "floodfill")
     assert other.returncode == 1, other.stdout + other.stderr
-    assert "plans differ" in other.stdout and "planner: recorded 'astar' != replayed " \
-        "'floodfill'" in other.stdout, other.stdout
+    fields = _differing_fields(other.stdout)
+    assert "path" in fields and "planner" not in fields, other.stdout
+    assert "ignoring planner" in other.stdout, other.stdout
+    assert "recorded with astar: the plans' planner field is left out" in other.stdout
+    assert re.search(r"tick [0-9.]+ s: path: recorded ", other.stdout), other.stdout
+    assert "planner: recorded" not in other.stdout, other.stdout
+
+
+@pytest.mark.system
+@pytest.mark.timeout(150)
+def test_replay_into_planner_with_nothing_running_brings_its_own_router(
+        recorded_run: RecordedRun) -> None:
+    """The README's command, no --connect and no router: a private router on a free
+    loopback port, stopped (exit 0) at the end."""
+    n = recorded_run.plans
+    done, _ = replay(recorded_run.path, "--compare", timeout_s=90)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert f"{n}/{n} plans identical" in done.stdout, done.stdout
+    m = re.search(r"private router on tcp/127\.0\.0\.1:(\d+)", done.stdout)
+    assert m is not None, done.stdout
+    assert f"private router tcp/127.0.0.1:{m[1]} stopped (exit 0)" in done.stderr, done.stderr
+    with pytest.raises(ConnectionRefusedError), \
+            socket.create_connection(("127.0.0.1", int(m[1])), timeout=5):
+        pass  # the router is gone: nothing listens on its port any more
+
+
+def rechunked_and_cut(src: Path, tmp: Path, *, every: int = 50, keep: float = 0.5) -> Path:
+    """The recording (bus channels, metadata) rewritten with a chunk closed every ``every``
+    messages, as the recorder does every ``flush_interval_s`` in a longer run (this drive
+    fits in one), then cut at ``keep`` of its bytes without summary nor footer (a recorder
+    killed mid-run)."""
+    bag = read_bag(src)
+    full = tmp / "chunked.mcap"
+    with open(full, "wb") as f:
+        w = BagWriter(f, namespace=bag.namespace, metadata=bag.metadata["mazebot"],
+                      foxglove=False)
+        for i, m in enumerate(x for x in bag.messages if "/foxglove/" not in x.topic):
+            w.record(m.topic, m.data)
+            if i % every == every - 1:
+                w.flush()
+        w.flush()
+    data = full.read_bytes()
+    part = tmp / "part.mcap"
+    part.write_bytes(data[:int(len(data) * keep)])
+    return part
+
+
+@pytest.mark.system
+@pytest.mark.timeout(150)
+def test_replay_of_a_truncated_recording_compares_what_it_recovered_and_exits_3(
+        recorded_run: RecordedRun, router: str, tmp_path: Path) -> None:
+    part = rechunked_and_cut(recorded_run.path, tmp_path)
+    bag = read_bag(part)
+    assert not bag.complete
+    kept = len(planner_ticks(bag).ticks)
+    assert 0 < kept < recorded_run.plans
+    done, _ = replay(part, "--connect", router, "--namespace", "cut")
+    assert done.returncode == EXIT_TRUNCATED, done.stdout + done.stderr
+    assert f"{kept}/{kept} plans identical" in done.stdout, done.stdout
+    assert "is truncated" in done.stderr and f"exit {EXIT_TRUNCATED}" in done.stderr
+
+
+def tiny_bag(path: Path) -> Path:
+    w = BagWriter(path, namespace="bot", metadata={"planner": "astar"})
+    w.record_maze(seed_maze().to_info())
+    for t, m in lockstep_run(3):
+        w.record(t.key("bot"), encode(m))
+    w.finish()
+    return path
+
+
+def _fails_fast(done: subprocess.CompletedProcess[str], elapsed: float,
+                needles: Sequence[str]) -> None:
+    assert done.returncode == 2, done.stdout + done.stderr
+    for needle in needles:
+        assert needle in done.stderr, done.stderr
+    assert elapsed < 20, f"took {elapsed:.1f} s"
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_replay_into_planner_at_a_dead_endpoint_fails_naming_it(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    done, elapsed = replay(tiny_bag(tmp_path / "r.mcap"), "--connect", endpoint,
+                           "--connect-timeout", "2", timeout_s=40)
+    _fails_fast(done, elapsed, [f"no zenoh router answered at {endpoint} within 2 s"])
+
+
+@pytest.mark.system
+@pytest.mark.timeout(90)
+def test_an_unknown_planner_is_refused_up_front(router: str, tmp_path: Path) -> None:
+    done, elapsed = replay(tiny_bag(tmp_path / "r.mcap"), "--connect", router,
+                           "--planner", "nosuch", timeout_s=45)
+    _fails_fast(done, elapsed, ["--planner 'nosuch': unknown planner; "
+                                "known: astar, dstar, floodfill, seed"])
+
+
+@pytest.mark.system
+@pytest.mark.timeout(90)
+def test_a_planner_that_exits_at_once_fails_the_replay_at_once(router: str,
+                                                                tmp_path: Path) -> None:
+    """The child planner refuses a flag and exits 2 at once: no waiting for its token."""
+    done, elapsed = replay(tiny_bag(tmp_path / "r.mcap"), "--connect", router,
+                           "--planner-arg=--no-such-flag", timeout_s=45)
+    _fails_fast(done, elapsed, ["the planner exited 2 before coming up",
+                                "unrecognized arguments: --no-such-flag"])

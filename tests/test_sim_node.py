@@ -174,23 +174,44 @@ def test_two_lockstep_runs_give_identical_odometry(bus: Bus,
 @pytest.mark.timeout(60)
 def test_watchdog_stops_the_robot_in_realtime(driver: Driver,
                                               service: Callable[..., Any]) -> None:
-    service("sim", "--mode", "realtime")
-    last_cmd_ns = 0
+    # The watchdog is 0.5 s of simulation time: the last command (tick L, applied at tick L,
+    # or L + 1 when it arrives a tick late) still drives the robot at L + 0.3, 0.4 and 0.5 s;
+    # the wheels are stopped at L + 0.5 s (L + 0.6 s if late), so the robot stands still by
+    # L + 0.7 s. A 0.4 s or a 0.7 s watchdog fails. Times are odometry stamps (simulation
+    # time), never the wall clock. After the stop the robot rocks back ~2 mm for one tick.
+    last = 6  # the last commanded tick
+    end = last + 10
+    start_sim(service, "--mode", "realtime")  # --await pytest: tick 0 is not missed
+    commanded: list[int] = []
     while True:
         odom = driver.next_odom()
-        if odom.stamp_ns <= 1_000_000_000:
+        k = odom.stamp_ns // TICK_NS
+        if k <= last:
             driver.send(odom.stamp_ns, 0.2, 0.0)
-            last_cmd_ns = odom.stamp_ns
-        elif odom.stamp_ns >= last_cmd_ns + 1_300_000_000:
+            commanded.append(k)
+        if k >= end:
             break
-    by_stamp = {o.stamp_ns: o for o in driver.odoms.values()}
-    moving = by_stamp.get(last_cmd_ns + 300_000_000)
-    if moving is not None:
-        assert moving.v_mps == pytest.approx(0.2, abs=0.02), "stopped before the watchdog"
-    late = [o for s, o in sorted(by_stamp.items()) if s >= last_cmd_ns + 1_000_000_000]
-    assert len(late) >= 2, f"odometry after the watchdog: {late}"
-    assert all(abs(o.v_mps) < 0.01 for o in late), [o.v_mps for o in late]
-    assert late[-1].x_m == pytest.approx(late[0].x_m, abs=1e-3)
+    assert commanded == list(range(last + 1)), f"commanded ticks {commanded}, awaited 0..{last}"
+
+    def at(dt_ticks: int) -> Odometry:
+        k = last + dt_ticks
+        got = driver.odoms.get(k)
+        assert got is not None, (f"no odometry stamped {k * TICK_NS / 1e9:.1f} s (awaited "
+                                 f"last command + {dt_ticks / 10:.1f} s); got ticks "
+                                 f"{sorted(driver.odoms)}")
+        assert got.stamp_ns == k * TICK_NS
+        return got
+
+    for dt in (3, 4, 5):
+        v = at(dt).v_mps
+        assert v == pytest.approx(0.2, abs=0.02), \
+            f"speed {v:.3f} m/s at last command + {dt / 10:.1f} s: stopped before the watchdog"
+    stopped = [at(dt) for dt in range(7, end - last + 1)]
+    speeds = [round(o.v_mps, 4) for o in stopped]
+    assert all(abs(o.v_mps) < 0.02 for o in stopped), \
+        f"speeds from last command + 0.7 s: {speeds}: the watchdog did not stop the robot"
+    drift = stopped[-1].x_m - stopped[0].x_m
+    assert abs(drift) < 0.005, f"moved {drift:+.4f} m from last command + 0.7 s to + 1.0 s"
 
 
 @pytest.mark.timeout(60)

@@ -11,8 +11,12 @@ from pathlib import Path
 
 import pytest
 
+from common.maze import Maze, edge_index
+from common.mazeio import load_maze
+from common.messages import UNKNOWN
 from services.launch.config import load_stack_config
 from services.launch.run import StackRun
+from services.launch.summary import read_run
 from services.recorder.reader import read_bag
 from tests.helpers import mazebot_cmd, python_env
 
@@ -31,8 +35,9 @@ def cells(rows: list[list[int]]) -> list[tuple[int, int]]:
     return [(int(x), int(y)) for x, y in rows]
 
 
-def run_cli(out: Path, *args: str) -> tuple[subprocess.CompletedProcess[str], dict]:
-    proc = subprocess.run(mazebot_cmd("run", "--out", str(out), "--timeout", "240", *args),
+def run_cli(out: Path, *args: str, timeout: str = "240"
+            ) -> tuple[subprocess.CompletedProcess[str], dict]:
+    proc = subprocess.run(mazebot_cmd("run", "--out", str(out), "--timeout", timeout, *args),
                           capture_output=True, text=True, env=python_env(), timeout=300)
     summary_path = out / "summary.json"
     assert summary_path.exists(), f"no summary.json; stdout:\n{proc.stdout}\n{proc.stderr}"
@@ -68,6 +73,8 @@ def test_default_run_reproduces_the_report(tmp_path: Path) -> None:
               ("odom", "scan", "obstacles", "planner", "cmd_vel")}
     sim_ticks = int(re.search(r"sim: (\d+) ticks", (out / "logs" / "sim.log").read_text())[1])
     assert all(sim_ticks - 1 <= n <= sim_ticks + 1 for n in counts.values()), (sim_ticks, counts)
+    # The map the robot built through the real sim's noisy LIDAR: no false or missed walls.
+    assert wrong_known_edges(out) == 0
     # Every service stopped cleanly (exit status 0) under supervisord.
     log = (out / "logs" / "supervisord.log").read_text()
     for name in ("router", "sim", "range_detect", "planner", "controller", "recorder"):
@@ -82,6 +89,56 @@ def test_lidar_run_with_the_best_planner_needs_at_most_20_moves(tmp_path: Path) 
     assert s["reached"] is True and s["collisions"] == 0
     assert s["moves"] <= 20, s["traversed"]
     assert cells(s["traversed"])[-1] == (4, 4)
+    assert wrong_known_edges(tmp_path / "lidar") == 0
+    # LIDAR sensing knows more of the maze than the seed's four walls per visited cell.
+    visited = {c for c in cells(s["traversed"])}
+    assert known_edges(tmp_path / "lidar") > len({edge for c in visited for edge in
+                                                   cell_edges(c)})
+
+
+def final_map(out: Path) -> Maze:
+    rec = read_run([out / "run.mcap"], "bot")
+    assert rec.last_map is not None, "no obstacles recorded"
+    known = load_maze().unknown_copy()
+    known.update_from_wallmap(rec.last_map)
+    return known
+
+
+def wrong_known_edges(out: Path) -> int:
+    truth, known = load_maze(), final_map(out)
+    mask_h, mask_v = known.h != UNKNOWN, known.v != UNKNOWN
+    return int((known.h[mask_h] != truth.h[mask_h]).sum()
+               + (known.v[mask_v] != truth.v[mask_v]).sum())
+
+
+def known_edges(out: Path) -> int:
+    return final_map(out).known_count()
+
+
+def cell_edges(c: tuple[int, int]) -> list[tuple[str, int, int]]:
+    return [edge_index(c, d) for d in "ENWS"]
+
+
+@pytest.mark.system
+@pytest.mark.timeout(200)
+def test_a_maze_without_a_path_ends_with_no_path_and_a_clear_message(tmp_path: Path) -> None:
+    maze = tmp_path / "walled.txt"
+    maze.write_text("o---o---o---o\n| S     | G |\no---o---o---o\n")
+    proc, s = run_cli(tmp_path / "nopath", "--maze", str(maze))
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert s["outcome"] == "no_path" and s["reached"] is False, s
+    assert "goal not reached: no path to the goal" in proc.stderr
+    # It drove to the wall, sensed it from the next cell and stopped there.
+    assert "no path from cell (1, 0)" in s["message"], s["message"]
+
+
+@pytest.mark.system
+@pytest.mark.timeout(200)
+def test_a_run_past_its_timeout_stops_cleanly_and_fails(tmp_path: Path) -> None:
+    proc, s = run_cli(tmp_path / "short", timeout="4")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert s["outcome"] == "timeout" and s["reached"] is False, s
+    assert "goal not reached: timed out" in proc.stderr
 
 
 @pytest.mark.system

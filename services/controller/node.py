@@ -18,7 +18,14 @@ from common.bus import Bus, BusConfig, StopFlag
 from common.config import override
 from common.lockstep import TickJoiner
 from common.messages import Event, Odometry, Plan
-from common.service import add_bus_args, bus_config, run_cli, service_config
+from common.service import (
+    add_bus_args,
+    add_mode_args,
+    bus_config,
+    lockstep_flag,
+    run_cli,
+    service_config,
+)
 
 from .core import Command, ControlInputs, Controller, ControllerConfig
 
@@ -77,11 +84,7 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mazebot controller", description=__doc__.split("\n")[0])
     p.add_argument("--config", type=Path, default=None,
                    help="controller TOML (default deploy/controller.toml)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--realtime", dest="lockstep", action="store_false", default=None,
-                   help="answer each odom with the latest plan")
-    g.add_argument("--lockstep", dest="lockstep", action="store_true",
-                   help="answer each tick once (default)")
+    add_mode_args(p)
     p.add_argument("--lookahead-m", type=float, default=None,
                    help="segment-tracking lookahead (m); 0 aims straight at the waypoint")
     p.add_argument("--max-linear-mps", type=float, default=None)
@@ -94,7 +97,7 @@ def parser() -> argparse.ArgumentParser:
 
 def _main(args: argparse.Namespace) -> int:
     cfg = service_config(args.config, "controller.toml", ControllerConfig)
-    cfg = override(cfg, lockstep=args.lockstep, lookahead_m=args.lookahead_m,
+    cfg = override(cfg, lockstep=lockstep_flag(args), lookahead_m=args.lookahead_m,
                    max_linear_mps=args.max_linear_mps, max_angular_radps=args.max_angular_radps,
                    watchdog_s=args.watchdog_s)
     return main(cfg, bus_config(args), stop=StopFlag().install())

@@ -77,7 +77,6 @@ def supervisor_env(cfg: StackConfig, run_dir: Path, *, local_router: str | None 
         "MAZEBOT_SENSING": cfg.sensing,
         "MAZEBOT_MODE": cfg.mode,
         "MAZEBOT_SIM_FLAGS": " ".join(sim_flags),
-        "MAZEBOT_CONTROLLER_FLAGS": "--realtime" if cfg.mode == "realtime" else "",
         "MAZEBOT_RESTART_DELAY_S": f"{cfg.restart_delay_s:g}",
         "MAZEBOT_RESTART_LIMIT": str(cfg.restart_limit),
         "PYTHONUNBUFFERED": "1",

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import queue
 import re
 import sys
 import time
@@ -53,12 +54,14 @@ class StackRun:
     def __init__(self, cfg: StackConfig, out_dir: Path, *, quiet: bool = False) -> None:
         self.cfg = cfg
         self.out = out_dir.resolve()
-        self.maze: Maze = load_maze(cfg.maze_path())
+        # An unsolvable maze is a legitimate run: it ends with no_path, as the report's queue.
+        self.maze: Maze = load_maze(cfg.maze_path(), check_reachable=False)
         self.quiet = quiet
         self.progress = Progress()
         self.supervisor: Supervisor | None = None
         self.bus: Bus | None = None
         self.t0 = 0.0
+        self._exited_since: dict[str, float] = {}
 
     # ----- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -94,12 +97,19 @@ class StackRun:
         p = self.progress
         stop = stop or StopFlag()
         deadline = self.t0 + self.cfg.timeout_s
+        next_health = time.monotonic() + 1.0
         while not stop.is_set():
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline:
                 return self._end("timeout", f"wall-clock timeout after {self.cfg.timeout_s:g}s")
+            if now > next_health:
+                next_health = now + 1.0
+                failed = self._failed_program(now)
+                if failed:
+                    return self._end("failed", failed)
             try:
                 topic, msg = self.bus.inbox.get(timeout=0.2)
-            except Exception:  # queue.Empty
+            except queue.Empty:
                 continue
             if isinstance(msg, Plan):
                 p.sim_s = msg.stamp_ns / 1e9
@@ -125,6 +135,26 @@ class StackRun:
                     if self.cfg.stop_on_collision:
                         return self._end("collision", msg.message)
         return self._end("interrupted", "stopped by signal")
+
+    def _failed_program(self, now: float) -> str:
+        """A message naming a program that died for good (FATAL, or EXITED for longer than
+        the crash guard's restart delay), with the last line of its log; else ""."""
+        assert self.supervisor is not None
+        for proc in self.supervisor.processes():
+            name, state = proc["name"], proc["statename"]
+            if state == "EXITED" and name in self.cfg.services:
+                first = self._exited_since.setdefault(name, now)
+                if now - first < self.cfg.restart_delay_s + 5.0:
+                    continue
+            elif state != "FATAL":
+                self._exited_since.pop(name, None)
+                continue
+            log_path = self.out / "logs" / f"{name}.log"
+            lines = log_path.read_text(errors="replace").strip().splitlines() if \
+                log_path.exists() else []
+            last = next((ln for ln in reversed(lines) if ln.strip()), "(empty log)")
+            return f"{name} {state.lower()} and was not restarted: {last} (see {log_path})"
+        return ""
 
     def _end(self, outcome: str, message: str) -> str:
         self.progress.outcome, self.progress.message = outcome, message
@@ -197,7 +227,8 @@ def run(cfg: StackConfig, out_dir: Path) -> int:
     if s["reached"]:
         return EXIT_REACHED
     why = {"no_path": "no path to the goal", "collision": "the robot hit a wall",
-           "timeout": "timed out"}.get(outcome, outcome)
+           "timeout": "timed out", "failed": f"a service failed: {stack.progress.message}"
+           }.get(outcome, outcome)
     print(f"mazebot run: goal not reached: {why}", file=sys.stderr)
     return EXIT_FAILED
 

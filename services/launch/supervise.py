@@ -193,8 +193,7 @@ def cli_status(argv: list[str]) -> int:
         print(f"mazebot status: no supervisord on {sup.socket}: {e}", file=sys.stderr)
         return 1
     for proc in procs:
-        print(f"{proc['name']:<13} {proc['statename']:<9} pid {proc['pid']:<7} "
-              f"{proc['description']}")
+        print(f"{proc['name']:<13} {proc['statename']:<9} {proc['description']}")
     cfg = load_stack_config(a.config)
     with Bus(BusConfig(connect=[cfg.router.replace("0.0.0.0", "127.0.0.1")],
                        namespace=cfg.namespace), "status") as bus:

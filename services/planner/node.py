@@ -22,7 +22,14 @@ from common.bus import Bus, BusConfig, StopFlag
 from common.config import override
 from common.lockstep import TickJoiner
 from common.mazeio import load_maze
-from common.service import add_bus_args, bus_config, run_cli, service_config
+from common.service import (
+    add_bus_args,
+    add_mode_args,
+    bus_config,
+    lockstep_flag,
+    run_cli,
+    service_config,
+)
 
 from .registry import PLANNERS, make_planner
 from .tracker import Tracker
@@ -97,8 +104,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--diagonal", action="store_true", default=None,
                    help="allow diagonal moves through known-open corners")
     p.add_argument("--arrive-tol-m", type=float, default=None)
-    p.add_argument("--realtime", action="store_true",
-                   help="answer each odom with the latest obstacles (no lockstep)")
+    add_mode_args(p)
     add_bus_args(p)
     return p
 
@@ -106,7 +112,7 @@ def parser() -> argparse.ArgumentParser:
 def _run(args: argparse.Namespace) -> int:
     cfg = service_config(args.config, "planner.toml", PlannerConfig)
     cfg = override(cfg, maze=args.maze, planner=args.planner, diagonal=args.diagonal,
-                   arrive_tol_m=args.arrive_tol_m, lockstep=False if args.realtime else None)
+                   arrive_tol_m=args.arrive_tol_m, lockstep=lockstep_flag(args))
     return main(cfg, bus_config(args), stop=StopFlag().install())
 
 

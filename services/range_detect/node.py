@@ -19,7 +19,14 @@ from common import topics as T
 from common.bus import Bus, BusConfig, StopFlag
 from common.config import override
 from common.mazeio import load_maze
-from common.service import add_bus_args, bus_config, run_cli, service_config
+from common.service import (
+    add_bus_args,
+    add_mode_args,
+    bus_config,
+    lockstep_flag,
+    run_cli,
+    service_config,
+)
 
 from .core import MODES, RangeDetector
 from .params import DetectorParams
@@ -42,7 +49,7 @@ def main(cfg: RangeConfig, bus_cfg: BusConfig, *, maze_path: Path | None = None,
          stop: StopFlag | None = None) -> int:
     """Run the service until ``stop`` (SIGINT/SIGTERM by default); returns the exit code."""
     stop = stop or StopFlag().install()
-    maze = load_maze(maze_path)
+    maze = load_maze(maze_path, check_reachable=False)  # size, start and goals only
     det = RangeDetector(maze.width, maze.height, maze.cell_size_m, cfg.sensing,
                         params=cfg.detector, start=maze.start, goals=maze.goals)
     ticks = RangeTicks(det, lockstep=cfg.lockstep)
@@ -71,7 +78,7 @@ def main(cfg: RangeConfig, bus_cfg: BusConfig, *, maze_path: Path | None = None,
 def _run(args: argparse.Namespace) -> int:
     cfg = service_config(args.config, "range_detect.toml", RangeConfig)
     cfg = override(cfg, sensing=args.sensing,
-                   lockstep=None if args.realtime is None else not args.realtime)
+                   lockstep=lockstep_flag(args))
     return main(cfg, bus_config(args), maze_path=args.maze)
 
 
@@ -85,8 +92,7 @@ def parser() -> argparse.ArgumentParser:
                         "in range (default from the config)")
     p.add_argument("--config", type=Path, default=None,
                    help="service TOML (default deploy/range_detect.toml)")
-    p.add_argument("--realtime", action="store_const", const=True, default=None,
-                   help="answer every odom with the latest map (no lockstep caching)")
+    add_mode_args(p)
     add_bus_args(p)
     return p
 

@@ -10,6 +10,10 @@ the live services answer tick k on the recorded topics that are *not* being repl
 tick after ``--resend`` seconds like the simulator; with nothing left to answer it plays as
 fast as the bus takes it. A progress bar goes to stderr.
 
+The replay's session gives up when no router answers within ``--connect-timeout`` seconds
+(default 10): exit 2 naming the endpoints. A truncated recording is replayed up to its last
+complete chunk, with a warning, and the exit code is then 3 (as for ``mazebot bag info``).
+
 ``mazebot replay FILE --into planner ...``: see :mod:`.replay_planner`.
 """
 
@@ -25,15 +29,20 @@ from dataclasses import dataclass
 from typing import IO
 
 import msgspec
+import zenoh
 
 from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag, TypedPublisher
+from common.bus import Bus, BusConfig, StopFlag, TypedPublisher, zenoh_config
 from common.errors import MazebotError
 from common.service import add_bus_args, bus_config, run_cli
 
+from .baginfo import EXIT_TRUNCATED
 from .reader import Bag, BagMessage, read_bag
 
 log = logging.getLogger("mazebot.replay")
+
+#: Seconds the replay's session waits for a router before giving up (``--connect-timeout``).
+DEFAULT_CONNECT_TIMEOUT_S = 10.0
 
 
 # ----- pure core -----------------------------------------------------------------------------
@@ -134,6 +143,35 @@ class Progress:
 
 
 # ----- node ----------------------------------------------------------------------------------
+class BoundedBus(Bus):
+    """A :class:`Bus` whose client session fails, instead of retrying for ever, when no
+    router in ``cfg.connect`` answers within ``connect_timeout_s`` (None: retry for ever, as
+    the services do). A peer session never waits, so it is opened as usual."""
+
+    def __init__(self, cfg: BusConfig, service: str, *,
+                 connect_timeout_s: float | None = DEFAULT_CONNECT_TIMEOUT_S) -> None:
+        super().__init__(cfg, service)
+        self.connect_timeout_s = connect_timeout_s
+
+    def __enter__(self) -> BoundedBus:
+        if self.cfg.mode != "client" or self.connect_timeout_s is None:
+            super().__enter__()
+            return self
+        if self.connect_timeout_s <= 0:
+            raise MazebotError(f"--connect-timeout must be > 0, got {self.connect_timeout_s}")
+        conf = zenoh_config(self.cfg)
+        conf.insert_json5("connect/timeout_ms", str(int(self.connect_timeout_s * 1000)))
+        conf.insert_json5("connect/exit_on_failure", "true")
+        try:
+            self._session = zenoh.open(conf)
+        except zenoh.ZError as e:
+            raise MazebotError(
+                f"no zenoh router answered at {', '.join(self.cfg.connect) or '(no endpoint)'} "
+                f"within {self.connect_timeout_s:g} s (is `mazebot router` running there? "
+                "see --connect, --connect-timeout)") from e
+        return self
+
+
 def _publishers(bus: Bus, items: Sequence[tuple[T.Topic, BagMessage]]
                 ) -> dict[str, TypedPublisher]:
     names = {t.name for t, _ in items}
@@ -157,9 +195,11 @@ def replay(bag: Bag, bus_cfg: BusConfig, *, topics: Sequence[str] | None = None,
            rate: float = 1.0, lockstep: bool = False, loop: bool = False,
            start_offset_s: float = 0.0, resend_s: float = 1.0, max_resends: int = 10,
            progress: bool = True, stop: StopFlag | None = None,
-           wait_subscribers_s: float = 2.0) -> int:
+           wait_subscribers_s: float = 2.0,
+           connect_timeout_s: float | None = DEFAULT_CONNECT_TIMEOUT_S) -> int:
     """Republish the recording on the bus (namespace ``bus_cfg.namespace``); returns the
-    number of messages published."""
+    number of messages published. Raises MazebotError when no router answers within
+    ``connect_timeout_s``."""
     items = bus_messages(bag, topics=topics, start_offset_s=start_offset_s)
     if not items:
         raise MazebotError(f"{bag.path}: no recorded bus messages to replay"
@@ -170,7 +210,7 @@ def replay(bag: Bag, bus_cfg: BusConfig, *, topics: Sequence[str] | None = None,
     replayed = {t.name for t, _ in items}
     answers = expected_answers(bag, replayed) if lockstep else {}
     sent = 0
-    with Bus(bus_cfg, "replay") as bus:
+    with BoundedBus(bus_cfg, "replay", connect_timeout_s=connect_timeout_s) as bus:
         pubs = _publishers(bus, items)
         got: queue.Queue[tuple[str, int]] = queue.Queue()
         waited = {n for s in answers.values() for n in s}
@@ -270,16 +310,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--wait-subscribers", type=float, default=2.0, metavar="S",
                    help="wait up to S seconds for subscribers before publishing")
+    p.add_argument("--connect-timeout", type=float, default=DEFAULT_CONNECT_TIMEOUT_S,
+                   metavar="S", help="give up (exit 2) when no router answers within S "
+                   f"seconds (default {DEFAULT_CONNECT_TIMEOUT_S:g})")
     into = p.add_argument_group("replay into a service (offline debugging)")
     into.add_argument("--into", choices=("planner",), default=None,
                       help="feed a planner its recorded inputs in lockstep")
     into.add_argument("--planner", default=None,
-                      help="planner algorithm (default: the recording's metadata)")
+                      help="planner algorithm (default: the recording's metadata); another "
+                           "than the recorded one leaves the plans' planner field out of the "
+                           "comparison")
     into.add_argument("--maze", default=None,
                       help="maze file for the planner (default: the recording's metadata, "
                            "else the recorded true maze)")
-    into.add_argument("--compare", action="store_true",
-                      help="compare every plan with the recorded one (exit 1 on a difference)")
+    into.add_argument("--compare", action=argparse.BooleanOptionalAction, default=True,
+                      help="compare every plan with the recorded one, exit 1 on a difference "
+                           "(the default; --no-compare only feeds the planner)")
     into.add_argument("--ignore", action="append", default=[], metavar="FIELD",
                       help="Plan field to leave out of the comparison (repeatable)")
     into.add_argument("--max-diffs", type=int, default=5,
@@ -301,19 +347,35 @@ def _run(args: argparse.Namespace) -> int:
     if args.into == "planner":
         from .replay_planner import replay_into_planner
 
-        return replay_into_planner(bag, cfg, namespace=ns, planner=args.planner,
+        # No router named (no --connect, no --bus-config): run against a private one, so
+        # the replay works with nothing else running.
+        private = args.connect is None and args.bus_config is None
+        code = replay_into_planner(bag, cfg, namespace=ns, planner=args.planner,
                                    maze=args.maze, compare=args.compare,
                                    ignore=args.ignore, max_diffs=args.max_diffs,
                                    resend_s=args.resend, extra_args=args.planner_arg,
-                                   progress=not args.no_progress)
+                                   progress=not args.no_progress, private_router=private,
+                                   connect_timeout_s=args.connect_timeout)
+        return _truncated_code(bag, code)
     cfg = msgspec.structs.replace(cfg, namespace=ns or bag.namespace or cfg.namespace)
     stop = StopFlag().install()
     sent = replay(bag, cfg, topics=args.topics, rate=args.rate or 1.0,
                   lockstep=args.lockstep, loop=args.loop, start_offset_s=args.start_offset,
                   resend_s=args.resend, progress=not args.no_progress, stop=stop,
-                  wait_subscribers_s=args.wait_subscribers)
+                  wait_subscribers_s=args.wait_subscribers,
+                  connect_timeout_s=args.connect_timeout)
     print(f"replay done: {sent} messages published under {cfg.namespace}/", flush=True)
-    return 0
+    return _truncated_code(bag, 0)
+
+
+def _truncated_code(bag: Bag, code: int) -> int:
+    """The exit code: ``code`` when it already reports a failure or difference, else
+    EXIT_TRUNCATED (3, as ``mazebot bag info``) for a truncated recording."""
+    if code == 0 and not bag.complete:
+        print(f"replay: exit {EXIT_TRUNCATED}: {bag.path} was truncated (only its first "
+              f"{bag.chunks} complete chunks were replayed)", file=sys.stderr)
+        return EXIT_TRUNCATED
+    return code
 
 
 def cli(argv: list[str] | None = None) -> int:

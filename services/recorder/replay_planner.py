@@ -1,50 +1,52 @@
-"""``mazebot replay FILE --into planner [--planner P] [--compare]``: the offline-debugging loop.
+"""``mazebot replay FILE --into planner [--planner P] [--no-compare]``: the offline-debugging loop.
 
 A planner (started here as ``python -m common.cli planner --connect ... --namespace NS
 --planner P --maze M``, or the one already alive in NS) is fed exactly its recorded inputs in
 lockstep: for each tick k with a recorded plan, the recorded ``odom`` k and ``obstacles`` k
 bytes (first copy of each, in file order), then we wait for its ``planner`` k (re-sending the
-tick after ``resend_s`` like the simulator). With ``--compare`` every plan is compared with
-the recorded plan k, field by field, nothing ignored unless ``--ignore FIELD`` is given:
-"N/N plans identical" and exit 0, or the first differences and exit 1.
+tick after ``resend_s`` like the simulator). Every plan is compared with the recorded plan k
+(unless ``--no-compare``), field by field, nothing ignored unless ``--ignore FIELD`` is given
+or ``--planner`` names another planner than the recorded one (then the ``planner`` field,
+which would differ in every plan, is left out, and the output says so): "N/N plans
+identical" and exit 0, or the first differences and exit 1.
 
-The planner name and maze come from the recording's metadata (``--meta planner=... --meta
-maze=...`` given to the recorder) unless passed; without a maze path the recorded true maze
-(``<ns>/state/maze``) is written to a temporary file.
-
-A recording of a realtime run (metadata ``mode=realtime``) is fed in file order to a
-``--realtime`` planner, each odom after the maps recorded before it: close to, but not
-guaranteed to be, the order the planner saw. Recorded ``planner_flags`` (e.g.
-``--diagonal``) are passed on. A replay reproduces a run only from its first tick: a
-recording started mid-run feeds a fresh planner a history it did not see. A reused running
-planner must be fresh too (its map and counters carry over).
-"""
+Without ``--connect`` (and ``--bus-config``) the replay starts a private router on a free
+loopback port (``python -m common.cli router --listen tcp/127.0.0.1:PORT``), runs the planner
+against it and stops it at the end, so it needs nothing else running. With ``--connect``, no
+router answering within ``--connect-timeout`` seconds is an error (exit 2) naming the
+endpoint. A planner name not in the registry is an error up front; a started planner that
+exits before declaring its liveliness token fails the replay at once with its exit code and
+the tail of its output."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import msgspec
 
 from common import topics as T
-from common.bus import Bus, BusConfig
+from common.bus import BusConfig, StopFlag
 from common.errors import MazebotError
 from common.maze import Maze
 from common.mazeio import save_maze
 from common.messages import MazeInfo, Plan, decode
+from services.planner.registry import PLANNERS
 
 from .reader import Bag
-from .replay import Progress, wait_matching
+from .replay import DEFAULT_CONNECT_TIMEOUT_S, BoundedBus, Progress, wait_matching
 
 log = logging.getLogger("mazebot.replay")
 
@@ -201,17 +203,117 @@ def stop_process(p: subprocess.Popen[bytes], *, timeout_s: float = 10.0) -> int:
     return int(p.returncode if p.returncode is not None else -9)
 
 
+def _free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class _LineWatcher:
+    """Drains a child's output pipe in a thread (so the pipe never fills), keeps the text
+    and signals when a line contains ``needle`` or the output ends (the child exited)."""
+
+    def __init__(self, stream: IO[bytes], needle: str) -> None:
+        self.needle = needle
+        self.lines: list[str] = []
+        self.found = False
+        self.changed = threading.Event()
+        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._thread.start()
+
+    def _read(self, stream: IO[bytes]) -> None:
+        for raw in iter(stream.readline, b""):
+            line = raw.decode(errors="replace")
+            self.lines.append(line)
+            if self.needle in line:
+                self.found = True
+                self.changed.set()
+        self.changed.set()  # end of output
+
+    def text(self, limit: int = 2000) -> str:
+        return "".join(self.lines)[-limit:]
+
+
+@contextlib.contextmanager
+def local_router(*, ready_timeout_s: float = 30.0, attempts: int = 3) -> Iterator[str]:
+    """A zenoh router of our own on a free loopback port, for the duration of the block:
+    yields its endpoint; stopped with SIGINT at the end (its exit code is checked). A router
+    that exits before it is ready (e.g. the port was taken meanwhile) is retried on another
+    port."""
+    last = ""
+    for _ in range(attempts):
+        endpoint = f"tcp/127.0.0.1:{_free_loopback_port()}"
+        args = [sys.executable, "-m", "common.cli", "router", "--listen", endpoint]
+        log.info("replay: starting a private router: %s", " ".join(args))
+        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
+        assert proc.stdout is not None
+        watch = _LineWatcher(proc.stdout, "router ready")
+        deadline = time.monotonic() + ready_timeout_s
+        while not watch.found and proc.poll() is None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            watch.changed.wait(left)
+            watch.changed.clear()
+        if watch.found:
+            break
+        code = stop_process(proc)
+        last = (f"the private router on {endpoint} "
+                + (f"exited {code}" if watch.changed.is_set() else
+                   f"was not ready in {ready_timeout_s:g} s")
+                + f" before printing 'router ready':\n{watch.text()}")
+        log.warning("replay: %s", last)
+    else:
+        raise MazebotError(last)
+    try:
+        yield endpoint
+    finally:
+        code = stop_process(proc)
+        if code == 0:
+            log.info("replay: private router %s stopped (exit 0)", endpoint)
+        else:
+            log.warning("replay: the private router %s exited %d:\n%s", endpoint, code,
+                        watch.text())
+
+
+def _exit_flag(proc: subprocess.Popen[bytes] | None) -> StopFlag:
+    """A flag set as soon as ``proc`` exits (never, for no process)."""
+    flag = StopFlag()
+    if proc is not None:
+        def watch() -> None:
+            proc.wait()
+            flag.set()
+
+        threading.Thread(target=watch, daemon=True).start()
+    return flag
+
+
+def _check_planner_name(name: str, what: str) -> None:
+    if name not in PLANNERS:
+        raise MazebotError(f"{what} {name!r}: unknown planner; known: "
+                           f"{', '.join(sorted(PLANNERS))}")
+
+
 def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None = None,
                         planner: str | None = None, maze: str | None = None,
-                        compare: bool = False, ignore: Sequence[str] = (),
+                        compare: bool = True, ignore: Sequence[str] = (),
                         max_diffs: int = 5, resend_s: float = 1.0, max_resends: int = 10,
                         extra_args: Sequence[str] = (), progress: bool = True,
-                        start_timeout_s: float = 60.0) -> int:
-    """Feed a planner the recording's planner inputs; returns the exit code."""
+                        start_timeout_s: float = 60.0, private_router: bool = False,
+                        connect_timeout_s: float | None = DEFAULT_CONNECT_TIMEOUT_S) -> int:
+    """Feed a planner the recording's planner inputs; returns the exit code.
+
+    ``private_router``: run against a router of our own (``bus_cfg.connect`` is replaced by
+    its endpoint); otherwise a router must answer at ``bus_cfg.connect`` within
+    ``connect_timeout_s``."""
+    ignore = list(ignore)
     bad = [f for f in ignore if f not in Plan.__struct_fields__]
     if bad:
         raise MazebotError(f"--ignore {', '.join(bad)}: not Plan fields "
                            f"({', '.join(Plan.__struct_fields__)})")
+    if planner is not None:
+        _check_planner_name(planner, "--planner")
     realtime = bag.meta("mode") == "realtime"
     pt = planner_ticks(bag, realtime=realtime)
     if not pt.ticks:
@@ -222,56 +324,75 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
     ns = namespace or DEFAULT_NAMESPACE
     cfg = msgspec.structs.replace(bus_cfg, namespace=ns)
     comparison = Comparison()
-    with tempfile.TemporaryDirectory(prefix="mazebot-replay-") as tmpd, \
-            Bus(cfg, "replay") as bus:
-        tmp = Path(tmpd)
+    with contextlib.ExitStack() as stack:
+        tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="mazebot-replay-")))
+        if private_router:
+            endpoint = stack.enter_context(local_router())
+            cfg = msgspec.structs.replace(cfg, connect=[endpoint])
+            print(f"replay: private router on {endpoint}", flush=True)
+        bus = stack.enter_context(BoundedBus(cfg, "replay", connect_timeout_s=connect_timeout_s))
         plans: queue.Queue[Plan] = queue.Queue()
         bus.subscribe(T.PLANNER, lambda t, m: plans.put(m))
         pubs = {t.name: bus.publisher(t) for t in INPUTS}
         proc: subprocess.Popen[bytes] | None = None
-        if "planner" in bus.alive_services(timeout_s=1.0):
+        if not private_router and "planner" in bus.alive_services(timeout_s=1.0):
             print(f"replay: using the planner already running in {ns}", flush=True)
         else:
             name = planner or bag.meta("planner")
             if not name:
                 raise MazebotError(f"{bag.path}: no planner in the recording's metadata; "
                                    "pass --planner NAME")
+            if planner is None:
+                _check_planner_name(name, f"{bag.path}: the recorded planner")
+            recorded = bag.meta("planner")
+            if compare and recorded and name != recorded and "planner" not in ignore:
+                ignore.append("planner")
+                print(f"replay: into {name}, recorded with {recorded}: the plans' planner "
+                      "field is left out of the comparison", flush=True)
             flags = list(extra_args) if extra_args else recorded_planner_flags(bag)
             if realtime and "--realtime" not in flags:
                 flags.append("--realtime")
             proc = start_planner(cfg, ns, name, _maze_file(bag, maze, tmp), tmp / "planner.log",
                                  flags)
-        try:
-            missing = bus.wait_alive(["planner"], timeout_s=start_timeout_s)
-            if missing:
-                raise MazebotError("the planner did not come up in "
-                                   f"{start_timeout_s:.0f} s{_tail(tmp, proc)}")
-            unmatched = wait_matching(pubs.values(), timeout_s=10.0)
-            if unmatched:
-                raise MazebotError(f"the planner does not subscribe to {', '.join(unmatched)}")
-            print(f"replay ready: {len(pt.ticks)} planner ticks into {ns}/planner", flush=True)
-            bar = Progress(len(pt.ticks), label="replay planner") if progress else None
-            for n, tick in enumerate(pt.ticks, 1):
-                got = _feed(tick, pubs, plans, resend_s, max_resends, proc)
-                if got is None:
-                    raise MazebotError(f"the planner did not answer tick {tick.stamp_ns / 1e9:.3f}"
-                                       f" s after {max_resends} re-sends{_tail(tmp, proc)}")
-                if compare:
-                    comparison.add(tick.stamp_ns, decode(tick.plan, Plan), got, ignore=ignore)
-                if bar is not None:
-                    bar.update(n, tick.stamp_ns)
+            stack.callback(_stop_planner, proc)
+        exited = _exit_flag(proc)
+        missing = bus.wait_alive(["planner"], timeout_s=start_timeout_s, stop=exited)
+        if missing:
+            if proc is not None and proc.poll() is not None:
+                raise MazebotError(f"the planner exited {proc.returncode} before coming up"
+                                   f"{_tail(tmp, proc)}")
+            raise MazebotError("the planner did not come up in "
+                               f"{start_timeout_s:.0f} s{_tail(tmp, proc)}")
+        unmatched = wait_matching(pubs.values(), timeout_s=10.0, stop=exited)
+        if unmatched:
+            raise MazebotError(f"the planner does not subscribe to {', '.join(unmatched)}"
+                               f"{_tail(tmp, proc)}")
+        print(f"replay ready: {len(pt.ticks)} planner ticks into {ns}/planner", flush=True)
+        bar = Progress(len(pt.ticks), label="replay planner") if progress else None
+        for n, tick in enumerate(pt.ticks, 1):
+            got = _feed(tick, pubs, plans, resend_s, max_resends, proc)
+            if got is None:
+                raise MazebotError(f"the planner did not answer tick {tick.stamp_ns / 1e9:.3f}"
+                                   f" s after {max_resends} re-sends{_tail(tmp, proc)}")
+            if compare:
+                comparison.add(tick.stamp_ns, decode(tick.plan, Plan), got, ignore=ignore)
             if bar is not None:
-                bar.close()
-        finally:
-            if proc is not None:
-                code = stop_process(proc)
-                if code not in (0, -2):
-                    log.warning("replay: the planner exited %d", code)
+                bar.update(n, tick.stamp_ns)
+        if bar is not None:
+            bar.close()
     if not compare:
         print(f"replayed {len(pt.ticks)} ticks into the planner; {len(pt.ticks)} plans received")
         return 0
     print(comparison.report(max_diffs=max_diffs, ignore=ignore))
     return 0 if comparison.identical == comparison.total else 1
+
+
+def _stop_planner(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is not None:
+        return  # it exited by itself: the error raised then says so, with its output
+    code = stop_process(proc)
+    if code not in (0, -2):
+        log.warning("replay: the planner exited %d", code)
 
 
 def _feed(tick: Tick, pubs: dict[str, Any], plans: queue.Queue[Plan], resend_s: float,
