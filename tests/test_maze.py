@@ -181,3 +181,64 @@ def test_save_maze_writes_the_format_of_the_suffix(tmp_path: Path) -> None:
         save_maze(m, p)
         back = load_maze(p)
         assert np.array_equal(back.h, m.h), suffix
+
+
+def test_maz_bytes_are_read_with_the_standard_layout(tmp_path: Path) -> None:
+    """Hand-built bytes, independent of our writer: byte x*16+y, bits N=1 E=2 S=4 W=8."""
+    data = bytearray(256)
+    for x in range(16):
+        for y in range(16):
+            b = 0
+            if y == 15:
+                b |= 1
+            if x == 15:
+                b |= 2
+            if y == 0:
+                b |= 4
+            if x == 0:
+                b |= 8
+            data[x * 16 + y] = b
+    # One interior wall: east of cell (3, 5), i.e. west of (4, 5).
+    data[3 * 16 + 5] |= 2
+    data[4 * 16 + 5] |= 8
+    p = tmp_path / "one.maz"
+    p.write_bytes(bytes(data))
+    m = load_maze(p)
+    assert m.wall((3, 5), "E") == WALL and m.wall((4, 5), "W") == WALL
+    assert m.wall((5, 3), "E") == OPEN  # not transposed
+    assert m.wall((3, 5), "N") == OPEN and m.wall((0, 0), "S") == WALL
+    assert int((m.v[:, 1:16] == WALL).sum() + (m.h[1:16] == WALL).sum()) == 1
+
+
+def test_num_lines_are_read_with_the_standard_layout(tmp_path: Path) -> None:
+    """mms num: 'X Y N E S W' per cell, 1 = wall; a 2x1 maze with a wall between the cells
+    and a north wall only where the lines say so."""
+    p = tmp_path / "two.num"
+    p.write_text("0 0 1 1 1 1\n1 0 1 1 1 1\n")
+    m = parse_maze(p.read_bytes(), filename=str(p))
+    assert (m.width, m.height) == (2, 1)
+    assert m.wall((0, 0), "E") == WALL and m.wall((1, 0), "W") == WALL
+    p.write_text("0 0 1 0 1 1\n1 0 1 1 1 0\n")
+    m = parse_maze(p.read_bytes(), filename=str(p))
+    assert m.wall((0, 0), "E") == OPEN
+    p.write_text("0 0 1 0 1 1\n1 0 1 1 1 1\n")  # the two sides of one edge disagree
+    with pytest.raises(MazeFormatError, match=r"two\.num:2:6: .*disagrees"):
+        parse_maze(p.read_bytes(), filename=str(p))
+
+
+def test_maze_gen_cli_writes_a_reproducible_file(tmp_path: Path) -> None:
+    outs = []
+    for name in ("a.txt", "b.txt"):
+        out = tmp_path / name
+        r = subprocess.run(mazebot_cmd("maze", "gen", "--width", "8", "--height", "6", "--seed",
+                                       "11", "--braid", "0.5", "--out", str(out)),
+                           capture_output=True, text=True, env=python_env(), timeout=60)
+        assert r.returncode == 0, r.stderr
+        outs.append(out.read_text())
+    assert outs[0] == outs[1]
+    m = load_maze(tmp_path / "a.txt")
+    assert (m.width, m.height) == (8, 6) and m.reachable(unknown_open=False) == set(m.cells())
+    bad = subprocess.run(mazebot_cmd("maze", "gen", "--width", "0", "--height", "6", "--seed",
+                                     "1", "--out", str(tmp_path / "c.txt")),
+                         capture_output=True, text=True, env=python_env(), timeout=60)
+    assert bad.returncode == 2 and "at least 1x1" in bad.stderr
