@@ -123,8 +123,8 @@ def test_recorded_foxglove_channels_carry_official_schema_names_and_messages(
     bag = read_bag(path)
     fox = {c.topic: c for c in bag.channels.values() if c.schema_name.startswith("foxglove.")}
     assert set(fox) == {f"bot/{c}" for c in CHANNELS}
-    for topic, c in fox.items():
-        assert c.schema_name == fx.schema_name(CHANNELS[topic.removeprefix("bot/")])
+    for key, c in fox.items():
+        assert c.schema_name == fx.schema_name(CHANNELS[key.removeprefix("bot/")])
         assert (c.schema_encoding, c.message_encoding) == ("jsonschema", "json")
         official(c.schema_name)
     counts: Counter[str] = Counter()

@@ -169,9 +169,9 @@ def cut_bag(tmp_path: Path, *, ticks: int = 40, keep: float = 0.6) -> Path:
     full = tmp_path / "full.mcap"
     w = BagWriter(full, namespace="bot", flush_interval_s=0.0)
     w.record_maze(seed_maze().to_info())
-    for topic, msg in lockstep_run(ticks):
+    for i, (topic, msg) in enumerate(lockstep_run(ticks)):
         w.record(topic.key("bot"), encode(msg))
-        if msg.stamp_ns % 500_000_000 == 0:
+        if i % 30 == 29:
             w.flush()
     w.flush()
     data = full.read_bytes()
