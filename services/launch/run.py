@@ -69,9 +69,9 @@ class StackRun:
         self.out.mkdir(parents=True, exist_ok=True)
         router = self.cfg.router
         if router == "auto":
-            from .ports import free_loopback_endpoint
+            from common.localrouter import free_loopback_port
 
-            router = free_loopback_endpoint()
+            router = f"tcp/127.0.0.1:{free_loopback_port()}"
         env = supervisor_env(self.cfg, self.out, local_router=router)
         self.supervisor = Supervisor(self.out, env)
         self.supervisor.start(foreground=True)
