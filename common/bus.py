@@ -251,18 +251,27 @@ class Bus:
 
         self._keep.append(self.session.declare_queryable(key, on_query))
 
-    def fetch(self, q: T.Queryable, *, timeout_s: float = 2.0) -> Any | None:
-        """The latched state behind ``q``, or None when nobody answers."""
+    def fetch(self, q: T.Queryable, *, timeout_s: float = 2.0,
+              best: Callable[[Any], Any] | None = None) -> Any | None:
+        """The latched state behind ``q``, or None when nobody answers. With several
+        servers, the first valid reply, or with ``best`` the reply for which ``best(msg)`` is
+        largest (e.g. the newest map version)."""
         key = q.key(self.ns)
+        chosen: Any | None = None
         for reply in self.session.get(key, timeout=timeout_s):
             if reply.ok is None:
                 continue
             try:
-                return decode(reply.ok.payload.to_bytes(), q.type)
+                msg = decode(reply.ok.payload.to_bytes(), q.type)
             except (msgspec.DecodeError, msgspec.ValidationError) as e:
                 self.rejected[q.name] += 1
                 log.warning("%s: dropped malformed reply on %s: %s", self.service, key, e)
-        return None
+                continue
+            if best is None:
+                return msg
+            if chosen is None or best(msg) > best(chosen):
+                chosen = msg
+        return chosen
 
     # ----- liveliness ----------------------------------------------------------------------
     def declare_alive(self) -> None:

@@ -143,37 +143,40 @@ def test_a_run_past_its_timeout_stops_cleanly_and_fails(tmp_path: Path) -> None:
 
 @pytest.mark.system
 @pytest.mark.timeout(320)
-def test_planner_killed_mid_run_is_restarted_and_the_run_still_reaches_the_goal(
-        tmp_path: Path) -> None:
+@pytest.mark.parametrize("victim", ["planner", "range_detect"])
+def test_a_service_killed_mid_run_is_restarted_and_the_run_still_reaches_the_goal(
+        tmp_path: Path, victim: str) -> None:
     cfg = load_stack_config(None)
     import msgspec
 
     cfg = msgspec.structs.replace(cfg, router="auto", timeout_s=240)
-    stack = StackRun(cfg, tmp_path / "kill", quiet=True)
+    out = tmp_path / "kill"
+    stack = StackRun(cfg, out, quiet=True)
     try:
         stack.start()
         assert stack.watch(until_arrived=8) == "", "robot did not reach 8 cell centres"
         assert stack.supervisor is not None
-        before = stack.supervisor.process("planner")
+        before = stack.supervisor.process(victim)
         assert before["statename"] == "RUNNING"
         os.kill(before["pid"], signal.SIGKILL)
         outcome = stack.watch()
-        after = stack.supervisor.process("planner")
+        after = stack.supervisor.process(victim)
     finally:
         stack.stop()
     s = stack.finish()
     assert outcome == "reached", stack.progress.message
-    assert after["pid"] != before["pid"], "supervisord did not restart the planner"
+    assert after["pid"] != before["pid"], f"supervisord did not restart {victim}"
     assert s["collisions"] == 0
-    assert cells(s["traversed"]) == REPORT_TRAVERSAL, "the restarted planner lost its place"
-    sup_log = (tmp_path / "kill" / "logs" / "supervisord.log").read_text()
-    assert "exited: planner (terminated by SIGKILL; not expected)" in sup_log, sup_log
-    guard_log = (tmp_path / "kill" / "logs" / "crashguard.log").read_text()
-    assert "planner exited unexpectedly" in guard_log and "restarting in 1 s (1/5)" in \
-        guard_log and "started planner again" in guard_log, guard_log
-    planner_log = (tmp_path / "kill" / "logs" / "planner.log").read_text()
-    assert planner_log.count("planner ready") == 2, planner_log
-    assert "picked up the latched wall map" in planner_log, planner_log
+    assert cells(s["traversed"]) == REPORT_TRAVERSAL, f"the restarted {victim} lost its place"
+    sup_log = (out / "logs" / "supervisord.log").read_text()
+    assert f"exited: {victim} (terminated by SIGKILL; not expected)" in sup_log, sup_log
+    guard_log = (out / "logs" / "crashguard.log").read_text()
+    assert f"{victim} exited unexpectedly" in guard_log and "restarting in 1 s (1/5)" in \
+        guard_log and f"started {victim} again" in guard_log, guard_log
+    victim_log = (out / "logs" / f"{victim}.log").read_text()
+    assert victim_log.count(f"{victim} ready") == 2, victim_log
+    assert "picked up the latched wall map" in victim_log, victim_log
+    assert wrong_known_edges(out) == 0
 
 
 @pytest.mark.system

@@ -22,6 +22,7 @@ from common.bus import Bus, BusConfig, StopFlag
 from common.config import override
 from common.lockstep import TickJoiner
 from common.mazeio import load_maze
+from common.messages import WallMap
 from common.service import (
     add_bus_args,
     add_mode_args,
@@ -61,13 +62,19 @@ def main(cfg: PlannerConfig, bus_cfg: BusConfig, *, stop: StopFlag) -> int:
         bus.subscribe_many((topics.ODOM, topics.OBSTACLES))  # keeps publication order
         plans = bus.publisher(topics.PLANNER)
         events = bus.publisher(topics.EVENTS)
-        latched = bus.fetch(topics.MAP, timeout_s=cfg.fetch_map_timeout_s)
+        latched = bus.fetch(topics.MAP, timeout_s=cfg.fetch_map_timeout_s,
+                            best=lambda m: m.version)
+        last_map: list[WallMap] = []
         if latched is not None:
             try:
                 tracker.update_map(latched)
+                last_map.append(latched)
                 log.info("picked up the latched wall map (version %d)", latched.version)
             except ValueError as e:
                 log.warning("ignoring the latched wall map: %s", e)
+        # The planner answers for the map it plans on too, so a restarted range_detect can
+        # pick up where it was (the newest version wins when both answer).
+        bus.serve(topics.MAP, lambda: last_map[-1] if last_map else None)
         bus.declare_alive()
         print(f"planner ready: {planner.name}{' diagonal' if cfg.diagonal else ''}, maze "
               f"{maze.name} {maze.width}x{maze.height}, goals {list(maze.goals)}", flush=True)
@@ -82,6 +89,7 @@ def main(cfg: PlannerConfig, bus_cfg: BusConfig, *, stop: StopFlag) -> int:
             if obstacles is not None:
                 try:
                     tracker.update_map(obstacles)
+                    last_map[:] = [obstacles]
                 except ValueError as e:
                     bad_maps += 1
                     log.warning("dropped obstacles stamped %d (%d so far): %s",

@@ -42,6 +42,7 @@ class RangeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     sensing: Literal["cell", "lidar"] = "cell"
     #: Lockstep answers each tick once (cached repeats); false: realtime, answer every odom.
     lockstep: bool = True
+    fetch_map_timeout_s: float = 2.0
     detector: DetectorParams = msgspec.field(default_factory=DetectorParams)
 
 
@@ -56,6 +57,17 @@ def main(cfg: RangeConfig, bus_cfg: BusConfig, *, maze_path: Path | None = None,
     with Bus(bus_cfg, SERVICE) as bus:
         bus.subscribe_many((T.SCAN, T.ODOM))
         pub = bus.publisher(T.OBSTACLES)
+        # A restarted range_detect picks up the map it had published (the planner keeps a
+        # copy and answers too; the newest version wins).
+        latched = bus.fetch(T.MAP, timeout_s=cfg.fetch_map_timeout_s, best=lambda m: m.version)
+        if latched is not None:
+            if (latched.width, latched.height) == (maze.width, maze.height):
+                det.restore(latched)
+                log.info("%s: picked up the latched wall map (version %d, %d edges known)",
+                         SERVICE, latched.version, det.known())
+            else:
+                log.warning("%s: ignoring a latched %dx%d map for this %dx%d maze", SERVICE,
+                            latched.width, latched.height, maze.width, maze.height)
         bus.serve(T.MAP, lambda: ticks.latest or det.wallmap(0))
         bus.declare_alive()
         log.info("%s: %s sensing on a %dx%d maze (%g m cells), %s", SERVICE, cfg.sensing,
