@@ -122,10 +122,13 @@ class Progress:
         self.width = width
         self.label = label
         self.done = 0
+        self.stamp_ns = 0
         self._last_draw = 0.0
 
-    def update(self, done: int, stamp_ns: int = 0, *, force: bool = False) -> None:
+    def update(self, done: int, stamp_ns: int | None = None, *, force: bool = False) -> None:
         self.done = done
+        if stamp_ns is not None:
+            self.stamp_ns = stamp_ns
         now = time.monotonic()
         if not force and now - self._last_draw < 0.1:
             return
@@ -133,7 +136,7 @@ class Progress:
         frac = min(done / self.total, 1.0)
         bar = "#" * int(frac * self.width)
         self.stream.write(f"\r{self.label} [{bar:<{self.width}}] {frac * 100:5.1f}% "
-                          f"{done}/{self.total} msgs  t={stamp_ns / 1e9:.1f} s")
+                          f"{done}/{self.total} msgs  t={self.stamp_ns / 1e9:.1f} s")
         self.stream.flush()
 
     def close(self) -> None:
