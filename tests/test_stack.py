@@ -18,7 +18,7 @@ from services.launch.config import load_stack_config
 from services.launch.run import StackRun
 from services.launch.summary import read_run
 from services.recorder.reader import read_bag
-from tests.helpers import mazebot_cmd, python_env
+from tests.helpers import mazebot_cmd, python_env, start_process, wait_until
 
 REPORT_TRAVERSAL = [(0, 0), (1, 0), (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (4, 1), (3, 1),
                     (2, 1), (2, 2), (2, 3), (2, 2), (1, 2), (1, 3), (0, 3), (0, 4), (1, 4),
@@ -38,7 +38,8 @@ def cells(rows: list[list[int]]) -> list[tuple[int, int]]:
 def run_cli(out: Path, *args: str, timeout: str = "240"
             ) -> tuple[subprocess.CompletedProcess[str], dict]:
     proc = subprocess.run(mazebot_cmd("run", "--out", str(out), "--timeout", timeout, *args),
-                          capture_output=True, text=True, env=python_env(), timeout=300)
+                          capture_output=True, text=True, env=python_env(),
+                          timeout=float(timeout) + 60)
     summary_path = out / "summary.json"
     assert summary_path.exists(), f"no summary.json; stdout:\n{proc.stdout}\n{proc.stderr}"
     return proc, json.loads(summary_path.read_text())
@@ -124,7 +125,7 @@ def cell_edges(c: tuple[int, int]) -> list[tuple[str, int, int]]:
 def test_a_maze_without_a_path_ends_with_no_path_and_a_clear_message(tmp_path: Path) -> None:
     maze = tmp_path / "walled.txt"
     maze.write_text("o---o---o---o\n| S     | G |\no---o---o---o\n")
-    proc, s = run_cli(tmp_path / "nopath", "--maze", str(maze))
+    proc, s = run_cli(tmp_path / "nopath", "--maze", str(maze), timeout="120")
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert s["outcome"] == "no_path" and s["reached"] is False, s
     assert "goal not reached: no path to the goal" in proc.stderr
@@ -185,8 +186,34 @@ def test_realtime_run_steps_on_the_wall_clock(tmp_path: Path) -> None:
     maze = tmp_path / "corridor.txt"
     maze.write_text("o---o---o---o\n| S       G |\no---o---o---o\n")
     proc, s = run_cli(tmp_path / "rt", "--maze", str(maze), "--mode", "realtime",
-                      "--planner", "astar")
+                      "--planner", "astar", timeout="120")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert cells(s["traversed"]) == [(0, 0), (1, 0), (2, 0)] and s["collisions"] == 0
     # Simulated time cannot run ahead of the wall clock in realtime mode (startup included).
     assert 5.0 < s["sim_time_s"] <= s["wall_time_s"] * 1.05, s
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
+def test_a_killed_run_leaves_no_process_behind_and_its_recording_finished(
+        tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    run = start_process("run", mazebot_cmd("run", "--out", str(out)), log_dir=tmp_path)
+    run.wait_for_line("t_sim=", timeout_s=60)
+    pid = int((out / "supervisord.pid").read_text())
+    run.popen.kill()
+    run.popen.wait(timeout=10)
+
+    def gone() -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        return False
+
+    wait_until(gone, timeout_s=60, what=f"supervisord (pid {pid}) to stop with its parent")
+    bag = read_bag(out / "run.mcap")
+    assert bag.complete, bag.error
+    log = (out / "logs" / "supervisord.log").read_text()
+    for name in ("router", "sim", "range_detect", "planner", "controller", "recorder"):
+        assert f"stopped: {name} (exit status 0)" in log, log

@@ -6,6 +6,7 @@ import argparse
 import logging
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -65,7 +66,8 @@ class Supervisor:
         env.update(self.env)
         out = open(self.run_dir / "logs" / "supervisord.out", "ab")  # noqa: SIM115
         self.popen = subprocess.Popen(args, env=env, stdout=out, stderr=subprocess.STDOUT,
-                                      start_new_session=True)
+                                      start_new_session=True,
+                                      preexec_fn=_stop_with_parent if foreground else None)
         out.close()
         if not foreground:
             code = self.popen.wait(timeout=30)
@@ -132,6 +134,18 @@ class Supervisor:
             deadline = time.monotonic() + timeout_s
             while self.socket.exists() and time.monotonic() < deadline:
                 time.sleep(0.1)  # a daemonised supervisord removes its socket on exit
+
+
+def _stop_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the parent (``mazebot run``) dies, so a killed
+    run never leaves its stack behind (Linux prctl PR_SET_PDEATHSIG; elsewhere a no-op)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def cli_up(argv: list[str]) -> int:
