@@ -97,6 +97,21 @@ def test_lidar_run_with_the_best_planner_needs_at_most_20_moves(tmp_path: Path) 
                                                    cell_edges(c)})
 
 
+@pytest.mark.system
+@pytest.mark.timeout(320)
+def test_diagonal_moves_through_known_cells_cut_the_run_without_touching_a_wall(
+        tmp_path: Path) -> None:
+    proc, s = run_cli(tmp_path / "diag", "--planner", "astar", "--sensing", "lidar",
+                      "--diagonal")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert s["reached"] is True and s["collisions"] == 0, s
+    steps = list(zip(cells(s["traversed"]), cells(s["traversed"])[1:], strict=False))
+    assert any(abs(a[0] - b[0]) == 1 and abs(a[1] - b[1]) == 1 for a, b in steps), steps
+    assert all(max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1 for a, b in steps), steps
+    assert s["moves"] < 18 and s["shortest_moves"] <= s["moves"], s
+    assert s["planner"] == "astar+diagonal"
+
+
 def final_map(out: Path) -> Maze:
     rec = read_run([out / "run.mcap"], "bot")
     assert rec.last_map is not None, "no obstacles recorded"

@@ -180,7 +180,8 @@ class StackRun:
         rec = read_run(recordings(self.out), self.cfg.namespace)
         summary = summarize(rec, self.maze, planner=self.cfg.planner + (
             "+diagonal" if self.cfg.diagonal else ""), sensing=self.cfg.sensing,
-            wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome)
+            wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome,
+            diagonal=self.cfg.diagonal)
         summary["message"] = self.progress.message
         summary["wall_time_total_s"] = round(time.monotonic() - self.t0, 3)
         text = json.dumps(summary, indent=2)

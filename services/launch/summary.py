@@ -78,13 +78,22 @@ def traversal(plans: list[Plan]) -> list[Cell]:
 
 
 def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_time_s: float,
-              outcome: str) -> dict[str, Any]:
+              outcome: str, diagonal: bool = False) -> dict[str, Any]:
     traversed = traversal(rec.plans)
     known = maze.unknown_copy()
     if rec.last_map is not None:
         known.update_from_wallmap(rec.last_map)
-    shortest = known.shortest_path(maze.start, maze.goals, unknown_open=True) or []
-    optimal = maze.shortest_path(unknown_open=False) or []
+    if diagonal:
+        # With diagonal moves the shortest path found uses them too (A*, octile, sqrt(2)).
+        from services.planner.registry import make_planner
+
+        shortest = make_planner("astar", diagonal=True).plan(known, maze.start,
+                                                             maze.goals) or []
+        optimal = make_planner("astar", diagonal=True).plan(maze, maze.start, maze.goals) or []
+    else:
+        # The report's "shortest path found": BFS in the final map, unknown walls open.
+        shortest = known.shortest_path(maze.start, maze.goals, unknown_open=True) or []
+        optimal = maze.shortest_path(unknown_open=False) or []
     collisions = sum(1 for e in rec.events if e.kind == "collision")
     goal = next((e for e in rec.events if e.kind == "goal_reached"), None)
     end_ns = goal.stamp_ns if goal else (rec.odoms[-1].stamp_ns if rec.odoms else 0)
