@@ -76,3 +76,19 @@ def assert_all_fields_present(value: Any, schema: dict[str, Any], path: str = "$
             assert_all_fields_present(item, schema["items"], f"{path}[{i}]")
     elif isinstance(value, float):
         assert math.isfinite(value), f"{path} is {value}"
+
+
+def write_chunked_and_cut(writer: Any, records: Iterator[tuple[str, bytes]], full: Any,
+                          part: Any, *, every: int, keep: float) -> Any:
+    """Write ``records`` (key, bytes) with ``writer`` (a BagWriter), closing a chunk every
+    ``every`` messages as the recorder does each flush interval, then copy the first ``keep``
+    of the file's bytes to ``part``: a recording whose recorder was killed mid-run (no
+    summary, no footer). Returns ``part``."""
+    for i, (key, data) in enumerate(records):
+        writer.record(key, data)
+        if i % every == every - 1:
+            writer.flush()
+    writer.flush()
+    data = full.read_bytes()
+    part.write_bytes(data[:int(len(data) * keep)])
+    return part

@@ -28,7 +28,7 @@ from services.recorder.replay import (
 )
 from services.recorder.writer import BagWriter
 from tests.helpers import free_port, mazebot_cmd, python_env, start_process, wait_until
-from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze
+from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze, write_chunked_and_cut
 
 
 def make_bag(path: Path, ticks: int = 20) -> Bag:
@@ -169,15 +169,9 @@ def cut_bag(tmp_path: Path, *, ticks: int = 40, keep: float = 0.6) -> Path:
     full = tmp_path / "full.mcap"
     w = BagWriter(full, namespace="bot", flush_interval_s=0.0)
     w.record_maze(seed_maze().to_info())
-    for i, (topic, msg) in enumerate(lockstep_run(ticks)):
-        w.record(topic.key("bot"), encode(msg))
-        if i % 30 == 29:
-            w.flush()
-    w.flush()
-    data = full.read_bytes()
-    part = tmp_path / "part.mcap"
-    part.write_bytes(data[:int(len(data) * keep)])
-    return part
+    records = ((topic.key("bot"), encode(msg)) for topic, msg in lockstep_run(ticks))
+    return write_chunked_and_cut(w, records, full, tmp_path / "part.mcap", every=30,
+                                 keep=keep)
 
 
 @pytest.mark.system

@@ -39,7 +39,7 @@ from tests.helpers import (
     start_process,
     wait_until,
 )
-from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze
+from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze, write_chunked_and_cut
 
 NS = "test"
 
@@ -244,18 +244,10 @@ def rechunked_and_cut(src: Path, tmp: Path, *, every: int = 50, keep: float = 0.
     killed mid-run)."""
     bag = read_bag(src)
     full = tmp / "chunked.mcap"
-    with open(full, "wb") as f:
-        w = BagWriter(f, namespace=bag.namespace, metadata=bag.metadata["mazebot"],
-                      foxglove=False)
-        for i, m in enumerate(x for x in bag.messages if "/foxglove/" not in x.topic):
-            w.record(m.topic, m.data)
-            if i % every == every - 1:
-                w.flush()
-        w.flush()
-    data = full.read_bytes()
-    part = tmp / "part.mcap"
-    part.write_bytes(data[:int(len(data) * keep)])
-    return part
+    w = BagWriter(full, namespace=bag.namespace, metadata=bag.metadata["mazebot"],
+                  foxglove=False, flush_interval_s=0.0)
+    records = ((m.topic, m.data) for m in bag.messages if "/foxglove/" not in m.topic)
+    return write_chunked_and_cut(w, records, full, tmp / "part.mcap", every=every, keep=keep)
 
 
 @pytest.mark.system
