@@ -23,6 +23,7 @@ import msgspec
 import zenoh
 
 from . import topics as T
+from .errors import MazebotError
 from .messages import decode, encode
 
 log = logging.getLogger("mazebot.bus")
@@ -124,11 +125,17 @@ Received = tuple[T.Topic, Any]
 
 
 class Bus:
-    """One Zenoh session of one service."""
+    """One Zenoh session of one service.
 
-    def __init__(self, cfg: BusConfig, service: str) -> None:
+    A client session retries until a router answers (services: start order does not
+    matter); with ``connect_timeout_s`` (tools such as ``mazebot status``) it fails instead
+    with a :class:`~common.errors.MazebotError` naming the endpoints."""
+
+    def __init__(self, cfg: BusConfig, service: str, *,
+                 connect_timeout_s: float | None = None) -> None:
         self.cfg = cfg
         self.service = service
+        self.connect_timeout_s = connect_timeout_s
         self.ns = cfg.namespace
         self.inbox: queue.Queue[Received] = queue.Queue()
         self.rejected: Counter[str] = Counter()
@@ -138,7 +145,23 @@ class Bus:
 
     # ----- lifecycle ----------------------------------------------------------------------
     def __enter__(self) -> Bus:
-        self._session = zenoh.open(zenoh_config(self.cfg))
+        conf = zenoh_config(self.cfg)
+        bounded = self.cfg.mode == "client" and self.connect_timeout_s is not None
+        if bounded:
+            assert self.connect_timeout_s is not None
+            if self.connect_timeout_s <= 0:
+                raise MazebotError(f"connect timeout must be > 0, got {self.connect_timeout_s}")
+            conf.insert_json5("connect/timeout_ms", str(int(self.connect_timeout_s * 1000)))
+            conf.insert_json5("connect/exit_on_failure", "true")
+        try:
+            self._session = zenoh.open(conf)
+        except zenoh.ZError as e:
+            if not bounded:
+                raise
+            raise MazebotError(
+                f"no zenoh router answered at {', '.join(self.cfg.connect) or '(no endpoint)'} "
+                f"within {self.connect_timeout_s:g} s (is `mazebot router` running there?)"
+            ) from e
         return self
 
     def __exit__(self, *exc: object) -> None:

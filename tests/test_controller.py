@@ -203,6 +203,12 @@ def test_dt_comes_from_stamps() -> None:
     assert ctl.distance.integral == pytest.approx(1.0 * 0.25)
     ctl.step(inputs(250_000_000, robot, 1.0, 0.0))  # same stamp again: dt 0, no integration
     assert ctl.distance.integral == pytest.approx(0.25)
+    # Time going backwards (a restarted simulator): the loops start again, then integrate
+    # with the stamps from there.
+    ctl.step(inputs(0, robot, 1.0, 0.0))
+    assert ctl.distance.integral == 0.0
+    ctl.step(inputs(100_000_000, robot, 1.0, 0.0))
+    assert ctl.distance.integral == pytest.approx(0.1)
 
 
 @settings(max_examples=150, deadline=None)

@@ -8,7 +8,8 @@ from collections.abc import Callable
 from services.launch.crashguard import CrashGuard
 
 
-def make(limit: int = 2) -> tuple[CrashGuard, list[tuple[float, str]], list[str], list[str]]:
+def make(limit: int = 2, exclude: frozenset[str] = frozenset()
+         ) -> tuple[CrashGuard, list[tuple[float, str]], list[str], list[str]]:
     scheduled: list[tuple[float, str]] = []
     restarted: list[str] = []
     logs: list[str] = []
@@ -19,7 +20,7 @@ def make(limit: int = 2) -> tuple[CrashGuard, list[tuple[float, str]], list[str]
         scheduled.append((delay, restarted[before]))
 
     g = CrashGuard(delay_s=1.5, limit=limit, restart=restarted.append, log=logs.append,
-                   schedule=schedule)
+                   schedule=schedule, exclude=exclude)
     return g, scheduled, restarted, logs
 
 
@@ -46,3 +47,10 @@ def test_expected_exits_and_other_events_are_left_alone() -> None:
     g.on_event("PROCESS_STATE_STOPPED", exited("sim", "0"))
     g.on_event("TICK_5", {})
     assert scheduled == [] and restarted == [] and logs == []
+
+
+def test_excluded_programs_are_never_restarted() -> None:
+    g, scheduled, restarted, logs = make(exclude=frozenset({"sim"}))
+    g.on_event("PROCESS_STATE_EXITED", exited("sim", "0"))
+    assert scheduled == [] and restarted == []
+    assert "sim exited unexpectedly" in logs[0] and "not restarted by design" in logs[0]

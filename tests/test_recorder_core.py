@@ -226,3 +226,23 @@ def test_recorder_never_clobbers_a_recording_by_default(tmp_path: Path) -> None:
     assert next_free(out) == tmp_path / "run.1.mcap"
     (tmp_path / "run.1.mcap").write_bytes(b"")
     assert next_free(out) == tmp_path / "run.2.mcap"
+
+
+def test_a_message_the_foxglove_view_cannot_draw_is_still_recorded(tmp_path: Path) -> None:
+    """A valid wall map of another size than the true maze: the scene cannot colour it, but
+    the raw message is recorded, the failure counted, and the file finishes."""
+    from common.maze import Maze
+
+    path = tmp_path / "odd.mcap"
+    w = BagWriter(path, namespace="bot")
+    w.record_maze(seed_maze().to_info())
+    odd = [Maze.empty(3, 2).to_wallmap(stamp_ns=100 * k, version=k) for k in (1, 2)]
+    for m in odd:
+        w.record(T.OBSTACLES.key("bot"), encode(m))
+    w.finish()
+    bag = read_bag(path)
+    assert bag.complete, bag.error
+    raw = [m for m in bag.messages if m.topic == "bot/obstacles"]
+    assert [m.data for m in raw] == [encode(m) for m in odd]
+    assert w.foxglove_errors == 2
+    assert bag.metadata["mazebot.recorder"]["foxglove_errors"] == "2"

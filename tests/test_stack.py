@@ -232,3 +232,38 @@ def test_a_killed_run_leaves_no_process_behind_and_its_recording_finished(
     log = (out / "logs" / "supervisord.log").read_text()
     for name in ("router", "sim", "range_detect", "planner", "controller", "recorder"):
         assert f"stopped: {name} (exit status 0)" in log, log
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
+def test_a_killed_simulator_fails_the_run_naming_it(tmp_path: Path) -> None:
+    """The simulator is never restarted (its world and clock would start again at tick 0):
+    the run ends as failed, naming it, instead of waiting for its timeout."""
+    import msgspec
+
+    cfg = msgspec.structs.replace(load_stack_config(None), router="auto", timeout_s=90)
+    out = tmp_path / "simkill"
+    stack = StackRun(cfg, out, quiet=True)
+    try:
+        stack.start()
+        assert stack.watch(until_arrived=3) == "", "robot did not reach 3 cell centres"
+        assert stack.supervisor is not None
+        os.kill(stack.supervisor.process("sim")["pid"], signal.SIGKILL)
+        outcome = stack.watch()
+    finally:
+        stack.stop()
+    assert outcome == "failed", stack.progress.message
+    assert stack.progress.message.startswith("sim exited and was not restarted"), \
+        stack.progress.message
+    guard_log = (out / "logs" / "crashguard.log").read_text()
+    assert "sim exited unexpectedly" in guard_log and "not restarted by design" in guard_log
+    s = stack.finish()
+    assert s["reached"] is False and s["outcome"] == "failed"
+
+
+def test_run_refuses_a_folder_holding_an_earlier_run(tmp_path: Path) -> None:
+    (tmp_path / "run.mcap").write_bytes(b"old")
+    proc = subprocess.run(mazebot_cmd("run", "--out", str(tmp_path)), capture_output=True,
+                          text=True, env=python_env(), timeout=60)
+    assert proc.returncode == 2
+    assert f"--out {tmp_path}: holds an earlier run (run.mcap)" in proc.stderr

@@ -199,7 +199,13 @@ class Controller:
         cfg = self.config
         last = self._last_stamp_ns
         dt_s = cfg.dt_s if last is None else (inp.stamp_ns - last) / NS_PER_S
-        if last is None or inp.stamp_ns > last:
+        if last is not None and inp.stamp_ns < last:
+            # Time went backwards (a restarted simulator, a replay from the start): the
+            # loops start again from this tick.
+            self.reset()
+            dt_s = cfg.dt_s
+            self._last_stamp_ns = inp.stamp_ns
+        elif last is None or inp.stamp_ns > last:
             self._last_stamp_ns = inp.stamp_ns
         if dt_s > cfg.watchdog_s:
             self.reset()  # a gap: the previous errors and integral are stale

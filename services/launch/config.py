@@ -47,15 +47,18 @@ def load_stack_config(path: Path | None) -> StackConfig:
     return load_config(path or deploy_path("stack.toml"), StackConfig)
 
 
-def supervisor_env(cfg: StackConfig, run_dir: Path, *, local_router: str | None = None
-                   ) -> dict[str, str]:
+def supervisor_env(cfg: StackConfig, run_dir: Path) -> dict[str, str]:
     """The MAZEBOT_* variables ``deploy/supervisord.conf`` expands."""
     unknown = set(cfg.services) - set(ALL_SERVICES)
     if unknown:
         from common.errors import ConfigError
 
         raise ConfigError(f"services: unknown {sorted(unknown)}; known {list(ALL_SERVICES)}")
-    router = local_router or cfg.router
+    router = cfg.router
+    if router == "auto":
+        from common.localrouter import free_loopback_port
+
+        router = f"tcp/127.0.0.1:{free_loopback_port()}"
     planner_flags = "--diagonal" if cfg.diagonal else ""
     sim_flags = [f"--scan-hz {cfg.scan_hz:g}", f"--odom {cfg.odom}"]
     if cfg.await_services:
@@ -65,7 +68,7 @@ def supervisor_env(cfg: StackConfig, run_dir: Path, *, local_router: str | None 
         "MAZEBOT_PYTHON": sys.executable,
         "MAZEBOT_RUN_DIR": str(run_dir),
         "MAZEBOT_ROUTER": router,
-        "MAZEBOT_CONNECT": _connectable(router),
+        "MAZEBOT_CONNECT": connectable(router),
         "MAZEBOT_ROUTER_FLAGS": " ".join(
             [f"--connect {c}" for c in cfg.connect]
             + ([f"--config {_project_file(cfg.router_config)}"] if cfg.router_config else [])),
@@ -94,7 +97,7 @@ def _project_file(name: str) -> Path:
     return deploy_path("").parent / p
 
 
-def _connectable(endpoint: str) -> str:
+def connectable(endpoint: str) -> str:
     """The endpoint a local client dials for a router listening on ``endpoint``
     (0.0.0.0 -> 127.0.0.1)."""
     return endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")

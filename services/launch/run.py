@@ -67,12 +67,7 @@ class StackRun:
     def start(self) -> None:
         self.t0 = time.monotonic()
         self.out.mkdir(parents=True, exist_ok=True)
-        router = self.cfg.router
-        if router == "auto":
-            from common.localrouter import free_loopback_port
-
-            router = f"tcp/127.0.0.1:{free_loopback_port()}"
-        env = supervisor_env(self.cfg, self.out, local_router=router)
+        env = supervisor_env(self.cfg, self.out)
         self.supervisor = Supervisor(self.out, env)
         self.supervisor.start(foreground=True)
         self._wait_router_log(timeout_s=30)
@@ -195,11 +190,15 @@ class StackRun:
                  self.out / "run.png", trail=[(o.x_m, o.y_m) for o in rec.odoms[::5]],
                  title=f"{self.maze.name}: {summary['planner']}, {self.cfg.sensing} sensing, "
                        f"{summary['moves']} moves, {summary['collisions']} collisions")
+        from common.errors import BagError
         from services.controller.plot import plot_pid
         from services.controller.plot import read_run as read_pid_run
 
-        plot_pid(read_pid_run(self.out / "run.mcap", namespace=self.cfg.namespace),
-                 self.out / "pid.png", title=f"{self.maze.name}: controller")
+        try:
+            plot_pid(read_pid_run(self.out / "run.mcap", namespace=self.cfg.namespace),
+                     self.out / "pid.png", title=f"{self.maze.name}: controller")
+        except BagError as e:  # e.g. a run that failed before the controller spoke
+            log.warning("no pid.png: %s", e)
         return summary
 
 
@@ -232,6 +231,23 @@ def run(cfg: StackConfig, out_dir: Path) -> int:
            }.get(outcome, outcome)
     print(f"mazebot run: goal not reached: {why}", file=sys.stderr)
     return EXIT_FAILED
+
+
+def out_dir(requested: Path | None) -> Path:
+    """The run folder: ``requested``, which must not hold an earlier run's recording (its
+    summary would mix the two), or a new ``runs/<time>`` folder."""
+    if requested is not None:
+        old = sorted(requested.glob("run*.mcap")) if requested.is_dir() else []
+        if old:
+            raise MazebotError(f"--out {requested}: holds an earlier run ({old[0].name}); "
+                               "choose another folder or remove it")
+        return requested
+    base = Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
+    out, n = base, 1
+    while out.exists():
+        n += 1
+        out = base.with_name(f"{base.name}-{n}")
+    return out
 
 
 def cli(argv: list[str]) -> int:
@@ -267,8 +283,7 @@ def cli(argv: list[str]) -> int:
         if cfg.planner not in PLANNERS:
             raise MazebotError(f"--planner: unknown planner {cfg.planner!r}; known: "
                                f"{', '.join(PLANNERS)}")
-        out = a.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
-        return run(cfg, out)
+        return run(cfg, out_dir(a.out))
     except MazebotError as e:
         print(f"mazebot run: error: {e}", file=sys.stderr)
         return EXIT_ERROR

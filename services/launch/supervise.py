@@ -21,7 +21,7 @@ from common.bus import Bus, BusConfig
 from common.config import deploy_path
 from common.errors import MazebotError
 
-from .config import StackConfig, load_stack_config, supervisor_env
+from .config import StackConfig, connectable, load_stack_config, supervisor_env
 
 log = logging.getLogger("mazebot.launch")
 
@@ -169,8 +169,14 @@ def cli_up(argv: list[str]) -> int:
             print_graph(cfg, env)
             return 0
         sup = Supervisor(run_dir, env)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "router.endpoint").write_text(env["MAZEBOT_CONNECT"] + "\n")
         sup.start(foreground=False)
-        sup.wait_running([s for s in cfg.services], timeout_s=30)
+        try:
+            sup.wait_running(list(cfg.services), timeout_s=30)
+        except LaunchError:
+            sup.shutdown()  # do not leave half a stack running
+            raise
         print(f"stack up: {', '.join(cfg.services)}; logs in {run_dir / 'logs'}")
         return 0
     except MazebotError as e:
@@ -209,9 +215,15 @@ def cli_status(argv: list[str]) -> int:
     for proc in procs:
         print(f"{proc['name']:<13} {proc['statename']:<9} {proc['description']}")
     cfg = load_stack_config(a.config)
-    with Bus(BusConfig(connect=[cfg.router.replace("0.0.0.0", "127.0.0.1")],
-                       namespace=cfg.namespace), "status") as bus:
-        alive = sorted(bus.alive_services(timeout_s=2.0) - {"status"})
+    saved = a.run_dir.resolve() / "router.endpoint"  # what `mazebot up` resolved
+    endpoint = saved.read_text().strip() if saved.exists() else connectable(cfg.router)
+    try:
+        with Bus(BusConfig(connect=[endpoint], namespace=cfg.namespace), "status",
+                 connect_timeout_s=3.0) as bus:
+            alive = sorted(bus.alive_services(timeout_s=2.0) - {"status"})
+    except MazebotError as e:
+        print(f"mazebot status: the bus is not reachable: {e}", file=sys.stderr)
+        return 1
     print(f"alive on the bus ({cfg.namespace}): {', '.join(alive) or 'none'}")
     return 0
 

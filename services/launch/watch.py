@@ -15,7 +15,7 @@ from common.messages import Event, Plan
 def watch(cfg: BusConfig, *, timeout_s: float, stop: StopFlag) -> int:
     deadline = time.monotonic() + timeout_s
     last: tuple[int, int] | None = None
-    with Bus(cfg, "watch") as bus:
+    with Bus(cfg, "watch", connect_timeout_s=30.0) as bus:
         bus.subscribe(T.EVENTS)
         bus.subscribe(T.PLANNER)
         bus.declare_alive()  # a simulator told to --await watch starts only now

@@ -74,9 +74,9 @@ class WriterThread(threading.Thread):
                     assert isinstance(key, str) and isinstance(payload, bytes)
                     w.record(key, payload)
                 w.maybe_flush()
-        except (OSError, ValueError) as e:  # disk full, closed file: stop the recorder
+        except Exception as e:  # noqa: BLE001 - disk full, closed file, a bug: report it
             self.error = e
-            log.error("recorder: writing failed: %s", e)
+            log.error("recorder: writing failed: %r", e)
 
 
 def parse_meta(pairs: list[str]) -> dict[str, str]:
@@ -152,7 +152,11 @@ def main(cfg: RecorderConfig, bus_cfg: BusConfig, out: Path, *,
     q.put((_END, None))
     thread.join()
     if thread.error is not None:
-        print(f"recorder: error: {thread.error}", flush=True)
+        print(f"recorder: error: {thread.error!r}", flush=True)
+        try:  # finish what was written, so the file keeps its summary and index
+            writer.finish()
+        except Exception as e:  # noqa: BLE001 - the first error is the one reported
+            log.error("recorder: could not finish %s: %r", out, e)
         return 1
     writer.finish()
     total = sum(writer.counts.values())

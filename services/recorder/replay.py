@@ -29,10 +29,9 @@ from dataclasses import dataclass
 from typing import IO
 
 import msgspec
-import zenoh
 
 from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag, TypedPublisher, zenoh_config
+from common.bus import Bus, BusConfig, StopFlag, TypedPublisher
 from common.errors import MazebotError
 from common.service import add_bus_args, bus_config, run_cli
 
@@ -146,35 +145,6 @@ class Progress:
 
 
 # ----- node ----------------------------------------------------------------------------------
-class BoundedBus(Bus):
-    """A :class:`Bus` whose client session fails, instead of retrying for ever, when no
-    router in ``cfg.connect`` answers within ``connect_timeout_s`` (None: retry for ever, as
-    the services do). A peer session never waits, so it is opened as usual."""
-
-    def __init__(self, cfg: BusConfig, service: str, *,
-                 connect_timeout_s: float | None = DEFAULT_CONNECT_TIMEOUT_S) -> None:
-        super().__init__(cfg, service)
-        self.connect_timeout_s = connect_timeout_s
-
-    def __enter__(self) -> BoundedBus:
-        if self.cfg.mode != "client" or self.connect_timeout_s is None:
-            super().__enter__()
-            return self
-        if self.connect_timeout_s <= 0:
-            raise MazebotError(f"--connect-timeout must be > 0, got {self.connect_timeout_s}")
-        conf = zenoh_config(self.cfg)
-        conf.insert_json5("connect/timeout_ms", str(int(self.connect_timeout_s * 1000)))
-        conf.insert_json5("connect/exit_on_failure", "true")
-        try:
-            self._session = zenoh.open(conf)
-        except zenoh.ZError as e:
-            raise MazebotError(
-                f"no zenoh router answered at {', '.join(self.cfg.connect) or '(no endpoint)'} "
-                f"within {self.connect_timeout_s:g} s (is `mazebot router` running there? "
-                "see --connect, --connect-timeout)") from e
-        return self
-
-
 def _publishers(bus: Bus, items: Sequence[tuple[T.Topic, BagMessage]]
                 ) -> dict[str, TypedPublisher]:
     names = {t.name for t, _ in items}
@@ -213,7 +183,7 @@ def replay(bag: Bag, bus_cfg: BusConfig, *, topics: Sequence[str] | None = None,
     replayed = {t.name for t, _ in items}
     answers = expected_answers(bag, replayed) if lockstep else {}
     sent = 0
-    with BoundedBus(bus_cfg, "replay", connect_timeout_s=connect_timeout_s) as bus:
+    with Bus(bus_cfg, "replay", connect_timeout_s=connect_timeout_s) as bus:
         pubs = _publishers(bus, items)
         got: queue.Queue[tuple[str, int]] = queue.Queue()
         waited = {n for s in answers.values() for n in s}

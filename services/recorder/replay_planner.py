@@ -36,7 +36,7 @@ from typing import Any
 import msgspec
 
 from common import topics as T
-from common.bus import BusConfig, StopFlag
+from common.bus import Bus, BusConfig, StopFlag
 from common.errors import MazebotError
 from common.localrouter import local_router, stop_process
 from common.maze import Maze
@@ -45,7 +45,7 @@ from common.messages import MazeInfo, Plan, decode
 from services.planner.registry import PLANNERS
 
 from .reader import Bag
-from .replay import DEFAULT_CONNECT_TIMEOUT_S, BoundedBus, Progress, wait_matching
+from .replay import DEFAULT_CONNECT_TIMEOUT_S, Progress, wait_matching
 
 log = logging.getLogger("mazebot.replay")
 
@@ -239,7 +239,7 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
             endpoint = stack.enter_context(local_router())
             cfg = msgspec.structs.replace(cfg, connect=[endpoint])
             print(f"replay: private router on {endpoint}", flush=True)
-        bus = stack.enter_context(BoundedBus(cfg, "replay", connect_timeout_s=connect_timeout_s))
+        bus = stack.enter_context(Bus(cfg, "replay", connect_timeout_s=connect_timeout_s))
         plans: queue.Queue[Plan] = queue.Queue()
         bus.subscribe(T.PLANNER, lambda t, m: plans.put(m))
         pubs = {t.name: bus.publisher(t) for t in INPUTS}
@@ -258,7 +258,8 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
                 ignore.append("planner")
                 print(f"replay: into {name}, recorded with {recorded}: the plans' planner "
                       "field is left out of the comparison", flush=True)
-            flags = list(extra_args) if extra_args else recorded_planner_flags(bag)
+            # The recorded flags (e.g. --diagonal) plus the user's extra ones.
+            flags = recorded_planner_flags(bag) + list(extra_args)
             if realtime and "--realtime" not in flags:
                 flags.append("--realtime")
             proc = start_planner(cfg, ns, name, _maze_file(bag, maze, tmp), tmp / "planner.log",

@@ -92,6 +92,8 @@ class BagWriter:
         self._seq: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
+        #: Messages recorded raw whose Foxglove view failed (see :meth:`_derive`).
+        self.foxglove_errors = 0
         self.scene = FoxgloveScene(scene) if foxglove else None
         self.flush_interval_s = flush_interval_s
         self._clock = clock
@@ -154,7 +156,7 @@ class BagWriter:
         cid = self._channel(key, topic.type if topic else None, source="bus")
         self._write(key, cid, stamp, payload)
         if msg is not None and self.scene is not None and topic is not None:
-            self._derived(self.scene.on_message(topic, msg))
+            self._derive(lambda: self.scene.on_message(topic, msg), key)  # type: ignore[union-attr]
 
     def record_maze(self, info: MazeInfo) -> None:
         """The true maze (fetched from the simulator): its own channel and the scene."""
@@ -162,7 +164,20 @@ class BagWriter:
         self._write(key, self._channel(key, MazeInfo, source="queryable"),
                     max(info.stamp_ns, 0), encode(info))
         if self.scene is not None:
-            self._derived(self.scene.set_maze(info))
+            self._derive(lambda: self.scene.set_maze(info), key)  # type: ignore[union-attr]
+
+    def _derive(self, make: Callable[[], list[Derived]], key: str) -> None:
+        """Write the Foxglove messages derived from one sample. They are a view of what was
+        recorded: a message the view cannot draw (any error) is logged and counted, and the
+        raw recording goes on."""
+        try:
+            items = make()
+        except Exception as e:  # noqa: BLE001 - a derived view must never stop recording
+            self.foxglove_errors += 1
+            log.warning("recorder: no Foxglove view of a message on %s (%d so far): %r", key,
+                        self.foxglove_errors, e)
+            return
+        self._derived(items)
 
     def _derived(self, items: list[Derived]) -> None:
         for d in items:
@@ -189,7 +204,8 @@ class BagWriter:
             return
         self._w.add_metadata(STATS_METADATA_NAME, {
             "messages": str(sum(self.counts.values())),
-            "rejected": json.dumps(dict(self.rejected), sort_keys=True)})
+            "rejected": json.dumps(dict(self.rejected), sort_keys=True),
+            "foxglove_errors": str(self.foxglove_errors)})
         self._w.finish()
         self._f.flush()
         if self._own:
