@@ -172,6 +172,7 @@ def test_a_service_killed_mid_run_is_restarted_and_the_run_still_reaches_the_goa
         stack.start()
         assert stack.watch(until_arrived=8) == "", "robot did not reach 8 cell centres"
         assert stack.supervisor is not None
+        stack.supervisor.wait_running([victim], timeout_s=10)  # past startsecs
         before = stack.supervisor.process(victim)
         assert before["statename"] == "RUNNING"
         os.kill(before["pid"], signal.SIGKILL)
@@ -248,6 +249,9 @@ def test_a_killed_simulator_fails_the_run_naming_it(tmp_path: Path) -> None:
         stack.start()
         assert stack.watch(until_arrived=3) == "", "robot did not reach 3 cell centres"
         assert stack.supervisor is not None
+        # Past supervisord's startsecs: a crash while starting is retried by supervisord's
+        # own back-off, which is not what this test is about.
+        stack.supervisor.wait_running(["sim"], timeout_s=10)
         os.kill(stack.supervisor.process("sim")["pid"], signal.SIGKILL)
         outcome = stack.watch()
     finally:
