@@ -138,6 +138,25 @@ def test_lockstep_replay_waits_for_the_live_answer_and_resends(router: str,
     assert "re-sending" in proc.log_text()
 
 
+@pytest.mark.system
+@pytest.mark.timeout(90)
+def test_lockstep_replay_stops_waiting_for_answers_nobody_gives(router: str,
+                                                                 tmp_path: Path) -> None:
+    """Replaying only odom with nothing live: the first tick waits its full re-send budget,
+    then the replay stops waiting for the silent topics instead of doing so every tick."""
+    bag = make_bag(tmp_path / "r.mcap", ticks=8)
+    proc = start_process("replay", mazebot_cmd(
+        "replay", str(bag.path), "--lockstep", "--topics", "odom", "--remap", "quiet",
+        "--resend", "0.05", "--connect", router, "--wait-subscribers", "0.1",
+        "--no-progress"), log_dir=tmp_path)
+    assert proc.popen.wait(timeout=60) == 0, proc.log_text()
+    log = proc.log_text()
+    assert log.count("never answered") == 1, log
+    assert "going on without waiting" in log
+    resends = log.count("re-sending")
+    assert 0 < resends <= 10, f"{resends} re-sends: only the first tick should wait\n{log}"
+
+
 def test_replay_rejects_a_bag_without_bus_messages(tmp_path: Path) -> None:
     from common.errors import MazebotError
     from services.recorder.replay import replay

@@ -230,8 +230,9 @@ def _lockstep(items: Sequence[tuple[T.Topic, BagMessage]], pubs: dict[str, Typed
               answers: dict[int, set[str]], got: queue.Queue[tuple[str, int]],
               stop: StopFlag, resend_s: float, max_resends: int, bar: Progress | None) -> int:
     n = 0
+    silent: set[str] = set()  # answers nobody gave for a whole tick: stop waiting for them
     for g in tick_groups(items):
-        want = set(answers.get(g.stamp_ns, ()))
+        want = set(answers.get(g.stamp_ns, ())) - silent
         for attempt in range(max_resends + 1):
             if stop.is_set():
                 return n
@@ -252,11 +253,14 @@ def _lockstep(items: Sequence[tuple[T.Topic, BagMessage]], pubs: dict[str, Typed
                     want.discard(name)
             if not want:
                 break
-            log.warning("replay: no %s for tick %.3f s after %.1f s: re-sending",
-                        ", ".join(sorted(want)), g.stamp_ns / 1e9, resend_s)
+            if attempt < max_resends:
+                log.warning("replay: no %s for tick %.3f s after %.1f s: re-sending",
+                            ", ".join(sorted(want)), g.stamp_ns / 1e9, resend_s)
         else:
-            log.warning("replay: tick %.3f s never answered on %s; going on",
-                        g.stamp_ns / 1e9, ", ".join(sorted(want)))
+            log.warning("replay: tick %.3f s never answered on %s; going on without waiting "
+                        "for %s", g.stamp_ns / 1e9, ", ".join(sorted(want)),
+                        "it" if len(want) == 1 else "them")
+            silent |= want
         if bar is not None:
             bar.update(n, g.stamp_ns)
     return n
