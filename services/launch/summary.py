@@ -12,6 +12,7 @@ from common import topics as T
 from common.maze import Maze
 from common.messages import Cell, Event, Odometry, Plan, WallMap, decode
 from services.controller.metrics import cross_track, time_per_cell_s
+from services.planner.explore import shortest_in
 from services.recorder.reader import read_bag
 
 
@@ -83,17 +84,10 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
     known = maze.unknown_copy()
     if rec.last_map is not None:
         known.update_from_wallmap(rec.last_map)
-    if diagonal:
-        # With diagonal moves the shortest path found uses them too (A*, octile, sqrt(2)).
-        from services.planner.registry import make_planner
-
-        shortest = make_planner("astar", diagonal=True).plan(known, maze.start,
-                                                             maze.goals) or []
-        optimal = make_planner("astar", diagonal=True).plan(maze, maze.start, maze.goals) or []
-    else:
-        # The report's "shortest path found": BFS in the final map, unknown walls open.
-        shortest = known.shortest_path(maze.start, maze.goals, unknown_open=True) or []
-        optimal = maze.shortest_path(unknown_open=False) or []
+    # The report's "shortest path found" (BFS in the final map, unknown walls open; with
+    # diagonal moves A*), the same helper as `mazebot explore`.
+    shortest = shortest_in(known, maze.start, maze.goals, diagonal=diagonal) or []
+    optimal = shortest_in(maze, maze.start, maze.goals, diagonal=diagonal) or []
     collisions = sum(1 for e in rec.events if e.kind == "collision")
     goal = next((e for e in rec.events if e.kind == "goal_reached"), None)
     end_ns = goal.stamp_ns if goal else (rec.odoms[-1].stamp_ns if rec.odoms else 0)

@@ -32,6 +32,7 @@ from common.maze import DIRECTION_ORDER, DIRECTIONS, Maze
 from common.mazeio import load_maze
 from common.messages import OPEN, Cell
 
+from .astar import AStarPlanner
 from .base import Grid, Planner, path_cost
 from .registry import PLANNERS, make_planner
 from .seed import SeedPlanner
@@ -83,8 +84,12 @@ def _sense_cell(true: Maze, known: Maze, cell: Cell) -> int:
 
 def shortest_in(known: Maze, start: Cell, goals: Sequence[Cell], *,
                 diagonal: bool = False) -> list[Cell] | None:
-    """Shortest path (the seed's BFS) in a map, unknown walls open."""
-    return SeedPlanner(diagonal=diagonal).plan(known, start, goals)
+    """The shortest path "found" in a map, unknown walls open: the seed's BFS (the report's
+    definition), or with diagonal moves A* with sqrt(2) diagonals (the seed's FIFO search is
+    not exact with those costs). ``mazebot explore`` and ``mazebot run`` both use this."""
+    if diagonal:
+        return AStarPlanner(diagonal=True).plan(known, start, goals)
+    return SeedPlanner().plan(known, start, goals)
 
 
 def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
