@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from common.config import deploy_path, load_config
@@ -38,7 +40,7 @@ def test_host_configs_decode() -> None:
         assert set(cfg.services) <= set(ALL_SERVICES), name
 
 
-def test_a_bad_value_names_the_file_and_field(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_a_bad_value_names_the_file_and_field(tmp_path: Path) -> None:
     p = tmp_path / "controller.toml"
     p.write_text("[distance]\nkp = 'fast'\n")
     with pytest.raises(ConfigError, match=r"controller\.toml: .*\$\.distance\.kp"):
