@@ -35,6 +35,13 @@ def cells(rows: list[list[int]]) -> list[tuple[int, int]]:
     return [(int(x), int(y)) for x, y in rows]
 
 
+def assert_clean_stop(out: Path) -> None:
+    """Every service stopped cleanly (exit status 0) under supervisord."""
+    log = (out / "logs" / "supervisord.log").read_text()
+    for name in ("router", "sim", "range_detect", "planner", "controller", "recorder"):
+        assert f"stopped: {name} (exit status 0)" in log, log
+
+
 def run_cli(out: Path, *args: str, timeout: str = "240"
             ) -> tuple[subprocess.CompletedProcess[str], dict]:
     proc = subprocess.run(mazebot_cmd("run", "--out", str(out), "--timeout", timeout, *args),
@@ -76,10 +83,7 @@ def test_default_run_reproduces_the_report(tmp_path: Path) -> None:
     assert all(sim_ticks - 1 <= n <= sim_ticks + 1 for n in counts.values()), (sim_ticks, counts)
     # The map the robot built through the real sim's noisy LIDAR: no false or missed walls.
     assert wrong_known_edges(out) == 0
-    # Every service stopped cleanly (exit status 0) under supervisord.
-    log = (out / "logs" / "supervisord.log").read_text()
-    for name in ("router", "sim", "range_detect", "planner", "controller", "recorder"):
-        assert f"stopped: {name} (exit status 0)" in log, log
+    assert_clean_stop(out)
 
 
 @pytest.mark.system
@@ -230,9 +234,7 @@ def test_a_killed_run_leaves_no_process_behind_and_its_recording_finished(
     wait_until(gone, timeout_s=60, what=f"supervisord (pid {pid}) to stop with its parent")
     bag = read_bag(out / "run.mcap")
     assert bag.complete, bag.error
-    log = (out / "logs" / "supervisord.log").read_text()
-    for name in ("router", "sim", "range_detect", "planner", "controller", "recorder"):
-        assert f"stopped: {name} (exit status 0)" in log, log
+    assert_clean_stop(out)
 
 
 @pytest.mark.system
