@@ -12,13 +12,14 @@ Every malformed input raises :class:`common.errors.MazeFormatError` naming file,
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from .errors import MazeFormatError
-from .maze import DIRECTION_ORDER, Maze, default_goals
+from .maze import DIRECTION_ORDER, DIRECTIONS, Maze, default_goals
 from .messages import OPEN, UNKNOWN, WALL, Cell
 
 POSTS = "o+"
@@ -231,7 +232,7 @@ def parse_num(text: str, *, filename: str = "<maze>") -> Maze:
     for (x, y), (walls, ln) in sorted(entries.items(), key=lambda kv: kv[1][1]):
         for d, state, col in zip(("N", "E", "S", "W"), walls, (3, 4, 5, 6), strict=True):
             _set_consistent(maze, (x, y), d, WALL if state else OPEN, filename, ln, col)
-    _check_num_boundary(maze, filename, entries)
+    _check_closed_boundary(maze, filename, lambda c: entries[c][1])
     return maze
 
 
@@ -244,14 +245,15 @@ def _set_consistent(maze: Maze, cell: Cell, d: str, state: int, filename: str, l
     maze.set_wall(cell, d, state)
 
 
-def _check_num_boundary(maze: Maze, filename: str,
-                        entries: dict[Cell, tuple[tuple[int, int, int, int], int]]) -> None:
-    for (x, y), (_, ln) in entries.items():
+def _check_closed_boundary(maze: Maze, filename: str, line_of: Callable[[Cell], int]) -> None:
+    """Raise when a cell on the edge of the maze has no outer wall; ``line_of(cell)`` is where
+    the file describes that cell (a num line, or a .maz byte offset + 1)."""
+    for cell in maze.cells():
         for d in DIRECTION_ORDER:
-            nx, ny = x + {"E": 1, "W": -1}.get(d, 0), y + {"N": 1, "S": -1}.get(d, 0)
-            if not maze.in_bounds((nx, ny)) and maze.wall((x, y), d) != WALL:
-                raise MazeFormatError(f"open boundary: cell ({x}, {y}) has no {d} wall",
-                                      file=filename, line=ln, column=1)
+            dx, dy = DIRECTIONS[d]
+            if not maze.in_bounds((cell[0] + dx, cell[1] + dy)) and maze.wall(cell, d) != WALL:
+                raise MazeFormatError(f"open boundary: cell {cell} has no {d} wall",
+                                      file=filename, line=line_of(cell), column=1)
 
 
 def write_num(maze: Maze) -> str:
@@ -279,14 +281,7 @@ def parse_maz(data: bytes, *, filename: str = "<maze>") -> Maze:
                 # "line" is the byte offset + 1 for binary files (column 1).
                 _set_consistent(maze, (x, y), d, WALL if b & bit else OPEN, filename,
                                 x * 16 + y + 1, 1)
-    for x in range(16):
-        for y in range(16):
-            for d in DIRECTION_ORDER:
-                nx = x + {"E": 1, "W": -1}.get(d, 0)
-                ny = y + {"N": 1, "S": -1}.get(d, 0)
-                if not maze.in_bounds((nx, ny)) and maze.wall((x, y), d) != WALL:
-                    raise MazeFormatError(f"open boundary: cell ({x}, {y}) has no {d} wall",
-                                          file=filename, line=x * 16 + y + 1, column=1)
+    _check_closed_boundary(maze, filename, lambda c: c[0] * 16 + c[1] + 1)
     return maze
 
 
