@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import queue
-import signal
 import subprocess
 import sys
 import time
@@ -17,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from common.localrouter import free_loopback_port
+from common.localrouter import free_loopback_port, stop_process
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -66,21 +65,10 @@ class Proc:
 
     def stop(self, *, timeout_s: float = 10.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
-        if self.popen.poll() is None:
-            for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0),
-                              (signal.SIGKILL, 3.0)):
-                try:
-                    self.popen.send_signal(sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    self.popen.wait(timeout=wait)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
+        code = stop_process(self.popen, timeout_s=timeout_s)
         if self._log is not None:
             self._log.close()
-        return int(self.popen.returncode if self.popen.returncode is not None else -9)
+        return code
 
 
 def _pause(seconds: float) -> None:
