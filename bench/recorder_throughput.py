@@ -30,19 +30,18 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # run as a script from a checkout
 
 import msgspec  # noqa: E402
-
-from common import topics as T  # noqa: E402
-from common.bus import Bus, BusConfig  # noqa: E402
-from common.mazeio import load_maze  # noqa: E402
-from common.messages import (  # noqa: E402
+from mazebot.common import topics as T  # noqa: E402
+from mazebot.common.bus import Bus, BusConfig  # noqa: E402
+from mazebot.common.mazeio import load_maze  # noqa: E402
+from mazebot.common.messages import (  # noqa: E402
     LaserScan,
     Odometry,
     Plan,
     VelocityCommand,
     encode,
 )
-from services.recorder.reader import read_bag  # noqa: E402
-from services.recorder.writer import BagWriter  # noqa: E402
+from mazebot.services.recorder.reader import read_bag  # noqa: E402
+from mazebot.services.recorder.writer import BagWriter  # noqa: E402
 
 TICK_NS = 100_000_000
 
@@ -103,7 +102,7 @@ def end_to_end(ticks: int, rays: int, tmp: Path) -> None:
         port = s.getsockname()[1]
     ep = f"tcp/127.0.0.1:{port}"
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1", RUST_LOG="error")
-    py = [sys.executable, "-m", "common.cli"]
+    py = [sys.executable, "-m", "mazebot.common.cli"]
     logs = open(tmp / "procs.log", "wb")  # noqa: SIM115
     router = subprocess.Popen(py + ["router", "--listen", ep], stdout=logs, stderr=logs,
                               env=env, cwd=ROOT)

@@ -6,10 +6,10 @@ import importlib
 import sys
 
 BENCHES = {
-    "sim": "sim.bench",
-    "range": "services.range_detect.bench",
-    "planner": "services.planner.bench",
-    "stack": "services.launch.bench",
+    "sim": "mazebot.sim.bench",
+    "range": "mazebot.services.range_detect.bench",
+    "planner": "mazebot.services.planner.bench",
+    "stack": "mazebot.services.launch.bench",
 }
 
 

@@ -11,27 +11,38 @@ import sys
 #: subcommand -> (module, function, summary). Functions take argv (list[str]) and return an
 #: exit code.
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "run": ("services.launch.run", "cli", "run the whole stack on a maze (the main job)"),
-    "up": ("services.launch.supervise", "cli_up", "start the stack under supervisord"),
-    "status": ("services.launch.supervise", "cli_status", "supervisor states and live services"),
-    "down": ("services.launch.supervise", "cli_down", "stop the stack"),
-    "router": ("common.router", "cli", "run a zenoh router"),
-    "maze": ("common.mazecli", "cli", "show or generate maze files"),
-    "sim": ("sim.node", "cli", "the pybullet simulator service"),
-    "range_detect": ("services.range_detect.node", "cli", "LIDAR scans to a tri-state wall map"),
-    "planner": ("services.planner.node", "cli", "the planner service"),
-    "controller": ("services.controller.node", "cli", "the PID controller service"),
-    "recorder": ("services.recorder.node", "cli", "record every message to MCAP"),
-    "explore": ("services.planner.explore", "cli", "grid-level exploration without physics"),
-    "bag": ("services.recorder.baginfo", "cli", "inspect a recorded MCAP (bag info)"),
-    "replay": ("services.recorder.replay", "cli", "replay a recording onto the bus"),
-    "plot": ("services.controller.plot", "cli", "plots from a recorded run (plot pid)"),
-    "bench": ("common.benchcli", "cli", "benchmarks: sim, range, planner"),
+    "run": ("mazebot.services.launch.run", "cli", "run the whole stack on a maze (the main job)"),
+    "up": ("mazebot.services.launch.supervise", "cli_up", "start the stack under supervisord"),
+    "status": ("mazebot.services.launch.supervise", "cli_status", "supervisor states and live services"),
+    "down": ("mazebot.services.launch.supervise", "cli_down", "stop the stack"),
+    "router": ("mazebot.common.router", "cli", "run a zenoh router"),
+    "maze": ("mazebot.common.mazecli", "cli", "show or generate maze files"),
+    "sim": ("mazebot.sim.node", "cli", "the pybullet simulator service"),
+    "range_detect": ("mazebot.services.range_detect.node", "cli", "LIDAR scans to a tri-state wall map"),
+    "planner": ("mazebot.services.planner.node", "cli", "the planner service"),
+    "controller": ("mazebot.services.controller.node", "cli", "the PID controller service"),
+    "recorder": ("mazebot.services.recorder.node", "cli", "record every message to MCAP"),
+    "explore": ("mazebot.services.planner.explore", "cli", "grid-level exploration without physics"),
+    "bag": ("mazebot.services.recorder.baginfo", "cli", "inspect a recorded MCAP (bag info)"),
+    "replay": ("mazebot.services.recorder.replay", "cli", "replay a recording onto the bus"),
+    "plot": ("mazebot.services.controller.plot", "cli", "plots from a recorded run (plot pid)"),
+    "bench": ("mazebot.common.benchcli", "cli", "benchmarks: sim, range, planner"),
 }
 
 
+def version() -> str:
+    """The installed distribution's version."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("mazebot")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "0+unknown"
+
+
 def usage() -> str:
-    lines = ["usage: mazebot COMMAND [ARGS...]", "", "commands:"]
+    lines = ["usage: mazebot [--version] COMMAND [ARGS...]", "", "commands:"]
     lines += [f"  {name:<13} {summary}" for name, (_, _, summary) in COMMANDS.items()]
     lines += ["", "mazebot COMMAND --help shows the options of one command."]
     return "\n".join(lines)
@@ -41,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] in ("-h", "--help", "help"):
         print(usage())
+        return 0
+    if args[0] in ("-V", "--version"):
+        print(f"mazebot {version()}")
         return 0
     name, rest = args[0], args[1:]
     if name not in COMMANDS:

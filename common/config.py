@@ -7,6 +7,7 @@ Command-line flags override file values through :func:`override`.
 from __future__ import annotations
 
 import tomllib
+from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -16,12 +17,20 @@ from .errors import ConfigError
 
 T = TypeVar("T")
 
-DEPLOY_DIR = Path(__file__).resolve().parent.parent / "deploy"
+def deploy_dir() -> Path:
+    """The shipped ``deploy/`` folder (package data of ``mazebot.deploy``; in a source
+    checkout, the repository's ``deploy/``)."""
+    return Path(str(resources.files("mazebot.deploy")))
 
 
-def deploy_path(name: str) -> Path:
-    """A file in the project's ``deploy/`` folder."""
-    return DEPLOY_DIR / name
+def deploy_path(name: str, *, config_dir: Path | None = None) -> Path:
+    """A configuration file: ``config_dir/name`` when a config folder is given and holds it
+    (users override the shipped files one by one), else the shipped ``deploy/name``."""
+    if config_dir is not None:
+        p = Path(config_dir) / name
+        if p.exists():
+            return p
+    return deploy_dir() / name
 
 
 def load_config(path: str | Path, typ: type[T], *, section: str | None = None) -> T:

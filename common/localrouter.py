@@ -75,7 +75,7 @@ def local_router(*, ready_timeout_s: float = 30.0, attempts: int = 3) -> Iterato
     last = ""
     for _ in range(attempts):
         endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-        args = [sys.executable, "-m", "common.cli", "router", "--listen", endpoint]
+        args = [sys.executable, "-m", "mazebot.common.cli", "router", "--listen", endpoint]
         log.info("starting a private router: %s", " ".join(args))
         proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL)

@@ -2,6 +2,6 @@
 
 import sys
 
-from sim.node import cli
+from mazebot.sim.node import cli
 
 sys.exit(cli(sys.argv[1:]))

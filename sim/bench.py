@@ -9,11 +9,10 @@ import time
 from dataclasses import dataclass
 
 import msgspec
-
-from common.config import override
-from common.maze import Maze
-from common.mazegen import generate
-from common.mazeio import load_maze
+from mazebot.common.config import override
+from mazebot.common.maze import Maze
+from mazebot.common.mazegen import generate
+from mazebot.common.mazeio import load_maze
 
 from .config import SimConfig
 from .core import Simulation

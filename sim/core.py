@@ -11,9 +11,8 @@ import math
 from dataclasses import dataclass
 
 import pybullet as pb
-
-from common.maze import Maze
-from common.messages import Event, LaserScan, Odometry
+from mazebot.common.maze import Maze
+from mazebot.common.messages import Event, LaserScan, Odometry
 
 from .config import SimConfig
 from .lidar import Lidar

@@ -12,8 +12,7 @@ import math
 
 import numpy as np
 import pybullet as pb
-
-from common.messages import LaserScan
+from mazebot.common.messages import LaserScan
 
 
 class Lidar:

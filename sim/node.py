@@ -18,13 +18,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag, TypedPublisher
-from common.config import override
-from common.maze import Maze
-from common.mazeio import load_maze
-from common.messages import VelocityCommand
-from common.service import (
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig, StopFlag, TypedPublisher
+from mazebot.common.config import override
+from mazebot.common.maze import Maze
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import VelocityCommand
+from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
     bus_config,

@@ -11,9 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
-
-from common.maze import Maze
-from common.messages import WALL
+from mazebot.common.maze import Maze
+from mazebot.common.messages import WALL
 
 #: An axis-aligned box in the map frame: (x_min, y_min, x_max, y_max), metres.
 Box = tuple[float, float, float, float]

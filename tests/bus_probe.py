@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig, StopFlag
 
 
 def main() -> int:

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from common.localrouter import free_loopback_port, stop_process
+from mazebot.common.localrouter import free_loopback_port, stop_process
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -89,7 +89,7 @@ def start_process(name: str, args: Sequence[str], *, log_dir: Path,
 
 
 def mazebot_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "common.cli", *args]
+    return [sys.executable, "-m", "mazebot.common.cli", *args]
 
 
 def wait_until(pred: Callable[[], bool], *, timeout_s: float, what: str,

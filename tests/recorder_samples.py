@@ -11,11 +11,10 @@ from typing import Any
 
 import jsonschema
 import msgspec
-
-from common import topics as T
-from common.maze import Maze
-from common.mazeio import load_maze
-from common.messages import Event, LaserScan, Odometry, Plan, VelocityCommand
+from mazebot.common import topics as T
+from mazebot.common.maze import Maze
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import Event, LaserScan, Odometry, Plan, VelocityCommand
 
 TICK_NS = 100_000_000
 

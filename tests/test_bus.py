@@ -7,17 +7,17 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from common import topics as T
-from common.bus import Bus, BusConfig
-from common.maze import Maze
-from common.messages import (
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig
+from mazebot.common.maze import Maze
+from mazebot.common.messages import (
     Event,
     LaserScan,
     Odometry,
     Plan,
     VelocityCommand,
 )
+
 from tests.helpers import start_process
 
 

@@ -9,11 +9,10 @@ import msgspec
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from common.config import load_config
-from common.errors import ConfigError
-from common.messages import Odometry, Plan, PlanStatus
-from services.controller.core import (
+from mazebot.common.config import load_config
+from mazebot.common.errors import ConfigError
+from mazebot.common.messages import Odometry, Plan, PlanStatus
+from mazebot.services.controller.core import (
     Command,
     ControlInputs,
     Controller,
@@ -21,9 +20,9 @@ from services.controller.core import (
     carrot_point,
     cross_track_m,
 )
-from services.controller.metrics import cross_track, time_per_cell_s
-from services.controller.pid import PID, PIDGains, wrap_angle
-from services.controller.unicycle import Unicycle
+from mazebot.services.controller.metrics import cross_track, time_per_cell_s
+from mazebot.services.controller.pid import PID, PIDGains, wrap_angle
+from mazebot.services.controller.unicycle import Unicycle
 
 TICK_NS = 100_000_000
 DEFAULT = ControllerConfig()
@@ -316,7 +315,7 @@ def test_carrot_point_and_cross_track() -> None:
 
 # ----- configuration ---------------------------------------------------------------------
 def test_deploy_config_holds_the_report_defaults() -> None:
-    from common.config import deploy_path
+    from mazebot.common.config import deploy_path
 
     cfg = load_config(deploy_path("controller.toml"), ControllerConfig)
     assert cfg == ControllerConfig()
@@ -341,7 +340,7 @@ def test_bad_config_names_file_and_field(tmp_path: object, text: str, field_name
 
 
 def test_command_round_trips_as_velocity_command() -> None:
-    from common.messages import VelocityCommand, decode, encode
+    from mazebot.common.messages import VelocityCommand, decode, encode
 
     cmd = Command(linear_mps=0.1, angular_radps=-0.2, distance_error_m=0.7,
                   heading_error_rad=0.3, mode="priority")

@@ -7,11 +7,11 @@ from __future__ import annotations
 import math
 
 import pytest
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus
+from mazebot.common.messages import Event, Odometry, Plan, VelocityCommand
+from mazebot.services.controller.unicycle import Unicycle
 
-from common import topics as T
-from common.bus import Bus
-from common.messages import Event, Odometry, Plan, VelocityCommand
-from services.controller.unicycle import Unicycle
 from tests.helpers import Proc, get_from, wait_until
 
 TICK_NS = 100_000_000

@@ -7,14 +7,13 @@ import math
 from pathlib import Path
 
 import pytest
+from mazebot.common import topics as T
+from mazebot.common.errors import BagError
+from mazebot.common.messages import Odometry, Plan, encode, json_schema
+from mazebot.services.controller.core import ControlInputs, Controller
+from mazebot.services.controller.plot import cli, plot_pid, read_run
+from mazebot.services.controller.unicycle import Unicycle
 from mcap.writer import Writer
-
-from common import topics as T
-from common.errors import BagError
-from common.messages import Odometry, Plan, encode, json_schema
-from services.controller.core import ControlInputs, Controller
-from services.controller.plot import cli, plot_pid, read_run
-from services.controller.unicycle import Unicycle
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 TICK_NS = 100_000_000

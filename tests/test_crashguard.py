@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from services.launch.crashguard import CrashGuard
+from mazebot.services.launch.crashguard import CrashGuard
 
 
 def make(limit: int = 2, exclude: frozenset[str] = frozenset()

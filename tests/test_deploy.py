@@ -5,14 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-from common.config import deploy_path, load_config
-from common.errors import ConfigError
-from services.controller.core import ControllerConfig
-from services.launch.config import ALL_SERVICES, load_stack_config
-from services.planner.node import PlannerConfig
-from services.range_detect.node import RangeConfig
-from sim.config import SimConfig
+from mazebot.common.config import deploy_path, load_config
+from mazebot.common.errors import ConfigError
+from mazebot.services.controller.core import ControllerConfig
+from mazebot.services.launch.config import ALL_SERVICES, load_stack_config
+from mazebot.services.planner.node import PlannerConfig
+from mazebot.services.range_detect.node import RangeConfig
+from mazebot.sim.config import SimConfig
 
 
 def test_every_service_config_decodes() -> None:

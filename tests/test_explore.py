@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mazebot.common.maze import DIRECTION_ORDER, Maze, edge_index
+from mazebot.common.mazeio import save_maze
+from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell
+from mazebot.services.planner.explore import cli, sense
 
-from common.maze import DIRECTION_ORDER, Maze, edge_index
-from common.mazeio import save_maze
-from common.messages import OPEN, UNKNOWN, WALL, Cell
-from services.planner.explore import cli, sense
 from tests.helpers import ROOT, mazebot_cmd, python_env
 from tests.test_planner import SEED_SHORTEST, SEED_TRAVERSAL, walled_goal_maze
 

@@ -19,13 +19,13 @@ from typing import Any
 
 import pytest
 from google.protobuf import json_format
+from mazebot.common import topics as T
+from mazebot.common.messages import Event, Plan, encode
+from mazebot.services.recorder import fxtypes as fx
+from mazebot.services.recorder.foxglove import CHANNELS, Derived, FoxgloveScene
+from mazebot.services.recorder.reader import read_bag
+from mazebot.services.recorder.writer import BagWriter
 
-from common import topics as T
-from common.messages import Event, Plan, encode
-from services.recorder import fxtypes as fx
-from services.recorder.foxglove import CHANNELS, Derived, FoxgloveScene
-from services.recorder.reader import read_bag
-from services.recorder.writer import BagWriter
 from tests.recorder_samples import lockstep_run, seed_maze
 from tests.test_foxglove_schemas import check_message, mismatches, official, to_proto_json
 
@@ -147,8 +147,8 @@ _PATH = re.compile(rf'^(?:"(?P<quoted>[^"\\]*)"|(?P<plain>(?:{_ID})?(?:/{_ID})*)
 
 
 def test_layout_panels_are_foxglove_panels_on_our_channels() -> None:
-    from common.config import deploy_path
-    from common.messages import VelocityCommand
+    from mazebot.common.config import deploy_path
+    from mazebot.common.messages import VelocityCommand
 
     layout = json.loads(deploy_path("foxglove/layout.json").read_text())
     panels: dict[str, dict[str, Any]] = layout["configById"]

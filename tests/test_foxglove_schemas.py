@@ -32,8 +32,7 @@ from google.protobuf.descriptor import Descriptor, FieldDescriptor
 from google.protobuf.duration_pb2 import Duration as PbDuration
 from google.protobuf.message import Message
 from google.protobuf.timestamp_pb2 import Timestamp as PbTimestamp
-
-from services.recorder import fxtypes as fx
+from mazebot.services.recorder import fxtypes as fx
 
 TIMESTAMP = "google.protobuf.Timestamp"
 DURATION = "google.protobuf.Duration"

@@ -10,11 +10,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from common.errors import MazeFormatError
-from common.maze import Maze, default_goals
-from common.mazegen import generate
-from common.mazeio import (
+from mazebot.common.errors import MazeFormatError
+from mazebot.common.maze import Maze, default_goals
+from mazebot.common.mazegen import generate
+from mazebot.common.mazeio import (
     load_maze,
     parse_ascii,
     parse_maze,
@@ -23,7 +22,8 @@ from common.mazeio import (
     write_maz,
     write_num,
 )
-from common.messages import OPEN, UNKNOWN, WALL
+from mazebot.common.messages import OPEN, UNKNOWN, WALL
+
 from tests.helpers import mazebot_cmd, python_env
 
 SEED_PATH_18 = [(0, 0), (1, 0), (1, 1), (2, 1), (2, 2), (1, 2), (1, 3), (0, 3), (0, 4), (1, 4),

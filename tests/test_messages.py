@@ -9,10 +9,9 @@ import msgspec
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
-from common import topics as T
-from common.maze import Maze
-from common.messages import (
+from mazebot.common import topics as T
+from mazebot.common.maze import Maze
+from mazebot.common.messages import (
     MESSAGE_TYPES,
     Event,
     LaserScan,

@@ -12,8 +12,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from mazebot.services.recorder.reader import read_bag
 
-from services.recorder.reader import read_bag
 from tests.helpers import free_port, python_env
 
 pytestmark = pytest.mark.system
@@ -75,11 +75,11 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
     up = []
     try:
         for ns, conf, run_dir in ((ns_a, robot, run_a), (ns_b, workstation, run_b)):
-            r = _in(ns, "common.cli", "up", "--config", str(conf), "--run-dir", str(run_dir),
+            r = _in(ns, "mazebot.common.cli", "up", "--config", str(conf), "--run-dir", str(run_dir),
                     timeout=90)
             assert r.returncode == 0, f"mazebot up in {ns}: {r.stdout}{r.stderr}"
             up.append((ns, run_dir))
-        st = _in(ns_b, "common.cli", "status", "--run-dir", str(run_b), "--config",
+        st = _in(ns_b, "mazebot.common.cli", "status", "--run-dir", str(run_b), "--config",
                  str(workstation), timeout=60)
         assert st.returncode == 0, st.stdout + st.stderr
         for name in ("router", "recorder", "range_detect", "planner", "controller"):
@@ -87,13 +87,13 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
         # The robot host's simulator is seen across the two routers.
         assert "alive on the bus (bot): controller, planner, range_detect, recorder, sim" \
             in st.stdout, st.stdout
-        w = _in(ns_b, "services.launch.watch", "--connect", f"tcp/127.0.0.1:{port_b}",
+        w = _in(ns_b, "mazebot.services.launch.watch", "--connect", f"tcp/127.0.0.1:{port_b}",
                 "--timeout", "200", timeout=230)
         assert w.returncode == 0, f"watch on the workstation:\n{w.stdout}{w.stderr}"
         assert "goal_reached" in w.stdout
     finally:
         for ns, run_dir in reversed(up):
-            d = _in(ns, "common.cli", "down", "--run-dir", str(run_dir), timeout=90)
+            d = _in(ns, "mazebot.common.cli", "down", "--run-dir", str(run_dir), timeout=90)
             assert d.returncode == 0, d.stdout + d.stderr
     # The workstation's recorder saw the robot host's messages across the routers.
     bag = read_bag(run_b / "run.mcap")

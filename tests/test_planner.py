@@ -10,16 +10,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from common.errors import ConfigError
-from common.maze import DIRECTIONS, Maze
-from common.mazegen import generate
-from common.mazeio import load_maze
-from common.messages import OPEN, UNKNOWN, WALL, Cell
-from services.planner.base import SQRT2, Grid, changed_edges, path_cost, path_problems
-from services.planner.dstar import DStarLitePlanner
-from services.planner.explore import explore, sense
-from services.planner.registry import PLANNERS, make_planner
+from mazebot.common.errors import ConfigError
+from mazebot.common.maze import DIRECTIONS, Maze
+from mazebot.common.mazegen import generate
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell
+from mazebot.services.planner.base import SQRT2, Grid, changed_edges, path_cost, path_problems
+from mazebot.services.planner.dstar import DStarLitePlanner
+from mazebot.services.planner.explore import explore, sense
+from mazebot.services.planner.registry import PLANNERS, make_planner
 
 SEED_FIRST_PLAN = [(0, 0), (1, 0), (2, 0), (3, 0), (4, 0), (4, 1), (4, 2), (4, 3), (4, 4)]
 SEED_SECOND_PLAN = [(2, 1), (3, 1), (4, 1), (4, 2), (4, 3), (4, 4)]  # the report's (2), reversed

@@ -5,10 +5,9 @@ from __future__ import annotations
 import json
 
 import pytest
-
-from common.mazegen import generate
-from services.planner.bench import check_floors, cli, csgraph_bfs, scenario
-from services.planner.registry import make_planner
+from mazebot.common.mazegen import generate
+from mazebot.services.planner.bench import check_floors, cli, csgraph_bfs, scenario
+from mazebot.services.planner.registry import make_planner
 
 
 def test_baseline_bfs_is_a_shortest_path_like_the_seed_planner() -> None:

@@ -4,14 +4,14 @@ detection (obstacles, the latched map) and checks every Plan against the pure tr
 from __future__ import annotations
 
 import pytest
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus
+from mazebot.common.maze import DIRECTION_ORDER, Maze
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import Event, Odometry, Plan
+from mazebot.services.planner.registry import make_planner
+from mazebot.services.planner.tracker import Tracker
 
-from common import topics as T
-from common.bus import Bus
-from common.maze import DIRECTION_ORDER, Maze
-from common.mazeio import load_maze
-from common.messages import Event, Odometry, Plan
-from services.planner.registry import make_planner
-from services.planner.tracker import Tracker
 from tests.helpers import get_from, wait_until
 
 TICK_NS = 100_000_000
@@ -111,7 +111,7 @@ def test_realtime_node_answers_each_odom_with_the_latest_map(bus: Bus, service) 
                what="the planner to exit on a missing maze file")
     assert proc.popen.returncode == 2 and "cannot read maze file" in proc.log_text()
 
-    from common.mazeio import save_maze
+    from mazebot.common.mazeio import save_maze
     maze_file = proc.log_path.parent / "open3.txt"
     save_maze(m, maze_file)
     proc = service("planner", "--realtime", "--planner", "dstar", "--diagonal",
@@ -142,7 +142,7 @@ def test_realtime_node_answers_each_odom_with_the_latest_map(bus: Bus, service) 
 
 def test_config_file_errors_name_the_field(tmp_path, capsys: pytest.CaptureFixture[str]
                                            ) -> None:
-    from services.planner.node import cli
+    from mazebot.services.planner.node import cli
 
     bad = tmp_path / "planner.toml"
     bad.write_text('planner = "astar"\narrive_tol = 0.1\n')

@@ -6,14 +6,13 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from common.maze import DIRECTION_ORDER, Maze
-from common.mazegen import generate
-from common.mazeio import load_maze
-from common.messages import WALL, Odometry, WallMap
-from services.planner.explore import explore
-from services.planner.registry import PLANNERS, make_planner
-from services.planner.tracker import Tracker
+from mazebot.common.maze import DIRECTION_ORDER, Maze
+from mazebot.common.mazegen import generate
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import WALL, Odometry, WallMap
+from mazebot.services.planner.explore import explore
+from mazebot.services.planner.registry import PLANNERS, make_planner
+from mazebot.services.planner.tracker import Tracker
 
 SENSE_RADIUS_M = 0.15
 

@@ -9,19 +9,18 @@ from types import SimpleNamespace
 import msgspec
 import numpy as np
 import pytest
-
-from common.config import deploy_path, load_config
-from common.errors import ConfigError
-from common.maze import DIRECTION_ORDER, Maze, edge_index
-from common.mazegen import generate
-from common.mazeio import load_maze
-from common.messages import OPEN, UNKNOWN, WALL, LaserScan, Odometry
-from services.range_detect.bench import time_mode, workload
-from services.range_detect.cell import sense_sides
-from services.range_detect.core import RangeDetector, RejectedInput
-from services.range_detect.lidar import Rays
-from services.range_detect.params import DetectorParams
-from services.range_detect.synth import (
+from mazebot.common.config import deploy_path, load_config
+from mazebot.common.errors import ConfigError
+from mazebot.common.maze import DIRECTION_ORDER, Maze, edge_index
+from mazebot.common.mazegen import generate
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import OPEN, UNKNOWN, WALL, LaserScan, Odometry
+from mazebot.services.range_detect.bench import time_mode, workload
+from mazebot.services.range_detect.cell import sense_sides
+from mazebot.services.range_detect.core import RangeDetector, RejectedInput
+from mazebot.services.range_detect.lidar import Rays
+from mazebot.services.range_detect.params import DetectorParams
+from mazebot.services.range_detect.synth import (
     ScanSpec,
     ScanSynth,
     cast,
@@ -275,7 +274,7 @@ def test_unknown_mode_is_refused() -> None:
 
 
 def test_deploy_config_decodes_and_is_strict(tmp_path) -> None:
-    from services.range_detect.node import RangeConfig
+    from mazebot.services.range_detect.node import RangeConfig
 
     cfg = load_config(deploy_path("range_detect.toml"), RangeConfig)
     assert cfg.detector == DetectorParams() and cfg.sensing == "cell" and cfg.lockstep
@@ -300,8 +299,8 @@ def test_simulator_lidar_scans_are_read_without_errors(name: str) -> None:
     """The synthetic caster agrees with the simulator's pybullet LIDAR on the same walls, and
     the detector reads the simulator's scans with no false and no missed walls."""
     pb = pytest.importorskip("pybullet")
-    from sim.lidar import Lidar
-    from sim.world import build_world
+    from mazebot.sim.lidar import Lidar
+    from mazebot.sim.world import build_world
 
     maze = maze_by_id(name)
     client = pb.connect(pb.DIRECT)

@@ -6,15 +6,15 @@ from __future__ import annotations
 import msgspec
 import numpy as np
 import pytest
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus
+from mazebot.common.lockstep import TickJoiner
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import UNKNOWN, LaserScan, Odometry, WallMap, decode
+from mazebot.services.range_detect.core import RangeDetector
+from mazebot.services.range_detect.synth import ScanSynth, drive, path_poses
+from mazebot.services.range_detect.ticks import RangeTicks
 
-from common import topics as T
-from common.bus import Bus
-from common.lockstep import TickJoiner
-from common.mazeio import load_maze
-from common.messages import UNKNOWN, LaserScan, Odometry, WallMap, decode
-from services.range_detect.core import RangeDetector
-from services.range_detect.synth import ScanSynth, drive, path_poses
-from services.range_detect.ticks import RangeTicks
 from tests.helpers import get_from, wait_until
 
 TICK_NS = 100_000_000

@@ -11,14 +11,14 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
+from mazebot.common import topics as T
+from mazebot.common.messages import Event, MazeInfo, Plan, encode
+from mazebot.services.recorder import fxtypes as fx
+from mazebot.services.recorder.foxglove import CHANNELS, FoxgloveScene, wall_categories
+from mazebot.services.recorder.reader import read_bag
+from mazebot.services.recorder.writer import BagWriter, stamp_of
 from mcap.reader import make_reader
 
-from common import topics as T
-from common.messages import Event, MazeInfo, Plan, encode
-from services.recorder import fxtypes as fx
-from services.recorder.foxglove import CHANNELS, FoxgloveScene, wall_categories
-from services.recorder.reader import read_bag
-from services.recorder.writer import BagWriter, stamp_of
 from tests.recorder_samples import (
     TICK_NS,
     assert_all_fields_present,
@@ -189,8 +189,8 @@ def test_plan_scene_only_on_change() -> None:
 
 
 def test_foxglove_layout_follows_map_and_plots_cmd_vel_and_errors() -> None:
-    from common.config import deploy_path
-    from common.messages import VelocityCommand
+    from mazebot.common.config import deploy_path
+    from mazebot.common.messages import VelocityCommand
 
     layout = json.loads(deploy_path("foxglove/layout.json").read_text())
     panels = layout["configById"]
@@ -214,9 +214,9 @@ def test_foxglove_layout_follows_map_and_plots_cmd_vel_and_errors() -> None:
 
 
 def test_recorder_never_clobbers_a_recording_by_default(tmp_path: Path) -> None:
-    from common.bus import BusConfig
-    from common.errors import MazebotError
-    from services.recorder.node import RecorderConfig, main, next_free
+    from mazebot.common.bus import BusConfig
+    from mazebot.common.errors import MazebotError
+    from mazebot.services.recorder.node import RecorderConfig, main, next_free
 
     out = tmp_path / "run.mcap"
     out.write_bytes(b"old")
@@ -231,7 +231,7 @@ def test_recorder_never_clobbers_a_recording_by_default(tmp_path: Path) -> None:
 def test_a_message_the_foxglove_view_cannot_draw_is_still_recorded(tmp_path: Path) -> None:
     """A valid wall map of another size than the true maze: the scene cannot colour it, but
     the raw message is recorded, the failure counted, and the file finishes."""
-    from common.maze import Maze
+    from mazebot.common.maze import Maze
 
     path = tmp_path / "odd.mcap"
     w = BagWriter(path, namespace="bot")

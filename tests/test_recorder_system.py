@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus
+from mazebot.common.messages import encode
+from mazebot.services.recorder.foxglove import CHANNELS
+from mazebot.services.recorder.reader import read_bag
 from mcap.reader import make_reader
 
-from common import topics as T
-from common.bus import Bus
-from common.messages import encode
-from services.recorder.foxglove import CHANNELS
-from services.recorder.reader import read_bag
 from tests.helpers import mazebot_cmd, python_env, wait_until
 from tests.recorder_samples import lockstep_run, seed_maze, validate
 

@@ -13,20 +13,20 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-
-from common import topics as T
-from common.bus import Bus, BusConfig
-from common.messages import Plan, encode
-from services.recorder.baginfo import EXIT_TRUNCATED
-from services.recorder.reader import Bag, BagMessage, read_bag
-from services.recorder.replay import (
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig
+from mazebot.common.messages import Plan, encode
+from mazebot.services.recorder.baginfo import EXIT_TRUNCATED
+from mazebot.services.recorder.reader import Bag, BagMessage, read_bag
+from mazebot.services.recorder.replay import (
     Progress,
     bus_messages,
     expected_answers,
     pace,
     tick_groups,
 )
-from services.recorder.writer import BagWriter
+from mazebot.services.recorder.writer import BagWriter
+
 from tests.helpers import free_port, mazebot_cmd, python_env, start_process, wait_until
 from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze, write_chunked_and_cut
 
@@ -158,8 +158,8 @@ def test_lockstep_replay_stops_waiting_for_answers_nobody_gives(router: str,
 
 
 def test_replay_rejects_a_bag_without_bus_messages(tmp_path: Path) -> None:
-    from common.errors import MazebotError
-    from services.recorder.replay import replay
+    from mazebot.common.errors import MazebotError
+    from mazebot.services.recorder.replay import replay
 
     w = BagWriter(tmp_path / "e.mcap", namespace="bot")
     w.finish()

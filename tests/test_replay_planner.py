@@ -20,16 +20,16 @@ from typing import Any
 
 import msgspec
 import pytest
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig
+from mazebot.common.maze import Maze
+from mazebot.common.mazeio import seed_maze_path
+from mazebot.common.messages import Odometry, Plan, encode
+from mazebot.services.recorder.baginfo import EXIT_TRUNCATED
+from mazebot.services.recorder.reader import read_bag
+from mazebot.services.recorder.replay_planner import Comparison, plan_differences, planner_ticks
+from mazebot.services.recorder.writer import BagWriter
 
-from common import topics as T
-from common.bus import Bus, BusConfig
-from common.maze import Maze
-from common.mazeio import seed_maze_path
-from common.messages import Odometry, Plan, encode
-from services.recorder.baginfo import EXIT_TRUNCATED
-from services.recorder.reader import read_bag
-from services.recorder.replay_planner import Comparison, plan_differences, planner_ticks
-from services.recorder.writer import BagWriter
 from tests.helpers import (
     Proc,
     free_port,

@@ -8,16 +8,15 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-
-from common.config import ConfigError, convert, load_config
-from common.maze import Maze
-from common.mazegen import generate
-from common.mazeio import load_maze
-from common.messages import WALL, LaserScan, decode, encode
-from sim.config import SimConfig
-from sim.core import Simulation, clamp_command
-from sim.robot import ROBOT_RADIUS_M, wheel_speeds
-from sim.world import cast_rays_2d, wall_boxes, wall_mesh, wall_runs
+from mazebot.common.config import ConfigError, convert, load_config
+from mazebot.common.maze import Maze
+from mazebot.common.mazegen import generate
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import WALL, LaserScan, decode, encode
+from mazebot.sim.config import SimConfig
+from mazebot.sim.core import Simulation, clamp_command
+from mazebot.sim.robot import ROBOT_RADIUS_M, wheel_speeds
+from mazebot.sim.world import cast_rays_2d, wall_boxes, wall_mesh, wall_runs
 
 TICK_S = 0.1
 
@@ -51,7 +50,7 @@ def expected_scan(sim: Simulation, scan: LaserScan) -> np.ndarray:
 
 # ----- configuration ----------------------------------------------------------------------
 def test_deploy_config_decodes_strictly() -> None:
-    from common.config import deploy_path
+    from mazebot.common.config import deploy_path
 
     cfg = load_config(deploy_path("sim.toml"), SimConfig)
     assert cfg == SimConfig(), "deploy/sim.toml should state the defaults"
@@ -252,7 +251,7 @@ def test_noise_is_seeded(seed_maze: Maze) -> None:
 
 
 def test_bench_measures_the_core(seed_maze: Maze) -> None:
-    from sim.bench import bench_maze, table
+    from mazebot.sim.bench import bench_maze, table
 
     cfg = SimConfig()
     row = bench_maze(seed_maze, cfg, ticks=20, scans=50, chunk=10)

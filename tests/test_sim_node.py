@@ -14,14 +14,14 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus
+from mazebot.common.config import deploy_path, load_config
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import Event, LaserScan, Odometry, VelocityCommand
+from mazebot.sim.config import SimConfig
+from mazebot.sim.world import cast_rays_2d, wall_boxes
 
-from common import topics as T
-from common.bus import Bus
-from common.config import deploy_path, load_config
-from common.mazeio import load_maze
-from common.messages import Event, LaserScan, Odometry, VelocityCommand
-from sim.config import SimConfig
-from sim.world import cast_rays_2d, wall_boxes
 from tests.helpers import get_from
 
 pytestmark = pytest.mark.system

@@ -10,14 +10,14 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from mazebot.common.maze import Maze, edge_index
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import UNKNOWN
+from mazebot.services.launch.config import load_stack_config
+from mazebot.services.launch.run import StackRun
+from mazebot.services.launch.summary import read_run
+from mazebot.services.recorder.reader import read_bag
 
-from common.maze import Maze, edge_index
-from common.mazeio import load_maze
-from common.messages import UNKNOWN
-from services.launch.config import load_stack_config
-from services.launch.run import StackRun
-from services.launch.summary import read_run
-from services.recorder.reader import read_bag
 from tests.helpers import mazebot_cmd, python_env, start_process, wait_until
 
 REPORT_TRAVERSAL = [(0, 0), (1, 0), (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (4, 1), (3, 1),

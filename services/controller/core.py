@@ -38,8 +38,7 @@ import math
 from typing import Literal
 
 import msgspec
-
-from common.messages import Odometry, Plan, PlanStatus, VelocityCommand
+from mazebot.common.messages import Odometry, Plan, PlanStatus, VelocityCommand
 
 from .pid import PID, PIDGains, saturate, wrap_angle
 

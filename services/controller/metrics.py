@@ -12,8 +12,7 @@ import math
 from collections.abc import Iterable, Sequence
 
 import msgspec
-
-from common.messages import Odometry, Plan
+from mazebot.common.messages import Odometry, Plan
 
 from .core import NS_PER_S, cross_track_m
 

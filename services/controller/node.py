@@ -13,12 +13,12 @@ import argparse
 import logging
 from pathlib import Path
 
-from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag
-from common.config import override
-from common.lockstep import TickJoiner
-from common.messages import Event, Odometry, Plan
-from common.service import (
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig, StopFlag
+from mazebot.common.config import override
+from mazebot.common.lockstep import TickJoiner
+from mazebot.common.messages import Event, Odometry, Plan
+from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
     bus_config,

@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-
-from common import topics as T
-from common.errors import BagError
-from common.messages import Odometry, Plan, VelocityCommand, decode
-from common.service import run_cli
-from services.recorder.reader import iter_records, open_bag
+from mazebot.common import topics as T
+from mazebot.common.errors import BagError
+from mazebot.common.messages import Odometry, Plan, VelocityCommand, decode
+from mazebot.common.service import run_cli
+from mazebot.services.recorder.reader import iter_records, open_bag
 
 from .core import NS_PER_S
 from .metrics import cross_track

@@ -8,9 +8,8 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
-
-from common.config import deploy_path, load_config
-from common.mazeio import seed_maze_path
+from mazebot.common.config import deploy_path, load_config
+from mazebot.common.mazeio import seed_maze_path
 
 ALL_SERVICES = ("router", "recorder", "range_detect", "planner", "controller", "sim")
 
@@ -51,12 +50,12 @@ def supervisor_env(cfg: StackConfig, run_dir: Path) -> dict[str, str]:
     """The MAZEBOT_* variables ``deploy/supervisord.conf`` expands."""
     unknown = set(cfg.services) - set(ALL_SERVICES)
     if unknown:
-        from common.errors import ConfigError
+        from mazebot.common.errors import ConfigError
 
         raise ConfigError(f"services: unknown {sorted(unknown)}; known {list(ALL_SERVICES)}")
     router = cfg.router
     if router == "auto":
-        from common.localrouter import free_loopback_port
+        from mazebot.common.localrouter import free_loopback_port
 
         router = f"tcp/127.0.0.1:{free_loopback_port()}"
     planner_flags = "--diagonal" if cfg.diagonal else ""

@@ -10,9 +10,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-
-from common.maze import Maze  # noqa: E402
-from common.messages import UNKNOWN, WALL  # noqa: E402
+from mazebot.common.maze import Maze  # noqa: E402
+from mazebot.common.messages import UNKNOWN, WALL  # noqa: E402
 
 
 def _draw_maze(ax: plt.Axes, maze: Maze, known: Maze | None) -> None:

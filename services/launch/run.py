@@ -17,13 +17,12 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-
-from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag, configure_logging
-from common.errors import MazebotError
-from common.maze import Maze
-from common.mazeio import load_maze
-from common.messages import Event, Plan
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig, StopFlag, configure_logging
+from mazebot.common.errors import MazebotError
+from mazebot.common.maze import Maze
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import Event, Plan
 
 from .config import StackConfig, load_stack_config, supervisor_env
 from .figures import plot_run
@@ -190,9 +189,9 @@ class StackRun:
                  self.out / "run.png", trail=[(o.x_m, o.y_m) for o in rec.odoms[::5]],
                  title=f"{self.maze.name}: {summary['planner']}, {self.cfg.sensing} sensing, "
                        f"{summary['moves']} moves, {summary['collisions']} collisions")
-        from common.errors import BagError
-        from services.controller.plot import plot_pid
-        from services.controller.plot import read_run as read_pid_run
+        from mazebot.common.errors import BagError
+        from mazebot.services.controller.plot import plot_pid
+        from mazebot.services.controller.plot import read_run as read_pid_run
 
         try:
             plot_pid(read_pid_run(self.out / "run.mcap", namespace=self.cfg.namespace),
@@ -278,7 +277,7 @@ def cli(argv: list[str]) -> int:
         if a.maze is not None and not Path(a.maze).exists():
             raise MazebotError(f"--maze: no such file {a.maze}")
         cfg = msgspec.structs.replace(cfg, **changes)
-        from services.planner.registry import PLANNERS
+        from mazebot.services.planner.registry import PLANNERS
 
         if cfg.planner not in PLANNERS:
             raise MazebotError(f"--planner: unknown planner {cfg.planner!r}; known: "

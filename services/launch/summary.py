@@ -7,13 +7,12 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-
-from common import topics as T
-from common.maze import Maze
-from common.messages import Cell, Event, Odometry, Plan, WallMap, decode
-from services.controller.metrics import cross_track, time_per_cell_s
-from services.planner.explore import shortest_in
-from services.recorder.reader import read_bag
+from mazebot.common import topics as T
+from mazebot.common.maze import Maze
+from mazebot.common.messages import Cell, Event, Odometry, Plan, WallMap, decode
+from mazebot.services.controller.metrics import cross_track, time_per_cell_s
+from mazebot.services.planner.explore import shortest_in
+from mazebot.services.recorder.reader import read_bag
 
 
 @dataclass

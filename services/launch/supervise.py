@@ -15,11 +15,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mazebot.common.bus import Bus, BusConfig
+from mazebot.common.config import deploy_path
+from mazebot.common.errors import MazebotError
 from supervisor.xmlrpc import SupervisorTransport
-
-from common.bus import Bus, BusConfig
-from common.config import deploy_path
-from common.errors import MazebotError
 
 from .config import StackConfig, connectable, load_stack_config, supervisor_env
 

@@ -1,4 +1,4 @@
-"""``python -m services.launch.watch``: follow a running stack from any host until the goal
+"""``python -m mazebot.services.launch.watch``: follow a running stack from any host until the goal
 is reached (exit 0), no path remains, a collision happens or time runs out (exit 1)."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import argparse
 import sys
 import time
 
-from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag, configure_logging
-from common.messages import Event, Plan
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig, StopFlag, configure_logging
+from mazebot.common.messages import Event, Plan
 
 
 def watch(cfg: BusConfig, *, timeout_s: float, stop: StopFlag) -> int:
@@ -36,7 +36,7 @@ def watch(cfg: BusConfig, *, timeout_s: float, stop: StopFlag) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.launch.watch", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m mazebot.services.launch.watch", description=__doc__)
     p.add_argument("--connect", action="append", required=True)
     p.add_argument("--namespace", default="bot")
     p.add_argument("--timeout", type=float, default=600.0)

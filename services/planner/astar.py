@@ -11,7 +11,7 @@ from __future__ import annotations
 import heapq
 import math
 
-from common.messages import Cell
+from mazebot.common.messages import Cell
 
 from .base import Planner, heuristic
 

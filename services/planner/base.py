@@ -17,9 +17,8 @@ from collections.abc import Iterable, Sequence
 from typing import ClassVar
 
 import numpy as np
-
-from common.maze import Maze
-from common.messages import OPEN, WALL, Cell
+from mazebot.common.maze import Maze
+from mazebot.common.messages import OPEN, WALL, Cell
 
 #: An edge of the wall map: ("h", j, i) south edge of cell (i, j), ("v", j, i) west edge.
 Edge = tuple[str, int, int]

@@ -28,10 +28,9 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-
-from common.maze import Maze, edge_index
-from common.mazegen import generate
-from common.messages import WALL, Cell
+from mazebot.common.maze import Maze, edge_index
+from mazebot.common.mazegen import generate
+from mazebot.common.messages import WALL, Cell
 
 from .base import Edge, Planner
 from .explore import explore

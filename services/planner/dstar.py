@@ -15,7 +15,7 @@ import heapq
 import math
 from collections.abc import Sequence
 
-from common.messages import Cell
+from mazebot.common.messages import Cell
 
 from .base import Edge, Planner, heuristic
 

@@ -26,11 +26,10 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
-
-from common.errors import MazebotError
-from common.maze import DIRECTION_ORDER, DIRECTIONS, Maze
-from common.mazeio import load_maze
-from common.messages import OPEN, Cell
+from mazebot.common.errors import MazebotError
+from mazebot.common.maze import DIRECTION_ORDER, DIRECTIONS, Maze
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import OPEN, Cell
 
 from .astar import AStarPlanner
 from .base import Grid, Planner, path_cost

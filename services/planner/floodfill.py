@@ -13,7 +13,7 @@ import heapq
 import math
 from collections import deque
 
-from common.messages import Cell
+from mazebot.common.messages import Cell
 
 from .base import Planner
 

@@ -16,14 +16,13 @@ import logging
 from pathlib import Path
 
 import msgspec
-
-from common import topics
-from common.bus import Bus, BusConfig, StopFlag
-from common.config import override
-from common.lockstep import TickJoiner
-from common.mazeio import load_maze
-from common.messages import WallMap
-from common.service import (
+from mazebot.common import topics
+from mazebot.common.bus import Bus, BusConfig, StopFlag
+from mazebot.common.config import override
+from mazebot.common.lockstep import TickJoiner
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import WallMap
+from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
     bus_config,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from common.errors import ConfigError
+from mazebot.common.errors import ConfigError
 
 from .astar import AStarPlanner
 from .base import Planner

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections import deque
 
-from common.messages import Cell
+from mazebot.common.messages import Cell
 
 from .base import Planner
 

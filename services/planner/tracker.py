@@ -22,8 +22,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from common.maze import Maze
-from common.messages import Cell, Event, Odometry, Plan, PlanStatus, WallMap
+from mazebot.common.maze import Maze
+from mazebot.common.messages import Cell, Event, Odometry, Plan, PlanStatus, WallMap
 
 from .base import Planner
 

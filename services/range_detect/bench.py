@@ -14,10 +14,9 @@ import sys
 import time
 
 import numpy as np
-
-from common.maze import Maze
-from common.mazegen import generate
-from common.messages import LaserScan, Odometry
+from mazebot.common.maze import Maze
+from mazebot.common.mazegen import generate
+from mazebot.common.messages import LaserScan, Odometry
 
 from .core import MODES, RangeDetector
 from .params import DetectorParams

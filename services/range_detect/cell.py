@@ -12,9 +12,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from common.maze import DIRECTION_ORDER
-from common.messages import Cell
+from mazebot.common.maze import DIRECTION_ORDER
+from mazebot.common.messages import Cell
 
 from .lidar import Rays
 from .params import DetectorParams

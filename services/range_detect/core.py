@@ -20,10 +20,9 @@ from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
-
-from common.errors import MazebotError
-from common.maze import Maze, edge_index
-from common.messages import OPEN, UNKNOWN, WALL, Cell, LaserScan, Odometry, WallMap
+from mazebot.common.errors import MazebotError
+from mazebot.common.maze import Maze, edge_index
+from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell, LaserScan, Odometry, WallMap
 
 from . import cell as cell_mode
 from . import lidar as lidar_mode

@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
-
-from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag
-from common.config import override
-from common.mazeio import load_maze
-from common.service import (
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig, StopFlag
+from mazebot.common.config import override
+from mazebot.common.mazeio import load_maze
+from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
     bus_config,

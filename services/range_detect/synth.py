@@ -16,9 +16,8 @@ from collections.abc import Iterator, Sequence
 
 import msgspec
 import numpy as np
-
-from common.maze import Maze
-from common.messages import WALL, Cell, LaserScan, Odometry
+from mazebot.common.maze import Maze
+from mazebot.common.messages import WALL, Cell, LaserScan, Odometry
 
 Pose = tuple[float, float, float]  # x_m, y_m, yaw_rad in the map frame
 

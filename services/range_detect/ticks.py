@@ -14,8 +14,8 @@ import logging
 from collections import Counter, OrderedDict
 from typing import Any
 
-from common.lockstep import TickJoiner
-from common.messages import LaserScan, Odometry, WallMap, encode
+from mazebot.common.lockstep import TickJoiner
+from mazebot.common.messages import LaserScan, Odometry, WallMap, encode
 
 from .core import RangeDetector, RejectedInput
 

@@ -14,7 +14,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.service import run_cli
+from mazebot.common.service import run_cli
 
 from .reader import Bag, iter_records, open_bag
 

@@ -26,10 +26,9 @@ from dataclasses import dataclass
 
 import msgspec
 import numpy as np
-
-from common import topics as T
-from common.maze import Maze
-from common.messages import (
+from mazebot.common import topics as T
+from mazebot.common.maze import Maze
+from mazebot.common.messages import (
     OPEN,
     UNKNOWN,
     WALL,

@@ -16,13 +16,12 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
-
-from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag
-from common.config import override
-from common.errors import ConfigError, MazebotError
-from common.messages import MazeInfo
-from common.service import add_bus_args, bus_config, run_cli, service_config
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig, StopFlag
+from mazebot.common.config import override
+from mazebot.common.errors import ConfigError, MazebotError
+from mazebot.common.messages import MazeInfo
+from mazebot.common.service import add_bus_args, bus_config, run_cli, service_config
 
 from .foxglove import SceneConfig
 from .writer import BagWriter, Compression

@@ -13,11 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zstandard
+from mazebot.common.errors import BagError
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader, breakup_chunk
-
-from common.errors import BagError
 
 MAGIC = b"\x89MCAP0\r\n"
 

@@ -29,11 +29,10 @@ from dataclasses import dataclass
 from typing import IO
 
 import msgspec
-
-from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag, TypedPublisher
-from common.errors import MazebotError
-from common.service import add_bus_args, bus_config, run_cli
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig, StopFlag, TypedPublisher
+from mazebot.common.errors import MazebotError
+from mazebot.common.service import add_bus_args, bus_config, run_cli
 
 from .baginfo import EXIT_TRUNCATED
 from .reader import Bag, BagMessage, read_bag

@@ -1,6 +1,6 @@
 """``mazebot replay FILE --into planner [--planner P] [--no-compare]``: the offline-debugging loop.
 
-A planner (started here as ``python -m common.cli planner --connect ... --namespace NS
+A planner (started here as ``python -m mazebot.common.cli planner --connect ... --namespace NS
 --planner P --maze M``, or the one already alive in NS) is fed exactly its recorded inputs in
 lockstep: for each tick k with a recorded plan, the recorded ``odom`` k and ``obstacles`` k
 bytes (first copy of each, in file order), then we wait for its ``planner`` k (re-sending the
@@ -11,7 +11,7 @@ which would differ in every plan, is left out, and the output says so): "N/N pla
 identical" and exit 0, or the first differences and exit 1.
 
 Without ``--connect`` (and ``--bus-config``) the replay starts a private router on a free
-loopback port (``python -m common.cli router --listen tcp/127.0.0.1:PORT``), runs the planner
+loopback port (``python -m mazebot.common.cli router --listen tcp/127.0.0.1:PORT``), runs the planner
 against it and stops it at the end, so it needs nothing else running. With ``--connect``, no
 router answering within ``--connect-timeout`` seconds is an error (exit 2) naming the
 endpoint. A planner name not in the registry is an error up front; a started planner that
@@ -34,15 +34,14 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-
-from common import topics as T
-from common.bus import Bus, BusConfig, StopFlag
-from common.errors import MazebotError
-from common.localrouter import local_router, stop_process
-from common.maze import Maze
-from common.mazeio import save_maze
-from common.messages import MazeInfo, Plan, decode
-from services.planner.registry import PLANNERS
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig, StopFlag
+from mazebot.common.errors import MazebotError
+from mazebot.common.localrouter import local_router, stop_process
+from mazebot.common.maze import Maze
+from mazebot.common.mazeio import save_maze
+from mazebot.common.messages import MazeInfo, Plan, decode
+from mazebot.services.planner.registry import PLANNERS
 
 from .reader import Bag
 from .replay import DEFAULT_CONNECT_TIMEOUT_S, Progress, wait_matching
@@ -176,7 +175,7 @@ def _maze_file(bag: Bag, maze: str | None, tmp: Path) -> Path:
 
 def start_planner(bus_cfg: BusConfig, namespace: str, planner: str, maze: Path,
                   log_path: Path, extra: Sequence[str] = ()) -> subprocess.Popen[bytes]:
-    args = [sys.executable, "-m", "common.cli", "planner", "--namespace", namespace,
+    args = [sys.executable, "-m", "mazebot.common.cli", "planner", "--namespace", namespace,
             "--planner", planner, "--maze", str(maze), "--bus-mode", bus_cfg.mode]
     for ep in bus_cfg.connect:
         args += ["--connect", ep]

@@ -26,10 +26,9 @@ from pathlib import Path
 from typing import IO, Any, Literal
 
 import msgspec
+from mazebot.common import topics as T
+from mazebot.common.messages import MazeInfo, decode, encode, json_schema
 from mcap.writer import CompressionType, Writer
-
-from common import topics as T
-from common.messages import MazeInfo, decode, encode, json_schema
 
 from . import fxtypes as fx
 from .foxglove import CHANNELS, Derived, FoxgloveScene, SceneConfig
