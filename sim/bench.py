@@ -17,7 +17,8 @@ from mazebot.common.mazeio import load_maze
 from .config import SimConfig
 from .core import Simulation
 
-#: Floors the issue sets for this 2-core machine.
+#: Floors for a 2-core machine: stepping must leave headroom for the other services
+#: sharing it, and a scan must stay a small part of a 100 ms tick.
 MIN_REAL_TIME_FACTOR = 50.0
 MAX_MS_PER_SCAN = 2.0
 

@@ -22,7 +22,8 @@ from mazebot.services.controller.core import (
 )
 from mazebot.services.controller.metrics import cross_track, time_per_cell_s
 from mazebot.services.controller.pid import PID, PIDGains, wrap_angle
-from mazebot.services.controller.unicycle import Unicycle
+
+from tests.unicycle import Unicycle
 
 TICK_NS = 100_000_000
 DEFAULT = ControllerConfig()
@@ -93,7 +94,7 @@ def test_wrap_angle() -> None:
         assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
 
 
-# ----- the "must show" --------------------------------------------------------------
+# ----- reaching a waypoint: no overshoot, turning first when it is behind --------------------
 @pytest.mark.parametrize("accel", [0.0, 0.5], ids=["ideal", "accel-limited"])
 def test_waypoint_1m_ahead_from_rest_is_reached_without_overshoot(accel: float) -> None:
     robot = Unicycle(0.0, 0.0, 0.0, max_linear_accel_mps2=accel)

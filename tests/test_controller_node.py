@@ -10,9 +10,9 @@ import pytest
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus
 from mazebot.common.messages import Event, Odometry, Plan, VelocityCommand
-from mazebot.services.controller.unicycle import Unicycle
 
 from tests.helpers import Proc, get_from, wait_until
+from tests.unicycle import Unicycle
 
 TICK_NS = 100_000_000
 CELLS = [(0, 0), (1, 0), (1, 1)]

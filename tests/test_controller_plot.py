@@ -12,8 +12,9 @@ from mazebot.common.errors import BagError
 from mazebot.common.messages import Odometry, Plan, encode, json_schema
 from mazebot.services.controller.core import ControlInputs, Controller
 from mazebot.services.controller.plot import cli, plot_pid, read_run
-from mazebot.services.controller.unicycle import Unicycle
 from mcap.writer import Writer
+
+from tests.unicycle import Unicycle
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 TICK_NS = 100_000_000

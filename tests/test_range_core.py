@@ -15,23 +15,23 @@ from mazebot.common.maze import DIRECTION_ORDER, Maze, edge_index
 from mazebot.common.mazegen import generate
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import OPEN, UNKNOWN, WALL, LaserScan, Odometry
+from mazebot.common.walls import cast_rays, wall_boxes
 from mazebot.services.range_detect.bench import time_mode, workload
 from mazebot.services.range_detect.cell import sense_sides
 from mazebot.services.range_detect.core import RangeDetector, RejectedInput
 from mazebot.services.range_detect.lidar import Rays
 from mazebot.services.range_detect.params import DetectorParams
-from mazebot.services.range_detect.synth import (
-    ScanSpec,
-    ScanSynth,
-    cast,
-    drive,
-    path_poses,
-    spin_poses,
-    wall_boxes,
-)
+from mazebot.services.range_detect.synth import Pose, ScanSpec, ScanSynth, drive, path_poses
 
 GENERATED = [(6 + k % 5, 5 + k % 4, 100 + k, (0.0, 0.3, 0.6)[k % 3]) for k in range(20)]
 MAZE_IDS = ["seed"] + [f"gen{w}x{h}-s{s}-b{b:g}" for w, h, s, b in GENERATED]
+
+
+def spin_poses(x_m: float, y_m: float, yaw_rad: float, *, turns: float = 1.0,
+               step_rad: float = 0.3) -> list[Pose]:
+    """Poses turning in place at (x, y) by ``turns`` full turns."""
+    n = max(1, math.ceil(abs(turns) * 2 * math.pi / step_rad))
+    return [(x_m, y_m, yaw_rad + turns * 2 * math.pi * k / n) for k in range(1, n + 1)]
 
 
 @cache
@@ -215,10 +215,10 @@ def test_synth_geometry_matches_walls_centred_on_edges() -> None:
     maze.set_wall((0, 0), "E", WALL)  # cell (0, 0): walls E, W, S; open N
     boxes = wall_boxes(maze, thickness_m=0.05)
     angles = np.array([0.0, math.pi / 2, math.pi, -math.pi / 2])
-    r = cast(boxes, 0.5, 0.5, angles, range_max_m=3.5)
+    r = cast_rays(boxes, 0.5, 0.5, angles, range_max_m=3.5)
     assert r[0] == pytest.approx(0.475) and r[2] == pytest.approx(0.475)
     assert r[3] == pytest.approx(0.475) and r[1] > 1.0
-    far = cast(boxes, 0.5, 0.5, angles, range_max_m=0.3)
+    far = cast_rays(boxes, 0.5, 0.5, angles, range_max_m=0.3)
     assert np.all(np.isinf(far))
     scan = ScanSynth(maze, ScanSpec(noise_sigma_m=0.0, range_max_m=0.3)).scan(0.5, 0.5, 0.0)
     assert scan.ranges_m == [pytest.approx(1.3)] * 360  # no return: range_max + 1

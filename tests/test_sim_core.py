@@ -13,10 +13,11 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import WALL, LaserScan, decode, encode
+from mazebot.common.walls import cast_rays, wall_boxes, wall_runs
 from mazebot.sim.config import SimConfig
 from mazebot.sim.core import Simulation, clamp_command
 from mazebot.sim.robot import ROBOT_RADIUS_M, wheel_speeds
-from mazebot.sim.world import cast_rays_2d, wall_boxes, wall_mesh, wall_runs
+from mazebot.sim.world import wall_mesh
 
 TICK_S = 0.1
 
@@ -43,8 +44,8 @@ def expected_scan(sim: Simulation, scan: LaserScan) -> np.ndarray:
     range_max + 1 as published."""
     p = sim.true_pose()
     angles = p.yaw_rad + np.asarray(scan.angles_rad())
-    exact = cast_rays_2d(sim.world.boxes, p.x_m, p.y_m, angles,
-                         range_min_m=scan.range_min_m, range_max_m=scan.range_max_m)
+    exact = cast_rays(sim.world.boxes, p.x_m, p.y_m, angles,
+                      range_min_m=scan.range_min_m, range_max_m=scan.range_max_m)
     return np.where(np.isfinite(exact), exact, scan.range_max_m + 1.0)
 
 
@@ -85,6 +86,62 @@ def test_wall_mesh_is_one_box_per_run(seed_maze: Maze) -> None:
     vertices, indices = wall_mesh(boxes, 0.2)
     assert len(vertices) == 8 * len(boxes) and len(indices) == 36 * len(boxes)
     assert boxes[0][0] == pytest.approx(-0.025)
+
+
+def test_ray_caster_starts_at_range_min_and_stops_at_range_max() -> None:
+    box = [(1.0, -0.5, 1.05, 0.5)]
+    east = np.array([0.0])
+    assert cast_rays(box, 0.0, 0.0, east, range_max_m=3.5)[0] == pytest.approx(1.0)
+    # Entered before range_min and left after it: hit at range_min, as pybullet's rays.
+    assert cast_rays(box, 0.0, 0.0, east, range_min_m=1.02, range_max_m=3.5)[0] == 1.02
+    assert np.isinf(cast_rays(box, 0.0, 0.0, east, range_min_m=1.1, range_max_m=3.5)[0])
+    assert np.isinf(cast_rays(box, 0.0, 0.0, east, range_max_m=0.9)[0])
+    assert np.isinf(cast_rays(box, 0.0, 0.0, np.array([math.pi]), range_max_m=3.5)[0])
+
+
+@pytest.mark.parametrize("extend_ends", [True, False])
+def test_merged_runs_cast_like_one_box_per_edge(seed_maze: Maze, extend_ends: bool) -> None:
+    """Merging collinear edges into runs changes no range: the union of the boxes is the
+    same."""
+    h = 0.025
+    e = h if extend_ends else 0.0
+    per_edge = [(x0 - e, y0 - h, x1 + e, y0 + h) if y0 == y1 else (x0 - h, y0 - e, x0 + h, y1 + e)
+                for x0, y0, x1, y1 in seed_maze.wall_segments(WALL)]
+    runs = wall_boxes(seed_maze, 2 * h, extend_ends=extend_ends)
+    assert len(runs) < len(per_edge)
+    rng = np.random.default_rng(0)
+    angles = np.arange(360) * math.radians(1)
+    for cell in [(i, j) for i in range(seed_maze.width) for j in range(seed_maze.height)]:
+        cx, cy = seed_maze.cell_center(cell)
+        x, y = cx + rng.uniform(-0.3, 0.3), cy + rng.uniform(-0.3, 0.3)
+        yaw = rng.uniform(-math.pi, math.pi)
+        a = cast_rays(per_edge, x, y, yaw + angles, range_min_m=0.12, range_max_m=3.5)
+        b = cast_rays(runs, x, y, yaw + angles, range_min_m=0.12, range_max_m=3.5)
+        assert np.array_equal(a, b), cell
+
+
+def test_ray_caster_matches_pybullet_on_the_seed_maze(sim: Simulation, seed_maze: Maze) -> None:
+    """The shared caster against the simulator's ``rayTestBatch`` from many poses."""
+    rng = np.random.default_rng(1)
+    angles = np.arange(sim.lidar.rays) * sim.lidar.angle_increment_rad
+    differ = total = hits = 0
+    for _ in range(3):
+        for cell in [(i, j) for i in range(seed_maze.width) for j in range(seed_maze.height)]:
+            cx, cy = seed_maze.cell_center(cell)
+            x, y = cx + rng.uniform(-0.3, 0.3), cy + rng.uniform(-0.3, 0.3)
+            yaw = rng.uniform(-math.pi, math.pi)
+            ours = cast_rays(sim.world.boxes, x, y, yaw + angles,
+                             range_min_m=sim.lidar.range_min_m,
+                             range_max_m=sim.lidar.range_max_m)
+            theirs = sim.lidar.true_ranges(x, y, yaw)
+            with np.errstate(invalid="ignore"):  # inf - inf
+                same = (np.isinf(ours) & np.isinf(theirs)) | (np.abs(ours - theirs) <= 1e-5)
+            differ += int(np.count_nonzero(~same))
+            total += len(ours)
+            hits += int(np.count_nonzero(np.isfinite(ours)))
+    # pybullet works in float32; a ray grazing a corner may hit in one caster only.
+    assert differ <= total // 1000, f"{differ} of {total} rays differ by more than 0.01 mm"
+    assert hits > total // 2 and hits < total
 
 
 def test_world_is_two_bodies_even_for_a_large_maze() -> None:

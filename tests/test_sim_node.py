@@ -19,8 +19,8 @@ from mazebot.common.bus import Bus
 from mazebot.common.config import deploy_path, load_config
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import Event, LaserScan, Odometry, VelocityCommand
+from mazebot.common.walls import cast_rays, wall_boxes
 from mazebot.sim.config import SimConfig
-from mazebot.sim.world import cast_rays_2d, wall_boxes
 
 from tests.helpers import get_from
 
@@ -125,8 +125,8 @@ def test_scan_agrees_with_wall_geometry(driver: Driver, service: Callable[..., A
     scan = driver.scan(0)
     boxes = wall_boxes(load_maze(None), cfg.wall_thickness_m)
     angles = odom[0].yaw_rad + np.asarray(scan.angles_rad())
-    exact = cast_rays_2d(boxes, odom[0].x_m, odom[0].y_m, angles,
-                         range_min_m=scan.range_min_m, range_max_m=scan.range_max_m)
+    exact = cast_rays(boxes, odom[0].x_m, odom[0].y_m, angles,
+                      range_min_m=scan.range_min_m, range_max_m=scan.range_max_m)
     ranges = np.asarray(scan.ranges_m)
     hit = np.isfinite(exact)
     sigma = cfg.lidar_noise_sigma_m

@@ -1,1 +1,1 @@
-"""Range detection: LIDAR scans and odometry to a tri-state wall map (issue 4)."""
+"""Range detection: LIDAR scans and odometry to a tri-state wall map."""

@@ -1,12 +1,15 @@
-"""A pure 2D LIDAR ray-caster over a :class:`Maze`, for tests and the bench.
+"""Synthetic LIDAR: noisy 2D scans of a :class:`Maze` without the simulator.
 
-Geometry matches the simulator's walls: every WALL edge is a box centred on its cell edge,
-``wall_thickness_m`` thick, running the edge's length and (by default) extended by half the
-thickness at both ends so that corners are closed like posts. The scan follows
+It is product code, not a test helper, because ``mazebot bench range`` (which ships) feeds
+the detector scans made here, with no simulator and no pybullet involved; the tests use it
+too. The walls are :func:`mazebot.common.walls.wall_boxes`, the boxes the simulator
+builds, cast exactly by :func:`mazebot.common.walls.cast_rays`. The scan follows
 :class:`common.messages.LaserScan`: robot frame, ray ``i`` at ``angle_min + i * increment``
 counter-clockwise from the robot's +x, the LIDAR at the robot centre (the odometry pose),
 Gaussian range noise with returns clipped into [range_min, range_max], and a ray with no
-return in range carrying ``range_max_m + 1`` (all as ``sim/lidar.py``).
+return in range carrying ``range_max_m + 1`` (all as ``sim/lidar.py``). Unlike the
+simulator's rays, these start at the sensor, so a wall nearer than ``range_min_m`` reads
+``range_min_m``.
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ from collections.abc import Iterator, Sequence
 import msgspec
 import numpy as np
 from mazebot.common.maze import Maze
-from mazebot.common.messages import WALL, Cell, LaserScan, Odometry
+from mazebot.common.messages import Cell, LaserScan, Odometry
+from mazebot.common.walls import cast_rays, wall_boxes
 
 Pose = tuple[float, float, float]  # x_m, y_m, yaw_rad in the map frame
 
@@ -38,45 +42,6 @@ class ScanSpec(msgspec.Struct, frozen=True, kw_only=True):
         return 2.0 * math.pi / self.n_rays
 
 
-def wall_boxes(maze: Maze, *, thickness_m: float, extend_ends: bool = True) -> np.ndarray:
-    """Axis-aligned boxes (xmin, ymin, xmax, ymax), metres, one per WALL edge: shape (M, 4)."""
-    half = thickness_m / 2.0
-    ext = half if extend_ends else 0.0
-    boxes = []
-    for x0, y0, x1, y1 in maze.wall_segments(WALL):
-        if y0 == y1:  # horizontal edge
-            boxes.append((x0 - ext, y0 - half, x1 + ext, y0 + half))
-        else:
-            boxes.append((x0 - half, y0 - ext, x0 + half, y1 + ext))
-    return np.asarray(boxes, dtype=float).reshape(-1, 4)
-
-
-def cast(boxes: np.ndarray, x_m: float, y_m: float, angles_rad: np.ndarray, *,
-         range_max_m: float) -> np.ndarray:
-    """Exact distance along each world-frame ray to the nearest box, ``inf`` when there is
-    none within ``range_max_m`` (slab test, vectorised over rays x boxes)."""
-    near = ((boxes[:, 2] >= x_m - range_max_m) & (boxes[:, 0] <= x_m + range_max_m)
-            & (boxes[:, 3] >= y_m - range_max_m) & (boxes[:, 1] <= y_m + range_max_m))
-    b = boxes[near]
-    out = np.full(angles_rad.shape, np.inf)
-    if len(b) == 0:
-        return out
-    dx = np.cos(angles_rad)
-    dy = np.sin(angles_rad)
-    dx = np.where(np.abs(dx) < 1e-12, 1e-12, dx)[:, None]
-    dy = np.where(np.abs(dy) < 1e-12, 1e-12, dy)[:, None]
-    tx1 = (b[None, :, 0] - x_m) / dx
-    tx2 = (b[None, :, 2] - x_m) / dx
-    ty1 = (b[None, :, 1] - y_m) / dy
-    ty2 = (b[None, :, 3] - y_m) / dy
-    t_enter = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
-    t_exit = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
-    hit = (t_exit >= t_enter - 1e-9) & (t_enter >= 0.0)  # a ray grazing a corner hits it
-    t = np.where(hit, t_enter, np.inf).min(axis=1)
-    out[:] = np.where(t <= range_max_m, t, np.inf)
-    return out
-
-
 class ScanSynth:
     """Noisy scans of one maze (the wall boxes are built once)."""
 
@@ -85,15 +50,15 @@ class ScanSynth:
         self.maze = maze
         self.spec = spec or ScanSpec()
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        self.boxes = wall_boxes(maze, thickness_m=self.spec.wall_thickness_m,
-                                extend_ends=self.spec.extend_ends)
+        self.boxes = np.asarray(wall_boxes(maze, self.spec.wall_thickness_m,
+                                           extend_ends=self.spec.extend_ends))
         self._rel = self.spec.angle_min_rad + self.spec.angle_increment_rad * np.arange(
             self.spec.n_rays)
 
     def ranges(self, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
         """Noisy ranges, metres; no return as ``range_max_m + 1``."""
         sp = self.spec
-        true = cast(self.boxes, x_m, y_m, yaw_rad + self._rel, range_max_m=sp.range_max_m)
+        true = cast_rays(self.boxes, x_m, y_m, yaw_rad + self._rel, range_max_m=sp.range_max_m)
         hit = np.isfinite(true)
         noise = self.rng.normal(0.0, sp.noise_sigma_m, true.shape) if sp.noise_sigma_m else 0.0
         # As the simulator: noisy returns stay within the valid range.
@@ -144,10 +109,3 @@ def drive(synth: ScanSynth, poses: Sequence[Pose], *, tick_ns: int = 100_000_000
         stamp = k * tick_ns
         yield (synth.scan(x, y, yaw, stamp_ns=stamp),
                Odometry(stamp_ns=stamp, x_m=x, y_m=y, yaw_rad=yaw))
-
-
-def spin_poses(x_m: float, y_m: float, yaw_rad: float, *, turns: float = 1.0,
-               step_rad: float = 0.3) -> list[Pose]:
-    """Poses turning in place at (x, y) by ``turns`` full turns."""
-    n = max(1, math.ceil(abs(turns) * 2 * math.pi / step_rad))
-    return [(x_m, y_m, yaw_rad + turns * 2 * math.pi * k / n) for k in range(1, n + 1)]

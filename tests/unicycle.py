@@ -1,4 +1,5 @@
-"""A kinematic unicycle: the robot model the controller's tests drive (no physics, no Zenoh).
+"""A kinematic unicycle: the robot model the controller's tests drive (no physics, no Zenoh;
+only tests use it, so it lives here rather than in the product).
 
 State: pose (x, y, yaw) in the map frame and the body-frame velocity actually applied. A
 command is held for one step ``dt_s`` and integrated exactly along the arc. Optional limits
