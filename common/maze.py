@@ -4,37 +4,22 @@ x grows east, y north, (0, 0) is the south-west cell. Each edge is stored once:
 ``h[j, i]`` is the horizontal edge on the south side of cell (i, j) (j in 0..height),
 ``v[j, i]`` the vertical edge on the west side of cell (i, j) (i in 0..width).
 Values are -1 unknown, 0 open, 1 wall (:data:`common.messages.UNKNOWN` ...).
+
+Directions, edge indexing and the searches live in :mod:`common.grid` (re-exported here for
+the model's users); maze files are :mod:`common.mazeio`, which builds on this module and is
+never imported by it.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import grid
+from .grid import DIRECTION_ORDER, DIRECTIONS, OPPOSITE, Edge, edge_index
 from .messages import OPEN, UNKNOWN, WALL, Cell, MazeInfo, WallMap
-
-#: Direction name -> (dx, dy). The order is the seed planner's expansion order (+x, +y, -x, -y).
-DIRECTIONS: dict[str, tuple[int, int]] = {"E": (1, 0), "N": (0, 1), "W": (-1, 0), "S": (0, -1)}
-DIRECTION_ORDER: tuple[str, ...] = ("E", "N", "W", "S")
-OPPOSITE = {"E": "W", "W": "E", "N": "S", "S": "N"}
-
-
-def edge_index(cell: Cell, direction: str) -> tuple[str, int, int]:
-    """Which grid and index hold the edge on ``direction`` side of ``cell``:
-    ("h", row j, column i) or ("v", row j, column i)."""
-    x, y = cell
-    if direction == "E":
-        return "v", y, x + 1
-    if direction == "W":
-        return "v", y, x
-    if direction == "N":
-        return "h", y + 1, x
-    if direction == "S":
-        return "h", y, x
-    raise ValueError(f"unknown direction {direction!r}")
 
 
 @dataclass
@@ -85,18 +70,26 @@ class Maze:
             for x in range(self.width):
                 yield (x, y)
 
-    def wall(self, cell: Cell, direction: str) -> int:
-        """State of the edge on ``direction`` side of ``cell``."""
-        grid, j, i = edge_index(cell, direction)
-        return int((self.h if grid == "h" else self.v)[j, i])
+    def edge(self, e: Edge) -> int:
+        """State of one edge, ``("h", j, i)`` or ``("v", j, i)``."""
+        kind, j, i = e
+        return int((self.h if kind == "h" else self.v)[j, i])
 
-    def set_wall(self, cell: Cell, direction: str, state: int) -> bool:
+    def set_edge(self, e: Edge, state: int) -> bool:
         """Set one edge; returns True when its state changed."""
-        grid, j, i = edge_index(cell, direction)
-        arr = self.h if grid == "h" else self.v
+        kind, j, i = e
+        arr = self.h if kind == "h" else self.v
         old = int(arr[j, i])
         arr[j, i] = state
         return old != state
+
+    def wall(self, cell: Cell, direction: str) -> int:
+        """State of the edge on ``direction`` side of ``cell``."""
+        return self.edge(edge_index(cell, direction))
+
+    def set_wall(self, cell: Cell, direction: str, state: int) -> bool:
+        """Set one edge; returns True when its state changed."""
+        return self.set_edge(edge_index(cell, direction), state)
 
     def cell_walls(self, cell: Cell) -> dict[str, int]:
         return {d: self.wall(cell, d) for d in DIRECTION_ORDER}
@@ -104,51 +97,28 @@ class Maze:
     def passable(self, cell: Cell, direction: str, *, unknown_open: bool = True) -> bool:
         """True when the robot may move from ``cell`` one step in ``direction``: the
         neighbour is inside the maze and the edge is open (or unknown, when treated open)."""
-        dx, dy = DIRECTIONS[direction]
-        if not self.in_bounds((cell[0] + dx, cell[1] + dy)):
+        if not self.in_bounds(grid.step(cell, direction)):
             return False
         w = self.wall(cell, direction)
         return w == OPEN or (unknown_open and w == UNKNOWN)
 
     def neighbors(self, cell: Cell, *, unknown_open: bool = True) -> Iterator[Cell]:
         """4-neighbours reachable from ``cell``, in the seed's order +x, +y, -x, -y."""
-        for d in DIRECTION_ORDER:
-            if self.passable(cell, d, unknown_open=unknown_open):
-                dx, dy = DIRECTIONS[d]
-                yield (cell[0] + dx, cell[1] + dy)
+        return grid.neighbours(cell, lambda c, d: self.passable(c, d, unknown_open=unknown_open))
 
     def shortest_path(self, start: Cell | None = None, goals: Iterable[Cell] | None = None, *,
                       unknown_open: bool = True) -> list[Cell] | None:
         """A shortest 4-connected path (BFS, neighbours in the seed's order) from ``start``
-        to the nearest goal, or None when no goal is reachable."""
-        s = self.start if start is None else start
-        goal_set = set(self.goals if goals is None else goals)
-        parent: dict[Cell, Cell | None] = {s: None}
-        queue: deque[Cell] = deque([s])
-        while queue:
-            c = queue.popleft()
-            if c in goal_set:
-                path = [c]
-                while (p := parent[path[-1]]) is not None:
-                    path.append(p)
-                return path[::-1]
-            for n in self.neighbors(c, unknown_open=unknown_open):
-                if n not in parent:
-                    parent[n] = c
-                    queue.append(n)
-        return None
+        (default the maze's start) to the nearest goal (default the maze's goals), or None
+        when no goal is reachable; ValueError for a cell outside the maze."""
+        return grid.shortest_path(self, self.start if start is None else start,
+                                  self.goals if goals is None else goals,
+                                  unknown_open=unknown_open)
 
     def reachable(self, start: Cell | None = None, *, unknown_open: bool = False) -> set[Cell]:
-        s = self.start if start is None else start
-        seen = {s}
-        queue: deque[Cell] = deque([s])
-        while queue:
-            c = queue.popleft()
-            for n in self.neighbors(c, unknown_open=unknown_open):
-                if n not in seen:
-                    seen.add(n)
-                    queue.append(n)
-        return seen
+        """Every cell reachable from ``start`` (default the maze's start) by 4-moves."""
+        g = grid.Grid.from_maze(self, unknown_open=unknown_open)
+        return grid.reachable(self.start if start is None else start, g.moves)
 
     def known_count(self) -> int:
         """Number of edges whose state is known (interior and boundary)."""
@@ -214,10 +184,6 @@ class Maze:
                 if self.v[j, i] == state:
                     yield (i * s, j * s, i * s, (j + 1) * s)
 
-    def to_ascii(self) -> str:
-        from .mazeio import write_ascii
-        return write_ascii(self)
-
 
 def default_goals(width: int, height: int) -> tuple[Cell, ...]:
     """The centre of the maze: one cell for odd sizes, the 2 (or 4) centre cells for even."""
@@ -226,5 +192,5 @@ def default_goals(width: int, height: int) -> tuple[Cell, ...]:
     return tuple((x, y) for y in ys for x in xs)
 
 
-__all__ = ["DIRECTIONS", "DIRECTION_ORDER", "OPPOSITE", "Maze", "default_goals", "edge_index",
-           "OPEN", "WALL", "UNKNOWN"]
+__all__ = ["DIRECTIONS", "DIRECTION_ORDER", "OPPOSITE", "Edge", "Maze", "default_goals",
+           "edge_index", "OPEN", "WALL", "UNKNOWN"]

@@ -8,12 +8,12 @@ from pathlib import Path
 
 from .errors import MazebotError
 from .mazegen import generate
-from .mazeio import load_maze, save_maze
+from .mazeio import load_maze, save_maze, write_ascii
 
 
 def show(path: Path | None) -> int:
     maze = load_maze(path)
-    print(maze.to_ascii(), end="")
+    print(write_ascii(maze), end="")
     path_cells = maze.shortest_path(unknown_open=False)
     print(f"name:   {maze.name}")
     print(f"size:   {maze.width} x {maze.height} cells, {maze.cell_size_m:g} m each")

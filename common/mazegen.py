@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .maze import DIRECTION_ORDER, DIRECTIONS, Maze
+from .grid import DIRECTION_ORDER, step
+from .maze import Maze
 from .messages import OPEN, WALL, Cell
 
 
@@ -44,19 +45,15 @@ def _carve(maze: Maze, rng: np.random.Generator) -> None:
     while stack:
         c = stack[-1]
         options = [d for d in DIRECTION_ORDER
-                   if maze.in_bounds(n := _step(c, d)) and not visited[n]]
+                   if maze.in_bounds(n := step(c, d)) and not visited[n]]
         if not options:
             stack.pop()
             continue
         d = options[int(rng.integers(len(options)))]
-        n = _step(c, d)
+        n = step(c, d)
         maze.set_wall(c, d, OPEN)
         visited[n] = True
         stack.append(n)
-
-
-def _step(c: Cell, d: str) -> Cell:
-    return (c[0] + DIRECTIONS[d][0], c[1] + DIRECTIONS[d][1])
 
 
 def _open_sides(maze: Maze, c: Cell) -> int:
@@ -71,10 +68,10 @@ def _braid(maze: Maze, rng: np.random.Generator, fraction: float) -> None:
         if _open_sides(maze, c) != 1 or rng.random() >= fraction:
             continue
         walls = [d for d in DIRECTION_ORDER if maze.wall(c, d) == WALL
-                 and maze.in_bounds(_step(c, d))]
+                 and maze.in_bounds(step(c, d))]
         if not walls:
             continue
         # Prefer joining another dead end: removes two at once, as braiding usually does.
-        best = [d for d in walls if _open_sides(maze, _step(c, d)) == 1] or walls
+        best = [d for d in walls if _open_sides(maze, step(c, d)) == 1] or walls
         d = best[int(rng.integers(len(best)))]
         maze.set_wall(c, d, OPEN)

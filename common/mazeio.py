@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MazeFormatError
-from .maze import DIRECTION_ORDER, DIRECTIONS, Maze, default_goals
+from .grid import DIRECTION_ORDER, step
+from .maze import Maze, default_goals
 from .messages import OPEN, UNKNOWN, WALL, Cell
 
 POSTS = "o+"
@@ -250,8 +251,7 @@ def _check_closed_boundary(maze: Maze, filename: str, line_of: Callable[[Cell], 
     the file describes that cell (a num line, or a .maz byte offset + 1)."""
     for cell in maze.cells():
         for d in DIRECTION_ORDER:
-            dx, dy = DIRECTIONS[d]
-            if not maze.in_bounds((cell[0] + dx, cell[1] + dy)) and maze.wall(cell, d) != WALL:
+            if not maze.in_bounds(step(cell, d)) and maze.wall(cell, d) != WALL:
                 raise MazeFormatError(f"open boundary: cell {cell} has no {d} wall",
                                       file=filename, line=line_of(cell), column=1)
 

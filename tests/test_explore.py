@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mazebot.common.maze import DIRECTION_ORDER, Maze, edge_index
+from mazebot.common.grid import DIRECTION_ORDER, edge_index
+from mazebot.common.maze import Maze
 from mazebot.common.mazeio import save_maze
 from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell
 from mazebot.services.planner.explore import cli, sense

@@ -11,11 +11,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mazebot.common.errors import ConfigError
-from mazebot.common.maze import DIRECTIONS, Maze
+from mazebot.common.grid import DIRECTIONS, SQRT2, Grid, direction_of, path_cost
+from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell
-from mazebot.services.planner.base import SQRT2, Grid, changed_edges, path_cost, path_problems
+from mazebot.services.planner.base import changed_edges, path_problems
 from mazebot.services.planner.dstar import DStarLitePlanner
 from mazebot.services.planner.explore import explore, sense
 from mazebot.services.planner.registry import PLANNERS, make_planner
@@ -224,10 +225,6 @@ def test_dstar_repairs_match_astar_after_every_discovery(seed: int, braid: float
     assert cell in true.goals, f"seed {seed}: did not reach the goal"
 
 
-def _direction(a: Cell, b: Cell) -> str:
-    return next(d for d, step in DIRECTIONS.items() if step == (b[0] - a[0], b[1] - a[1]))
-
-
 def test_dstar_repairs_its_search_instead_of_starting_again() -> None:
     # 64x64 braided mazes, fully known; the robot at the start has planned once, then finds a
     # wall on its path: the first edge of the path whose closing makes the way longer (but
@@ -245,7 +242,7 @@ def test_dstar_repairs_its_search_instead_of_starting_again() -> None:
         astar = make_planner("astar")
         for a, b in zip(path, path[1:], strict=False):
             walled = true.copy()
-            walled.set_wall(a, _direction(a, b), WALL)
+            walled.set_wall(a, direction_of(a, b), WALL)
             detour = astar.plan(walled, start, goals)
             if detour is not None and path_cost(detour) > before:
                 break

@@ -28,11 +28,12 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-from mazebot.common.maze import Maze, edge_index
+from mazebot.common.grid import Edge, direction_of, edge_index
+from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.messages import WALL, Cell
 
-from .base import Edge, Planner
+from .base import Planner
 from .explore import explore
 from .registry import PLANNERS, make_planner
 
@@ -78,17 +79,16 @@ def scenario(true: Maze, discoveries: int) -> list[State]:
         edge = _first_wall(true, path[1:])
         if edge is None:
             break
-        grid, j, i = edge
-        (known.h if grid == "h" else known.v)[j, i] = WALL
+        known.set_edge(edge, WALL)
         states.append((cell, edge))
     return states
 
 
 def _first_wall(true: Maze, path: Sequence[Cell]) -> Edge | None:
     for a, b in zip(path, path[1:], strict=False):
-        d = {(1, 0): "E", (0, 1): "N", (-1, 0): "W", (0, -1): "S"}[(b[0] - a[0], b[1] - a[1])]
-        if true.wall(a, d) == WALL:
-            return edge_index(a, d)
+        e = edge_index(a, direction_of(a, b))
+        if true.edge(e) == WALL:
+            return e
     return None
 
 
@@ -98,8 +98,7 @@ def _time_sequence(true: Maze, states: list[State],
     times: list[float] = []
     for cell, edge in states:
         if edge is not None:
-            grid, j, i = edge
-            (known.h if grid == "h" else known.v)[j, i] = WALL
+            known.set_edge(edge, WALL)
         t0 = time.perf_counter_ns()
         path = plan(known, cell)
         times.append((time.perf_counter_ns() - t0) / 1e6)

@@ -15,9 +15,10 @@ import heapq
 import math
 from collections.abc import Sequence
 
+from mazebot.common.grid import Edge, heuristic
 from mazebot.common.messages import Cell
 
-from .base import Edge, Planner, heuristic
+from .base import Planner
 
 INF = math.inf
 Key = tuple[float, float]

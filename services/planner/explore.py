@@ -26,15 +26,15 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
+from mazebot.common import grid
 from mazebot.common.errors import MazebotError
-from mazebot.common.maze import DIRECTION_ORDER, DIRECTIONS, Maze
+from mazebot.common.grid import DIRECTION_ORDER, Grid, path_cost
+from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import OPEN, Cell
 
-from .astar import AStarPlanner
-from .base import Grid, Planner, path_cost
+from .base import Planner
 from .registry import PLANNERS, make_planner
-from .seed import SeedPlanner
 
 Sensing = Literal["cell", "lidar"]
 LIDAR_CELLS = 3
@@ -65,12 +65,11 @@ def sense(true: Maze, known: Maze, cell: Cell, sensing: Sensing) -> int:
     changed = _sense_cell(true, known, cell)
     if sensing == "lidar":
         for d in DIRECTION_ORDER:
-            dx, dy = DIRECTIONS[d]
             c = cell
             for _ in range(LIDAR_CELLS):
                 if true.wall(c, d) != OPEN:
                     break
-                c = (c[0] + dx, c[1] + dy)
+                c = grid.step(c, d)
                 changed += _sense_cell(true, known, c)
     elif sensing != "cell":
         raise ValueError(f"unknown sensing {sensing!r}: expected 'cell' or 'lidar'")
@@ -86,9 +85,7 @@ def shortest_in(known: Maze, start: Cell, goals: Sequence[Cell], *,
     """The shortest path "found" in a map, unknown walls open: the seed's BFS (the report's
     definition), or with diagonal moves A* with sqrt(2) diagonals (the seed's FIFO search is
     not exact with those costs). ``mazebot explore`` and ``mazebot run`` both use this."""
-    if diagonal:
-        return AStarPlanner(diagonal=True).plan(known, start, goals)
-    return SeedPlanner().plan(known, start, goals)
+    return grid.shortest_path(known, start, goals, diagonal=diagonal)
 
 
 def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",

@@ -9,10 +9,9 @@ Walking down a distance field gives a shortest path.
 
 from __future__ import annotations
 
-import heapq
-import math
-from collections import deque
+from collections.abc import Mapping
 
+from mazebot.common.grid import bfs_distances, dijkstra_distances
 from mazebot.common.messages import Cell
 
 from .base import Planner
@@ -29,34 +28,12 @@ class FloodFillPlanner(Planner):
         self._last_start: Cell | None = None
         self._heading: Cell | None = None
 
-    def flood(self, goals: tuple[Cell, ...]) -> dict[Cell, float]:
+    def flood(self, goals: tuple[Cell, ...]) -> Mapping[Cell, float]:
         """Distance of every reachable cell to the nearest goal (moves are symmetric)."""
         assert self.grid is not None
-        grid = self.grid
-        dist: dict[Cell, float] = {g: 0.0 for g in goals}
         if not self.diagonal:
-            queue: deque[Cell] = deque(goals)
-            while queue:
-                c = queue.popleft()
-                d = dist[c] + 1.0
-                for n, _ in grid.moves(c):
-                    if n not in dist:
-                        dist[n] = d
-                        queue.append(n)
-            return dist
-        heap = [(0.0, g) for g in goals]
-        done: set[Cell] = set()
-        while heap:
-            d, c = heapq.heappop(heap)
-            if c in done:
-                continue
-            done.add(c)
-            for n, step in grid.moves(c):
-                nd = d + step
-                if nd < dist.get(n, math.inf) - _EPS:
-                    dist[n] = nd
-                    heapq.heappush(heap, (nd, n))
-        return dist
+            return bfs_distances(goals, self.grid.moves)
+        return dijkstra_distances(goals, self.grid.moves, eps=_EPS)
 
     def search(self, start: Cell, goals: tuple[Cell, ...]) -> list[Cell] | None:
         assert self.grid is not None

@@ -8,13 +8,14 @@ north, west, south, east in its own frame, which is why its tentative paths run 
 first), is queued whenever a strictly cheaper cost to it is found, with the current cell as
 its parent. With diagonal moves the four diagonal neighbours follow, at cost sqrt(2) (a float:
 the report's ``int`` truncated its 0.707). The queue running empty is the report's "no path".
+
+The search is :func:`common.grid.fifo_search`, the same one the maze model and the explorer
+use for "the shortest path found", so all of them agree on which of equal paths it is.
 """
 
 from __future__ import annotations
 
-import math
-from collections import deque
-
+from mazebot.common.grid import fifo_search
 from mazebot.common.messages import Cell
 
 from .base import Planner
@@ -26,23 +27,4 @@ class SeedPlanner(Planner):
 
     def search(self, start: Cell, goals: tuple[Cell, ...]) -> list[Cell] | None:
         assert self.grid is not None
-        grid = self.grid
-        goal_set = set(goals)
-        cost: dict[Cell, float] = {start: 0.0}
-        parent: dict[Cell, Cell] = {}
-        queue: deque[Cell] = deque([start])
-        while queue:
-            cur = queue.popleft()
-            if cur in goal_set:
-                path = [cur]
-                while path[-1] != start:
-                    path.append(parent[path[-1]])
-                return path[::-1]
-            cur_cost = cost[cur]
-            for n, step in grid.moves(cur):
-                new = cur_cost + step
-                if new < cost.get(n, math.inf):
-                    cost[n] = new
-                    parent[n] = cur
-                    queue.append(n)
-        return None
+        return fifo_search(start, goals, self.grid.moves)

@@ -12,28 +12,24 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from mazebot.common.maze import DIRECTION_ORDER
+from mazebot.common.grid import DIRECTION_ORDER, DIRECTIONS
 from mazebot.common.messages import Cell
 
 from .lidar import Rays
 from .params import DetectorParams
 
-#: Outward normal angle of each side, radians.
-NORMALS: dict[str, float] = {"E": 0.0, "N": math.pi / 2, "W": math.pi, "S": -math.pi / 2}
+#: Outward normal angle of each side, radians (E 0, N pi/2, W pi, S -pi/2).
+NORMALS: dict[str, float] = {d: math.atan2(dy, dx) for d, (dx, dy) in DIRECTIONS.items()}
 
 
 def edge_distance_m(x_m: float, y_m: float, cell: Cell, direction: str,
                     cell_size_m: float) -> float:
-    """Distance from (x, y) to the centre line of ``cell``'s ``direction`` edge, metres."""
-    i, j = cell
+    """Distance from (x, y) to the centre line of ``cell``'s ``direction`` edge, metres,
+    measured along the side's outward normal: the edge lies on the far side of the cell in
+    the direction's step (x = (i + 1) s going east, x = i s going west, and so on)."""
+    (i, j), (dx, dy) = cell, DIRECTIONS[direction]
     s = cell_size_m
-    if direction == "E":
-        return (i + 1) * s - x_m
-    if direction == "W":
-        return x_m - i * s
-    if direction == "N":
-        return (j + 1) * s - y_m
-    return y_m - j * s
+    return dx * ((i + (dx > 0)) * s - x_m) + dy * ((j + (dy > 0)) * s - y_m)
 
 
 def sense_sides(rays: Rays, cell: Cell, cell_size_m: float, p: DetectorParams

@@ -1,0 +1,333 @@
+"""The maze grid: directions, edges, moves and the searches over them.
+
+One module holds what every part of the stack needs to walk the grid (the maze model, the
+file formats, the generator, the planners, the explorer, range detection), so the move order
+is the same everywhere. That order matters: the seed planner expands +x, +y, -x, -y (then the
+diagonals) and the report's traversal, move for move, depends on it.
+
+Cells are ``(x, y)``: x east, y north, (0, 0) the south-west cell. An edge is
+``("h", j, i)``, the horizontal edge on the south side of cell (i, j), or ``("v", j, i)``, the
+vertical edge on the west side of cell (i, j). Edge states are -1 unknown, 0 open, 1 wall.
+
+This module knows nothing of :class:`common.maze.Maze` (the model builds on it, not the
+reverse): anything with ``width``, ``height`` and the ``h`` / ``v`` edge arrays will do.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import deque
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
+from typing import Protocol
+
+import numpy as np
+
+from .messages import OPEN, UNKNOWN, WALL, Cell
+
+#: An edge of the wall map: ("h", j, i) south edge of cell (i, j), ("v", j, i) west edge.
+Edge = tuple[str, int, int]
+
+#: Direction name -> (dx, dy), in the seed planner's expansion order (+x, +y, -x, -y).
+DIRECTIONS: dict[str, tuple[int, int]] = {"E": (1, 0), "N": (0, 1), "W": (-1, 0), "S": (0, -1)}
+DIRECTION_ORDER: tuple[str, ...] = tuple(DIRECTIONS)
+OPPOSITE: dict[str, str] = {"E": "W", "W": "E", "N": "S", "S": "N"}
+#: 4-moves in the seed's expansion order +x, +y, -x, -y.
+STEPS4: tuple[Cell, ...] = tuple(DIRECTIONS.values())
+#: Diagonal moves, counter-clockwise from +x+y (tried after the four straight moves).
+STEPS_DIAG: tuple[Cell, ...] = ((1, 1), (-1, 1), (-1, -1), (1, -1))
+SQRT2 = math.sqrt(2.0)
+
+#: Allowed moves from a cell with their costs, in expansion order.
+Moves = Callable[[Cell], Iterable[tuple[Cell, float]]]
+
+
+def step(cell: Cell, direction: str) -> Cell:
+    """The cell one step from ``cell`` in ``direction`` (maybe outside the maze)."""
+    dx, dy = DIRECTIONS[direction]
+    return (cell[0] + dx, cell[1] + dy)
+
+
+def direction_of(a: Cell, b: Cell) -> str:
+    """The direction of the 4-move a -> b; ValueError when a and b are not 4-neighbours."""
+    offset = (b[0] - a[0], b[1] - a[1])
+    for d, delta in DIRECTIONS.items():
+        if delta == offset:
+            return d
+    raise ValueError(f"{a} -> {b} is not a move to a 4-neighbour")
+
+
+def edge_index(cell: Cell, direction: str) -> Edge:
+    """The edge on the ``direction`` side of ``cell``: ("h", row j, column i) or
+    ("v", row j, column i). A cell's east edge is its east neighbour's west edge, and so on:
+    each edge is stored once."""
+    x, y = cell
+    if direction == "E":
+        return "v", y, x + 1
+    if direction == "W":
+        return "v", y, x
+    if direction == "N":
+        return "h", y + 1, x
+    if direction == "S":
+        return "h", y, x
+    raise ValueError(f"unknown direction {direction!r}")
+
+
+def neighbours(cell: Cell, passable: Callable[[Cell, str], bool]) -> Iterator[Cell]:
+    """The 4-neighbours of ``cell`` that ``passable(cell, direction)`` allows, in the seed's
+    order +x, +y, -x, -y."""
+    for d in DIRECTION_ORDER:
+        if passable(cell, d):
+            yield step(cell, d)
+
+
+class WallArrays(Protocol):
+    """A wall map: its size and the two edge arrays (``h`` of shape (height + 1, width),
+    ``v`` of shape (height, width + 1))."""
+
+    width: int
+    height: int
+    h: np.ndarray
+    v: np.ndarray
+
+
+class Grid:
+    """The move graph of a wall map: edge states as nested Python lists (fast scalar access)
+    plus the move rules.
+
+    A 4-move between neighbouring cells is allowed unless the edge between them is a wall; an
+    unknown edge counts as open (the planners' free-space assumption) unless the grid was
+    built with ``unknown_open=False``. A diagonal move (with ``diagonal``) is allowed only
+    when the four edges meeting at the corner it passes are all known open: the robot moves
+    diagonally only through space it has seen. Out of bounds is never passable. A 4-move
+    costs 1, a diagonal sqrt(2).
+    """
+
+    def __init__(self, width: int, height: int, *, diagonal: bool = False,
+                 unknown_open: bool = True) -> None:
+        self.width = width
+        self.height = height
+        self.diagonal = diagonal
+        self.unknown_open = unknown_open
+        self.h: list[list[int]] = [[WALL] * width for _ in range(height + 1)]
+        self.v: list[list[int]] = [[WALL] * (width + 1) for _ in range(height)]
+
+    @classmethod
+    def from_maze(cls, walls: WallArrays, *, diagonal: bool = False,
+                  unknown_open: bool = True) -> Grid:
+        g = cls(walls.width, walls.height, diagonal=diagonal, unknown_open=unknown_open)
+        h, v = walls.h, walls.v
+        if not unknown_open:
+            # Unknown edges block 4-moves like walls; diagonals need known-open edges anyway.
+            h, v = np.where(h == UNKNOWN, WALL, h), np.where(v == UNKNOWN, WALL, v)
+        g.h = h.tolist()
+        g.v = v.tolist()
+        return g
+
+    def in_bounds(self, c: Cell) -> bool:
+        return 0 <= c[0] < self.width and 0 <= c[1] < self.height
+
+    def corner_open(self, cx: int, cy: int) -> bool:
+        """True when the four edges meeting at post (cx, cy) are all known open."""
+        h, v = self.h, self.v
+        return (h[cy][cx - 1] == OPEN and h[cy][cx] == OPEN
+                and v[cy - 1][cx] == OPEN and v[cy][cx] == OPEN)
+
+    def moves(self, c: Cell) -> list[tuple[Cell, float]]:
+        """Allowed moves from ``c`` with their costs: +x, +y, -x, -y, then the diagonals
+        +x+y, -x+y, -x-y, +x-y."""
+        x, y = c
+        h, v = self.h, self.v
+        out: list[tuple[Cell, float]] = []
+        if x + 1 < self.width and v[y][x + 1] != WALL:
+            out.append(((x + 1, y), 1.0))
+        if y + 1 < self.height and h[y + 1][x] != WALL:
+            out.append(((x, y + 1), 1.0))
+        if x > 0 and v[y][x] != WALL:
+            out.append(((x - 1, y), 1.0))
+        if y > 0 and h[y][x] != WALL:
+            out.append(((x, y - 1), 1.0))
+        if self.diagonal:
+            for dx, dy in STEPS_DIAG:
+                nx, ny = x + dx, y + dy
+                if 0 <= nx < self.width and 0 <= ny < self.height and \
+                        self.corner_open(x + (dx > 0), y + (dy > 0)):
+                    out.append(((nx, ny), SQRT2))
+        return out
+
+    def cost(self, a: Cell, b: Cell) -> float:
+        """Cost of the single move a -> b, ``inf`` when it is not allowed."""
+        for n, c in self.moves(a):
+            if n == b:
+                return c
+        return math.inf
+
+    def set_edge(self, e: Edge, state: int) -> None:
+        grid, j, i = e
+        if state == UNKNOWN and not self.unknown_open:
+            state = WALL
+        (self.h if grid == "h" else self.v)[j][i] = state
+
+    def edge_cells(self, e: Edge) -> list[Cell]:
+        """Cells whose outgoing move costs change when edge ``e`` changes: the two cells it
+        separates and, with diagonals, the cells around both of its end posts."""
+        grid, j, i = e
+        if grid == "h":
+            cells = [(i, j - 1), (i, j)]
+            posts = [(i, j), (i + 1, j)]
+        else:
+            cells = [(i - 1, j), (i, j)]
+            posts = [(i, j), (i, j + 1)]
+        if self.diagonal:
+            for px, py in posts:
+                cells += [(px - 1, py - 1), (px, py - 1), (px - 1, py), (px, py)]
+        seen: dict[Cell, None] = {}
+        for c in cells:
+            if self.in_bounds(c):
+                seen.setdefault(c, None)
+        return list(seen)
+
+
+def heuristic(a: Cell, b: Cell, *, diagonal: bool) -> float:
+    """Manhattan distance (octile with diagonal moves): admissible and consistent."""
+    dx, dy = abs(a[0] - b[0]), abs(a[1] - b[1])
+    if not diagonal:
+        return float(dx + dy)
+    return float(max(dx, dy) - min(dx, dy)) + SQRT2 * min(dx, dy)
+
+
+def path_cost(path: Sequence[Cell]) -> float:
+    """Length of a path in cell units (1 per straight move, sqrt(2) per diagonal)."""
+    return sum(1.0 if abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1 else SQRT2
+               for a, b in zip(path, path[1:], strict=False))
+
+
+# ----- searches --------------------------------------------------------------------------------
+def _walk_back(parent: dict[Cell, Cell], start: Cell, end: Cell) -> list[Cell]:
+    path = [end]
+    while path[-1] != start:
+        path.append(parent[path[-1]])
+    return path[::-1]
+
+
+def fifo_search(start: Cell, goals: Collection[Cell], moves: Moves) -> list[Cell] | None:
+    """The seed report's search: a FIFO queue, a cell re-queued whenever a strictly cheaper
+    cost to it is found, the goal test when a cell is *taken* from the queue. With unit costs
+    this is breadth-first search and gives a shortest path; the path follows the order of
+    ``moves`` among equal ones. None when the queue runs empty (no goal reachable)."""
+    goal_set = set(goals)
+    cost: dict[Cell, float] = {start: 0.0}
+    parent: dict[Cell, Cell] = {}
+    queue: deque[Cell] = deque([start])
+    while queue:
+        cur = queue.popleft()
+        if cur in goal_set:
+            return _walk_back(parent, start, cur)
+        cur_cost = cost[cur]
+        for n, move_cost in moves(cur):
+            new = cur_cost + move_cost
+            if new < cost.get(n, math.inf):
+                cost[n] = new
+                parent[n] = cur
+                queue.append(n)
+    return None
+
+
+def astar(start: Cell, goals: Collection[Cell], moves: Moves, *,
+          diagonal: bool = False) -> list[Cell] | None:
+    """A* to the nearest goal with the Manhattan (octile with ``diagonal``) heuristic to the
+    nearest goal: admissible and consistent, so the first goal taken ends a shortest path.
+    Ties on f go to the larger g (the deeper node keeps A* on one of many equal paths instead
+    of widening over all of them), then to the earlier insertion."""
+    goal_set = set(goals)
+
+    def h(c: Cell) -> float:
+        return min(heuristic(c, g, diagonal=diagonal) for g in goal_set)
+
+    g_cost: dict[Cell, float] = {start: 0.0}
+    parent: dict[Cell, Cell] = {}
+    closed: set[Cell] = set()
+    counter = 0
+    heap: list[tuple[float, float, int, Cell]] = [(h(start), -0.0, 0, start)]
+    while heap:
+        _, neg_g, _, cur = heapq.heappop(heap)
+        if cur in closed:
+            continue
+        if cur in goal_set:
+            return _walk_back(parent, start, cur)
+        closed.add(cur)
+        cur_g = -neg_g
+        for n, move_cost in moves(cur):
+            if n in closed:
+                continue
+            new = cur_g + move_cost
+            if new < g_cost.get(n, math.inf):
+                g_cost[n] = new
+                parent[n] = cur
+                counter += 1
+                heapq.heappush(heap, (new + h(n), -new, counter, n))
+    return None
+
+
+def bfs_distances(sources: Iterable[Cell], moves: Moves) -> dict[Cell, int]:
+    """Number of moves from the nearest source to every cell reachable from one (move costs
+    ignored: every move counts 1)."""
+    dist = {s: 0 for s in sources}
+    queue: deque[Cell] = deque(dist)
+    while queue:
+        c = queue.popleft()
+        d = dist[c] + 1
+        for n, _ in moves(c):
+            if n not in dist:
+                dist[n] = d
+                queue.append(n)
+    return dist
+
+
+def dijkstra_distances(sources: Iterable[Cell], moves: Moves, *,
+                       eps: float = 1e-9) -> dict[Cell, float]:
+    """Cost of the cheapest route from the nearest source to every reachable cell; a cost is
+    only lowered by more than ``eps`` (sums of sqrt(2) differ in the last bits)."""
+    dist = {s: 0.0 for s in sources}
+    heap = [(0.0, s) for s in dist]
+    done: set[Cell] = set()
+    while heap:
+        d, c = heapq.heappop(heap)
+        if c in done:
+            continue
+        done.add(c)
+        for n, move_cost in moves(c):
+            nd = d + move_cost
+            if nd < dist.get(n, math.inf) - eps:
+                dist[n] = nd
+                heapq.heappush(heap, (nd, n))
+    return dist
+
+
+def reachable(start: Cell, moves: Moves) -> set[Cell]:
+    """Every cell reachable from ``start`` (``start`` included)."""
+    return set(bfs_distances([start], moves))
+
+
+def shortest_path(walls: WallArrays, start: Cell, goals: Iterable[Cell], *,
+                  diagonal: bool = False, unknown_open: bool = True) -> list[Cell] | None:
+    """A shortest path from ``start`` to the nearest of ``goals`` in a wall map, both ends
+    included, or None when no goal is reachable. 4-moves: the seed's breadth-first search
+    (the report's definition of the shortest path found, ties in the order +x, +y, -x, -y);
+    with diagonal moves A* (the seed's FIFO search is not exact with sqrt(2) costs). Raises
+    ValueError for a cell outside the map."""
+    s = (int(start[0]), int(start[1]))
+    goal_set = {(int(g[0]), int(g[1])) for g in goals}
+    grid = Grid.from_maze(walls, diagonal=diagonal, unknown_open=unknown_open)
+    for c in (s, *goal_set):
+        if not grid.in_bounds(c):
+            raise ValueError(f"cell {c} is outside the {grid.width}x{grid.height} map")
+    if diagonal:
+        return astar(s, goal_set, grid.moves, diagonal=True)
+    return fifo_search(s, goal_set, grid.moves)
+
+
+__all__ = ["DIRECTIONS", "DIRECTION_ORDER", "OPPOSITE", "SQRT2", "STEPS4", "STEPS_DIAG", "Edge",
+           "Grid", "Moves", "WallArrays", "astar", "bfs_distances", "dijkstra_distances",
+           "direction_of", "edge_index", "fifo_search", "heuristic", "neighbours", "path_cost",
+           "reachable", "shortest_path", "step"]
