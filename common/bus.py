@@ -95,10 +95,12 @@ class StopFlag:
 
 
 class TypedPublisher:
-    """Publishes one topic's message type on its key."""
+    """Publishes one topic's message type on its key, over any bus (``put`` sends bytes)."""
 
-    def __init__(self, pub: zenoh.Publisher, topic: T.Topic, key: str) -> None:
-        self._pub = pub
+    def __init__(self, put: Callable[[bytes], None], topic: T.Topic, key: str, *,
+                 matching: Callable[[], bool] = lambda: True) -> None:
+        self._put = put
+        self._matching = matching
         self.topic = topic
         self.key = key
         self.sent = 0
@@ -108,23 +110,158 @@ class TypedPublisher:
             raise TypeError(f"{self.key} carries {self.topic.type.__name__}, "
                             f"not {type(msg).__name__}")
         data = encode(msg)
-        self._pub.put(data)
+        self._put(data)
         self.sent += 1
         return data
 
     def put_raw(self, data: bytes) -> None:
         """Publish bytes as they are (replay, or a repeated answer)."""
-        self._pub.put(data)
+        self._put(data)
         self.sent += 1
 
     def matching(self) -> bool:
-        return bool(self._pub.matching_status.matching)  # type: ignore[attr-defined]
+        """Whether a subscriber for this key is known to be there."""
+        return self._matching()
 
 
 Received = tuple[T.Topic, Any]
 
 
-class Bus:
+class BaseBus:
+    """What every bus shares, whatever carries the bytes: the inbox, decoding at the edge
+    (a malformed payload is logged with its key, counted and dropped), the message loop.
+
+    Implementations (:class:`Bus` over Zenoh, :class:`~mazebot.common.membus.MemoryBus` in
+    one process) carry encoded bytes and give the same semantics: per-subscriber order, one
+    wildcard subscriber keeping a publisher's order across keys, queryables for latched
+    state, liveliness tokens."""
+
+    def __init__(self, service: str, namespace: str) -> None:
+        self.service = service
+        self.ns = namespace
+        self.inbox: queue.Queue[Received] = queue.Queue()
+        self.rejected: Counter[str] = Counter()
+        self.received: Counter[str] = Counter()
+
+    def __enter__(self) -> Any:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    # ----- the bus primitives every implementation provides --------------------------------
+    def publisher(self, topic: T.Topic) -> TypedPublisher:
+        raise NotImplementedError
+
+    def subscribe_raw(self, key_expr: str,
+                      callback: Callable[[str, bytes, int | None], None]) -> None:
+        """Raw samples (key, payload bytes, timestamp ns or None), e.g. for the recorder."""
+        raise NotImplementedError
+
+    def serve(self, q: T.Queryable, supplier: Callable[[], msgspec.Struct | None]) -> None:
+        """Answer ``q`` with ``supplier()`` (cheap and non-blocking); no reply while it
+        returns None."""
+        raise NotImplementedError
+
+    def _replies(self, key: str, timeout_s: float) -> Iterator[bytes]:
+        raise NotImplementedError
+
+    def declare_alive(self) -> None:
+        """Declare this service's liveliness token; call once its subscriptions exist."""
+        raise NotImplementedError
+
+    def alive_services(self, *, timeout_s: float = 1.0) -> set[str]:
+        """Services whose liveliness tokens are visible now."""
+        raise NotImplementedError
+
+    def wait_alive(self, services: Iterable[str], *, timeout_s: float,
+                   stop: StopFlag | None = None) -> set[str]:
+        """Wait until every named service has a liveliness token; returns the ones missing
+        when ``timeout_s`` runs out (empty set on success)."""
+        raise NotImplementedError
+
+    # ----- built on the primitives ---------------------------------------------------------
+    def subscribe(self, topic: T.Topic, callback: Callable[[T.Topic, Any], None] | None = None
+                  ) -> None:
+        """Subscribe to a topic; decoded messages go to ``callback`` (called in the bus's
+        thread: it must not block nor call the bus) or, by default, to :attr:`inbox`.
+
+        Each subscriber has its own delivery thread: messages of *different* topics
+        subscribed this way may reach the inbox out of publication order. Use
+        :meth:`subscribe_many` when that order matters."""
+        deliver = callback or self._to_inbox
+        self.subscribe_raw(topic.key(self.ns),
+                           lambda key, data, _ts: self._deliver(topic, key, data, deliver))
+
+    def subscribe_many(self, wanted: Iterable[T.Topic]) -> None:
+        """Subscribe to several topics so they reach :attr:`inbox` in publication order.
+
+        One wildcard subscriber on the namespace keeps the order of one publisher's
+        messages across keys (with one Zenoh subscriber per topic, 299 of 300 scan/odom
+        pairs arrived swapped through a router); samples of other keys are ignored before
+        decoding."""
+        by_key = {t.key(self.ns): t for t in wanted}
+        if len(by_key) == 1:  # one key: no order across keys to keep, no filtering
+            (topic,) = by_key.values()
+            self.subscribe(topic)
+            return
+
+        def on_sample(key: str, data: bytes, _ts: int | None) -> None:
+            topic = by_key.get(key)
+            if topic is not None:
+                self._deliver(topic, key, data, self._to_inbox)
+
+        self.subscribe_raw(T.all_topics_key(self.ns), on_sample)
+
+    def _to_inbox(self, topic: T.Topic, msg: Any) -> None:
+        self.inbox.put((topic, msg))
+
+    def _deliver(self, topic: T.Topic, key: str, payload: bytes,
+                 deliver: Callable[[T.Topic, Any], None]) -> None:
+        """Decode at the edge: a malformed payload is logged with its key, counted, dropped."""
+        try:
+            msg = decode(payload, topic.type)
+        except (msgspec.DecodeError, msgspec.ValidationError) as e:
+            self.rejected[topic.name] += 1
+            log.warning("%s: dropped malformed %s on %s (%d so far): %s", self.service,
+                        topic.type.__name__, key, self.rejected[topic.name], e)
+            return
+        self.received[topic.name] += 1
+        deliver(topic, msg)
+
+    def messages(self, stop: StopFlag, *, timeout_s: float = 0.1) -> Iterator[Received]:
+        """Yield received messages until ``stop`` is set (checks it every ``timeout_s``)."""
+        while not stop.is_set():
+            try:
+                yield self.inbox.get(timeout=timeout_s)
+            except queue.Empty:
+                continue
+
+    def fetch(self, q: T.Queryable, *, timeout_s: float = 2.0,
+              best: Callable[[Any], Any] | None = None) -> Any | None:
+        """The latched state behind ``q``, or None when nobody answers. With several
+        servers, the first valid reply, or with ``best`` the reply for which ``best(msg)`` is
+        largest (e.g. the newest map version)."""
+        key = q.key(self.ns)
+        chosen: Any | None = None
+        for payload in self._replies(key, timeout_s):
+            try:
+                msg = decode(payload, q.type)
+            except (msgspec.DecodeError, msgspec.ValidationError) as e:
+                self.rejected[q.name] += 1
+                log.warning("%s: dropped malformed reply on %s: %s", self.service, key, e)
+                continue
+            if best is None:
+                return msg
+            if chosen is None or best(msg) > best(chosen):
+                chosen = msg
+        return chosen
+
+
+class Bus(BaseBus):
     """One Zenoh session of one service.
 
     A client session retries until a router answers (services: start order does not
@@ -133,13 +270,9 @@ class Bus:
 
     def __init__(self, cfg: BusConfig, service: str, *,
                  connect_timeout_s: float | None = None) -> None:
+        super().__init__(service, cfg.namespace)
         self.cfg = cfg
-        self.service = service
         self.connect_timeout_s = connect_timeout_s
-        self.ns = cfg.namespace
-        self.inbox: queue.Queue[Received] = queue.Queue()
-        self.rejected: Counter[str] = Counter()
-        self.received: Counter[str] = Counter()
         self._session: zenoh.Session | None = None
         self._keep: list[Any] = []
 
@@ -163,9 +296,6 @@ class Bus:
                 f"within {self.connect_timeout_s:g} s (is `mazebot router` running there?)"
             ) from e
         return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def close(self) -> None:
         if self._session is not None:
@@ -191,61 +321,11 @@ class Bus:
             key, congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE)
         self._keep.append(pub)
-        return TypedPublisher(pub, topic, key)
-
-    def subscribe(self, topic: T.Topic, callback: Callable[[T.Topic, Any], None] | None = None
-                  ) -> None:
-        """Subscribe to a topic; decoded messages go to ``callback`` (called in Zenoh's thread:
-        it must not block nor call Zenoh) or, by default, to :attr:`inbox`.
-
-        Each subscriber has its own callback thread: messages of *different* topics
-        subscribed this way may reach the inbox out of publication order. Use
-        :meth:`subscribe_many` when that order matters."""
-        deliver = callback or self._to_inbox
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            self._deliver(topic, str(sample.key_expr), sample.payload.to_bytes(), deliver)
-
-        self._keep.append(self.session.declare_subscriber(topic.key(self.ns), on_sample))
-
-    def subscribe_many(self, wanted: Iterable[T.Topic]) -> None:
-        """Subscribe to several topics so they reach :attr:`inbox` in publication order.
-
-        One wildcard subscriber on the namespace keeps the order of one publisher's
-        messages across keys (with one subscriber per topic, zenoh 1.10 delivered 299 of 300
-        scan/odom pairs swapped through a router); samples of other keys are ignored before
-        decoding."""
-        by_key = {t.key(self.ns): t for t in wanted}
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            key = str(sample.key_expr)
-            topic = by_key.get(key)
-            if topic is not None:
-                self._deliver(topic, key, sample.payload.to_bytes(), self._to_inbox)
-
-        self._keep.append(self.session.declare_subscriber(T.all_topics_key(self.ns),
-                                                          on_sample))
-
-    def _to_inbox(self, topic: T.Topic, msg: Any) -> None:
-        self.inbox.put((topic, msg))
-
-    def _deliver(self, topic: T.Topic, key: str, payload: bytes,
-                 deliver: Callable[[T.Topic, Any], None]) -> None:
-        """Decode at the edge: a malformed payload is logged with its key, counted, dropped."""
-        try:
-            msg = decode(payload, topic.type)
-        except (msgspec.DecodeError, msgspec.ValidationError) as e:
-            self.rejected[topic.name] += 1
-            log.warning("%s: dropped malformed %s on %s (%d so far): %s", self.service,
-                        topic.type.__name__, key, self.rejected[topic.name], e)
-            return
-        self.received[topic.name] += 1
-        deliver(topic, msg)
+        return TypedPublisher(pub.put, topic, key,
+                              matching=lambda: bool(pub.matching_status.matching))
 
     def subscribe_raw(self, key_expr: str,
                       callback: Callable[[str, bytes, int | None], None]) -> None:
-        """Raw samples (key, payload bytes, zenoh timestamp ns or None), e.g. for the recorder."""
-
         def on_sample(sample: zenoh.Sample) -> None:
             ts = sample.timestamp
             callback(str(sample.key_expr), sample.payload.to_bytes(),
@@ -253,18 +333,8 @@ class Bus:
 
         self._keep.append(self.session.declare_subscriber(key_expr, on_sample))
 
-    def messages(self, stop: StopFlag, *, timeout_s: float = 0.1) -> Iterator[Received]:
-        """Yield received messages until ``stop`` is set (checks it every ``timeout_s``)."""
-        while not stop.is_set():
-            try:
-                yield self.inbox.get(timeout=timeout_s)
-            except queue.Empty:
-                continue
-
     # ----- latched state -------------------------------------------------------------------
     def serve(self, q: T.Queryable, supplier: Callable[[], msgspec.Struct | None]) -> None:
-        """Answer ``q`` with ``supplier()`` (must be cheap and non-blocking: it runs in
-        Zenoh's thread); no reply while it returns None."""
         key = q.key(self.ns)
 
         def on_query(query: zenoh.Query) -> None:
@@ -274,36 +344,17 @@ class Bus:
 
         self._keep.append(self.session.declare_queryable(key, on_query))
 
-    def fetch(self, q: T.Queryable, *, timeout_s: float = 2.0,
-              best: Callable[[Any], Any] | None = None) -> Any | None:
-        """The latched state behind ``q``, or None when nobody answers. With several
-        servers, the first valid reply, or with ``best`` the reply for which ``best(msg)`` is
-        largest (e.g. the newest map version)."""
-        key = q.key(self.ns)
-        chosen: Any | None = None
+    def _replies(self, key: str, timeout_s: float) -> Iterator[bytes]:
         for reply in self.session.get(key, timeout=timeout_s):
-            if reply.ok is None:
-                continue
-            try:
-                msg = decode(reply.ok.payload.to_bytes(), q.type)
-            except (msgspec.DecodeError, msgspec.ValidationError) as e:
-                self.rejected[q.name] += 1
-                log.warning("%s: dropped malformed reply on %s: %s", self.service, key, e)
-                continue
-            if best is None:
-                return msg
-            if chosen is None or best(msg) > best(chosen):
-                chosen = msg
-        return chosen
+            if reply.ok is not None:
+                yield reply.ok.payload.to_bytes()
 
     # ----- liveliness ----------------------------------------------------------------------
     def declare_alive(self) -> None:
-        """Declare this service's liveliness token; call once its subscriptions exist."""
         tok = self.session.liveliness().declare_token(T.alive_key(self.service, self.ns))
         self._keep.append(tok)
 
     def alive_services(self, *, timeout_s: float = 1.0) -> set[str]:
-        """Services whose liveliness tokens are visible now."""
         names = set()
         for reply in self.session.liveliness().get(T.alive_prefix(self.ns), timeout=timeout_s):
             if reply.ok is not None:
@@ -312,8 +363,6 @@ class Bus:
 
     def wait_alive(self, services: Iterable[str], *, timeout_s: float,
                    stop: StopFlag | None = None) -> set[str]:
-        """Wait until every named service has a liveliness token; returns the ones missing
-        when ``timeout_s`` runs out (empty set on success)."""
         wanted = set(services)
         seen: set[str] = set()
         changed = threading.Event()

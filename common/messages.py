@@ -165,7 +165,7 @@ class VelocityCommand(msgspec.Struct, frozen=True, kw_only=True):
                 self.distance_error_m, self.heading_error_rad)
 
 
-EventKind = Literal["collision", "goal_reached", "no_path", "timeout", "info"]
+EventKind = Literal["collision", "goal_reached", "no_path", "timeout", "info", "error"]
 
 
 class Event(msgspec.Struct, frozen=True, kw_only=True):

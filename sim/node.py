@@ -13,17 +13,17 @@ from __future__ import annotations
 
 import argparse
 import logging
-import queue
-import time
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 
+import msgspec
 from mazebot.common import topics as T
-from mazebot.common.bus import Bus, BusConfig, StopFlag, TypedPublisher
+from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import VelocityCommand
+from mazebot.common.node import ClockCore, ClockNode, NodeSpec
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -39,122 +39,87 @@ log = logging.getLogger("mazebot.sim")
 
 SERVICE = "sim"
 
-
-@dataclass
-class NodeCounters:
-    resends: int = 0
-    stale_commands: int = 0
-    overruns: int = 0
+SPEC = NodeSpec(name=SERVICE, trigger=T.CMD_VEL, outputs=(T.SCAN, T.ODOM, T.EVENTS),
+                serves=(T.MAZE,))
 
 
-class SimNode:
-    """Wires a :class:`Simulation` to the bus (publishers, queryable, command inbox)."""
+class SimService(ClockCore):
+    """A :class:`Simulation` as the pipeline's clock: each tick's scan (when one is due)
+    then odometry; collision events as they start."""
 
-    def __init__(self, sim: Simulation, bus: Bus) -> None:
+    spec = SPEC
+
+    def __init__(self, sim: Simulation) -> None:
         self.sim = sim
-        self.bus = bus
-        self.counters = NodeCounters()
-        bus.subscribe(T.CMD_VEL)
-        self.pub_scan = bus.publisher(T.SCAN)
-        self.pub_odom = bus.publisher(T.ODOM)
-        self.pub_events = bus.publisher(T.EVENTS)
-        info = sim.maze.to_info()
-        bus.serve(T.MAZE, lambda: info)
-        self._cached: list[tuple[TypedPublisher, bytes]] = []
+        self._info = sim.maze.to_info()
+        self.stale_commands = 0
 
-    def publish_tick(self) -> None:
-        """Publish the current tick: its scan when one is due, then its odometry."""
-        sent = []
+    @property
+    def stamp_ns(self) -> int:
+        return self.sim.stamp_ns
+
+    @property
+    def tick(self) -> int:
+        return self.sim.tick
+
+    def first(self) -> Sequence[msgspec.Struct]:
+        out: list[msgspec.Struct] = []
         if self.sim.scan_due():
-            sent.append((self.pub_scan, self.pub_scan.put(self.sim.scan())))
-        sent.append((self.pub_odom, self.pub_odom.put(self.sim.odometry())))
-        self._cached = sent
+            out.append(self.sim.scan())
+        out.append(self.sim.odometry())
+        return out
 
-    def republish_tick(self) -> None:
-        for pub, data in self._cached:
-            pub.put_raw(data)
-        self.counters.resends += 1
-
-    def step(self, cmd: VelocityCommand | None) -> None:
-        """Apply ``cmd`` (if any), advance one tick, publish events and the new tick."""
-        if cmd is not None:
-            if self.sim.apply_command(cmd.linear_mps, cmd.angular_radps):
+    def advance(self, command: VelocityCommand | None) -> Sequence[msgspec.Struct]:
+        if command is not None:
+            if self.sim.apply_command(command.linear_mps, command.angular_radps):
                 log.warning("clamped command stamped %d: v=%.3f m/s w=%.3f rad/s (%d so far)",
-                            cmd.stamp_ns, cmd.linear_mps, cmd.angular_radps,
+                            command.stamp_ns, command.linear_mps, command.angular_radps,
                             self.sim.counters.clamped)
-        for ev in self.sim.step_tick():
+        events = self.sim.step_tick()
+        for ev in events:
             log.warning("%s", ev.message)
-            self.pub_events.put(ev)
-        self.publish_tick()
+        return [*events, *self.first()]
 
-    def run_lockstep(self, stop: StopFlag, *, resend_s: float, max_ticks: int = 0) -> None:
-        self.publish_tick()
-        last_sent = time.monotonic()
-        while not stop.is_set() and not (max_ticks and self.sim.tick >= max_ticks):
-            try:
-                _, msg = self.bus.inbox.get(timeout=min(0.05, resend_s))
-            except queue.Empty:
-                if time.monotonic() - last_sent >= resend_s:
-                    log.info("no cmd_vel for tick %d within %.1f s: publishing it again",
-                             self.sim.tick, resend_s)
-                    self.republish_tick()
-                    last_sent = time.monotonic()
-                continue
-            if msg.stamp_ns != self.sim.stamp_ns:
-                self.counters.stale_commands += 1
-                continue
-            self.step(msg)
-            last_sent = time.monotonic()
+    def state(self, q: T.Queryable) -> msgspec.Struct | None:
+        return self._info
 
-    def run_realtime(self, stop: StopFlag, *, tick_s: float, max_ticks: int = 0) -> None:
-        self.publish_tick()
-        next_t = time.monotonic()
-        while not stop.is_set() and not (max_ticks and self.sim.tick >= max_ticks):
-            next_t += tick_s
-            latest: VelocityCommand | None = None
-            while (left := next_t - time.monotonic()) > 0 and not stop.is_set():
-                try:
-                    _, latest = self.bus.inbox.get(timeout=min(left, 0.1))
-                except queue.Empty:
-                    continue
-            self.step(latest)
-            if time.monotonic() - next_t > tick_s:
-                self.counters.overruns += 1
-                next_t = time.monotonic()
+    def describe(self) -> str:
+        m, cfg = self.sim.maze, self.sim.cfg
+        return (f"maze {m.name!r} {m.width}x{m.height}, {cfg.mode}, tick {cfg.tick_s} s, "
+                f"scan {cfg.scan_hz} Hz, odom {cfg.odom}")
 
-    def summary(self) -> str:
-        c = self.sim.counters
-        n = self.counters
-        return (f"sim: {c.ticks} ticks, {c.commands} commands ({c.clamped} clamped, "
-                f"{self.bus.rejected['cmd_vel']} malformed, {n.stale_commands} stale), "
-                f"{c.collisions} collisions, {c.watchdog_stops} watchdog stops, "
-                f"{c.scans} scans, {n.resends} resends, {n.overruns} overruns")
+
+def clock_node(sim: Simulation, bus: BaseBus, *, max_ticks: int = 0,
+               announce: bool = True) -> ClockNode:
+    """The simulator's runtime on ``bus``, configured from ``sim.cfg``."""
+    cfg = sim.cfg
+    return ClockNode(SimService(sim), bus, lockstep=cfg.mode == "lockstep", tick_s=cfg.tick_s,
+                     resend_s=cfg.resend_s, await_services=cfg.await_services,
+                     await_timeout_s=cfg.await_timeout_s, max_ticks=max_ticks,
+                     announce=announce)
+
+
+def summary(node: ClockNode) -> str:
+    c = node.clock.sim.counters if isinstance(node.clock, SimService) else None
+    n = node.clock_counters
+    assert c is not None
+    return (f"sim: {c.ticks} ticks, {c.commands} commands ({c.clamped} clamped, "
+            f"{node.bus.rejected['cmd_vel']} malformed, {n.stale} stale), "
+            f"{c.collisions} collisions, {c.watchdog_stops} watchdog stops, "
+            f"{c.scans} scans, {n.resends} resends, {n.overruns} overruns")
 
 
 def main(cfg: SimConfig, maze: Maze, bus_cfg: BusConfig, *, stop: StopFlag,
          max_ticks: int = 0) -> int:
     """Run the simulator service until ``stop`` (or ``max_ticks`` ticks); exit code."""
     with Bus(bus_cfg, SERVICE) as bus, Simulation(maze, cfg) as sim:
-        node = SimNode(sim, bus)
-        bus.declare_alive()
-        print(f"{SERVICE} ready: maze {maze.name!r} {maze.width}x{maze.height}, "
-              f"{cfg.mode}, tick {cfg.tick_s} s, scan {cfg.scan_hz} Hz, odom {cfg.odom}",
-              flush=True)
-        if cfg.await_services:
-            missing = bus.wait_alive(cfg.await_services, timeout_s=cfg.await_timeout_s,
-                                     stop=stop)
-            if missing:
-                log.warning("still missing after %.1f s: %s; starting anyway",
-                            cfg.await_timeout_s, ", ".join(sorted(missing)))
+        node = clock_node(sim, bus, max_ticks=max_ticks)
         try:
-            if cfg.mode == "lockstep":
-                node.run_lockstep(stop, resend_s=cfg.resend_s, max_ticks=max_ticks)
-            else:
-                node.run_realtime(stop, tick_s=cfg.tick_s, max_ticks=max_ticks)
+            return node.run(stop)
         finally:
-            log.info("%s", node.summary())
-            print(node.summary(), flush=True)
-    return 0
+            line = summary(node)
+            log.info("%s", line)
+            print(line, flush=True)
 
 
 def parser() -> argparse.ArgumentParser:

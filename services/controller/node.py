@@ -4,20 +4,22 @@ Lockstep (default): tick k is answered once, when ``odom`` k and ``planner`` k h
 arrived, with a ``cmd_vel`` stamped k; a re-sent tick gets the cached answer again.
 Realtime: each ``odom`` is answered with the latest plan (zero command before the first plan;
 the core's watchdog stops the robot when the plan goes stale). Entering the watchdog stop is
-reported once on ``events`` (kind ``timeout``).
+reported once on ``events`` (kind ``timeout``). A step that raises is an ``error`` event (the
+runtime's) and this node answers it with a zero command after resetting the controller.
 """
 
 from __future__ import annotations
 
 import argparse
-import logging
+from collections.abc import Sequence
 from pathlib import Path
 
+import msgspec
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.config import override
-from mazebot.common.lockstep import TickJoiner
-from mazebot.common.messages import Event, Odometry, Plan
+from mazebot.common.messages import Event, Odometry, Plan, VelocityCommand
+from mazebot.common.node import Node, NodeSpec, ServiceCore, Tick
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -27,57 +29,49 @@ from mazebot.common.service import (
     service_config,
 )
 
-from .core import Command, ControlInputs, Controller, ControllerConfig
-
-log = logging.getLogger("mazebot.controller")
+from .core import ControlInputs, Controller, ControllerConfig
 
 SERVICE = "controller"
+
+SPEC = NodeSpec(name=SERVICE, trigger=T.ODOM, joined=(T.PLANNER,), outputs=(T.CMD_VEL,))
+
+
+class ControllerService(ServiceCore):
+    """The PID controller as a pipeline step."""
+
+    spec = SPEC
+
+    def __init__(self, cfg: ControllerConfig) -> None:
+        self.cfg = cfg
+        self.controller = Controller(cfg)
+
+    def step(self, tick: Tick) -> Sequence[msgspec.Struct]:
+        odom: Odometry = tick["odom"]
+        plan: Plan | None = tick.get("planner")
+        before = self.controller.mode
+        cmd = self.controller.step(ControlInputs.from_messages(tick.stamp_ns, odom, plan))
+        out: list[msgspec.Struct] = [cmd.to_message(tick.stamp_ns)]
+        if cmd.mode == "watchdog" and before != "watchdog" and plan is not None:
+            out.append(Event(
+                stamp_ns=tick.stamp_ns, kind="timeout", source=SERVICE,
+                message=f"watchdog: odom {odom.stamp_ns} or plan {plan.stamp_ns} older "
+                        f"than {self.cfg.watchdog_s} s at {tick.stamp_ns}: stopping",
+                x_m=odom.x_m, y_m=odom.y_m, cell=plan.cell))
+        return out
+
+    def on_error(self, tick: Tick, exc: Exception) -> Sequence[msgspec.Struct]:
+        # Stop the robot and start the PID afresh; the next tick is computed normally.
+        self.controller.reset()
+        return [VelocityCommand(stamp_ns=tick.stamp_ns, linear_mps=0.0, angular_radps=0.0)]
+
+    def describe(self) -> str:
+        return "lockstep" if self.cfg.lockstep else "realtime"
 
 
 def main(cfg: ControllerConfig, bus_cfg: BusConfig, *, stop: StopFlag) -> int:
     """Run the controller until ``stop`` is set; returns the exit code."""
-    controller = Controller(cfg)
-    joiner = TickJoiner(["odom", "planner"], lockstep=cfg.lockstep, trigger="odom")
     with Bus(bus_cfg, SERVICE) as bus:
-        cmd_pub = bus.publisher(T.CMD_VEL)
-        event_pub = bus.publisher(T.EVENTS)
-        bus.subscribe_many((T.ODOM, T.PLANNER))  # keeps publication order across topics
-        bus.declare_alive()
-        mode = "lockstep" if cfg.lockstep else "realtime"
-        print(f"{SERVICE} ready ({mode}, namespace {bus_cfg.namespace})", flush=True)
-        for topic, msg in bus.messages(stop):
-            ready = joiner.add(topic.name, msg)
-            if ready is None:
-                if (not cfg.lockstep and topic is T.ODOM and "planner" not in joiner.latest):
-                    cmd = _step(controller, ControlInputs.from_messages(msg.stamp_ns, msg, None))
-                    cmd_pub.put(cmd.to_message(msg.stamp_ns))
-                continue
-            if ready.repeat:
-                cmd_pub.put_raw(joiner.cached(ready.stamp_ns))
-                continue
-            odom: Odometry = ready.inputs["odom"]
-            plan: Plan = ready.inputs["planner"]
-            before = controller.mode
-            cmd = _step(controller, ControlInputs.from_messages(ready.stamp_ns, odom, plan))
-            data = cmd_pub.put(cmd.to_message(ready.stamp_ns))
-            joiner.answered(ready.stamp_ns, data)
-            if cmd.mode == "watchdog" and before != "watchdog":
-                event_pub.put(Event(
-                    stamp_ns=ready.stamp_ns, kind="timeout", source=SERVICE,
-                    message=f"watchdog: odom {odom.stamp_ns} or plan {plan.stamp_ns} older "
-                            f"than {cfg.watchdog_s} s at {ready.stamp_ns}: stopping",
-                    x_m=odom.x_m, y_m=odom.y_m, cell=plan.cell))
-    log.info("stopped; rejected %s", dict(bus.rejected) or "none")
-    return 0
-
-
-def _step(controller: Controller, inputs: ControlInputs) -> Command:
-    try:
-        return controller.step(inputs)
-    except (ValueError, ArithmeticError) as e:  # never expected; stop the robot, carry on
-        log.error("controller step failed at %d: %s; sending a zero command", inputs.stamp_ns, e)
-        controller.reset()
-        return Command(linear_mps=0.0, angular_radps=0.0, mode="watchdog")
+        return Node(ControllerService(cfg), bus, lockstep=cfg.lockstep).run(stop)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -95,11 +89,15 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def load(path: Path | None = None, **changes: object) -> ControllerConfig:
+    """The controller's config from ``path`` (default the shipped one), with overrides."""
+    return override(service_config(path, "controller.toml", ControllerConfig), **changes)
+
+
 def _main(args: argparse.Namespace) -> int:
-    cfg = service_config(args.config, "controller.toml", ControllerConfig)
-    cfg = override(cfg, lockstep=lockstep_flag(args), lookahead_m=args.lookahead_m,
-                   max_linear_mps=args.max_linear_mps, max_angular_radps=args.max_angular_radps,
-                   watchdog_s=args.watchdog_s)
+    cfg = load(args.config, lockstep=lockstep_flag(args), lookahead_m=args.lookahead_m,
+               max_linear_mps=args.max_linear_mps, max_angular_radps=args.max_angular_radps,
+               watchdog_s=args.watchdog_s)
     return main(cfg, bus_config(args), stop=StopFlag().install())
 
 

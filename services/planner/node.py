@@ -4,24 +4,27 @@
 [--config deploy/planner.toml]`` plus the bus flags. The maze file gives only the size, cell
 size, start and goals (the walls come from ``obstacles``). On start the node fetches the
 latched wall map (``topics.MAP``, served by range_detect) so a restarted planner picks up
-where it was. In lockstep it answers tick k when ``odom`` k and ``obstacles`` k have both
-arrived, and republishes its cached answer when the simulator resends a tick; in realtime it
-answers each ``odom`` with the latest ``obstacles`` (if any came yet).
+where it was, and it serves the map it plans on, so a restarted range_detect can too. In
+lockstep it answers tick k when ``odom`` k and ``obstacles`` k have both arrived; in realtime
+it answers each ``odom`` with the latest ``obstacles`` (if any came yet).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import msgspec
 from mazebot.common import topics
 from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.config import override
-from mazebot.common.lockstep import TickJoiner
+from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import WallMap
+from mazebot.common.node import Node, NodeSpec, ServiceCore, Tick
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -36,6 +39,10 @@ from .tracker import Tracker
 
 log = logging.getLogger("mazebot.planner")
 
+SPEC = NodeSpec(name="planner", trigger=topics.ODOM, joined=(topics.OBSTACLES,),
+                outputs=(topics.PLANNER, topics.EVENTS), serves=(topics.MAP,),
+                fetches=(topics.MAP,))
+
 
 class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """deploy/planner.toml."""
@@ -48,58 +55,68 @@ class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     fetch_map_timeout_s: float = 2.0
 
 
-def main(cfg: PlannerConfig, bus_cfg: BusConfig, *, stop: StopFlag) -> int:
-    maze = load_maze(cfg.maze or None, check_reachable=False)
-    planner = make_planner(cfg.planner, diagonal=cfg.diagonal)
-    tracker = Tracker(maze, planner, arrive_tol_m=cfg.arrive_tol_m)
-    # Lockstep: tick k needs odom k and obstacles k. Realtime: every odom is answered, with
-    # the latest obstacles if any came (else the latched or the all-unknown map).
-    joiner = (TickJoiner(["odom", "obstacles"], trigger="odom") if cfg.lockstep else
-              TickJoiner(["odom"], lockstep=False, trigger="odom", optional=["obstacles"]))
-    bad_maps = 0
-    with Bus(bus_cfg, "planner") as bus:
-        bus.subscribe_many((topics.ODOM, topics.OBSTACLES))  # keeps publication order
-        plans = bus.publisher(topics.PLANNER)
-        events = bus.publisher(topics.EVENTS)
-        latched = bus.fetch(topics.MAP, timeout_s=cfg.fetch_map_timeout_s,
-                            best=lambda m: m.version)
-        last_map: list[WallMap] = []
-        if latched is not None:
+class PlannerService(ServiceCore):
+    """The tracker (plan, replan, arrival) as a pipeline step."""
+
+    spec = SPEC
+
+    def __init__(self, cfg: PlannerConfig, maze: Maze) -> None:
+        self.cfg = cfg
+        self.maze = maze
+        self.planner = make_planner(cfg.planner, diagonal=cfg.diagonal)
+        self.tracker = Tracker(maze, self.planner, arrive_tol_m=cfg.arrive_tol_m)
+        self.last_map: WallMap | None = None
+        self.bad_maps = 0
+        self.plans = 0
+
+    def step(self, tick: Tick) -> Sequence[msgspec.Struct]:
+        obstacles: WallMap | None = tick.get("obstacles")
+        if obstacles is not None:
             try:
-                tracker.update_map(latched)
-                last_map.append(latched)
-                log.info("picked up the latched wall map (version %d)", latched.version)
+                self.tracker.update_map(obstacles)
+                self.last_map = obstacles
             except ValueError as e:
-                log.warning("ignoring the latched wall map: %s", e)
-        # The planner answers for the map it plans on too, so a restarted range_detect can
-        # pick up where it was (the newest version wins when both answer).
-        bus.serve(topics.MAP, lambda: last_map[-1] if last_map else None)
-        bus.declare_alive()
-        print(f"planner ready: {planner.name}{' diagonal' if cfg.diagonal else ''}, maze "
-              f"{maze.name} {maze.width}x{maze.height}, goals {list(maze.goals)}", flush=True)
-        for topic, msg in bus.messages(stop):
-            ready = joiner.add(topic.name, msg)
-            if ready is None:
-                continue
-            if ready.repeat:
-                plans.put_raw(joiner.cached(ready.stamp_ns))
-                continue
-            obstacles = ready.inputs.get("obstacles")
-            if obstacles is not None:
-                try:
-                    tracker.update_map(obstacles)
-                    last_map[:] = [obstacles]
-                except ValueError as e:
-                    bad_maps += 1
-                    log.warning("dropped obstacles stamped %d (%d so far): %s",
-                                obstacles.stamp_ns, bad_maps, e)
-            out = tracker.step(ready.inputs["odom"], stamp_ns=ready.stamp_ns)
-            joiner.answered(ready.stamp_ns, plans.put(out.plan))
-            for ev in out.events:
-                log.info("%s: %s", ev.kind, ev.message)
-                events.put(ev)
-    log.info("stopped after %d plans (%d searches)", plans.sent, planner.searches)
-    return 0
+                self.bad_maps += 1
+                log.warning("dropped obstacles stamped %d (%d so far): %s",
+                            obstacles.stamp_ns, self.bad_maps, e)
+        out = self.tracker.step(tick["odom"], stamp_ns=tick.stamp_ns)
+        for ev in out.events:
+            log.info("%s: %s", ev.kind, ev.message)
+        self.plans += 1
+        return [out.plan, *out.events]
+
+    def state(self, q: topics.Queryable) -> msgspec.Struct | None:
+        return self.last_map
+
+    def restore(self, q: topics.Queryable, msg: Any) -> None:
+        try:
+            self.tracker.update_map(msg)
+        except ValueError as e:
+            log.warning("ignoring the latched wall map: %s", e)
+            return
+        self.last_map = msg
+        log.info("picked up the latched wall map (version %d)", msg.version)
+
+    def describe(self) -> str:
+        m = self.maze
+        return (f"{self.planner.name}{' diagonal' if self.cfg.diagonal else ''}, maze "
+                f"{m.name} {m.width}x{m.height}, goals {list(m.goals)}")
+
+    def summary(self) -> str:
+        return (f"planner: {self.plans} plans, {self.planner.searches} searches, "
+                f"{self.bad_maps} bad maps")
+
+
+def build(cfg: PlannerConfig) -> PlannerService:
+    # Walls come from obstacles: an unsolvable maze file is still a valid one to plan on.
+    return PlannerService(cfg, load_maze(cfg.maze or None, check_reachable=False))
+
+
+def main(cfg: PlannerConfig, bus_cfg: BusConfig, *, stop: StopFlag) -> int:
+    service = build(cfg)
+    with Bus(bus_cfg, "planner") as bus:
+        return Node(service, bus, lockstep=cfg.lockstep,
+                    fetch_timeout_s=cfg.fetch_map_timeout_s).run(stop)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -116,10 +133,14 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def load(path: Path | None = None, **changes: object) -> PlannerConfig:
+    """The planner's config from ``path`` (default the shipped one), with overrides."""
+    return override(service_config(path, "planner.toml", PlannerConfig), **changes)
+
+
 def _run(args: argparse.Namespace) -> int:
-    cfg = service_config(args.config, "planner.toml", PlannerConfig)
-    cfg = override(cfg, maze=args.maze, planner=args.planner, diagonal=args.diagonal,
-                   arrive_tol_m=args.arrive_tol_m, lockstep=lockstep_flag(args))
+    cfg = load(args.config, maze=args.maze, planner=args.planner, diagonal=args.diagonal,
+               arrive_tol_m=args.arrive_tol_m, lockstep=lockstep_flag(args))
     return main(cfg, bus_config(args), stop=StopFlag().install())
 
 

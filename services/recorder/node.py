@@ -17,7 +17,7 @@ from typing import Literal
 
 import msgspec
 from mazebot.common import topics as T
-from mazebot.common.bus import Bus, BusConfig, StopFlag
+from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.messages import MazeInfo
@@ -89,7 +89,7 @@ def parse_meta(pairs: list[str]) -> dict[str, str]:
     return out
 
 
-def _fetch_maze(bus: Bus, q: queue.Queue[Item], stop: threading.Event, retry_s: float) -> None:
+def _fetch_maze(bus: BaseBus, q: queue.Queue[Item], stop: threading.Event, retry_s: float) -> None:
     """Ask the simulator's queryable for the true maze until it answers (or stop)."""
     while not stop.is_set():
         info = bus.fetch(T.MAZE, timeout_s=retry_s)
@@ -125,31 +125,44 @@ def main(cfg: RecorderConfig, bus_cfg: BusConfig, out: Path, *,
                            "record to a new numbered file next to it")
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
-    stop = StopFlag().install()
+    stop = StopFlag().install()  # before connecting: a signal during connect stops cleanly
+    with Bus(bus_cfg, "recorder") as bus:
+        return record(bus, cfg, out, metadata=metadata, stop=stop)
+
+
+def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
+           metadata: dict[str, str] | None = None, stop: StopFlag,
+           announce: bool = True) -> int:
+    """Record everything under ``bus``'s namespace to ``out`` until ``stop``; closes the
+    bus, then writes what is queued and the file's summary. Exit code 0, or 1 when writing
+    failed (the file is finished up to the error)."""
     q: queue.Queue[Item] = queue.Queue()
-    writer = BagWriter(out, namespace=bus_cfg.namespace, metadata=metadata,
+    writer = BagWriter(out, namespace=bus.ns, metadata=metadata,
                        chunk_size_bytes=cfg.chunk_size_bytes,
                        compression=cfg.compression, flush_interval_s=cfg.flush_interval_s,
                        foxglove=cfg.foxglove, scene=cfg.scene)
     thread = WriterThread(writer, q)
     thread.start()
     fetch_stop = threading.Event()
-    with Bus(bus_cfg, "recorder") as bus:
+    try:
         bus.subscribe_raw(T.all_topics_key(bus.ns), lambda k, d, ts: q.put((k, d)))
         fetcher = threading.Thread(target=_fetch_maze, name="maze-fetch", daemon=True,
                                    args=(bus, q, fetch_stop, cfg.maze_retry_s))
         fetcher.start()
         bus.declare_alive()
         log.info("recorder: recording %s/* to %s", bus.ns, out)
-        print(f"recorder ready: recording {bus.ns}/* to {out}", flush=True)
+        if announce:
+            print(f"recorder ready: recording {bus.ns}/* to {out}", flush=True)
         while not stop.wait(0.2):
             if not thread.is_alive():
                 break
         fetch_stop.set()
         fetcher.join(timeout=cfg.maze_retry_s + 2.0)
-    # The session is closed: nothing more arrives. Write what is queued, then the summary.
-    q.put((_END, None))
-    thread.join()
+    finally:
+        # The session is closed: nothing more arrives. Write what is queued, then the summary.
+        bus.close()
+        q.put((_END, None))
+        thread.join()
     if thread.error is not None:
         print(f"recorder: error: {thread.error!r}", flush=True)
         try:  # finish what was written, so the file keeps its summary and index
@@ -159,9 +172,12 @@ def main(cfg: RecorderConfig, bus_cfg: BusConfig, out: Path, *,
         return 1
     writer.finish()
     total = sum(writer.counts.values())
-    print(f"recorder stopped: {total} messages on {len(writer.channels)} channels, "
-          f"{sum(writer.rejected.values())} malformed, {out} ({out.stat().st_size} bytes)",
-          flush=True)
+    line = (f"recorder stopped: {total} messages on {len(writer.channels)} channels, "
+            f"{sum(writer.rejected.values())} malformed, {out} ({out.stat().st_size} bytes)")
+    if announce:
+        print(line, flush=True)
+    else:
+        log.info("%s", line)
     return 0
 
 

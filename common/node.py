@@ -1,0 +1,442 @@
+"""The node runtime: how every service joins the pipeline, written once.
+
+A service declares its inputs, outputs and latched state in a :class:`NodeSpec` and
+implements one step: the inputs of tick k in, the messages of tick k out (a
+:class:`ServiceCore`). The runtime owns everything else, the same way for every service and
+on any bus (Zenoh or in memory): joining inputs by tick, caching each tick's answer and
+publishing it again when the tick is re-sent, realtime triggering, fetching latched state on
+start and serving it, counting malformed input (the bus drops it at the edge), liveliness,
+and a clean stop. An exception in a step is logged with its traceback, counted and reported
+as an ``error`` event naming the service; it is never passed off as something else.
+
+The simulator owns the clock and runs under :class:`ClockNode`: it publishes tick k, waits for
+the tick-k answer (lockstep) or steps on the wall clock (realtime). The protocol is written
+down in ``docs/lockstep.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import time
+import traceback
+from collections import Counter, OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+
+from . import topics as T
+from .bus import BaseBus, StopFlag, TypedPublisher
+from .messages import Event
+
+log = logging.getLogger("mazebot.node")
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """What a service reads, writes and keeps.
+
+    - ``trigger``: the input that starts a tick (odometry for every service that answers
+      the simulator). In realtime, each trigger message is answered at once.
+    - ``joined``: inputs a tick needs, stamped like the trigger (lockstep); in realtime the
+      latest one received is passed along, if any came yet.
+    - ``companions``: inputs used when one stamped like the trigger came before it (the scan
+      of a scan tick), in both modes; one that comes after its tick was answered is handed to
+      the next step as ``late``.
+    - ``outputs``: every topic the step may publish, each message routed by its type;
+      ``events`` are published but never repeated on a re-sent tick.
+    - ``serves``: latched state answered on request; ``fetches``: latched state asked for
+      on start (the newest version among the replies).
+    """
+
+    name: str
+    trigger: T.Topic
+    outputs: tuple[T.Topic, ...]
+    joined: tuple[T.Topic, ...] = ()
+    companions: tuple[T.Topic, ...] = ()
+    serves: tuple[T.Queryable, ...] = ()
+    fetches: tuple[T.Queryable, ...] = ()
+
+    @property
+    def inputs(self) -> tuple[T.Topic, ...]:
+        return (*self.companions, self.trigger, *self.joined)
+
+
+@dataclass(frozen=True)
+class Tick:
+    """The inputs of one tick, by topic name."""
+
+    stamp_ns: int
+    msgs: Mapping[str, Any]
+    late: tuple[Any, ...] = ()
+
+    def __getitem__(self, name: str) -> Any:
+        return self.msgs[name]
+
+    def get(self, name: str) -> Any | None:
+        return self.msgs.get(name)
+
+
+class ServiceCore:
+    """A service's logic, free of any bus: subclasses set :attr:`spec` and implement
+    :meth:`step`; the rest has defaults."""
+
+    spec: NodeSpec
+
+    def step(self, tick: Tick) -> Sequence[msgspec.Struct]:
+        raise NotImplementedError
+
+    def on_error(self, tick: Tick, exc: Exception) -> Sequence[msgspec.Struct]:
+        """The safe answer after :meth:`step` raised (default none: the tick stays
+        unanswered and a re-sent tick tries again)."""
+        return ()
+
+    def state(self, q: T.Queryable) -> msgspec.Struct | None:
+        """The latched state served on ``q`` (None: no reply yet)."""
+        return None
+
+    def restore(self, q: T.Queryable, msg: Any) -> None:
+        """Latched state fetched on start."""
+
+    def describe(self) -> str:
+        """One line for the ready message."""
+        return ""
+
+    def summary(self) -> str:
+        """One line on stop."""
+        return ""
+
+
+@dataclass(frozen=True)
+class Ready:
+    """A tick whose inputs are complete. ``repeat``: answered before, publish the cached
+    answer again."""
+
+    stamp_ns: int
+    msgs: dict[str, Any]
+    late: tuple[Any, ...] = ()
+    repeat: bool = False
+
+
+class Joiner:
+    """Joins a spec's inputs by tick (pure: no bus, no clock)."""
+
+    def __init__(self, spec: NodeSpec, *, lockstep: bool, keep: int = 16) -> None:
+        self.trigger = spec.trigger.name
+        self.joined = tuple(t.name for t in spec.joined)
+        self.companions = frozenset(t.name for t in spec.companions)
+        self.lockstep = lockstep
+        self.keep = keep
+        self.latest: dict[str, Any] = {}
+        self._pending: OrderedDict[int, dict[str, Any]] = OrderedDict()
+        self._extra: OrderedDict[int, dict[str, Any]] = OrderedDict()
+        self._used: OrderedDict[tuple[str, int], None] = OrderedDict()
+        self._answers: OrderedDict[int, Any] = OrderedDict()
+        self._late: list[Any] = []
+        self.late_count = 0
+
+    def add(self, name: str, msg: Any) -> Ready | None:
+        """Feed one message; returns the tick that became ready, if any."""
+        stamp = int(msg.stamp_ns)
+        if name in self.companions:
+            self._companion(name, stamp, msg)
+            return None
+        self.latest[name] = msg
+        if not self.lockstep:
+            if name != self.trigger:
+                return None
+            msgs = {k: self.latest[k] for k in self.joined if k in self.latest}
+            msgs[name] = msg
+            return self._ready(stamp, msgs)
+        if stamp in self._answers:
+            return Ready(stamp, {}, repeat=True) if name == self.trigger else None
+        slot = self._pending.setdefault(stamp, {})
+        slot[name] = msg
+        _trim(self._pending, self.keep)
+        if self.trigger in slot and all(k in slot for k in self.joined):
+            del self._pending[stamp]
+            return self._ready(stamp, slot)
+        return None
+
+    def _companion(self, name: str, stamp: int, msg: Any) -> None:
+        if (name, stamp) in self._used:
+            return  # a re-sent copy of one already used
+        if stamp in self._answers:
+            self.late_count += 1
+            self._late.append(msg)
+            self._mark_used(name, stamp)
+            return
+        self._extra.setdefault(stamp, {})[name] = msg
+        _trim(self._extra, self.keep)
+
+    def _ready(self, stamp: int, msgs: dict[str, Any]) -> Ready:
+        for name, m in self._extra.pop(stamp, {}).items():
+            msgs[name] = m
+            self._mark_used(name, stamp)
+        late, self._late = tuple(self._late), []
+        return Ready(stamp, msgs, late)
+
+    def _mark_used(self, name: str, stamp: int) -> None:
+        self._used[(name, stamp)] = None
+        _trim(self._used, self.keep * 4)
+
+    def answered(self, stamp_ns: int, answer: Any) -> None:
+        """Remember the answer published for a tick."""
+        self._answers[stamp_ns] = answer
+        _trim(self._answers, self.keep)
+        # Older ticks can never complete now.
+        for s in [s for s in self._pending if s <= stamp_ns]:
+            del self._pending[s]
+        for s in [s for s in self._extra if s < stamp_ns]:
+            del self._extra[s]
+
+    def cached(self, stamp_ns: int) -> Any:
+        return self._answers[stamp_ns]
+
+
+def _trim(d: OrderedDict[Any, Any], keep: int) -> None:
+    while len(d) > keep:
+        d.popitem(last=False)
+
+
+@dataclass
+class NodeCounters:
+    ticks: int = 0
+    repeats: int = 0
+    errors: int = 0
+    late: int = 0
+    by_output: Counter[str] = field(default_factory=Counter)
+
+
+class _Runtime:
+    """What answering services and the clock share: publishers by message type, latched
+    state, liveliness, error reporting."""
+
+    def __init__(self, service: ServiceCore, bus: BaseBus, *,
+                 fetch_timeout_s: float = 2.0, announce: bool = True) -> None:
+        self.announce = announce
+        self.service = service
+        self.fetch_timeout_s = fetch_timeout_s
+        self.spec = service.spec
+        self.bus = bus
+        self.counters = NodeCounters()
+        self._pubs: dict[type, TypedPublisher] = {}
+        self._events: TypedPublisher | None = None
+
+    def _setup(self) -> None:
+        spec, bus = self.spec, self.bus
+        bus.subscribe_many(spec.inputs)
+        for t in (*spec.outputs, T.EVENTS):
+            if t.type not in self._pubs:
+                self._pubs[t.type] = bus.publisher(t)
+        self._events = self._pubs[Event]
+        for q in spec.fetches:
+            msg = bus.fetch(q, timeout_s=self.fetch_timeout_s,
+                            best=lambda m: getattr(m, "version", 0))
+            if msg is not None:
+                self.service.restore(q, msg)
+        for q in spec.serves:
+            bus.serve(q, lambda q=q: self.service.state(q))
+        bus.declare_alive()
+        if self.announce:  # the line supervisord's logs and tests wait for
+            print(f"{spec.name} ready: {self.service.describe()}", flush=True)
+
+    def _publish(self, msgs: Sequence[msgspec.Struct]) -> list[tuple[TypedPublisher, bytes]]:
+        """Publish a step's messages; returns the (publisher, bytes) of all but events."""
+        sent = []
+        for m in msgs:
+            pub = self._pubs.get(type(m))
+            if pub is None:
+                raise TypeError(f"{self.spec.name} has no output for {type(m).__name__}")
+            data = pub.put(m)
+            self.counters.by_output[pub.topic.name] += 1
+            if pub is not self._events:
+                sent.append((pub, data))
+        return sent
+
+    def _report_error(self, stamp_ns: int, exc: Exception) -> None:
+        self.counters.errors += 1
+        log.error("%s: step failed at tick %d (%d so far):\n%s", self.spec.name, stamp_ns,
+                  self.counters.errors, "".join(traceback.format_exception(exc)))
+        assert self._events is not None
+        self._events.put(Event(
+            stamp_ns=stamp_ns, kind="error", source=self.spec.name,
+            message=f"{self.spec.name}: step failed at t={stamp_ns / 1e9:.1f}s: "
+                    f"{type(exc).__name__}: {exc}"))
+
+    def _finish(self) -> None:
+        c = self.counters
+        line = self.service.summary()
+        log.info("%s: stopped after %d ticks (%d repeated, %d step errors, %d late inputs); "
+                 "malformed input dropped: %s%s", self.spec.name, c.ticks, c.repeats,
+                 c.errors, c.late, dict(self.bus.rejected) or "none",
+                 f"; {line}" if line else "")
+        if line and self.announce:
+            print(line, flush=True)
+
+
+class Node(_Runtime):
+    """Runs a service that answers the simulator's ticks."""
+
+    def __init__(self, service: ServiceCore, bus: BaseBus, *, lockstep: bool,
+                 keep: int = 16, fetch_timeout_s: float = 2.0, announce: bool = True) -> None:
+        super().__init__(service, bus, fetch_timeout_s=fetch_timeout_s, announce=announce)
+        self.lockstep = lockstep
+        self.joiner = Joiner(service.spec, lockstep=lockstep, keep=keep)
+
+    def handle(self, topic: T.Topic, msg: Any) -> None:
+        """One received message: join it and, when a tick is ready, answer it."""
+        ready = self.joiner.add(topic.name, msg)
+        self.counters.late = self.joiner.late_count
+        if ready is None:
+            return
+        if ready.repeat:
+            for pub, data in self.joiner.cached(ready.stamp_ns):
+                pub.put_raw(data)
+            self.counters.repeats += 1
+            return
+        tick = Tick(ready.stamp_ns, ready.msgs, ready.late)
+        try:
+            out = self.service.step(tick)
+        except Exception as e:  # noqa: BLE001 - any bug in a step: reported, never hidden
+            self._report_error(tick.stamp_ns, e)
+            try:
+                out = self.service.on_error(tick, e)
+            except Exception as e2:  # noqa: BLE001
+                self._report_error(tick.stamp_ns, e2)
+                out = ()
+        sent = self._publish(out)
+        if sent:
+            self.joiner.answered(tick.stamp_ns, sent)
+            self.counters.ticks += 1
+
+    def run(self, stop: StopFlag) -> int:
+        """Answer ticks until ``stop``; exit code 0."""
+        self._setup()
+        try:
+            for topic, msg in self.bus.messages(stop):
+                self.handle(topic, msg)
+        finally:
+            self._finish()
+        return 0
+
+
+class ClockCore(ServiceCore):
+    """The clock owner's logic (the simulator): the messages of the current tick, and one
+    step that applies a command (or none) and returns the next tick's messages."""
+
+    @property
+    def stamp_ns(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def tick(self) -> int:
+        raise NotImplementedError
+
+    def first(self) -> Sequence[msgspec.Struct]:
+        """The messages of the current tick (tick 0 on start)."""
+        raise NotImplementedError
+
+    def advance(self, command: Any | None) -> Sequence[msgspec.Struct]:
+        """Apply ``command``, advance one tick; the events and the new tick's messages."""
+        raise NotImplementedError
+
+
+@dataclass
+class ClockCounters:
+    resends: int = 0
+    stale: int = 0
+    overruns: int = 0
+
+
+class ClockNode(_Runtime):
+    """Runs the clock owner. Lockstep: publish tick k, wait for the trigger (the command)
+    stamped k, advance; without one for ``resend_s`` of wall time, publish tick k again,
+    byte for byte. Realtime: one tick per ``tick_s`` of wall time with the latest command."""
+
+    def __init__(self, service: ClockCore, bus: BaseBus, *, lockstep: bool, tick_s: float,
+                 resend_s: float, await_services: Sequence[str] = (),
+                 await_timeout_s: float = 30.0, max_ticks: int = 0,
+                 announce: bool = True) -> None:
+        super().__init__(service, bus, announce=announce)
+        self.clock = service
+        self.lockstep = lockstep
+        self.tick_s = tick_s
+        self.resend_s = resend_s
+        self.await_services = tuple(await_services)
+        self.await_timeout_s = await_timeout_s
+        self.max_ticks = max_ticks
+        self.clock_counters = ClockCounters()
+        self._cached: list[tuple[TypedPublisher, bytes]] = []
+
+    def _done(self, stop: StopFlag) -> bool:
+        return stop.is_set() or bool(self.max_ticks and self.clock.tick >= self.max_ticks)
+
+    def _emit(self, msgs: Sequence[msgspec.Struct]) -> None:
+        self._cached = self._publish(msgs)
+        self.counters.ticks += 1
+
+    def _advance(self, command: Any | None) -> None:
+        try:
+            msgs = self.clock.advance(command)
+        except Exception as e:
+            # The clock cannot go on without its world: report, then stop the process.
+            self._report_error(self.clock.stamp_ns, e)
+            raise
+        self._emit(msgs)
+
+    def run(self, stop: StopFlag) -> int:
+        self._setup()
+        if self.await_services:
+            missing = self.bus.wait_alive(self.await_services, timeout_s=self.await_timeout_s,
+                                          stop=stop)
+            if missing:
+                log.warning("%s: still missing after %.1f s: %s; starting anyway",
+                            self.spec.name, self.await_timeout_s, ", ".join(sorted(missing)))
+        try:
+            if self.lockstep:
+                self._run_lockstep(stop)
+            else:
+                self._run_realtime(stop)
+        finally:
+            self._finish()
+        return 0
+
+    def _run_lockstep(self, stop: StopFlag) -> None:
+        self._emit(self.clock.first())
+        last_sent = time.monotonic()
+        while not self._done(stop):
+            try:
+                _, msg = self.bus.inbox.get(timeout=min(0.05, self.resend_s))
+            except queue.Empty:
+                if time.monotonic() - last_sent >= self.resend_s:
+                    log.info("no %s for tick %d within %.1f s: publishing it again",
+                             self.spec.trigger.name, self.clock.tick, self.resend_s)
+                    for pub, data in self._cached:
+                        pub.put_raw(data)
+                    self.clock_counters.resends += 1
+                    last_sent = time.monotonic()
+                continue
+            if msg.stamp_ns != self.clock.stamp_ns:
+                self.clock_counters.stale += 1
+                continue
+            self._advance(msg)
+            last_sent = time.monotonic()
+
+    def _run_realtime(self, stop: StopFlag) -> None:
+        self._emit(self.clock.first())
+        next_t = time.monotonic()
+        while not self._done(stop):
+            next_t += self.tick_s
+            latest: Any | None = None
+            while (left := next_t - time.monotonic()) > 0 and not stop.is_set():
+                try:
+                    _, latest = self.bus.inbox.get(timeout=min(left, 0.1))
+                except queue.Empty:
+                    continue
+            self._advance(latest)
+            if time.monotonic() - next_t > self.tick_s:
+                self.clock_counters.overruns += 1
+                next_t = time.monotonic()

@@ -1,0 +1,186 @@
+"""``mazebot run --bus memory``: the whole pipeline in one process.
+
+The simulator core, range detection, planner, controller and the MCAP recorder each run in a
+thread of their own, each on its own :class:`~mazebot.common.membus.MemoryBus` session of one
+:class:`~mazebot.common.membus.MemoryRouter`, under the same node runtime and with the same
+configuration as the processes that supervisord starts. No router, no supervisord, no
+process start-up: tests of the pipeline run in a fraction of the time, and a run is the
+same, tick for tick, as one through Zenoh (lockstep makes both deterministic).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from mazebot.common import topics as T
+from mazebot.common.bus import BaseBus, StopFlag
+from mazebot.common.config import deploy_path, load_config, override
+from mazebot.common.membus import MemoryBus, MemoryRouter
+from mazebot.common.node import Node
+from mazebot.services.controller import node as controller_node
+from mazebot.services.planner import node as planner_node
+from mazebot.services.range_detect import node as range_node
+from mazebot.services.recorder import node as recorder_node
+from mazebot.sim.config import SimConfig
+
+from .config import StackConfig
+from .run import StackRun
+
+log = logging.getLogger("mazebot.inproc")
+
+
+@dataclass(frozen=True)
+class PipelineConfigs:
+    """Each service's configuration for one stack run: the shipped files (or a config
+    folder's), with the stack's choices applied as the command-line flags would."""
+
+    sim: SimConfig
+    range_detect: range_node.RangeConfig
+    planner: planner_node.PlannerConfig
+    controller: controller_node.ControllerConfig
+    recorder: recorder_node.RecorderConfig
+
+
+def pipeline_configs(cfg: StackConfig, *, config_dir: Path | None = None) -> PipelineConfigs:
+    lockstep = cfg.mode == "lockstep"
+
+    def path(name: str) -> Path:
+        return deploy_path(name, config_dir=config_dir)
+
+    return PipelineConfigs(
+        sim=override(load_config(path("sim.toml"), SimConfig), mode=cfg.mode,
+                     scan_hz=cfg.scan_hz, odom=cfg.odom, await_services=cfg.await_services),
+        range_detect=range_node.load(path("range_detect.toml"), sensing=cfg.sensing,
+                                     lockstep=lockstep),
+        planner=planner_node.load(path("planner.toml"), maze=str(cfg.maze_path()),
+                                  planner=cfg.planner, diagonal=cfg.diagonal,
+                                  lockstep=lockstep),
+        controller=controller_node.load(path("controller.toml"), lockstep=lockstep),
+        recorder=load_config(path("recorder.toml"), recorder_node.RecorderConfig),
+    )
+
+
+class _Worker(threading.Thread):
+    """One service's thread; keeps what ended it."""
+
+    def __init__(self, name: str, target: Callable[[], int]) -> None:
+        super().__init__(name=f"mazebot-{name}", daemon=True)
+        self.service = name
+        self._target_fn = target
+        self.error: BaseException | None = None
+        self.code: int | None = None
+
+    def run(self) -> None:
+        try:
+            self.code = self._target_fn()
+        except BaseException as e:  # noqa: BLE001 - reported by the run as a failed service
+            self.error = e
+            log.exception("%s failed", self.service)
+
+
+class InProcessRun(StackRun):
+    """A :class:`StackRun` whose services are threads on an in-memory bus."""
+
+    def __init__(self, cfg: StackConfig, out_dir: Path, *, quiet: bool = False,
+                 config_dir: Path | None = None) -> None:
+        super().__init__(cfg, out_dir, quiet=quiet)
+        self.configs = pipeline_configs(cfg, config_dir=config_dir)
+        self.router = MemoryRouter()
+        self.services_stop = StopFlag()
+        self.recorder_stop = StopFlag()
+        self.workers: list[_Worker] = []
+        self.sim_summary = ""
+
+    def _bus(self, name: str) -> MemoryBus:
+        return MemoryBus(self.router, name, namespace=self.cfg.namespace)
+
+    def start(self) -> None:
+        from mazebot.sim.core import Simulation
+        from mazebot.sim.node import clock_node, summary
+
+        self.t0 = time.monotonic()
+        self.out.mkdir(parents=True, exist_ok=True)
+        c = self.configs
+        wanted = set(self.cfg.services)
+        self.bus = self._bus("run")
+        self.bus.subscribe_many((T.EVENTS, T.PLANNER))
+        if "recorder" in wanted:
+            meta = {"maze": str(self.cfg.maze_path()), "planner": self.cfg.planner,
+                    "sensing": self.cfg.sensing, "mode": self.cfg.mode,
+                    "planner_flags": "--diagonal" if self.cfg.diagonal else "",
+                    "bus": "memory"}
+            rbus = self._bus("recorder")
+            self._spawn("recorder", lambda: recorder_node.record(
+                rbus, c.recorder, self.out / "run.mcap", metadata=meta,
+                stop=self.recorder_stop, announce=False))
+        nodes: list[tuple[str, Node]] = []
+        if "range_detect" in wanted:
+            nodes.append(("range_detect", Node(
+                range_node.build(c.range_detect, self.maze), self._bus("range_detect"),
+                lockstep=c.range_detect.lockstep, announce=False,
+                fetch_timeout_s=c.range_detect.fetch_map_timeout_s)))
+        if "planner" in wanted:
+            nodes.append(("planner", Node(planner_node.build(c.planner), self._bus("planner"),
+                                          lockstep=c.planner.lockstep, announce=False,
+                                          fetch_timeout_s=c.planner.fetch_map_timeout_s)))
+        if "controller" in wanted:
+            nodes.append(("controller", Node(
+                controller_node.ControllerService(c.controller), self._bus("controller"),
+                lockstep=c.controller.lockstep, announce=False)))
+        for name, node in nodes:
+            self._spawn(name, lambda node=node: _run_closing(node.bus, node.run,
+                                                              self.services_stop))
+        if "sim" in wanted:
+            maze = self.maze
+
+            def run_sim() -> int:
+                bus = self._bus("sim")
+                with Simulation(maze, c.sim) as sim:
+                    clock = clock_node(sim, bus, announce=False)
+                    try:
+                        return _run_closing(bus, clock.run, self.services_stop)
+                    finally:
+                        self.sim_summary = summary(clock)
+
+            self._spawn("sim", run_sim)
+
+    def _spawn(self, name: str, target: Callable[[], int]) -> None:
+        w = _Worker(name, target)
+        self.workers.append(w)
+        w.start()
+
+    def _failed_program(self, now: float) -> str:
+        for w in self.workers:
+            if not w.is_alive() and not self.services_stop.is_set():
+                why = f"{type(w.error).__name__}: {w.error}" if w.error else f"exit {w.code}"
+                return f"{w.service} stopped: {why}"
+        return ""
+
+    def stop(self) -> None:
+        # The clock and the services first, then the recorder, so it records their last
+        # messages before finishing the file.
+        self.services_stop.set()
+        for w in self.workers:
+            if w.service != "recorder":
+                w.join(timeout=30)
+        self.recorder_stop.set()
+        for w in self.workers:
+            w.join(timeout=60)
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        stuck = [w.service for w in self.workers if w.is_alive()]
+        if stuck:
+            log.error("still running after stop: %s", ", ".join(stuck))
+
+
+def _run_closing(bus: BaseBus, run: Callable[[StopFlag], int], stop: StopFlag) -> int:
+    try:
+        return run(stop)
+    finally:
+        bus.close()
