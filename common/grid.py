@@ -326,8 +326,3 @@ def shortest_path(walls: WallArrays, start: Cell, goals: Iterable[Cell], *,
         return astar(s, goal_set, grid.moves, diagonal=True)
     return fifo_search(s, goal_set, grid.moves)
 
-
-__all__ = ["DIRECTIONS", "DIRECTION_ORDER", "OPPOSITE", "SQRT2", "STEPS4", "STEPS_DIAG", "Edge",
-           "Grid", "Moves", "WallArrays", "astar", "bfs_distances", "dijkstra_distances",
-           "direction_of", "edge_index", "fifo_search", "heuristic", "neighbours", "path_cost",
-           "reachable", "shortest_path", "step"]
