@@ -20,9 +20,10 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 TICK_NS = 100_000_000
 
 
-def write_run(path: Path, *, ns: str = "test", ticks: int = 120, finish: bool = True) -> None:
+def write_run(path: Path, *, ns: str = "test", ticks: int = 120, finish: bool = True,
+              bad_cmd_at: int | None = None) -> None:
     """A short recorded run: the controller drives a unicycle (0.5,0.5) -> (1.5,0.5) ->
-    (1.5,1.5)."""
+    (1.5,1.5); ``bad_cmd_at``: a cmd_vel payload that does not decode after that tick's."""
     f = open(path, "wb")  # noqa: SIM115 - closed below, or left unfinished on purpose
     w = Writer(f, chunk_size=4096)
     w.start(profile="", library="test")
@@ -47,6 +48,9 @@ def write_run(path: Path, *, ns: str = "test", ticks: int = 120, finish: bool = 
         cmd = ctl.step(ControlInputs.from_messages(stamp, odom, plan)).to_message(stamp)
         for name, msg in (("odom", odom), ("planner", plan), ("cmd_vel", cmd)):
             w.add_message(chans[name], log_time=stamp, data=encode(msg), publish_time=stamp)
+        if k == bad_cmd_at:
+            w.add_message(chans["cmd_vel"], log_time=stamp, data=b'{"stamp_ns": "soon"}',
+                          publish_time=stamp)
         robot.step(cmd.linear_mps, cmd.angular_radps, 0.1)
     if not finish:  # the recorder was killed: no summary, the last chunk lost
         f.flush()
@@ -67,6 +71,17 @@ def test_plot_pid_writes_a_png(tmp_path: Path) -> None:
     assert cli(["pid", str(bag), "-o", str(out)]) == 0
     data = out.read_bytes()
     assert data.startswith(PNG_SIGNATURE) and len(data) > 20_000
+
+
+def test_plot_skips_and_counts_a_command_that_does_not_decode(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bag = tmp_path / "run.mcap"
+    write_run(bag, ticks=40, bad_cmd_at=20)
+    run = read_run(bag)
+    assert run.rejected == 1
+    assert [c.stamp_ns for c in run.commands] == [k * TICK_NS for k in range(40)]
+    assert cli(["pid", str(bag), "-o", str(tmp_path / "p.png")]) == 0
+    assert "(40 commands, 1 malformed skipped)" in capsys.readouterr().out
 
 
 def test_plot_reads_an_unfinished_recording(tmp_path: Path) -> None:

@@ -17,14 +17,9 @@ from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.messages import Plan, encode
 from mazebot.services.recorder.baginfo import EXIT_TRUNCATED
+from mazebot.services.recorder.playback import Progress
 from mazebot.services.recorder.reader import Bag, BagMessage, read_bag
-from mazebot.services.recorder.replay import (
-    Progress,
-    bus_messages,
-    expected_answers,
-    pace,
-    tick_groups,
-)
+from mazebot.services.recorder.replay import bus_messages, expected_answers, pace, tick_groups
 from mazebot.services.recorder.writer import BagWriter
 
 from tests.helpers import free_port, mazebot_cmd, python_env, start_process, wait_until
@@ -51,6 +46,23 @@ def test_bus_messages_keep_file_order_and_skip_foxglove_and_state(tmp_path: Path
     assert min(m.log_time_ns for _, m in late) == 10 * TICK_NS
     with pytest.raises(KeyError, match="unknown topic"):
         bus_messages(bag, topics=["nope"])
+
+
+def test_bus_messages_replay_a_payload_that_does_not_decode_as_recorded(tmp_path: Path
+                                                                        ) -> None:
+    """The recorder kept it, so the replay republishes it: the services see what they saw."""
+    w = BagWriter(tmp_path / "r.mcap", namespace="bot", foxglove=False)
+    expected = []
+    for topic, msg in lockstep_run(4):
+        w.record(topic.key("bot"), encode(msg))
+        expected.append((topic.name, encode(msg)))
+        if topic is T.ODOM and msg.stamp_ns == 2 * TICK_NS:
+            w.record("bot/odom", b"{not json")
+            expected.append(("odom", b"{not json"))
+    w.finish()
+    bag = read_bag(tmp_path / "r.mcap")
+    assert [(t.name, m.data) for t, m in bus_messages(bag)] == expected
+    assert [m.data for _, m in bus_messages(bag, topics=["odom"])].count(b"{not json") == 1
 
 
 def test_pace_keeps_file_order_for_equal_and_out_of_order_stamps() -> None:

@@ -11,6 +11,7 @@ import math
 import re
 import socket
 import subprocess
+import sys
 import time
 from collections import Counter
 from collections.abc import Sequence
@@ -87,6 +88,35 @@ def test_planner_ticks_take_the_first_copy_and_skip_incomplete(tmp_path: Path) -
     assert [t.stamp_ns for t in rt.ticks] == [k * TICK_NS for k in range(5)]
     assert [n for n, _ in rt.ticks[0].inputs] == ["odom"]
     assert [n for n, _ in rt.ticks[1].inputs] == ["obstacles", "odom"]
+
+
+def test_planner_ticks_leave_out_payloads_that_do_not_decode(tmp_path: Path) -> None:
+    """A malformed copy recorded ahead of tick 2's odom and plan (the recorder stamps it with
+    the last stamp seen, tick 2's) is neither fed nor compared: the good ones are."""
+    w = BagWriter(tmp_path / "r.mcap", namespace="bot", foxglove=False)
+    run = list(lockstep_run(4))
+    for t, m in run:
+        if m.stamp_ns == 2 * TICK_NS and t in (T.ODOM, T.PLANNER):
+            w.record(t.key("bot"), b'{"stamp_ns": 200000000, "status": 7}')
+        w.record(t.key("bot"), encode(m))
+    w.finish()
+    pt = planner_ticks(read_bag(tmp_path / "r.mcap"))
+    assert [t.stamp_ns for t in pt.ticks] == [k * TICK_NS for k in range(4)]
+    assert pt.malformed == 2 and pt.skipped == []
+    good = {(t.name, m.stamp_ns): m for t, m in run}
+    tick2 = pt.ticks[2]
+    assert tick2.plan == good[("planner", 2 * TICK_NS)]
+    assert tick2.inputs == [("odom", encode(good[("odom", 2 * TICK_NS)])),
+                            ("obstacles", encode(good[("obstacles", 2 * TICK_NS)]))]
+
+
+def test_replay_and_replay_planner_import_without_a_cycle() -> None:
+    """The planner replay needs nothing of the bus replay (its CLI dispatches to it)."""
+    code = ("import sys; import mazebot.services.recorder.replay_planner; "
+            "assert 'mazebot.services.recorder.replay' not in sys.modules, 'cycle'")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, env=python_env())
+    assert done.returncode == 0, done.stderr
 
 
 def _drive(bus: Bus, maze: Maze, ticks: int) -> list[Plan]:

@@ -16,9 +16,9 @@ from typing import Any
 import msgspec
 from mazebot.common import topics as T
 from mazebot.common.errors import BagError
-from mazebot.common.messages import Odometry, Plan, VelocityCommand, decode
+from mazebot.common.messages import Odometry, Plan, VelocityCommand
 from mazebot.common.service import run_cli
-from mazebot.services.recorder.reader import iter_records, open_bag
+from mazebot.services.recorder.reader import iter_decoded, open_bag
 
 from .core import NS_PER_S
 from .metrics import cross_track
@@ -42,16 +42,17 @@ def read_run(path: Path, *, namespace: str | None = None) -> PidRun:
     """The controller's messages in a recording; raises :class:`BagError` if ``path`` is not
     an MCAP file or holds no ``cmd_vel`` channel."""
     bag = open_bag(path)  # raises BagError naming the file when it is not MCAP
-    wanted_suffixes = {"/" + t.suffix for t in _WANTED}
-    raw: dict[str, list[bytes]] = {}
-    for m in iter_records(bag):
-        if any(m.topic.endswith(sfx) for sfx in wanted_suffixes):
-            raw.setdefault(m.topic, []).append(m.data)
+    recording = iter_decoded(bag, namespace=namespace, topics=_WANTED)
+    by_key: dict[str, list[Any]] = {}
+    for _, m, msg in recording:
+        by_key.setdefault(m.topic, []).append(msg)
+    wanted_suffixes = tuple("/" + t.suffix for t in _WANTED)
+    recorded = [key for key in recording.counts if key.endswith(wanted_suffixes)]
     if not bag.complete:
-        if not raw:
+        if not recorded:
             raise BagError(f"{path}: not a readable MCAP recording: {bag.error}")
         log.warning("%s: recording ends early (%s); using what was complete", path, bag.error)
-    namespaces = sorted({key[: -len(T.CMD_VEL.suffix) - 1] for key in raw
+    namespaces = sorted({key[: -len(T.CMD_VEL.suffix) - 1] for key in recorded
                          if key.endswith("/" + T.CMD_VEL.suffix)})
     if namespace is None:
         if len(namespaces) != 1:
@@ -59,23 +60,14 @@ def read_run(path: Path, *, namespace: str | None = None) -> PidRun:
             raise BagError(f"{path}: need exactly one <ns>/{T.CMD_VEL.suffix} channel "
                            f"(found: {found}); pick one with --namespace")
         namespace = namespaces[0]
-    elif T.CMD_VEL.key(namespace) not in raw:
+    elif T.CMD_VEL.key(namespace) not in recording.counts:
         raise BagError(f"{path}: no channel {T.CMD_VEL.key(namespace)} (found namespaces: "
                        f"{', '.join(namespaces) or 'none'})")
-    rejected = 0
-    series: dict[str, list[Any]] = {}
-    for topic in _WANTED:
-        out: list[Any] = []
-        for data in raw.get(topic.key(namespace), []):
-            try:
-                out.append(decode(data, topic.type))
-            except (msgspec.DecodeError, msgspec.ValidationError) as e:
-                rejected += 1
-                log.warning("%s: skipped malformed %s: %s", path, topic.key(namespace), e)
-        out.sort(key=lambda m: m.stamp_ns)
-        series[topic.name] = out
+    series = {t.name: sorted(by_key.get(t.key(namespace), []), key=lambda m: m.stamp_ns)
+              for t in _WANTED}
     return PidRun(namespace=namespace, commands=series["cmd_vel"], odoms=series["odom"],
-                  plans=series["planner"], rejected=rejected)
+                  plans=series["planner"],
+                  rejected=sum(recording.skipped[t.key(namespace)] for t in _WANTED))
 
 
 def plot_pid(run: PidRun, out: Path, *, title: str = "") -> None:

@@ -6,13 +6,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msgspec
 from mazebot.common import topics as T
 from mazebot.common.maze import Maze
-from mazebot.common.messages import Cell, Event, Odometry, Plan, WallMap, decode
+from mazebot.common.messages import Cell, Event, Odometry, Plan, WallMap
 from mazebot.services.controller.metrics import cross_track, time_per_cell_s
 from mazebot.services.planner.explore import shortest_in
-from mazebot.services.recorder.reader import read_bag
+from mazebot.services.recorder.reader import iter_decoded
 
 
 @dataclass
@@ -25,6 +24,8 @@ class RunRecord:
     last_map: WallMap | None = None
     complete: bool = True
     counts: dict[str, int] = field(default_factory=dict)
+    #: payloads of the summarised topics that did not decode (left out of the summary)
+    malformed: int = 0
 
 
 def recordings(run_dir: Path) -> list[Path]:
@@ -36,27 +37,11 @@ def recordings(run_dir: Path) -> list[Path]:
 
 
 def read_run(paths: list[Path], namespace: str) -> RunRecord:
+    """The run's plans, odometry, events and last wall map from its recordings, in order."""
     rec = RunRecord()
-    for path in paths:
-        _read_into(rec, path, namespace)
-    return rec
-
-
-def _read_into(rec: RunRecord, path: Path, namespace: str) -> None:
-    bag = read_bag(path)
-    rec.complete = rec.complete and bag.complete
-    want: dict[str, type[msgspec.Struct]] = {
-        T.PLANNER.key(namespace): Plan, T.ODOM.key(namespace): Odometry,
-        T.EVENTS.key(namespace): Event, T.OBSTACLES.key(namespace): WallMap}
-    for m in bag.messages:
-        rec.counts[m.topic] = rec.counts.get(m.topic, 0) + 1
-        typ = want.get(m.topic)
-        if typ is None:
-            continue
-        try:
-            msg = decode(m.data, typ)
-        except (msgspec.DecodeError, msgspec.ValidationError):
-            continue  # counted in the recording's own statistics; not part of the summary
+    recording = iter_decoded(paths, namespace=namespace,
+                             topics=[T.PLANNER, T.ODOM, T.EVENTS, T.OBSTACLES])
+    for _, _, msg in recording:
         if isinstance(msg, Plan):
             rec.plans.append(msg)
         elif isinstance(msg, Odometry):
@@ -65,6 +50,10 @@ def _read_into(rec: RunRecord, path: Path, namespace: str) -> None:
             rec.events.append(msg)
         elif isinstance(msg, WallMap):
             rec.last_map = msg
+    rec.complete = recording.complete
+    rec.counts = dict(recording.counts)
+    rec.malformed = recording.skipped_total
+    return rec
 
 
 def traversal(plans: list[Plan]) -> list[Cell]:

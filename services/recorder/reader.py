@@ -3,22 +3,38 @@
 :func:`read_bag` walks the MCAP records in file order (``NonSeekingReader``-style, so equal
 stamps keep their file order and an unfinished file, e.g. a recorder killed with SIGKILL, is
 read up to its last complete chunk). It never sorts by log time.
+
+:func:`iter_decoded` is the one place that turns recorded bytes back into mazebot messages:
+it picks the channels of the registered topics (the same registry the services publish
+with), decodes each payload into its msgspec Struct and reads several files as one (a
+restarted recorder writes ``run.mcap``, ``run.1.mcap``, ...). The recorder writes every
+payload it receives, malformed ones included, so a payload that does not decode is counted
+and skipped rather than ending the read: a summary, a plot or a replay of a long run should
+not be lost to one bad message.
 """
 
 from __future__ import annotations
 
+import logging
 import struct
-from collections.abc import Iterator
+from collections import Counter
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar, overload
 
+import msgspec
 import zstandard
+from mazebot.common import topics as T
 from mazebot.common.errors import BagError
+from mazebot.common.messages import decode
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 MAGIC = b"\x89MCAP0\r\n"
+
+log = logging.getLogger("mazebot.recorder.reader")
 
 
 @dataclass(frozen=True)
@@ -60,6 +76,9 @@ class Bag:
     error: str = ""
     #: Bytes of the file read into complete records (the rest is an incomplete tail).
     good_bytes: int = 0
+    #: ``messages`` holds the whole file (:func:`read_bag`), so it can be walked again
+    #: without reading the file.
+    loaded: bool = False
 
     @property
     def namespace(self) -> str:
@@ -144,4 +163,119 @@ def read_bag(path: str | Path) -> Bag:
     """The whole recording in memory (messages in file order)."""
     bag = open_bag(path)
     bag.messages = list(iter_records(bag))
+    bag.loaded = True
     return bag
+
+
+# ----- decoding by topic ---------------------------------------------------------------------
+#: What can be picked out of a recording: a bus topic or a recorded latched state (the maze).
+Selectable: TypeAlias = T.Topic | T.Queryable
+#: A recording to read: a path, or a :class:`Bag` (one :func:`read_bag` loaded is walked in
+#: memory; one from :func:`open_bag` is read from its file and filled as it goes).
+Source: TypeAlias = Bag | str | Path
+S = TypeVar("S", bound=Selectable)
+
+
+class Decoded(NamedTuple, Generic[S]):
+    """One recorded message of a selected topic: the topic, the record, the decoded Struct."""
+
+    topic: S
+    message: BagMessage
+    decoded: Any
+
+
+class Recording(Generic[S]):
+    """One or several recording files read as one, in order, picking registered topics.
+
+    Iterate it for :class:`Decoded` messages, or :meth:`undecoded` for the recorded bytes of
+    the same selection. Each pass starts afresh and, as it goes, fills :attr:`bags` (what each
+    file held: metadata, chunks, complete), :attr:`counts` (messages per key, every key,
+    selected or not, in order of first appearance) and :attr:`skipped` (per key, payloads of a
+    selected topic that did not decode; each key is logged once, then only counted, so a
+    stream of bad messages does not flood the log).
+    """
+
+    def __init__(self, source: Source | Iterable[Source], *, namespace: str | None,
+                 topics: Iterable[S]) -> None:
+        self.sources: list[Source] = ([source] if isinstance(source, (Bag, str, Path))
+                                      else list(source))
+        #: None: any namespace (a key's first segment), as a recording of one robot whose
+        #: namespace the caller does not know yet.
+        self.namespace = namespace
+        self.topics: tuple[S, ...] = tuple(topics)
+        self._by_suffix = {t.suffix: t for t in self.topics}
+        self._keys: dict[str, S | None] = {}
+        self.bags: list[Bag] = []
+        self.counts: Counter[str] = Counter()
+        self.skipped: Counter[str] = Counter()
+
+    @property
+    def complete(self) -> bool:
+        """Every file read so far ended with its footer (none was truncated)."""
+        return all(b.complete for b in self.bags)
+
+    @property
+    def skipped_total(self) -> int:
+        return sum(self.skipped.values())
+
+    def topic_of(self, key: str) -> S | None:
+        """The selected topic a recorded key belongs to, or None."""
+        try:
+            return self._keys[key]
+        except KeyError:
+            pass
+        if self.namespace is None:
+            _, sep, suffix = key.partition("/")
+            t = self._by_suffix.get(suffix) if sep else None
+        else:
+            prefix = self.namespace + "/"
+            t = self._by_suffix.get(key[len(prefix):]) if key.startswith(prefix) else None
+        self._keys[key] = t
+        return t
+
+    def _records(self) -> Iterator[BagMessage]:
+        self.bags = []
+        self.counts = Counter()
+        self.skipped = Counter()
+        for src in self.sources:
+            bag = src if isinstance(src, Bag) else open_bag(src)
+            self.bags.append(bag)
+            for m in bag.messages if bag.loaded else iter_records(bag):
+                self.counts[m.topic] += 1
+                yield m
+
+    def undecoded(self) -> Iterator[tuple[S, BagMessage]]:
+        """(topic, record) of the selected topics in file order, bytes as recorded (a replay
+        republishes them verbatim, malformed ones included)."""
+        for m in self._records():
+            t = self.topic_of(m.topic)
+            if t is not None:
+                yield t, m
+
+    def __iter__(self) -> Iterator[Decoded[S]]:
+        for t, m in self.undecoded():
+            try:
+                msg = decode(m.data, t.type)
+            except msgspec.DecodeError as e:  # ValidationError included
+                self.skipped[m.topic] += 1
+                if self.skipped[m.topic] == 1:
+                    log.warning("%s: skipped a payload on %s that does not decode as %s "
+                                "(%s); further ones on this key are only counted",
+                                self.bags[-1].path, m.topic, t.type.__name__, e)
+                continue
+            yield Decoded(t, m, msg)
+
+
+@overload
+def iter_decoded(source: Source | Iterable[Source], *, namespace: str | None,
+                 topics: None = None) -> Recording[T.Topic]: ...
+@overload
+def iter_decoded(source: Source | Iterable[Source], *, namespace: str | None,
+                 topics: Iterable[S]) -> Recording[S]: ...
+def iter_decoded(source: Source | Iterable[Source], *, namespace: str | None,
+                 topics: Iterable[Any] | None = None) -> Recording[Any]:
+    """The messages of ``topics`` (default: every bus topic) under ``namespace`` (None: any)
+    in ``source`` (one or several files, read in the order given), decoded: iterate the
+    result for ``(topic, BagMessage, Struct)`` in file order, then ask it what was skipped
+    (:attr:`Recording.skipped`) and whether every file was complete."""
+    return Recording(source, namespace=namespace, topics=T.TOPICS if topics is None else topics)

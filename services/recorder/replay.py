@@ -26,7 +26,6 @@ import sys
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import IO
 
 import msgspec
 from mazebot.common import topics as T
@@ -35,29 +34,31 @@ from mazebot.common.errors import MazebotError
 from mazebot.common.service import add_bus_args, bus_config, run_cli
 
 from .baginfo import EXIT_TRUNCATED
-from .reader import Bag, BagMessage, read_bag
+from .playback import DEFAULT_CONNECT_TIMEOUT_S, Progress, wait_matching
+from .reader import Bag, BagMessage, Recording, read_bag
+from .replay_planner import replay_into_planner
 
 log = logging.getLogger("mazebot.replay")
-
-#: Seconds the replay's session waits for a router before giving up (``--connect-timeout``).
-DEFAULT_CONNECT_TIMEOUT_S = 10.0
 
 
 # ----- pure core -----------------------------------------------------------------------------
 def bus_messages(bag: Bag, *, topics: Iterable[str] | None = None,
                  start_offset_s: float = 0.0) -> list[tuple[T.Topic, BagMessage]]:
     """The recorded bus-topic messages to replay, in file order: only registered topics
-    (``topics`` names or keys narrow them), from ``start_offset_s`` after the first stamp."""
+    (``topics`` names or keys narrow them), from ``start_offset_s`` after the first stamp.
+
+    The bytes are replayed as recorded, a payload that does not decode included (the
+    recorder kept it, and a replay reproduces what the services received), so this takes the
+    reader's topic selection without its decoding."""
     ns = bag.namespace
-    wanted: set[str] | None = None
+    wanted = list(T.TOPICS)
     if topics:
-        wanted = set()
+        names = set()
         for name in topics:
             t = T.topic_for_key(name, ns) if "/" in name else None
-            wanted.add((t or T.topic(name)).name)
-    picked = [(t, m) for m in bag.messages
-              if (t := T.topic_for_key(m.topic, ns)) is not None
-              and (wanted is None or t.name in wanted)]
+            names.add((t or T.topic(name)).name)
+        wanted = [t for t in T.TOPICS if t.name in names]
+    picked = list(Recording(bag, namespace=ns, topics=wanted).undecoded())
     if not picked:
         return []
     t0 = min(m.log_time_ns for _, m in picked)
@@ -87,12 +88,10 @@ def tick_groups(items: Sequence[tuple[T.Topic, BagMessage]]) -> list[TickGroup]:
 def expected_answers(bag: Bag, replayed: set[str]) -> dict[int, set[str]]:
     """stamp -> names of recorded topics, not replayed, that carry a message of that stamp
     (what the live services must answer in lockstep)."""
-    ns = bag.namespace
+    awaited = [t for t in T.TOPICS if t.name not in replayed and t is not T.EVENTS]
     out: dict[int, set[str]] = {}
-    for m in bag.messages:
-        t = T.topic_for_key(m.topic, ns)
-        if t is not None and t.name not in replayed and t is not T.EVENTS:
-            out.setdefault(m.log_time_ns, set()).add(t.name)
+    for t, m in Recording(bag, namespace=bag.namespace, topics=awaited).undecoded():
+        out.setdefault(m.log_time_ns, set()).add(t.name)
     return out
 
 
@@ -110,57 +109,11 @@ def pace(items: Sequence[tuple[T.Topic, BagMessage]], rate: float
         yield at, t, m
 
 
-class Progress:
-    """A one-line progress bar on a stream (redrawn at most 10 times a second)."""
-
-    def __init__(self, total: int, *, stream: IO[str] | None = None, width: int = 30,
-                 label: str = "replay") -> None:
-        self.total = max(total, 1)
-        self.stream = stream if stream is not None else sys.stderr
-        self.width = width
-        self.label = label
-        self.done = 0
-        self.stamp_ns = 0
-        self._last_draw = 0.0
-
-    def update(self, done: int, stamp_ns: int | None = None, *, force: bool = False) -> None:
-        self.done = done
-        if stamp_ns is not None:
-            self.stamp_ns = stamp_ns
-        now = time.monotonic()
-        if not force and now - self._last_draw < 0.1:
-            return
-        self._last_draw = now
-        frac = min(done / self.total, 1.0)
-        bar = "#" * int(frac * self.width)
-        self.stream.write(f"\r{self.label} [{bar:<{self.width}}] {frac * 100:5.1f}% "
-                          f"{done}/{self.total} msgs  t={self.stamp_ns / 1e9:.1f} s")
-        self.stream.flush()
-
-    def close(self) -> None:
-        self.update(self.done, force=True)
-        self.stream.write("\n")
-        self.stream.flush()
-
-
 # ----- node ----------------------------------------------------------------------------------
 def _publishers(bus: Bus, items: Sequence[tuple[T.Topic, BagMessage]]
                 ) -> dict[str, TypedPublisher]:
     names = {t.name for t, _ in items}
     return {n: bus.publisher(T.topic(n)) for n in sorted(names)}
-
-
-def wait_matching(pubs: Iterable[TypedPublisher], *, timeout_s: float,
-                  stop: StopFlag | None = None) -> list[str]:
-    """Wait until every publisher has a subscriber (a put right after a subscriber appears
-    can be lost otherwise); returns the keys still unmatched after ``timeout_s``."""
-    pending = list(pubs)
-    deadline = time.monotonic() + timeout_s
-    while pending and time.monotonic() < deadline and not (stop and stop.is_set()):
-        pending = [p for p in pending if not p.matching()]
-        if pending:
-            time.sleep(0.02)  # polling Zenoh's matching status; there is no event to wait on
-    return [p.key for p in pending]
 
 
 def replay(bag: Bag, bus_cfg: BusConfig, *, topics: Sequence[str] | None = None,
@@ -321,8 +274,6 @@ def _run(args: argparse.Namespace) -> int:
     cfg = bus_config(args)
     ns = args.remap or args.namespace
     if args.into == "planner":
-        from .replay_planner import replay_into_planner
-
         # No router named (no --connect, no --bus-config): run against a private one, so
         # the replay works with nothing else running.
         private = args.connect is None and args.bus_config is None

@@ -11,8 +11,8 @@ which would differ in every plan, is left out, and the output says so): "N/N pla
 identical" and exit 0, or the first differences and exit 1.
 
 Without ``--connect`` (and ``--bus-config``) the replay starts a private router on a free
-loopback port (``python -m mazebot.common.cli router --listen tcp/127.0.0.1:PORT``), runs the planner
-against it and stops it at the end, so it needs nothing else running. With ``--connect``, no
+loopback port (``python -m mazebot.common.cli router --listen tcp/127.0.0.1:PORT``), runs the
+planner against it and stops it at the end, so it needs nothing else running. With ``--connect``, no
 router answering within ``--connect-timeout`` seconds is an error (exit 2) naming the
 endpoint. A planner name not in the registry is an error up front; a started planner that
 exits before declaring its liveliness token fails the replay at once with its exit code and
@@ -40,11 +40,11 @@ from mazebot.common.errors import MazebotError
 from mazebot.common.localrouter import local_router, stop_process
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import save_maze
-from mazebot.common.messages import MazeInfo, Plan, decode
+from mazebot.common.messages import Plan
 from mazebot.services.planner.registry import PLANNERS
 
-from .reader import Bag
-from .replay import DEFAULT_CONNECT_TIMEOUT_S, Progress, wait_matching
+from .playback import DEFAULT_CONNECT_TIMEOUT_S, Progress, wait_matching
+from .reader import Bag, iter_decoded
 
 log = logging.getLogger("mazebot.replay")
 
@@ -59,7 +59,7 @@ class Tick:
 
     stamp_ns: int
     inputs: list[tuple[str, bytes]]
-    plan: bytes
+    plan: Plan
 
 
 @dataclass
@@ -67,6 +67,9 @@ class PlannerTicks:
     ticks: list[Tick] = field(default_factory=list)
     #: recorded plans whose inputs are not both in the recording (not replayed)
     skipped: list[int] = field(default_factory=list)
+    #: recorded plans and inputs that do not decode (left out: a planner would refuse them
+    #: and a recorded plan that does not decode cannot be compared)
+    malformed: int = 0
 
 
 def planner_ticks(bag: Bag, *, realtime: bool = False) -> PlannerTicks:
@@ -77,18 +80,17 @@ def planner_ticks(bag: Bag, *, realtime: bool = False) -> PlannerTicks:
     have both been fed. Realtime (``realtime=True``): once ``odom`` k has been fed, after the
     obstacles recorded before it, as the planner then answers odom with the latest map.
     A tick whose recorded plan never becomes ready is listed in ``skipped``."""
-    ns = bag.namespace
-    plans: dict[int, bytes] = {}
+    plans: dict[int, Plan] = {}
     inputs: list[tuple[str, int, bytes]] = []
     seen: set[tuple[str, int]] = set()
-    for m in bag.messages:
-        t = T.topic_for_key(m.topic, ns)
+    recording = iter_decoded(bag, namespace=bag.namespace, topics=[T.PLANNER, *INPUTS])
+    for t, m, msg in recording:
         if t is T.PLANNER:
-            plans.setdefault(m.log_time_ns, m.data)
-        elif t in INPUTS and (t.name, m.log_time_ns) not in seen:
+            plans.setdefault(m.log_time_ns, msg)
+        elif (t.name, m.log_time_ns) not in seen:
             seen.add((t.name, m.log_time_ns))
             inputs.append((t.name, m.log_time_ns, m.data))
-    out = PlannerTicks()
+    out = PlannerTicks(malformed=recording.skipped_total)
     pending: list[tuple[str, bytes]] = []
     fed: set[tuple[str, int]] = set()
     done: set[int] = set()
@@ -163,12 +165,11 @@ def _maze_file(bag: Bag, maze: str | None, tmp: Path) -> Path:
             if maze:
                 raise MazebotError(f"--maze {maze}: no such file")
             log.warning("replay: recorded maze path %s does not exist here", c)
-    for m in bag.messages:
-        if m.topic == T.MAZE.key(bag.namespace):
-            out = tmp / "recorded-maze.txt"
-            save_maze(Maze.from_info(decode(m.data, MazeInfo)), out)
-            log.info("replay: planner gets the recorded true maze (%s)", out)
-            return out
+    for _, _, info in iter_decoded(bag, namespace=bag.namespace, topics=[T.MAZE]):
+        out = tmp / "recorded-maze.txt"
+        save_maze(Maze.from_info(info), out)
+        log.info("replay: planner gets the recorded true maze (%s)", out)
+        return out
     raise MazebotError(f"{bag.path}: no maze in the recording's metadata nor a recorded "
                        "true maze; pass --maze FILE")
 
@@ -284,7 +285,7 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
                 raise MazebotError(f"the planner did not answer tick {tick.stamp_ns / 1e9:.3f}"
                                    f" s after {max_resends} re-sends{_tail(tmp, proc)}")
             if compare:
-                comparison.add(tick.stamp_ns, decode(tick.plan, Plan), got, ignore=ignore)
+                comparison.add(tick.stamp_ns, tick.plan, got, ignore=ignore)
             if bar is not None:
                 bar.update(n, tick.stamp_ns)
         if bar is not None:
