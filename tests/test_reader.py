@@ -46,7 +46,7 @@ def write_bag(path: Path, ticks: int = 10, *, first_tick: int = 0,
 
 def test_decodes_the_selected_topics_in_file_order(tmp_path: Path) -> None:
     written = write_bag(tmp_path / "r.mcap")
-    rec = iter_decoded(tmp_path / "r.mcap", namespace="bot")
+    rec = iter_decoded(tmp_path / "r.mcap", namespace="bot", topics=T.TOPICS)
     got = [(t, msg) for t, _, msg in rec]
     assert got == written  # every bus topic, decoded, in the order recorded
     assert rec.complete and rec.skipped_total == 0 and len(rec.bags) == 1
@@ -67,10 +67,10 @@ def test_the_recorded_maze_and_any_namespace(tmp_path: Path) -> None:
     # No namespace given: the key's first segment is the namespace, so the Foxglove views
     # (robot7/foxglove/scan) are never taken for the bus topic scan.
     anyns = [(t.name, m.topic) for t, m, _ in iter_decoded(tmp_path / "r.mcap",
-                                                          namespace=None)]
+                                                          namespace=None, topics=T.TOPICS)]
     assert ("scan", "robot7/scan") in anyns
     assert all(key == f"robot7/{name}" for name, key in anyns)
-    assert list(iter_decoded(tmp_path / "r.mcap", namespace="bot")) == []
+    assert list(iter_decoded(tmp_path / "r.mcap", namespace="bot", topics=T.TOPICS)) == []
 
 
 def test_a_payload_that_does_not_decode_is_skipped_counted_and_logged_once(
@@ -98,8 +98,8 @@ def test_a_truncated_file_yields_everything_before_the_cut(tmp_path: Path) -> No
     w = BagWriter(full, namespace="bot", flush_interval_s=0.0)
     records = ((t.key("bot"), encode(m)) for t, m in lockstep_run(40))
     part = write_chunked_and_cut(w, records, full, tmp_path / "part.mcap", every=30, keep=0.6)
-    whole = [(t, msg) for t, _, msg in iter_decoded(full, namespace="bot")]
-    rec = iter_decoded(part, namespace="bot")
+    whole = [(t, msg) for t, _, msg in iter_decoded(full, namespace="bot", topics=T.TOPICS)]
+    rec = iter_decoded(part, namespace="bot", topics=T.TOPICS)
     got = [(t, msg) for t, _, msg in rec]
     assert 0 < len(got) < len(whole)
     assert got == whole[:len(got)]  # a prefix: nothing before the cut is lost or reordered
@@ -131,10 +131,10 @@ def test_several_files_are_read_in_order(tmp_path: Path) -> None:
 def test_a_loaded_bag_an_opened_bag_and_a_path_read_alike(tmp_path: Path) -> None:
     path = tmp_path / "r.mcap"
     write_bag(path, bad_after={2: [(T.ODOM, BAD_ODOM)]})
-    by_path = iter_decoded(path, namespace="bot")
+    by_path = iter_decoded(path, namespace="bot", topics=T.TOPICS)
     loaded = read_bag(path)
     opened = open_bag(path)
-    results = [[(t, m, d) for t, m, d in iter_decoded(src, namespace="bot")]
+    results = [[(t, m, d) for t, m, d in iter_decoded(src, namespace="bot", topics=T.TOPICS)]
                for src in (path, loaded, opened)]
     list(by_path)
     assert results[0] == results[1] == results[2] and results[0]
@@ -147,7 +147,7 @@ def test_not_an_mcap_file_is_a_bag_error(tmp_path: Path) -> None:
     write_bag(good, ticks=2)
     bogus = tmp_path / "run.1.mcap"
     bogus.write_text("not a recording\n")
-    rec = iter_decoded([good, bogus], namespace="bot")
+    rec = iter_decoded([good, bogus], namespace="bot", topics=T.TOPICS)
     with pytest.raises(BagError, match="run.1.mcap: not an MCAP file"):
         list(rec)
 

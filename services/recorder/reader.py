@@ -21,7 +21,7 @@ from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar, overload
+from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
 
 import msgspec
 import zstandard
@@ -204,7 +204,6 @@ class Recording(Generic[S]):
         self.namespace = namespace
         self.topics: tuple[S, ...] = tuple(topics)
         self._by_suffix = {t.suffix: t for t in self.topics}
-        self._keys: dict[str, S | None] = {}
         self.bags: list[Bag] = []
         self.counts: Counter[str] = Counter()
         self.skipped: Counter[str] = Counter()
@@ -220,18 +219,11 @@ class Recording(Generic[S]):
 
     def topic_of(self, key: str) -> S | None:
         """The selected topic a recorded key belongs to, or None."""
-        try:
-            return self._keys[key]
-        except KeyError:
-            pass
         if self.namespace is None:
             _, sep, suffix = key.partition("/")
-            t = self._by_suffix.get(suffix) if sep else None
-        else:
-            prefix = self.namespace + "/"
-            t = self._by_suffix.get(key[len(prefix):]) if key.startswith(prefix) else None
-        self._keys[key] = t
-        return t
+            return self._by_suffix.get(suffix) if sep else None
+        prefix = self.namespace + "/"
+        return self._by_suffix.get(key[len(prefix):]) if key.startswith(prefix) else None
 
     def _records(self) -> Iterator[BagMessage]:
         self.bags = []
@@ -266,16 +258,10 @@ class Recording(Generic[S]):
             yield Decoded(t, m, msg)
 
 
-@overload
 def iter_decoded(source: Source | Iterable[Source], *, namespace: str | None,
-                 topics: None = None) -> Recording[T.Topic]: ...
-@overload
-def iter_decoded(source: Source | Iterable[Source], *, namespace: str | None,
-                 topics: Iterable[S]) -> Recording[S]: ...
-def iter_decoded(source: Source | Iterable[Source], *, namespace: str | None,
-                 topics: Iterable[Any] | None = None) -> Recording[Any]:
-    """The messages of ``topics`` (default: every bus topic) under ``namespace`` (None: any)
-    in ``source`` (one or several files, read in the order given), decoded: iterate the
-    result for ``(topic, BagMessage, Struct)`` in file order, then ask it what was skipped
-    (:attr:`Recording.skipped`) and whether every file was complete."""
-    return Recording(source, namespace=namespace, topics=T.TOPICS if topics is None else topics)
+                 topics: Iterable[S]) -> Recording[S]:
+    """The messages of ``topics`` (e.g. ``T.TOPICS``, every bus topic) under ``namespace``
+    (None: any) in ``source`` (one or several files, read in the order given), decoded:
+    iterate the result for ``(topic, BagMessage, Struct)`` in file order, then ask it what
+    was skipped (:attr:`Recording.skipped`) and whether every file was complete."""
+    return Recording(source, namespace=namespace, topics=topics)
