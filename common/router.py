@@ -46,8 +46,11 @@ def main(config_file: Path, *, listen: list[str] | None = None,
 
 def cli(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mazebot router", description=__doc__)
-    p.add_argument("--config", type=Path, default=deploy_path("zenoh/router.json5"),
-                   help="zenoh router config (JSON5)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="zenoh router config (JSON5; default zenoh/router.json5 of the config "
+                        "folder or deploy/)")
+    p.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
+                   help="config folder whose files override the shipped deploy/ files")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
@@ -56,7 +59,8 @@ def cli(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     configure_logging(a.log_level)
     try:
-        return main(a.config, listen=a.listen, connect=a.connect)
+        config = a.config or deploy_path("zenoh/router.json5", config_dir=a.config_dir)
+        return main(config, listen=a.listen, connect=a.connect)
     except ConfigError as e:
         print(f"mazebot router: {e}", file=sys.stderr)
         return 2

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mazebot.common.localrouter import free_loopback_port, stop_process
+from mazebot.common.localrouter import free_loopback_port
+from mazebot.common.procwait import Child, ProcessWaitError
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -35,45 +36,39 @@ def python_env() -> dict[str, str]:
 
 @dataclass
 class Proc:
-    """A child process whose output goes to a log file."""
+    """A child process whose output is piped: each line goes to a log file and wakes
+    :meth:`wait_for_line` (:class:`mazebot.common.procwait.Child`)."""
 
     name: str
-    popen: subprocess.Popen[bytes]
-    log_path: Path
-    _log: Any = field(repr=False, default=None)
+    child: Child = field(repr=False)
+
+    @property
+    def popen(self) -> subprocess.Popen[bytes]:
+        return self.child.popen
+
+    @property
+    def log_path(self) -> Path:
+        assert self.child.log_path is not None
+        return self.child.log_path
 
     def log_text(self) -> str:
-        try:
-            return self.log_path.read_text(errors="replace")
-        except OSError:
-            return ""
+        return self.child.text()
 
-    def wait_for_line(self, needle: str, *, timeout_s: float) -> None:
-        """Wait until the process's log contains ``needle`` (or fail saying so)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if needle in self.log_text():
-                return
-            if self.popen.poll() is not None:
-                raise AssertionError(f"{self.name} exited ({self.popen.returncode}) before "
-                                     f"printing {needle!r}:\n{self.log_text()[-3000:]}")
-            # Poll the log file; this is a bounded wait on the process's output, not a sleep
-            # that stands in for synchronisation.
-            _pause(0.02)
-        raise AssertionError(f"timed out after {timeout_s}s waiting for {self.name} to print "
-                             f"{needle!r}:\n{self.log_text()[-3000:]}")
+    def wait_for_line(self, needle: str, *, timeout_s: float) -> str:
+        """Wait until the process prints a line holding ``needle`` (earlier lines count);
+        fails at once if it exits first, or after the timeout, saying what was awaited."""
+        try:
+            return self.child.wait_for(needle, timeout_s=timeout_s)
+        except ProcessWaitError as e:
+            raise AssertionError(str(e)) from None
 
     def stop(self, *, timeout_s: float = 10.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
-        code = stop_process(self.popen, timeout_s=timeout_s)
-        if self._log is not None:
-            self._log.close()
-        return code
+        return self.child.stop(timeout_s=timeout_s)
 
 
 def _pause(seconds: float) -> None:
-    # A short bounded poll interval for watching a log file (there is no event to wait on
-    # for "a child printed a line" without a pipe reader thread).
+    # The poll interval of wait_until (a predicate with no event behind it).
     import select
 
     select.select([], [], [], seconds)
@@ -81,11 +76,9 @@ def _pause(seconds: float) -> None:
 
 def start_process(name: str, args: Sequence[str], *, log_dir: Path,
                   env: dict[str, str] | None = None) -> Proc:
-    log_path = log_dir / f"{name}.log"
-    f = open(log_path, "wb")  # noqa: SIM115 - closed by Proc.stop
-    popen = subprocess.Popen(list(args), stdout=f, stderr=subprocess.STDOUT,
-                             env=env or python_env(), cwd=ROOT)
-    return Proc(name, popen, log_path, f)
+    child = Child(name, args, log_path=log_dir / f"{name}.log", env=env or python_env(),
+                  cwd=ROOT)
+    return Proc(name, child)
 
 
 def mazebot_cmd(*args: str) -> list[str]:

@@ -1,17 +1,37 @@
-"""The stack's typed configuration (``deploy/stack.toml``) and the environment it gives
-``deploy/supervisord.conf``."""
+"""The stack's typed configuration (``deploy/stack.toml``) and the supervisord configuration
+generated from it for one run folder (``<run dir>/supervisord.conf``).
+
+:func:`stack_plan` turns a :class:`StackConfig` into the process graph as data: one
+:class:`Program` per service with its full command line (every config file passed as an
+explicit path, resolved through the config folder), and :meth:`StackPlan.supervisord_conf`
+writes it out for supervisord, every argument shell-quoted, so the file is complete in
+itself: ``supervisorctl -c <run dir>/supervisord.conf status`` works, and nothing comes from
+the environment.
+"""
 
 from __future__ import annotations
 
+import re
+import shlex
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import msgspec
 from mazebot.common.config import deploy_path, load_config
+from mazebot.common.errors import ConfigError
 from mazebot.common.mazeio import seed_maze_path
 
 ALL_SERVICES = ("router", "recorder", "range_detect", "planner", "controller", "sim")
+
+#: The programs' own config files in a config folder (``--config-dir``) or ``deploy/``.
+SERVICE_CONFIGS = {"recorder": "recorder.toml", "range_detect": "range_detect.toml",
+                   "planner": "planner.toml", "controller": "controller.toml",
+                   "sim": "sim.toml"}
+ROUTER_CONFIG = "zenoh/router.json5"
+BUS_CONFIG = "bus.toml"
+CONF_NAME = "supervisord.conf"
 
 
 class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -23,8 +43,12 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     namespace: str = "bot"
     router: str = "tcp/127.0.0.1:7447"
     connect: list[str] = msgspec.field(default_factory=list)
-    #: Zenoh router config (JSON5) for this host; "" = deploy/zenoh/router.json5.
+    #: Zenoh router config (JSON5) for this host; "" = zenoh/router.json5 of the config
+    #: folder or deploy/.
     router_config: str = ""
+    #: A folder whose files override the shipped deploy/ files one by one (``--config-dir``);
+    #: every program is given its config files from it. "" = the shipped deploy/ only.
+    config_dir: str = ""
     services: list[str] = msgspec.field(default_factory=lambda: list(ALL_SERVICES))
     scan_hz: float = 10.0
     odom: Literal["truth", "wheel"] = "truth"
@@ -41,62 +65,232 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     def maze_path(self) -> Path:
         return Path(self.maze).resolve() if self.maze else seed_maze_path()
 
+    def config_folder(self) -> Path | None:
+        return Path(self.config_dir).resolve() if self.config_dir else None
 
-def load_stack_config(path: Path | None) -> StackConfig:
-    return load_config(path or deploy_path("stack.toml"), StackConfig)
+
+def load_stack_config(path: Path | None, *, config_dir: Path | None = None) -> StackConfig:
+    """``path``, or ``stack.toml`` of the config folder, or the shipped one. A config folder
+    given here is recorded in the config (``config_dir``) for the programs."""
+    cfg = load_config(path or deploy_path("stack.toml", config_dir=config_dir), StackConfig)
+    if config_dir is not None:
+        if not Path(config_dir).is_dir():
+            raise ConfigError(f"--config-dir {config_dir}: not a folder")
+        cfg = msgspec.structs.replace(cfg, config_dir=str(Path(config_dir).resolve()))
+    return cfg
 
 
-def supervisor_env(cfg: StackConfig, run_dir: Path) -> dict[str, str]:
-    """The MAZEBOT_* variables ``deploy/supervisord.conf`` expands."""
+# ----- the process graph ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class Program:
+    """One supervisord program: a service and how supervisord runs it."""
+
+    name: str
+    command: list[str]
+    priority: int
+    autostart: bool
+    startretries: int = 5
+    stopwaitsecs: int = 10
+
+    def command_line(self) -> str:
+        return shlex.join(self.command)
+
+
+@dataclass(frozen=True)
+class StackPlan:
+    """The resolved stack for one run folder: the router endpoint (a free port when "auto")
+    and every program with its command line."""
+
+    cfg: StackConfig
+    run_dir: Path
+    router: str
+    programs: list[Program] = field(default_factory=list)
+    crashguard: list[str] = field(default_factory=list)
+
+    @property
+    def connect(self) -> str:
+        """The endpoint local clients dial."""
+        return connectable(self.router)
+
+    @property
+    def conf_path(self) -> Path:
+        return self.run_dir / CONF_NAME
+
+    def supervisord_conf(self) -> str:
+        return render_supervisord_conf(self)
+
+    def write(self) -> Path:
+        """Write ``<run dir>/supervisord.conf`` (and create ``logs/``)."""
+        (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        self.conf_path.write_text(self.supervisord_conf())
+        return self.conf_path
+
+
+def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
+    """The process graph of ``cfg`` for ``run_dir`` (nothing is started or written)."""
     unknown = set(cfg.services) - set(ALL_SERVICES)
     if unknown:
-        from mazebot.common.errors import ConfigError
-
         raise ConfigError(f"services: unknown {sorted(unknown)}; known {list(ALL_SERVICES)}")
+    run_dir = run_dir.resolve()
+    conf_dir = cfg.config_folder()
     router = cfg.router
     if router == "auto":
         from mazebot.common.localrouter import free_loopback_port
 
         router = f"tcp/127.0.0.1:{free_loopback_port()}"
-    planner_flags = "--diagonal" if cfg.diagonal else ""
-    sim_flags = [f"--scan-hz {cfg.scan_hz:g}", f"--odom {cfg.odom}"]
+    connect = connectable(router)
+    py = [sys.executable, "-m", "mazebot.common.cli"]
+    maze = str(cfg.maze_path())
+    router_conf = (config_file(cfg.router_config, conf_dir) if cfg.router_config
+                   else deploy_path(ROUTER_CONFIG, config_dir=conf_dir))
+
+    def service(name: str, *extra: str) -> list[str]:
+        return [*py, name, "--config", str(deploy_path(SERVICE_CONFIGS[name],
+                                                       config_dir=conf_dir)),
+                "--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
+                "--connect", connect, "--namespace", cfg.namespace, *extra]
+
+    planner_flags = ["--diagonal"] if cfg.diagonal else []
+    sim_flags = ["--scan-hz", f"{cfg.scan_hz:g}", "--odom", cfg.odom]
     if cfg.await_services:
-        # Last: --await takes the rest of the words.
-        sim_flags.append("--await " + " ".join(cfg.await_services))
-    env = {
-        "MAZEBOT_PYTHON": sys.executable,
-        "MAZEBOT_RUN_DIR": str(run_dir),
-        "MAZEBOT_ROUTER": router,
-        "MAZEBOT_CONNECT": connectable(router),
-        "MAZEBOT_ROUTER_FLAGS": " ".join(
-            [f"--connect {c}" for c in cfg.connect]
-            + ([f"--config {_project_file(cfg.router_config)}"] if cfg.router_config else [])),
-        "MAZEBOT_NS": cfg.namespace,
-        "MAZEBOT_MAZE": str(cfg.maze_path()),
-        "MAZEBOT_PLANNER": cfg.planner,
-        "MAZEBOT_PLANNER_FLAGS": planner_flags,
-        "MAZEBOT_PLANNER_FLAGS_META": planner_flags or "none",
-        "MAZEBOT_SENSING": cfg.sensing,
-        "MAZEBOT_MODE": cfg.mode,
-        "MAZEBOT_SIM_FLAGS": " ".join(sim_flags),
-        "MAZEBOT_RESTART_DELAY_S": f"{cfg.restart_delay_s:g}",
-        "MAZEBOT_RESTART_LIMIT": str(cfg.restart_limit),
-        "PYTHONUNBUFFERED": "1",
+        sim_flags += ["--await", *cfg.await_services]  # last: --await takes the rest
+    commands: dict[str, tuple[int, list[str]]] = {
+        "router": (10, [*py, "router", "--config", str(router_conf), "--listen", router,
+                        *[w for c in cfg.connect for w in ("--connect", c)]]),
+        "recorder": (20, service(
+            "recorder", "--out", str(run_dir / "run.mcap"), "--rotate",
+            "--meta", f"maze={maze}", "--meta", f"planner={cfg.planner}",
+            "--meta", f"sensing={cfg.sensing}", "--meta", f"mode={cfg.mode}",
+            # The planner's flags as one space-separated value, "" for none
+            # (services.recorder.replay_planner.recorded_planner_flags).
+            "--meta", f"planner_flags={' '.join(planner_flags)}")),
+        "range_detect": (30, service("range_detect", "--maze", maze, "--sensing",
+                                     cfg.sensing, "--mode", cfg.mode)),
+        "planner": (30, service("planner", "--maze", maze, "--planner", cfg.planner,
+                                "--mode", cfg.mode, *planner_flags)),
+        "controller": (30, service("controller", "--mode", cfg.mode)),
+        "sim": (40, service("sim", "--maze", maze, "--mode", cfg.mode, *sim_flags)),
     }
-    for s in ALL_SERVICES:
-        env[f"MAZEBOT_START_{s.upper()}"] = "true" if s in cfg.services else "false"
-    return env
+    programs = [Program(name, cmd, prio, name in cfg.services,
+                        # never restarted: a new simulator starts again at tick 0
+                        startretries=0 if name == "sim" else 5,
+                        stopwaitsecs=20 if name == "recorder" else 10)
+                for name, (prio, cmd) in commands.items()]
+    crashguard = [sys.executable, "-m", "mazebot.services.launch.crashguard",
+                  "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
+                  "--exclude", "sim"]
+    return StackPlan(cfg, run_dir, router, programs, crashguard)
 
 
-def _project_file(name: str) -> Path:
-    """A path as given, or relative to the project (``deploy/...``) when it is not found."""
+def config_file(name: str, config_dir: Path | None) -> Path:
+    """A config file named in stack.toml (e.g. ``router_config``): an absolute path as is;
+    otherwise (``deploy/`` prefix optional) the config folder's file when it has one, a path
+    relative to the working folder when it exists, else the shipped ``deploy/`` file."""
     p = Path(name)
-    if p.is_absolute() or p.exists():
+    if p.is_absolute():
+        return p
+    rel = Path(*p.parts[1:]) if p.parts[:1] == ("deploy",) and len(p.parts) > 1 else p
+    if config_dir is not None and (config_dir / rel).exists():
+        return (config_dir / rel).resolve()
+    if p.exists():
         return p.resolve()
-    return deploy_path("").parent / p
+    return deploy_path(str(rel))
 
 
 def connectable(endpoint: str) -> str:
     """The endpoint a local client dials for a router listening on ``endpoint``
     (0.0.0.0 -> 127.0.0.1)."""
     return endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+
+
+# ----- supervisord.conf ----------------------------------------------------------------------
+HEADER = """\
+; mazebot stack under supervisord, generated by `mazebot run` / `mazebot up` for this run folder
+; (services.launch.config); complete in itself:
+;   supervisorctl -c {conf} status
+; Each program:
+;   - restarts when it exits unexpectedly (a crash or a SIGKILL), after a delay and at most a
+;     limited number of times: supervisord restarts a running program at once and forever,
+;     so programs say autorestart = false and the `crashguard` event listener restarts them
+;     (restart_delay_s, restart_limit in stack.toml); the simulator is never restarted (its
+;     world and clock would start again at tick 0); a program that dies within startsecs of
+;     starting is retried by supervisord with its back-off (1 s, 2 s, ...) startretries
+;     times, then marked FATAL;
+;   - stops by SIGINT (graceful: zenoh sessions closed, MCAP finished), escalated to SIGKILL
+;     after stopwaitsecs, to the whole process group;
+;   - logs to {logs}/<program>.log.
+; A restarted recorder continues in run.1.mcap, run.2.mcap, ... (--rotate); `mazebot run`
+; summarises all of them in order.
+"""
+
+_COMMENT = re.compile(r"\s[;#]")
+
+
+def conf_value(text: str, what: str) -> str:
+    """``text`` as a supervisord config value: ``%`` doubled (supervisord expands
+    ``%(name)s``); refused if supervisord would cut it (a newline, or `` ;`` / `` #`` which
+    start an inline comment)."""
+    if "\n" in text or "\r" in text or _COMMENT.search(text):
+        raise ConfigError(f"{what}: {text!r} cannot go into supervisord.conf (a newline, or "
+                          "a ';' or '#' after a space, which supervisord reads as a comment)")
+    return text.replace("%", "%%")
+
+
+def render_supervisord_conf(plan: StackPlan) -> str:
+    run, logs = plan.run_dir, plan.run_dir / "logs"
+
+    def v(text: str | Path, what: str) -> str:
+        return conf_value(str(text), what)
+
+    lines = [HEADER.format(conf=plan.conf_path, logs=logs)]
+    lines += [
+        "[unix_http_server]",
+        f"file = {v(run / 'supervisor.sock', 'run folder')}",
+        "chmod = 0700",
+        "",
+        "[supervisord]",
+        f"logfile = {v(logs / 'supervisord.log', 'run folder')}",
+        f"pidfile = {v(run / 'supervisord.pid', 'run folder')}",
+        f"childlogdir = {v(logs, 'run folder')}",
+        "loglevel = info",
+        "nodaemon = false",
+        "minfds = 1024",
+        "minprocs = 200",
+        "",
+        "[rpcinterface:supervisor]",
+        "supervisor.rpcinterface_factory = supervisor.rpcinterface:make_main_rpcinterface",
+        "",
+        "[supervisorctl]",
+        f"serverurl = unix://{v(run / 'supervisor.sock', 'run folder')}",
+        "",
+        "[eventlistener:crashguard]",
+        f"command = {v(shlex.join(plan.crashguard), 'crashguard command')}",
+        "events = PROCESS_STATE_EXITED",
+        "priority = 1",
+        "autorestart = true",
+        "stopsignal = TERM",
+        "stdout_logfile = NONE",
+        f"stderr_logfile = {v(logs / 'crashguard.log', 'run folder')}",
+        "",
+    ]
+    for prog in plan.programs:
+        lines += [
+            f"[program:{prog.name}]",
+            f"command = {v(prog.command_line(), f'{prog.name} command line')}",
+            f"priority = {prog.priority}",
+            f"autostart = {'true' if prog.autostart else 'false'}",
+            "autorestart = false",
+            "exitcodes = 0",
+            "startsecs = 1",
+            f"startretries = {prog.startretries}",
+            "stopsignal = INT",
+            f"stopwaitsecs = {prog.stopwaitsecs}",
+            "stopasgroup = true",
+            "killasgroup = true",
+            "redirect_stderr = true",
+            f"stdout_logfile = {v(logs / f'{prog.name}.log', 'run folder')}",
+            *(["stdout_logfile_maxbytes = 10MB"] if prog.name == "router" else []),
+            'environment = PYTHONUNBUFFERED="1",RUST_LOG="error"',
+            "",
+        ]
+    return "\n".join(lines)

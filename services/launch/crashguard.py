@@ -101,7 +101,8 @@ def _server_url() -> str:
 
 
 def cli(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m mazebot.services.launch.crashguard", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m mazebot.services.launch.crashguard",
+                                description=__doc__)
     p.add_argument("--delay", type=float, default=1.0, help="seconds before a restart")
     p.add_argument("--limit", type=int, default=5, help="restarts per program at most")
     p.add_argument("--exclude", action="append", default=[], metavar="PROGRAM",

@@ -24,7 +24,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import Event, Plan
 
-from .config import StackConfig, load_stack_config, supervisor_env
+from .config import StackConfig, load_stack_config, stack_plan
 from .figures import plot_run
 from .summary import read_run, recordings, summarize, traversal
 from .supervise import LaunchError, Supervisor
@@ -66,23 +66,33 @@ class StackRun:
     def start(self) -> None:
         self.t0 = time.monotonic()
         self.out.mkdir(parents=True, exist_ok=True)
-        env = supervisor_env(self.cfg, self.out)
-        self.supervisor = Supervisor(self.out, env)
+        plan = stack_plan(self.cfg, self.out)
+        plan.write()  # <run dir>/supervisord.conf: supervisorctl -c it status
+        self.supervisor = Supervisor(self.out)
         self.supervisor.start(foreground=True)
-        self._wait_router_log(timeout_s=30)
-        self.bus = Bus(BusConfig(connect=[env["MAZEBOT_CONNECT"]],
-                                 namespace=self.cfg.namespace), "run").__enter__()
+        self.bus = self._wait_router(plan.connect, timeout_s=30)
         self.bus.subscribe(T.EVENTS)
         self.bus.subscribe(T.PLANNER)
 
-    def _wait_router_log(self, *, timeout_s: float) -> None:
-        path = self.out / "logs" / "router.log"
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if path.exists() and "router ready" in path.read_text(errors="replace"):
-                return
-            time.sleep(0.02)  # the router's log is the only readiness signal before a session
-        raise LaunchError(f"router not ready within {timeout_s}s; see {path}")
+    def _wait_router(self, endpoint: str, *, timeout_s: float) -> Bus:
+        """The run's bus session, opened as soon as the router (started by supervisord, no
+        pipe to read) accepts it: a bounded connect, failing after ``timeout_s`` with the
+        router program's state and log."""
+        try:
+            return Bus(BusConfig(connect=[endpoint], namespace=self.cfg.namespace), "run",
+                       connect_timeout_s=timeout_s).__enter__()
+        except MazebotError as e:
+            import xmlrpc.client
+
+            path = self.out / "logs" / "router.log"
+            state = ""
+            if self.supervisor is not None and "router" in self.cfg.services:
+                try:
+                    state = f"; router {self.supervisor.process('router')['statename']}"
+                except (OSError, xmlrpc.client.Fault):
+                    pass
+            tail = path.read_text(errors="replace")[-2000:] if path.exists() else ""
+            raise LaunchError(f"router not ready: {e}{state}; see {path}:\n{tail}") from e
 
     def watch(self, stop: StopFlag | None = None, *, until_arrived: int | None = None) -> str:
         """Follow the run until it ends (returns the outcome) or, with ``until_arrived``, until
@@ -252,6 +262,9 @@ def out_dir(requested: Path | None) -> Path:
 def cli(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="mazebot run", description=__doc__)
     p.add_argument("--config", type=Path, default=None, help="stack TOML (deploy/stack.toml)")
+    p.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
+                   help="config folder: its files override the shipped deploy/ files one by "
+                        "one; the services get theirs from it")
     p.add_argument("--maze", default=None, help="maze file (default: the shipped seed maze)")
     p.add_argument("--planner", default=None, help="seed | astar | dstar | floodfill")
     p.add_argument("--diagonal", action="store_true", default=None)
@@ -267,7 +280,7 @@ def cli(argv: list[str]) -> int:
     a = p.parse_args(argv)
     configure_logging(a.log_level)
     try:
-        cfg = load_stack_config(a.config)
+        cfg = load_stack_config(a.config, config_dir=a.config_dir)
         changes = {k: v for k, v in dict(maze=a.maze, planner=a.planner, diagonal=a.diagonal,
                                          sensing=a.sensing, mode=a.mode,
                                          timeout_s=a.timeout).items() if v is not None}

@@ -16,11 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from mazebot.common.bus import Bus, BusConfig
-from mazebot.common.config import deploy_path
 from mazebot.common.errors import MazebotError
 from supervisor.xmlrpc import SupervisorTransport
 
-from .config import StackConfig, connectable, load_stack_config, supervisor_env
+from .config import CONF_NAME, StackPlan, connectable, load_stack_config, stack_plan
 
 log = logging.getLogger("mazebot.launch")
 
@@ -42,27 +41,33 @@ def supervisord_exe() -> str:
 
 @dataclass
 class Supervisor:
-    """A supervisord running ``deploy/supervisord.conf`` for one run folder."""
+    """A supervisord running ``<run dir>/supervisord.conf`` (written by
+    :meth:`StackPlan.write`) for one run folder."""
 
     run_dir: Path
-    env: dict[str, str]
     popen: subprocess.Popen[bytes] | None = None
 
     @property
     def socket(self) -> Path:
         return self.run_dir / "supervisor.sock"
 
+    @property
+    def conf(self) -> Path:
+        return self.run_dir / CONF_NAME
+
     def start(self, *, foreground: bool) -> None:
-        """Start supervisord; ``foreground`` keeps it a child of this process (``run``),
-        otherwise it daemonises (``up``)."""
+        """Start supervisord on the run folder's config; ``foreground`` keeps it a child of
+        this process (``run``), otherwise it daemonises (``up``)."""
         (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
         if len(str(self.socket)) > 100:
             raise LaunchError(f"run folder path too long for a unix socket: {self.socket}")
-        args = [supervisord_exe(), "-c", str(deploy_path("supervisord.conf"))]
+        if not self.conf.exists():
+            raise LaunchError(f"no {self.conf}: write the stack's plan first")
+        args = [supervisord_exe(), "-c", str(self.conf)]
         if foreground:
             args.append("-n")
         env = dict(os.environ)
-        env.update(self.env)
+        env["PYTHONUNBUFFERED"] = "1"
         out = open(self.run_dir / "logs" / "supervisord.out", "ab")  # noqa: SIM115
         self.popen = subprocess.Popen(args, env=env, stdout=out, stderr=subprocess.STDOUT,
                                       start_new_session=True,
@@ -151,53 +156,56 @@ def cli_up(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="mazebot up", description="start the stack under "
                                 "supervisord (daemonised)")
     p.add_argument("--config", type=Path, default=None, help="stack TOML (deploy/stack.toml)")
+    p.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
+                   help="config folder: its files override the shipped deploy/ files one by "
+                        "one (stack.toml, <service>.toml, bus.toml, zenoh/router.json5); the "
+                        "services get theirs from it")
     p.add_argument("--run-dir", type=Path, default=DEFAULT_RUN_DIR)
     p.add_argument("--services", nargs="+", default=None,
                    help="run only these programs on this host (multi-host)")
-    p.add_argument("--print", action="store_true", help="print the programs and exit")
+    p.add_argument("--print", action="store_true",
+                   help="print the programs and their command lines and exit")
     a = p.parse_args(argv)
     try:
-        cfg = load_stack_config(a.config)
+        cfg = load_stack_config(a.config, config_dir=a.config_dir)
         if a.services:
             import msgspec
 
             cfg = msgspec.structs.replace(cfg, services=a.services)
         run_dir = a.run_dir.resolve()
-        env = supervisor_env(cfg, run_dir)
+        plan = stack_plan(cfg, run_dir)
         if a.print:
-            print_graph(cfg, env)
+            print_graph(plan)
             return 0
-        sup = Supervisor(run_dir, env)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "router.endpoint").write_text(env["MAZEBOT_CONNECT"] + "\n")
+        sup = Supervisor(run_dir)
+        if sup.socket.exists():
+            try:
+                sup.rpc().supervisor.getState()
+                raise LaunchError(f"a stack is already up in {run_dir} (mazebot down "
+                                  f"--run-dir {a.run_dir})")
+            except (OSError, xmlrpc.client.Fault):
+                pass  # a stale socket of a supervisord that is gone
+        plan.write()
+        (run_dir / "router.endpoint").write_text(plan.connect + "\n")
         sup.start(foreground=False)
         try:
             sup.wait_running(list(cfg.services), timeout_s=30)
         except LaunchError:
             sup.shutdown()  # do not leave half a stack running
             raise
-        print(f"stack up: {', '.join(cfg.services)}; logs in {run_dir / 'logs'}")
+        print(f"stack up: {', '.join(cfg.services)}; logs in {run_dir / 'logs'}; "
+              f"supervisorctl -c {plan.conf_path} status")
         return 0
     except MazebotError as e:
         print(f"mazebot up: error: {e}", file=sys.stderr)
         return 2
 
 
-def print_graph(cfg: StackConfig, env: dict[str, str]) -> None:
+def print_graph(plan: StackPlan) -> None:
     """The process graph as data: each program and its command line, before anything runs."""
-    import configparser
-
-    parser = configparser.ConfigParser(interpolation=None)
-    parser.read(deploy_path("supervisord.conf"))
-    for section in parser.sections():
-        if not section.startswith("program:"):
-            continue
-        name = section.split(":", 1)[1]
-        cmd = parser[section]["command"]
-        for k, v in env.items():
-            cmd = cmd.replace(f"%(ENV_{k})s", v)
-        mark = "" if name in cfg.services else "  (not on this host)"
-        print(f"{name}: {cmd}{mark}")
+    for prog in plan.programs:
+        mark = "" if prog.autostart else "  (not on this host)"
+        print(f"{prog.name}: {prog.command_line()}{mark}")
 
 
 def cli_status(argv: list[str]) -> int:
@@ -205,7 +213,7 @@ def cli_status(argv: list[str]) -> int:
     p.add_argument("--run-dir", type=Path, default=DEFAULT_RUN_DIR)
     p.add_argument("--config", type=Path, default=None)
     a = p.parse_args(argv)
-    sup = Supervisor(a.run_dir.resolve(), {})
+    sup = Supervisor(a.run_dir.resolve())
     try:
         procs = sup.processes()
     except OSError as e:
@@ -231,7 +239,7 @@ def cli_down(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="mazebot down")
     p.add_argument("--run-dir", type=Path, default=DEFAULT_RUN_DIR)
     a = p.parse_args(argv)
-    sup = Supervisor(a.run_dir.resolve(), {})
+    sup = Supervisor(a.run_dir.resolve())
     if not sup.socket.exists():
         print(f"mazebot down: no stack running in {a.run_dir}", file=sys.stderr)
         return 1

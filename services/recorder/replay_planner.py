@@ -41,6 +41,7 @@ from mazebot.common.localrouter import local_router, stop_process
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import save_maze
 from mazebot.common.messages import Plan
+from mazebot.common.procwait import Child, ProcessWaitError
 from mazebot.services.planner.registry import PLANNERS
 
 from .playback import DEFAULT_CONNECT_TIMEOUT_S, Progress, wait_matching
@@ -175,15 +176,15 @@ def _maze_file(bag: Bag, maze: str | None, tmp: Path) -> Path:
 
 
 def start_planner(bus_cfg: BusConfig, namespace: str, planner: str, maze: Path,
-                  log_path: Path, extra: Sequence[str] = ()) -> subprocess.Popen[bytes]:
+                  log_path: Path, extra: Sequence[str] = ()) -> Child:
+    """The planner process, its output piped to ``log_path`` (waited on by line)."""
     args = [sys.executable, "-m", "mazebot.common.cli", "planner", "--namespace", namespace,
             "--planner", planner, "--maze", str(maze), "--bus-mode", bus_cfg.mode]
     for ep in bus_cfg.connect:
         args += ["--connect", ep]
     args += list(extra)
     log.info("replay: starting %s", " ".join(args))
-    with open(log_path, "wb") as f:
-        return subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT)
+    return Child("the planner", args, log_path=log_path)
 
 
 def _exit_flag(proc: subprocess.Popen[bytes] | None) -> StopFlag:
@@ -262,9 +263,17 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
             flags = recorded_planner_flags(bag) + list(extra_args)
             if realtime and "--realtime" not in flags:
                 flags.append("--realtime")
-            proc = start_planner(cfg, ns, name, _maze_file(bag, maze, tmp), tmp / "planner.log",
-                                 flags)
+            child = start_planner(cfg, ns, name, _maze_file(bag, maze, tmp),
+                                  tmp / "planner.log", flags)
+            proc = child.popen
             stack.callback(_stop_planner, proc)
+            try:  # its ready line; fails at once, with its exit code, if it exits first
+                child.wait_for("planner ready", timeout_s=start_timeout_s)
+            except ProcessWaitError as e:
+                raise MazebotError(
+                    (f"the planner exited {e.exit_code} before coming up" if e.exit_code
+                     is not None else f"the planner did not come up in {start_timeout_s:.0f} s")
+                    + _tail(tmp, proc)) from None
         exited = _exit_flag(proc)
         missing = bus.wait_alive(["planner"], timeout_s=start_timeout_s, stop=exited)
         if missing:
