@@ -225,7 +225,9 @@ class _Runtime:
         self._pubs: dict[type, TypedPublisher] = {}
         self._events: TypedPublisher | None = None
 
-    def _setup(self) -> None:
+    def start(self) -> None:
+        """Subscribe, declare publishers, fetch and serve latched state, declare the
+        liveliness token."""
         spec, bus = self.spec, self.bus
         bus.subscribe_many(spec.inputs)
         for t in (*spec.outputs, T.EVENTS):
@@ -312,9 +314,21 @@ class Node(_Runtime):
             self.joiner.answered(tick.stamp_ns, sent)
             self.counters.ticks += 1
 
+    def drain(self) -> int:
+        """Handle every message already received, in this thread; how many (tests and
+        single-threaded drivers use it instead of :meth:`run`)."""
+        n = 0
+        while True:
+            try:
+                topic, msg = self.bus.inbox.get_nowait()
+            except queue.Empty:
+                return n
+            self.handle(topic, msg)
+            n += 1
+
     def run(self, stop: StopFlag) -> int:
         """Answer ticks until ``stop``; exit code 0."""
-        self._setup()
+        self.start()
         try:
             for topic, msg in self.bus.messages(stop):
                 self.handle(topic, msg)
@@ -388,7 +402,7 @@ class ClockNode(_Runtime):
         self._emit(msgs)
 
     def run(self, stop: StopFlag) -> int:
-        self._setup()
+        self.start()
         if self.await_services:
             missing = self.bus.wait_alive(self.await_services, timeout_s=self.await_timeout_s,
                                           stop=stop)

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus
-from mazebot.common.lockstep import TickJoiner
 from mazebot.common.mazeio import load_maze
-from mazebot.common.messages import UNKNOWN, LaserScan, Odometry, WallMap, decode
+from mazebot.common.messages import UNKNOWN, LaserScan, Odometry, WallMap
 from mazebot.services.range_detect.core import RangeDetector
+from mazebot.services.range_detect.node import RangeService
 from mazebot.services.range_detect.synth import ScanSynth, drive, path_poses
-from mazebot.services.range_detect.ticks import RangeTicks
 
+from tests.harness import Harness
 from tests.helpers import get_from, wait_until
 
 TICK_NS = 100_000_000
@@ -99,43 +99,43 @@ def _pairs(n: int) -> list[tuple[LaserScan, Odometry]]:
     return list(drive(ScanSynth(maze, rng=np.random.default_rng(0)), poses[:n]))
 
 
-def test_ticks_answer_each_odom_once_and_repeat_the_cached_answer() -> None:
+def _harness(mode: str, *, lockstep: bool = True) -> Harness:
     maze = load_maze()
-    ticks = RangeTicks(RangeDetector(maze.width, maze.height, 1.0, "lidar"))
+    return Harness(RangeService(RangeDetector(maze.width, maze.height, 1.0, mode)),
+                   lockstep=lockstep)
+
+
+def test_ticks_answer_each_odom_once_and_repeat_the_cached_answer() -> None:
+    h = _harness("lidar")
+    svc = h.node.service
     answers = {}
     for scan, odom in _pairs(12):
-        ticks.on_scan(scan)
-        data = ticks.on_odom(odom)
-        assert data is not None
-        answers[odom.stamp_ns] = data
-        assert decode(data, WallMap).stamp_ns == odom.stamp_ns
-    integrated = ticks.detector.integrated
+        [wm] = h.feed(scan, odom)
+        assert isinstance(wm, WallMap) and wm.stamp_ns == odom.stamp_ns
+        answers[odom.stamp_ns] = wm
+    integrated = svc.detector.integrated
     scan, odom = _pairs(12)[-1]
-    ticks.on_scan(scan)  # re-sent tick: not integrated twice, cached answer repeated
-    assert ticks.on_odom(odom) == answers[odom.stamp_ns]
-    assert ticks.detector.integrated == integrated
+    # A re-sent tick: the scan is not integrated twice, the cached answer is repeated.
+    assert h.feed(scan, odom) == [answers[odom.stamp_ns]]
+    assert svc.detector.integrated == integrated
 
 
 def test_ticks_integrate_a_late_scan_and_count_rejections() -> None:
-    maze = load_maze()
-    det = RangeDetector(maze.width, maze.height, 1.0, "cell")
-    ticks = RangeTicks(det)
+    h = _harness("cell")
+    det = h.node.service.detector
     (scan0, odom0), (scan1, odom1) = _pairs(2)
-    first = decode(ticks.on_odom(odom0) or b"", WallMap)
+    [first] = h.feed(odom0)
     assert first.version == 0
-    ticks.on_scan(scan0)  # after its odom: integrated now, shows in the next answer
-    assert det.version == 1
+    h.feed(scan0)  # after its odom: integrated with the next tick, with its own pose
     outside = msgspec.structs.replace(odom1, x_m=-1.0)
-    ticks.on_scan(scan1)
-    again = decode(ticks.on_odom(outside) or b"", WallMap)
-    assert ticks.rejected == {"pose_outside": 1}
+    [again] = h.feed(scan1, outside)
+    assert det.version == 1, "the late scan of tick 0 was integrated"
+    assert h.node.service.rejected == {"pose_outside": 1}
     assert again.version == 1 and again.stamp_ns == odom1.stamp_ns
+    assert h.node.counters.late == 1
 
 
 def test_realtime_answers_every_odom() -> None:
-    maze = load_maze()
-    ticks = RangeTicks(RangeDetector(maze.width, maze.height, 1.0, "cell"), lockstep=False)
+    h = _harness("cell", lockstep=False)
     _, odom = _pairs(1)[0]
-    assert ticks.on_odom(odom) is not None and ticks.on_odom(odom) is not None
-    assert isinstance(ticks.joiner, TickJoiner) and not ticks.joiner.lockstep
-
+    assert len(h.feed(odom)) == 1 and len(h.feed(odom)) == 1

@@ -211,12 +211,20 @@ class StackRun:
         return summary
 
 
-def run(cfg: StackConfig, out_dir: Path) -> int:
-    stack = StackRun(cfg, out_dir)
+def run(cfg: StackConfig, out_dir: Path, *, bus: str = "zenoh",
+        config_dir: Path | None = None) -> int:
+    """One run of the stack: ``bus`` "zenoh" (processes under supervisord, through a router)
+    or "memory" (the whole pipeline in this process)."""
+    if bus == "memory":
+        from .inproc import InProcessRun
+
+        stack: StackRun = InProcessRun(cfg, out_dir, config_dir=config_dir)
+    else:
+        stack = StackRun(cfg, out_dir)
     stop = StopFlag().install()
     print(f"mazebot run: maze {stack.maze.name} ({stack.maze.width}x{stack.maze.height}), "
           f"planner {cfg.planner}{' +diagonal' if cfg.diagonal else ''}, sensing "
-          f"{cfg.sensing}, {cfg.mode}; output {stack.out}", flush=True)
+          f"{cfg.sensing}, {cfg.mode}, {bus} bus; output {stack.out}", flush=True)
     try:
         stack.start()
         outcome = stack.watch(stop)
@@ -276,6 +284,9 @@ def cli(argv: list[str]) -> int:
                    help="router endpoint for this run (default: a free loopback port)")
     p.add_argument("--keep-going", action="store_true",
                    help="do not stop at the first collision")
+    p.add_argument("--bus", choices=("zenoh", "memory"), default="zenoh",
+                   help="zenoh: every service a process under supervisord, through a router "
+                        "(default); memory: the whole pipeline in this process, same results")
     p.add_argument("--log-level", default="WARNING")
     a = p.parse_args(argv)
     configure_logging(a.log_level)
@@ -295,7 +306,7 @@ def cli(argv: list[str]) -> int:
         if cfg.planner not in PLANNERS:
             raise MazebotError(f"--planner: unknown planner {cfg.planner!r}; known: "
                                f"{', '.join(PLANNERS)}")
-        return run(cfg, out_dir(a.out))
+        return run(cfg, out_dir(a.out), bus=a.bus, config_dir=a.config_dir)
     except MazebotError as e:
         print(f"mazebot run: error: {e}", file=sys.stderr)
         return EXIT_ERROR
