@@ -24,6 +24,9 @@ from mazebot.common.errors import ConfigError
 from mazebot.common.mazeio import seed_maze_path
 
 ALL_SERVICES = ("router", "recorder", "range_detect", "planner", "controller", "sim")
+#: Never restarted after a crash: a new simulator would start its world and clock again at
+#: tick 0.
+NEVER_RESTARTED = ("sim",)
 
 #: The programs' own config files in a config folder (``--config-dir``) or ``deploy/``.
 SERVICE_CONFIGS = {"recorder": "recorder.toml", "range_detect": "range_detect.toml",
@@ -173,12 +176,12 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
     }
     programs = [Program(name, cmd, prio, name in cfg.services,
                         # never restarted: a new simulator starts again at tick 0
-                        startretries=0 if name == "sim" else 5,
+                        startretries=0 if name in NEVER_RESTARTED else 5,
                         stopwaitsecs=20 if name == "recorder" else 10)
                 for name, (prio, cmd) in commands.items()]
     crashguard = [sys.executable, "-m", "mazebot.services.launch.crashguard",
                   "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
-                  "--exclude", "sim"]
+                  "--exclude", *NEVER_RESTARTED]
     return StackPlan(cfg, run_dir, router, programs, crashguard)
 
 

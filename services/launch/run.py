@@ -24,7 +24,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import Event, Plan
 
-from .config import StackConfig, load_stack_config, stack_plan
+from .config import NEVER_RESTARTED, StackConfig, load_stack_config, stack_plan
 from .figures import plot_run
 from .summary import read_run, recordings, summarize, traversal
 from .supervise import LaunchError, Supervisor
@@ -146,7 +146,8 @@ class StackRun:
         assert self.supervisor is not None
         for proc in self.supervisor.processes():
             name, state = proc["name"], proc["statename"]
-            if state == "EXITED" and name in self.cfg.services:
+            restartable = name in self.cfg.services and name not in NEVER_RESTARTED
+            if state == "EXITED" and restartable:
                 first = self._exited_since.setdefault(name, now)
                 if now - first < self.cfg.restart_delay_s + 5.0:
                     continue

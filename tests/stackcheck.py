@@ -1,0 +1,69 @@
+"""What the stack tests check on a finished run, on either bus: the report's traversal, the
+recording, the map built, a clean stop."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+from mazebot.common.maze import Maze, edge_index
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import UNKNOWN
+from mazebot.services.launch.summary import read_run
+
+from tests.helpers import mazebot_cmd, python_env
+
+REPORT_TRAVERSAL = [(0, 0), (1, 0), (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (4, 1), (3, 1),
+                    (2, 1), (2, 2), (2, 3), (2, 2), (1, 2), (1, 3), (0, 3), (0, 4), (1, 4),
+                    (2, 4), (2, 5), (2, 6), (2, 7), (3, 7), (4, 7), (4, 6), (4, 7), (3, 7),
+                    (3, 6), (3, 5), (4, 5), (4, 4)]
+REPORT_SHORTEST = [(0, 0), (1, 0), (1, 1), (2, 1), (2, 2), (1, 2), (1, 3), (0, 3), (0, 4),
+                   (1, 4), (2, 4), (2, 5), (2, 6), (2, 7), (3, 7), (3, 6), (3, 5), (4, 5),
+                   (4, 4)]
+SUMMARY_KEYS = {"reached", "traversed", "moves", "shortest", "sim_time_s", "wall_time_s",
+                "collisions", "planner", "sensing"}
+
+
+def cells(rows: list[list[int]]) -> list[tuple[int, int]]:
+    return [(int(x), int(y)) for x, y in rows]
+
+
+def assert_clean_stop(out: Path) -> None:
+    """Every service stopped cleanly (exit status 0) under supervisord."""
+    log = (out / "logs" / "supervisord.log").read_text()
+    for name in ("router", "sim", "range_detect", "planner", "controller", "recorder"):
+        assert f"stopped: {name} (exit status 0)" in log, log
+
+
+def run_cli(out: Path, *args: str, timeout: str = "240"
+            ) -> tuple[subprocess.CompletedProcess[str], dict]:
+    proc = subprocess.run(mazebot_cmd("run", "--out", str(out), "--timeout", timeout, *args),
+                          capture_output=True, text=True, env=python_env(),
+                          timeout=float(timeout) + 60)
+    summary_path = out / "summary.json"
+    assert summary_path.exists(), f"no summary.json; stdout:\n{proc.stdout}\n{proc.stderr}"
+    return proc, json.loads(summary_path.read_text())
+
+
+def final_map(out: Path) -> Maze:
+    rec = read_run([out / "run.mcap"], "bot")
+    assert rec.last_map is not None, "no obstacles recorded"
+    known = load_maze().unknown_copy()
+    known.update_from_wallmap(rec.last_map)
+    return known
+
+
+def wrong_known_edges(out: Path) -> int:
+    truth, known = load_maze(), final_map(out)
+    mask_h, mask_v = known.h != UNKNOWN, known.v != UNKNOWN
+    return int((known.h[mask_h] != truth.h[mask_h]).sum()
+               + (known.v[mask_v] != truth.v[mask_v]).sum())
+
+
+def known_edges(out: Path) -> int:
+    return final_map(out).known_count()
+
+
+def cell_edges(c: tuple[int, int]) -> list[tuple[str, int, int]]:
+    return [edge_index(c, d) for d in "ENWS"]
