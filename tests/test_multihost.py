@@ -75,8 +75,8 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
     up = []
     try:
         for ns, conf, run_dir in ((ns_a, robot, run_a), (ns_b, workstation, run_b)):
-            r = _in(ns, "mazebot.common.cli", "up", "--config", str(conf), "--run-dir", str(run_dir),
-                    timeout=90)
+            r = _in(ns, "mazebot.common.cli", "up", "--config", str(conf), "--run-dir",
+                    str(run_dir), timeout=90)
             assert r.returncode == 0, f"mazebot up in {ns}: {r.stdout}{r.stderr}"
             up.append((ns, run_dir))
         st = _in(ns_b, "mazebot.common.cli", "status", "--run-dir", str(run_b), "--config",

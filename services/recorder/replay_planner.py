@@ -151,7 +151,8 @@ def _short(v: Any, limit: int = 120) -> str:
 
 # ----- planner process -----------------------------------------------------------------------
 def recorded_planner_flags(bag: Bag) -> list[str]:
-    """The planner flags recorded in the metadata (``planner_flags``, "none" for none)."""
+    """The planner flags recorded in the metadata (``planner_flags``; empty for none, or
+    "none" in recordings of earlier versions)."""
     flags = bag.meta("planner_flags") or ""
     return [] if flags.strip() in ("", "none") else flags.split()
 
