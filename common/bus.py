@@ -322,7 +322,9 @@ class Bus(BaseBus):
             reliability=zenoh.Reliability.RELIABLE)
         self._keep.append(pub)
         return TypedPublisher(pub.put, topic, key,
-                              matching=lambda: bool(pub.matching_status.matching))
+                              # zenoh's stub says bool; the object is a MatchingStatus.
+                              matching=lambda: bool(
+                                  pub.matching_status.matching))  # type: ignore[attr-defined]
 
     def subscribe_raw(self, key_expr: str,
                       callback: Callable[[str, bytes, int | None], None]) -> None:

@@ -1,6 +1,6 @@
 """One msgspec Struct per topic: the single definition of every message on the bus.
 
-Conventions (DESIGN.md): SI units named in the fields, REP-103 map frame (x east, y north,
+Conventions (docs/conventions.md): SI units named in the fields, REP-103 map frame (x east, y north,
 yaw counter-clockwise from +x, origin at the south-west corner of cell (0, 0)), and
 ``stamp_ns`` the simulation time (int nanoseconds) of the tick that produced the message.
 JSON on the wire; JSON has no NaN or infinity, so every float must be finite.

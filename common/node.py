@@ -240,7 +240,8 @@ class _Runtime:
             if msg is not None:
                 self.service.restore(q, msg)
         for q in spec.serves:
-            bus.serve(q, lambda q=q: self.service.state(q))
+            # mypy cannot type a lambda with a default argument (the binding of q).
+            bus.serve(q, lambda q=q: self.service.state(q))  # type: ignore[misc]
         bus.declare_alive()
         if self.announce:  # the line supervisord's logs and tests wait for
             print(f"{spec.name} ready: {self.service.describe()}", flush=True)

@@ -52,7 +52,7 @@ def test_lidar_sensing_reaches_the_seed_goal_in_at_most_20_moves(name: str) -> N
 
 
 def test_lidar_beats_seed_cell_sensing_on_generated_braided_mazes() -> None:
-    # The issue's figure: 50 braided 16x16 mazes (`mazebot bench planner --explore 50` too).
+    # The headline comparison: 50 braided 16x16 mazes (`mazebot bench planner --explore 50` too).
     mazes = [generate(16, 16, seed=s, braid=0.5) for s in range(50)]
     runs = {("seed", "cell"): [explore(m, make_planner("seed"), sensing="cell") for m in mazes]}
     runs |= {(n, "lidar"): [explore(m, make_planner(n), sensing="lidar") for m in mazes]
@@ -136,7 +136,8 @@ def test_unsolvable_maze_ends_with_no_path(name: str) -> None:
 
 # ----- property tests ------------------------------------------------------------------------
 def reference_cost(m: Maze, start: Cell, goals: list[Cell], *, diagonal: bool) -> float:
-    """Dijkstra written from the rules in the issue, independent of services.planner."""
+    """Dijkstra written from the move rules (4-moves through non-walls, unknown open;
+    diagonals only through four known-open edges), independent of services.planner."""
     def ok4(c: Cell, d: str) -> bool:
         return m.passable(c, d, unknown_open=True)
 

@@ -161,7 +161,9 @@ def explore_means(count: int, *, size: int = 16, braid: float = 0.5) -> list[dic
 
 
 def check_floors(rows: list[dict[str, Any]]) -> list[str]:
-    """The issue's floors; returns the failures."""
+    """The floors the planners must meet; returns the failures. On a 16x16 map every
+    planner replans in under 1 ms; on 256x256, D* Lite's replan is faster than the
+    from-scratch BFS baseline."""
     fails = []
     for r in rows:
         if r["size"] == 16 and r["planner"] != "csgraph-bfs" and r["replan_ms"] >= 1.0:

@@ -1,6 +1,6 @@
 """Waypoints and arrival: what the planner node answers for each tick (pure, no bus).
 
-Semantics the controller and range detection rely on (DESIGN.md, lockstep protocol):
+Semantics the controller and range detection rely on (docs/lockstep.md):
 
 - ``Plan.cell`` is the cell containing the robot; the path starts there and ends in a goal.
 - The planner replans when that cell changes or the wall map's version changes, and reuses

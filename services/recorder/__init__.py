@@ -1,1 +1,1 @@
-"""The MCAP recorder, bag info and replay (issue 7)."""
+"""The MCAP recorder, bag info and replay."""
