@@ -61,14 +61,18 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
         two_hosts: tuple[str, str, str, str], tmp_path: Path) -> None:
     ns_a, ns_b, addr_a, _ = two_hosts
     port_a, port_b = free_port(), free_port()
+    # A short corridor: the test is about crossing hosts, not about exploring a maze.
+    maze = tmp_path / "corridor.txt"
+    maze.write_text("o---o---o---o\n| S       G |\no---o---o---o\n")
     robot = tmp_path / "robot.toml"
     robot.write_text(
         f'router = "tcp/{addr_a}:{port_a}"\nrouter_config = "deploy/zenoh/robot.json5"\n'
-        'services = ["router", "sim"]\n'
+        f'maze = "{maze}"\nservices = ["router", "sim"]\n'
         'await_services = ["range_detect", "planner", "controller", "recorder", "watch"]\n')
     workstation = tmp_path / "workstation.toml"
     workstation.write_text(
         f'router = "tcp/127.0.0.1:{port_b}"\nrouter_config = "deploy/zenoh/workstation.json5"\n'
+        f'maze = "{maze}"\n'
         f'connect = ["tcp/{addr_a}:{port_a}"]\n'
         'services = ["router", "recorder", "range_detect", "planner", "controller"]\n')
     run_a, run_b = tmp_path / "robot", tmp_path / "workstation"
@@ -100,6 +104,7 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
     counts: dict[str, int] = {}
     for m in bag.messages:
         counts[m.topic] = counts.get(m.topic, 0) + 1
-    assert counts.get("bot/odom", 0) > 100 and counts.get("bot/cmd_vel", 0) > 100, counts
+    # Two cells of driving: about 100 ticks, each with its odometry and command.
+    assert counts.get("bot/odom", 0) > 50 and counts.get("bot/cmd_vel", 0) > 50, counts
     sim_log = (run_a / "logs" / "sim.log").read_text()
     assert "0 collisions" in sim_log, sim_log

@@ -146,10 +146,11 @@ class StackRun:
         assert self.supervisor is not None
         for proc in self.supervisor.processes():
             name, state = proc["name"], proc["statename"]
-            restartable = name in self.cfg.services and name not in NEVER_RESTARTED
-            if state == "EXITED" and restartable:
+            if state == "EXITED" and name in self.cfg.services:
+                # The crash guard restarts it after its delay; one never restarted has
+                # failed the run at once.
                 first = self._exited_since.setdefault(name, now)
-                if now - first < self.cfg.restart_delay_s + 5.0:
+                if name not in NEVER_RESTARTED and now - first < self.cfg.restart_delay_s + 5.0:
                     continue
             elif state != "FATAL":
                 self._exited_since.pop(name, None)
