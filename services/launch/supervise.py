@@ -120,8 +120,38 @@ class Supervisor:
             time.sleep(0.05)  # supervisord has no push channel for state changes here
         raise LaunchError(f"programs not RUNNING after {timeout_s}s: {states}")
 
+    def stop_stages(self, *, timeout_s: float = 30.0) -> None:
+        """Stop the programs in stages, each stage's programs at once: the pipeline, then the
+        recorder (so it records their last messages), then the router.
+
+        supervisord alone stops one program after the other and notices each exit only at
+        its next wake-up (once a second): about a second per program."""
+        rpc = self.rpc().supervisor
+        procs = {p["name"]: p for p in rpc.getAllProcessInfo()}
+        last = {"recorder", "router"}
+        stages = [[n for n in procs if n not in last],
+                  [n for n in procs if n == "recorder"], [n for n in procs if n == "router"]]
+        for stage in stages:
+            stopping = [n for n in stage if procs[n]["statename"] in ("RUNNING", "STARTING")]
+            for name in stopping:
+                try:
+                    rpc.stopProcess(name, False)  # signal now, do not wait for it
+                except xmlrpc.client.Fault as e:  # it stopped in between: nothing to do
+                    log.info("stop %s: %s", name, e.faultString)
+            deadline = time.monotonic() + timeout_s
+            while stopping and time.monotonic() < deadline:
+                states = {p["name"]: p["statename"] for p in rpc.getAllProcessInfo()}
+                stopping = [n for n in stopping if states.get(n) in ("RUNNING", "STARTING",
+                                                                     "STOPPING")]
+                if stopping:
+                    time.sleep(0.05)  # supervisord has no push channel for state changes
+
     def shutdown(self, *, timeout_s: float = 60.0) -> None:
         """Stop every program (SIGINT, escalated by supervisord) and supervisord itself."""
+        try:
+            self.stop_stages(timeout_s=timeout_s / 2)
+        except (OSError, xmlrpc.client.Fault) as e:
+            log.warning("staged stop over RPC failed: %s; supervisord stops the rest", e)
         try:
             self.rpc().supervisor.shutdown()
         except (OSError, xmlrpc.client.Fault) as e:
