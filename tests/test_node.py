@@ -252,3 +252,24 @@ def test_node_run_stops_on_the_stop_flag() -> None:
     stop.set()
     t.join(5)
     assert not t.is_alive(), "the node did not stop within 5 s of the stop flag"
+
+
+def test_a_controller_step_that_raises_stops_the_robot_and_blames_itself() -> None:
+    """A waypoint 1e308 m away overflows the distance error to infinity: the controller's
+    step raises. The runtime reports an error event naming the controller (never a watchdog
+    timeout blaming stale inputs) and the controller answers the tick with a stop."""
+    from mazebot.services.controller.core import ControllerConfig
+    from mazebot.services.controller.node import ControllerService
+
+    h = Harness(ControllerService(ControllerConfig()))
+    [ok] = h.feed(odom(0), plan(0))
+    assert isinstance(ok, VelocityCommand) and ok.linear_mps > 0
+    far = msgspec.structs.replace(plan(1), next_x_m=1.7e308, next_y_m=-1.7e308)
+    out = h.feed(odom(1), far)
+    kinds = [(type(m).__name__, getattr(m, "kind", None)) for m in out]
+    assert kinds == [("Event", "error"), ("VelocityCommand", None)], kinds
+    ev, cmd = out
+    assert ev.source == "controller" and "finite" in ev.message, ev.message
+    assert (cmd.linear_mps, cmd.angular_radps) == (0.0, 0.0) and cmd.stamp_ns == TICK_NS
+    [nxt] = h.feed(odom(2), plan(2))
+    assert isinstance(nxt, VelocityCommand) and nxt.linear_mps > 0, "it goes on afterwards"
