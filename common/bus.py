@@ -196,17 +196,20 @@ class BaseBus:
         self.subscribe_raw(topic.key(self.ns),
                            lambda key, data, _ts: self._deliver(topic, key, data, deliver))
 
-    def subscribe_many(self, wanted: Iterable[T.Topic]) -> None:
-        """Subscribe to several topics so they reach :attr:`inbox` in publication order.
+    def subscribe_many(self, wanted: Iterable[T.Topic], *, ordered: bool = True) -> None:
+        """Subscribe to several topics so they reach :attr:`inbox` in publication order
+        (``ordered``, the default; else each in its own order, for inputs joined by stamp).
 
         One wildcard subscriber on the namespace keeps the order of one publisher's
         messages across keys (with one Zenoh subscriber per topic, 299 of 300 scan/odom
         pairs arrived swapped through a router); samples of other keys are ignored before
         decoding."""
         by_key = {t.key(self.ns): t for t in wanted}
-        if len(by_key) == 1:  # one key: no order across keys to keep, no filtering
-            (topic,) = by_key.values()
-            self.subscribe(topic)
+        if len(by_key) == 1 or not ordered:
+            # No order across keys wanted: one subscriber per key, so only these keys'
+            # samples are routed here (a wildcard gets every key of the namespace).
+            for topic in by_key.values():
+                self.subscribe(topic)
             return
 
         def on_sample(key: str, data: bytes, _ts: int | None) -> None:
@@ -347,7 +350,10 @@ class Bus(BaseBus):
         self._keep.append(self.session.declare_queryable(key, on_query))
 
     def _replies(self, key: str, timeout_s: float) -> Iterator[bytes]:
-        for reply in self.session.get(key, timeout=timeout_s):
+        # Every replier's answer: Zenoh's default consolidation keeps one reply per key,
+        # whoever sent it, and then "the newest version wins" could not hold.
+        for reply in self.session.get(key, timeout=timeout_s,
+                                      consolidation=zenoh.ConsolidationMode.NONE):
             if reply.ok is not None:
                 yield reply.ok.payload.to_bytes()
 

@@ -229,7 +229,9 @@ class _Runtime:
         """Subscribe, declare publishers, fetch and serve latched state, declare the
         liveliness token."""
         spec, bus = self.spec, self.bus
-        bus.subscribe_many(spec.inputs)
+        # Companions must come before their trigger (the simulator publishes the scan
+        # first): one ordered subscription. Joined inputs are matched by stamp, in any order.
+        bus.subscribe_many(spec.inputs, ordered=bool(spec.companions))
         for t in (*spec.outputs, T.EVENTS):
             if t.type not in self._pubs:
                 self._pubs[t.type] = bus.publisher(t)
