@@ -27,30 +27,27 @@ def wall_runs(maze: Maze) -> list[Segment]:
     wall edges on one grid line are merged (fewer boxes keep pybullet's mesh and the ray
     caster small)."""
     s = maze.cell_size_m
-    runs: list[Segment] = []
-    for j in range(maze.height + 1):
-        i = 0
-        while i < maze.width:
-            if maze.h[j, i] == WALL:
-                k = i
-                while k < maze.width and maze.h[j, k] == WALL:
-                    k += 1
-                runs.append((i * s, j * s, k * s, j * s))
-                i = k
-            else:
-                i += 1
-    for i in range(maze.width + 1):
-        j = 0
-        while j < maze.height:
-            if maze.v[j, i] == WALL:
-                k = j
-                while k < maze.height and maze.v[k, i] == WALL:
-                    k += 1
-                runs.append((i * s, j * s, i * s, k * s))
-                j = k
-            else:
-                j += 1
+    runs: list[Segment] = [(a * s, j * s, b * s, j * s)
+                           for j in range(maze.height + 1) for a, b in _runs(maze.h[j, :])]
+    runs += [(i * s, a * s, i * s, b * s)
+             for i in range(maze.width + 1) for a, b in _runs(maze.v[:, i])]
     return runs
+
+
+def _runs(line: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) index ranges of consecutive walls along one grid line."""
+    out = []
+    i, n = 0, len(line)
+    while i < n:
+        if line[i] == WALL:
+            k = i
+            while k < n and line[k] == WALL:
+                k += 1
+            out.append((i, k))
+            i = k
+        else:
+            i += 1
+    return out
 
 
 def wall_boxes(maze: Maze, thickness_m: float, *, extend_ends: bool = True) -> list[Box]:
