@@ -253,8 +253,10 @@ class _Runtime:
         sent = []
         for m in msgs:
             pub = self._pubs.get(type(m))
-            if pub is None:
-                raise TypeError(f"{self.spec.name} has no output for {type(m).__name__}")
+            if pub is None:  # a bug in the service: reported like any failing step
+                self._report_error(getattr(m, "stamp_ns", 0), TypeError(
+                    f"{self.spec.name} has no output for {type(m).__name__}"))
+                continue
             data = pub.put(m)
             self.counters.by_output[pub.topic.name] += 1
             if pub is not self._events:

@@ -10,6 +10,7 @@ same, tick for tick, as one through Zenoh (lockstep makes both deterministic).
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -133,8 +134,8 @@ class InProcessRun(StackRun):
                 controller_node.ControllerService(c.controller), self._bus("controller"),
                 lockstep=c.controller.lockstep, announce=False)))
         for name, node in nodes:
-            self._spawn(name, lambda node=node: _run_closing(node.bus, node.run,
-                                                              self.services_stop))
+            self._spawn(name, functools.partial(_run_closing, node.bus, node.run,
+                                                self.services_stop))
         if "sim" in wanted:
             maze = self.maze
 

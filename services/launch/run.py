@@ -18,7 +18,7 @@ from typing import Any
 
 import msgspec
 from mazebot.common import topics as T
-from mazebot.common.bus import Bus, BusConfig, StopFlag, configure_logging
+from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag, configure_logging
 from mazebot.common.errors import MazebotError
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
@@ -58,7 +58,7 @@ class StackRun:
         self.quiet = quiet
         self.progress = Progress()
         self.supervisor: Supervisor | None = None
-        self.bus: Bus | None = None
+        self.bus: BaseBus | None = None
         self.t0 = 0.0
         self._exited_since: dict[str, float] = {}
 
