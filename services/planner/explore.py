@@ -34,7 +34,8 @@ from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import OPEN, Cell
 
 from .base import Planner
-from .registry import PLANNERS, make_planner
+from .competition import PHASES, TASKS, Competition, Strategy, Task, prove_state
+from .registry import make_planner, planner_names
 
 Sensing = Literal["cell", "lidar"]
 LIDAR_CELLS = 3
@@ -57,6 +58,14 @@ class ExploreResult(msgspec.Struct, frozen=True, kw_only=True):
     first_plan: list[Cell]
     plans: list[list[Cell]]
     known_edges: int
+    task: str = "reach"
+    #: competition: the shortest path is proven on known-open edges (reach: False).
+    proven: bool = False
+    speed_path: list[Cell] = msgspec.field(default_factory=list)
+    speed_moves: int = 0
+    speed_distance_cells: float = 0.0
+    #: moves per phase (competition): search, prove, return, speed_run.
+    phases: dict[str, dict[str, float]] = msgspec.field(default_factory=dict)
 
 
 def sense(true: Maze, known: Maze, cell: Cell, sensing: Sensing) -> int:
@@ -89,8 +98,15 @@ def shortest_in(known: Maze, start: Cell, goals: Sequence[Cell], *,
 
 
 def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
-            max_moves: int | None = None) -> ExploreResult:
-    """Explore ``true`` from its start to its goals with ``planner``, one cell per move."""
+            max_moves: int | None = None, task: Task = "reach",
+            strategy: Strategy = "home") -> ExploreResult:
+    """Explore ``true`` from its start to its goals with ``planner``, one cell per move;
+    ``task="competition"`` goes on through prove, return and the speed run
+    (:mod:`.competition`)."""
+    if task == "competition":
+        return compete(true, planner, sensing=sensing, max_moves=max_moves, strategy=strategy)
+    if task != "reach":
+        raise ValueError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
     goals = tuple(true.goals)
     goal_set = set(goals)
     known = true.unknown_copy()
@@ -130,6 +146,59 @@ def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
         first_plan=plans[0] if plans else [], plans=plans, known_edges=known.known_count())
 
 
+def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
+            max_moves: int | None = None, strategy: Strategy = "home") -> ExploreResult:
+    """A competition run on the grid: search, prove, return, speed run, one cell per move
+    (the robot senses in every phase)."""
+    goals = tuple(true.goals)
+    known = true.unknown_copy()
+    limit = max_moves if max_moves is not None else 16 * true.width * true.height + 16
+    truth = Grid.from_maze(true, diagonal=True)
+    comp = Competition(planner, start=true.start, goals=goals, strategy=strategy)
+    cell = true.start
+    sense(true, known, cell, sensing)
+    traversed = [cell]
+    plans: list[list[Cell]] = []
+    moves = {p: 0 for p in PHASES}
+    status = "move_limit"
+    for _ in range(limit + 1):
+        comp.arrive(known, cell)
+        if comp.done:
+            status = "reached"
+            break
+        if len(traversed) - 1 >= limit:
+            break
+        path = comp.plan(known, cell)
+        if path is None:
+            status = "no_path"
+            break
+        if len(path) < 2:
+            raise MazebotError(f"planner {planner.name} gave no move from {cell} in phase "
+                               f"{comp.phase}")
+        plans.append(path)
+        nxt = path[1]
+        if truth.cost(cell, nxt) == float("inf"):
+            raise MazebotError(f"planner {planner.name} moved {cell} -> {nxt} through a wall")
+        moves[comp.phase] += 1
+        cell = nxt
+        traversed.append(cell)
+        sense(true, known, cell, sensing)
+    shortest = shortest_in(known, true.start, goals) or []
+    optimal = shortest_in(true, true.start, goals)
+    sp = comp.speed_path
+    return ExploreResult(
+        planner=planner.name, sensing=sensing, diagonal=planner.diagonal,
+        reached=status == "reached", status=status, traversed=traversed,
+        moves=len(traversed) - 1, distance_cells=round(path_cost(traversed), 6),
+        shortest=shortest, shortest_moves=max(len(shortest) - 1, 0),
+        optimal_moves=len(optimal) - 1 if optimal else -1,
+        first_plan=plans[0] if plans else [], plans=plans, known_edges=known.known_count(),
+        task="competition", proven=prove_state(known, true.start, goals).proven,
+        speed_path=sp, speed_moves=max(len(sp) - 1, 0),
+        speed_distance_cells=round(path_cost(sp), 6) if sp else 0.0,
+        phases={p: {"moves": n} for p, n in moves.items()})
+
+
 def _cells(cells: Sequence[Cell]) -> str:
     return " ".join(f"({x},{y})" for x, y in cells)
 
@@ -153,13 +222,21 @@ def report(r: ExploreResult) -> str:
     if r.shortest:
         lines.append(f"shortest path found: {_cells(r.shortest)}, {r.shortest_moves} moves")
     lines.append(f"optimal (whole maze known): {r.optimal_moves} moves")
+    if r.task == "competition":
+        lines.append("phases: " + ", ".join(f"{p} {int(v['moves'])} moves"
+                                            for p, v in r.phases.items()))
+        lines.append(f"proven: {'yes' if r.proven else 'no'}")
+        if r.speed_path:
+            lines.append(f"speed run: {_cells(r.speed_path)}, {r.speed_moves} moves"
+                         + (f" ({r.speed_distance_cells:g} cells)" if r.diagonal else ""))
     return "\n".join(lines)
 
 
 def main(args: argparse.Namespace) -> int:
     maze = load_maze(args.maze, check_reachable=False)
     planner = make_planner(args.planner, diagonal=args.diagonal)
-    result = explore(maze, planner, sensing=args.sensing, max_moves=args.max_moves)
+    result = explore(maze, planner, sensing=args.sensing, max_moves=args.max_moves,
+                     task=args.task)
     if args.json:
         out = {"reached": result.reached, "status": result.status,
                "traversed": [list(c) for c in result.traversed], "moves": result.moves,
@@ -167,7 +244,14 @@ def main(args: argparse.Namespace) -> int:
                "optimal_moves": result.optimal_moves,
                "first_plan": [list(c) for c in result.first_plan],
                "distance_cells": result.distance_cells, "planner": result.planner,
-               "sensing": result.sensing, "diagonal": result.diagonal}
+               "sensing": result.sensing, "diagonal": result.diagonal,
+               "task": result.task}
+        if result.task == "competition":
+            out.update({"proven": result.proven,
+                        "speed_path": [list(c) for c in result.speed_path],
+                        "speed_moves": result.speed_moves,
+                        "speed_distance_cells": result.speed_distance_cells,
+                        "phases": result.phases})
         print(json.dumps(out))
     else:
         print(report(result))
@@ -181,7 +265,12 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mazebot explore", description=__doc__.split("\n\n")[0])
     p.add_argument("--maze", type=Path, default=None,
                    help="maze file (ASCII, mms num or .maz); default the seed maze")
-    p.add_argument("--planner", choices=sorted(PLANNERS), default="seed")
+    p.add_argument("--planner", default="seed",
+                   help="a planner name: " + ", ".join(planner_names())
+                        + " or one a plugin registers (docs/planners.md)")
+    p.add_argument("--task", choices=TASKS, default="reach",
+                   help="reach: stop at the goal (default); competition: search, prove the "
+                        "shortest path, return to the start, speed run")
     p.add_argument("--sensing", choices=("cell", "lidar"), default="cell")
     p.add_argument("--diagonal", action="store_true", help="allow diagonal moves")
     p.add_argument("--max-moves", type=int, default=None,
