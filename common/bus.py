@@ -140,7 +140,9 @@ class BaseBus:
         self.service = service
         self.ns = namespace
         self.inbox: queue.Queue[Received] = queue.Queue()
+        #: Rejected input by topic name, and by (key, reason).
         self.rejected: Counter[str] = Counter()
+        self.rejected_by: Counter[tuple[str, str]] = Counter()
         self.received: Counter[str] = Counter()
 
     def __enter__(self) -> Any:
@@ -212,9 +214,11 @@ class BaseBus:
                 self.subscribe(topic)
             return
 
+        wanted_topics = set(by_key.values())
+
         def on_sample(key: str, data: bytes, _ts: int | None) -> None:
-            topic = by_key.get(key)
-            if topic is not None:
+            topic = by_key.get(key) or T.topic_for_key(key, self.ns)
+            if topic is not None and topic in wanted_topics:
                 self._deliver(topic, key, data, self._to_inbox)
 
         self.subscribe_raw(T.all_topics_key(self.ns), on_sample)
@@ -224,16 +228,33 @@ class BaseBus:
 
     def _deliver(self, topic: T.Topic, key: str, payload: bytes,
                  deliver: Callable[[T.Topic, Any], None]) -> None:
-        """Decode at the edge: a malformed payload is logged with its key, counted, dropped."""
+        """Decode at the edge: a payload over the topic's size limit, one that does not
+        decode to the topic's type (unknown fields included), or one whose sender does not
+        match its key is logged (once per key and reason, with the count), counted, dropped."""
+        if len(payload) > topic.max_bytes:
+            self._reject(topic, key, "too_large", f"oversized {topic.type.__name__}",
+                         f"{len(payload)} bytes, over the {topic.max_bytes} allowed")
+            return
         try:
             msg = decode(payload, topic.type)
         except (msgspec.DecodeError, msgspec.ValidationError) as e:
-            self.rejected[topic.name] += 1
-            log.warning("%s: dropped malformed %s on %s (%d so far): %s", self.service,
-                        topic.type.__name__, key, self.rejected[topic.name], e)
+            self._reject(topic, key, "malformed", f"malformed {topic.type.__name__}", str(e))
+            return
+        source = topic.source_of(key)
+        if source is not None and getattr(msg, "source", source) != source:
+            self._reject(topic, key, "wrong_source", f"{topic.type.__name__} of another source",
+                         f"says it is from {msg.source!r}, sent on {source!r}'s key")
             return
         self.received[topic.name] += 1
         deliver(topic, msg)
+
+    def _reject(self, topic: T.Topic, key: str, reason: str, what: str, detail: str) -> None:
+        self.rejected[topic.name] += 1
+        self.rejected_by[(key, reason)] += 1
+        n = self.rejected_by[(key, reason)]
+        if n == 1 or n % 1000 == 0:  # once per key and reason, then a reminder with the count
+            log.warning("%s: dropped %s on %s (%d so far): %s", self.service, what, key, n,
+                        detail)
 
     def messages(self, stop: StopFlag, *, timeout_s: float = 0.1) -> Iterator[Received]:
         """Yield received messages until ``stop`` is set (checks it every ``timeout_s``)."""
@@ -319,7 +340,7 @@ class Bus(BaseBus):
 
     # ----- publish / subscribe -------------------------------------------------------------
     def publisher(self, topic: T.Topic) -> TypedPublisher:
-        key = topic.key(self.ns)
+        key = topic.publish_key(self.ns, self.service)
         pub = self.session.declare_publisher(
             key, congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE)

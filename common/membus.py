@@ -141,7 +141,7 @@ class MemoryBus(BaseBus):
             self._open = False
 
     def publisher(self, topic: T.Topic) -> TypedPublisher:
-        key = topic.key(self.ns)
+        key = topic.publish_key(self.ns, self.service)
         return TypedPublisher(lambda data: self.router.put(key, data), topic, key,
                               matching=lambda: self.router.matching(key))
 

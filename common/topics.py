@@ -10,7 +10,16 @@ from dataclasses import dataclass
 
 import msgspec
 
-from .messages import Event, LaserScan, MazeInfo, Odometry, Plan, VelocityCommand, WallMap
+from .messages import (
+    Event,
+    LaserScan,
+    MazeInfo,
+    Odometry,
+    Plan,
+    RecorderAck,
+    VelocityCommand,
+    WallMap,
+)
 
 DEFAULT_NAMESPACE = "bot"
 
@@ -25,20 +34,59 @@ class Topic:
     ros_topic: str
     publisher: str
     subscribers: tuple[str, ...]
+    #: One key per publishing service, ``<ns>/<suffix>/<service>``: the router's access
+    #: control lets each service put on its own key only, so the key names the sender.
+    per_source: bool = False
+    #: Payloads over this many bytes are dropped before decoding.
+    max_bytes: int = 4096
 
     def key(self, namespace: str = DEFAULT_NAMESPACE) -> str:
-        return f"{namespace}/{self.suffix}"
+        """The key expression to subscribe to (every source's key, for a per-source topic)."""
+        base = f"{namespace}/{self.suffix}"
+        return f"{base}/*" if self.per_source else base
+
+    def publish_key(self, namespace: str, source: str) -> str:
+        """The key ``source`` publishes this topic on."""
+        base = f"{namespace}/{self.suffix}"
+        return f"{base}/{source}" if self.per_source else base
+
+    def owns(self, suffix: str) -> bool:
+        """Whether a key suffix (the key without ``<ns>/``) belongs to this topic. A
+        per-source topic also owns its bare suffix, as recordings of earlier versions
+        have it."""
+        if suffix == self.suffix:
+            return True
+        head, sep, source = suffix.rpartition("/")
+        return self.per_source and bool(sep) and head == self.suffix and "/" not in source
+
+    def source_of(self, key: str) -> str | None:
+        """The publishing service named by a per-source key, else None."""
+        if not self.per_source:
+            return None
+        head, sep, source = key.rpartition("/")
+        return source if sep and head.endswith("/" + self.suffix) else None
 
 
 ODOM = Topic("odom", "odom", Odometry, "/odom", "sim", ("range_detect", "planner", "controller"))
-SCAN = Topic("scan", "scan", LaserScan, "/scan", "sim", ("range_detect",))
-OBSTACLES = Topic("obstacles", "obstacles", WallMap, "/obstacles", "range_detect", ("planner",))
-PLANNER = Topic("planner", "planner", Plan, "/planner", "planner", ("controller", "range_detect"))
+SCAN = Topic("scan", "scan", LaserScan, "/scan", "sim", ("range_detect",),
+             max_bytes=128 * 1024)
+OBSTACLES = Topic("obstacles", "obstacles", WallMap, "/obstacles", "range_detect", ("planner",),
+                  max_bytes=8 * 1024 * 1024)
+PLANNER = Topic("planner", "planner", Plan, "/planner", "planner", ("controller",),
+                max_bytes=1024 * 1024)
 CMD_VEL = Topic("cmd_vel", "cmd_vel", VelocityCommand, "/cmd_vel", "controller", ("sim",))
-EVENTS = Topic("events", "events", Event, "", "sim, planner, controller", ("recorder",))
+EVENTS = Topic("events", "events", Event, "", "every service, on its own key",
+               ("recorder", "run"), per_source=True, max_bytes=16 * 1024)
+#: The recorder's acknowledgement of each tick: in lockstep the simulator steps only once
+#: the recorder has the tick, so a recorder that dies stops the clock instead of losing it.
+RECORDER_ACK = Topic("recorder_ack", "recorder/ack", RecorderAck, "", "recorder", ("sim",))
+
+#: Who may end a run with an event of each kind (the owner's key is the only one believed).
+EVENT_OWNERS: dict[str, str] = {"goal_reached": "planner", "no_path": "planner",
+                                "collision": "sim"}
 
 #: Every published topic, in pipeline order.
-TOPICS: tuple[Topic, ...] = (ODOM, SCAN, OBSTACLES, PLANNER, CMD_VEL, EVENTS)
+TOPICS: tuple[Topic, ...] = (ODOM, SCAN, OBSTACLES, PLANNER, CMD_VEL, EVENTS, RECORDER_ACK)
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 
 
@@ -71,7 +119,7 @@ def topic(name: str) -> Topic:
 
 def all_topics_key(namespace: str = DEFAULT_NAMESPACE) -> str:
     """Key expression matching every published topic of a robot."""
-    return f"{namespace}/*"
+    return f"{namespace}/**"
 
 
 def alive_key(service: str, namespace: str = DEFAULT_NAMESPACE) -> str:
@@ -90,6 +138,6 @@ def topic_for_key(key: str, namespace: str = DEFAULT_NAMESPACE) -> Topic | None:
         return None
     suffix = key[len(prefix):]
     for t in TOPICS:
-        if t.suffix == suffix:
+        if t.owns(suffix):
             return t
     return None

@@ -15,6 +15,7 @@ from mazebot.common.messages import (
     LaserScan,
     Odometry,
     Plan,
+    RecorderAck,
     VelocityCommand,
 )
 
@@ -31,7 +32,9 @@ def sample(topic: T.Topic, stamp: int) -> object:
         "planner": Plan(stamp_ns=stamp, status="exploring", path=[(0, 0)], next_x_m=0.5,
                         next_y_m=0.5, planner="seed"),
         "cmd_vel": VelocityCommand(stamp_ns=stamp, linear_mps=0.1, angular_radps=0.0),
-        "events": Event(stamp_ns=stamp, kind="info", source="test", message="hello"),
+        # Sent by the "pytest" session: an event says who sent it, and the key must agree.
+        "events": Event(stamp_ns=stamp, kind="info", source="pytest", message="hello"),
+        "recorder_ack": RecorderAck(stamp_ns=stamp),
     }[topic.name]
 
 
@@ -96,7 +99,7 @@ def test_client_started_before_the_router_connects_once_it_is_up(tmp_path: Path)
                                log_dir=tmp_path)
         router.wait_for_line("router ready", timeout_s=20)
         probe.wait_for_line("probe ready", timeout_s=20)
-        with Bus(BusConfig(connect=[endpoint], namespace="late"), "late") as late:
+        with Bus(BusConfig(connect=[endpoint], namespace="late"), "pytest") as late:
             assert not late.wait_alive(["probe"], timeout_s=15), "probe liveliness token"
             late.publisher(T.EVENTS).put(sample(T.EVENTS, 7))  # type: ignore[arg-type]
             probe.wait_for_line("RECV events Event stamp=7 rejected=0", timeout_s=10)

@@ -69,7 +69,7 @@ def test_the_recorded_maze_and_any_namespace(tmp_path: Path) -> None:
     anyns = [(t.name, m.topic) for t, m, _ in iter_decoded(tmp_path / "r.mcap",
                                                           namespace=None, topics=T.TOPICS)]
     assert ("scan", "robot7/scan") in anyns
-    assert all(key == f"robot7/{name}" for name, key in anyns)
+    assert all(T.topic_for_key(key, "robot7") is T.BY_NAME[name] for name, key in anyns)
     assert list(iter_decoded(tmp_path / "r.mcap", namespace="bot", topics=T.TOPICS)) == []
 
 

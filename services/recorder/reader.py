@@ -221,9 +221,16 @@ class Recording(Generic[S]):
         """The selected topic a recorded key belongs to, or None."""
         if self.namespace is None:
             _, sep, suffix = key.partition("/")
-            return self._by_suffix.get(suffix) if sep else None
-        prefix = self.namespace + "/"
-        return self._by_suffix.get(key[len(prefix):]) if key.startswith(prefix) else None
+            if not sep:
+                return None
+        else:
+            prefix = self.namespace + "/"
+            if not key.startswith(prefix):
+                return None
+            suffix = key[len(prefix):]
+        found = self._by_suffix.get(suffix)
+        return found or next((t for t in self.topics
+                              if isinstance(t, T.Topic) and t.owns(suffix)), None)
 
     def _records(self) -> Iterator[BagMessage]:
         self.bags = []

@@ -88,7 +88,8 @@ def tick_groups(items: Sequence[tuple[T.Topic, BagMessage]]) -> list[TickGroup]:
 def expected_answers(bag: Bag, replayed: set[str]) -> dict[int, set[str]]:
     """stamp -> names of recorded topics, not replayed, that carry a message of that stamp
     (what the live services must answer in lockstep)."""
-    awaited = [t for t in T.TOPICS if t.name not in replayed and t is not T.EVENTS]
+    awaited = [t for t in T.TOPICS if t.name not in replayed
+               and t not in (T.EVENTS, T.RECORDER_ACK)]
     out: dict[int, set[str]] = {}
     for t, m in Recording(bag, namespace=bag.namespace, topics=awaited).undecoded():
         out.setdefault(m.log_time_ns, set()).add(t.name)
