@@ -17,7 +17,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from types import FrameType
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import msgspec
 import zenoh
@@ -29,6 +29,10 @@ from .messages import decode, encode
 log = logging.getLogger("mazebot.bus")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: A client session connects in attempts this long at first, then up to the longest: between
+#: two, the process's stop flag is looked at, so a signal stops a service that is still
+#: waiting for its router (zenoh.open blocks, signal handlers run only when it returns).
+CONNECT_ATTEMPTS_S = (0.25, 0.5)
 
 
 class BusConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -67,6 +71,10 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
 class StopFlag:
     """Set by SIGINT/SIGTERM: the first signal asks for a graceful stop, the second forces."""
 
+    #: The flag that receives this process's signals (the last one installed), if any: a
+    #: :class:`Bus` still connecting gives up when it has been signalled.
+    installed: ClassVar[StopFlag | None] = None
+
     def __init__(self) -> None:
         self.event = threading.Event()
         self._count = 0
@@ -75,7 +83,13 @@ class StopFlag:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGINT, self._handle)
             signal.signal(signal.SIGTERM, self._handle)
+            StopFlag.installed = self
         return self
+
+    @property
+    def signalled(self) -> bool:
+        """Whether a signal (not only :meth:`set`) asked for the stop."""
+        return self._count > 0
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         self._count += 1
@@ -285,41 +299,82 @@ class BaseBus:
         return chosen
 
 
+class Interrupted(SystemExit):
+    """A stop was asked for (a signal, or ``stop``) while the bus was still connecting.
+
+    Nothing had started, so this is a clean exit, code 0: a SystemExit goes through every
+    ``with`` and ``finally`` on its way out, and no ``except Exception`` takes it for an
+    error."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(0)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
 class Bus(BaseBus):
     """One Zenoh session of one service.
 
     A client session retries until a router answers (services: start order does not
     matter); with ``connect_timeout_s`` (tools such as ``mazebot status``) it fails instead
-    with a :class:`~common.errors.MazebotError` naming the endpoints."""
+    with a :class:`~common.errors.MazebotError` naming the endpoints. While it waits, a
+    signal to the process (its installed :class:`StopFlag`) or ``stop`` ends the wait with
+    :class:`Interrupted`."""
 
     def __init__(self, cfg: BusConfig, service: str, *,
-                 connect_timeout_s: float | None = None) -> None:
+                 connect_timeout_s: float | None = None, stop: StopFlag | None = None) -> None:
         super().__init__(service, cfg.namespace)
         self.cfg = cfg
         self.connect_timeout_s = connect_timeout_s
+        self.stop = stop
         self._session: zenoh.Session | None = None
         self._keep: list[Any] = []
 
     # ----- lifecycle ----------------------------------------------------------------------
     def __enter__(self) -> Bus:
-        conf = zenoh_config(self.cfg)
-        bounded = self.cfg.mode == "client" and self.connect_timeout_s is not None
-        if bounded:
-            assert self.connect_timeout_s is not None
-            if self.connect_timeout_s <= 0:
-                raise MazebotError(f"connect timeout must be > 0, got {self.connect_timeout_s}")
-            conf.insert_json5("connect/timeout_ms", str(int(self.connect_timeout_s * 1000)))
-            conf.insert_json5("connect/exit_on_failure", "true")
-        try:
-            self._session = zenoh.open(conf)
-        except zenoh.ZError as e:
-            if not bounded:
-                raise
-            raise MazebotError(
-                f"no zenoh router answered at {', '.join(self.cfg.connect) or '(no endpoint)'} "
-                f"within {self.connect_timeout_s:g} s (is `mazebot router` running there?)"
-            ) from e
+        if self.cfg.mode != "client":
+            self._session = zenoh.open(zenoh_config(self.cfg))
+            return self
+        if self.connect_timeout_s is not None and not self.connect_timeout_s > 0:
+            raise MazebotError(f"connect timeout must be > 0, got {self.connect_timeout_s}")
+        self._session = self._connect()
         return self
+
+    def _connect(self) -> zenoh.Session:
+        """A client session, connected in short attempts (CONNECT_ATTEMPTS_S) until a router
+        answers, ``connect_timeout_s`` runs out or a stop is asked for."""
+        where = ", ".join(self.cfg.connect) or "(no endpoint)"
+        deadline = (None if self.connect_timeout_s is None
+                    else time.monotonic() + self.connect_timeout_s)
+        n = 0
+        while True:  # bounded by the deadline, or by a signal
+            if self.stop is not None and self.stop.is_set() or (
+                    StopFlag.installed is not None and StopFlag.installed.signalled):
+                log.info("%s: stop asked for while connecting to %s: exiting", self.service,
+                         where)
+                raise Interrupted(f"{self.service}: stopped while connecting to {where}")
+            attempt_s = CONNECT_ATTEMPTS_S[min(n, len(CONNECT_ATTEMPTS_S) - 1)]
+            if deadline is not None:
+                attempt_s = min(attempt_s, deadline - time.monotonic())
+            conf = zenoh_config(self.cfg)
+            conf.insert_json5("connect/timeout_ms", str(max(1, int(attempt_s * 1000))))
+            conf.insert_json5("connect/exit_on_failure", "true")
+            try:
+                return zenoh.open(conf)
+            except zenoh.ZError as e:
+                if "Unable to connect" not in str(e):  # not a router missing: a bad config
+                    raise MazebotError(f"{self.service}: cannot open a zenoh session to "
+                                       f"{where}: {e}") from e
+                if deadline is not None and time.monotonic() >= deadline:
+                    raise MazebotError(
+                        f"no zenoh router answered at {where} within "
+                        f"{self.connect_timeout_s:g} s (is `mazebot router` running there?)"
+                    ) from e
+                if n == 0:
+                    log.info("%s: no router at %s yet: retrying", self.service, where)
+            n += 1
 
     def close(self) -> None:
         if self._session is not None:
