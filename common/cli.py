@@ -29,7 +29,10 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "bag": ("mazebot.services.recorder.baginfo", "cli", "inspect a recorded MCAP (bag info)"),
     "replay": ("mazebot.services.recorder.replay", "cli", "replay a recording onto the bus"),
     "plot": ("mazebot.services.controller.plot", "cli", "plots from a recorded run (plot pid)"),
-    "bench": ("mazebot.common.benchcli", "cli", "benchmarks: sim, range, planner"),
+    "bench": ("mazebot.common.benchcli", "cli", "benchmarks: sim, range, planner, stack, view"),
+    "view": ("mazebot.services.view.node", "cli", "watch the running stack live in Foxglove"),
+    "topic": ("mazebot.services.introspect", "cli",
+              "bus introspection: topic list, echo, hz (like ros2 topic)"),
 }
 
 
@@ -53,7 +56,10 @@ def usage() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
-    if not args or args[0] in ("-h", "--help", "help"):
+    if not args:
+        print(usage(), file=sys.stderr)
+        return 2
+    if args[0] in ("-h", "--help", "help"):
         print(usage())
         return 0
     if args[0] in ("-V", "--version"):

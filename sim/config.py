@@ -9,6 +9,21 @@ import msgspec
 Positive = Annotated[float, msgspec.Meta(gt=0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0)]
 
+#: The largest maze side, in cells, the simulator takes. All walls are one pybullet triangle
+#: mesh, and pybullet takes at most 131,072 vertices in one mesh: a 64x64 maze has at most
+#: 2 * 64 * 65 = 8,320 wall edges, 8 vertices each (66,560), whatever its layout. Four times
+#: the side of a classic 16x16 micromouse maze (docs/lifecycle.md).
+MAX_MAZE_SIDE = 64
+
+
+def check_maze_size(width: int, height: int, *, source: str) -> None:
+    """Refuse a maze above :data:`MAX_MAZE_SIDE`, naming ``source`` and the limit."""
+    if width > MAX_MAZE_SIDE or height > MAX_MAZE_SIDE:
+        from mazebot.common.errors import ConfigError
+
+        raise ConfigError(f"{source}: a {width}x{height} maze is above the simulator's limit "
+                          f"of {MAX_MAZE_SIDE}x{MAX_MAZE_SIDE} cells")
+
 
 class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Everything the simulator needs besides the maze. Lengths in metres, times in seconds.

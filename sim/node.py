@@ -32,7 +32,7 @@ from mazebot.common.service import (
     service_config,
 )
 
-from .config import SimConfig
+from .config import SimConfig, check_maze_size
 from .core import Simulation
 
 log = logging.getLogger("mazebot.sim")
@@ -147,8 +147,10 @@ def _main(args: argparse.Namespace) -> int:
     cfg = service_config(args.config, "sim.toml", SimConfig)
     cfg = override(cfg, mode=args.time_mode, tick_s=args.tick_s, scan_hz=args.scan_hz,
                    odom=args.odom, seed=args.seed, await_services=args.await_services,
-                   resend_s=args.resend_s)
+                   resend_s=args.resend_s, recorder_lag_s=args.recorder_lag_s,
+                   max_sim_s=args.max_sim_s)
     maze = load_maze(args.maze, check_reachable=False)  # an unsolvable maze is a valid world
+    check_maze_size(maze.width, maze.height, source=f"--maze {maze.source}")
     stop = StopFlag().install()
     return main(cfg, maze, bus_config(args), stop=stop, max_ticks=args.max_ticks)
 

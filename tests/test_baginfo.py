@@ -3,6 +3,8 @@ recovered), not-MCAP input (exit 2, a clear error)."""
 
 from __future__ import annotations
 
+import re
+import subprocess
 from collections import Counter
 from pathlib import Path
 
@@ -39,9 +41,10 @@ def test_info_of_a_finished_recording(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "Duration:          3.900 s" in out
     assert f"Messages:          {sum(counts.values())}" in out
     assert "maze=seed.txt" in out and "planner=astar" in out
-    for line in ("bot/odom            mazebot.Odometry", "bot/foxglove/walls  foxglove.Sce",
-                 "bot/foxglove/tf     foxglove.FrameTransform"):
-        assert line in out, out
+    for topic, schema, enc in (("bot/odom", "mazebot.Odometry", "json"),
+                               ("bot/foxglove/walls", "foxglove.SceneUpdate", "protobuf"),
+                               ("bot/foxglove/tf", "foxglove.FrameTransform", "protobuf")):
+        assert re.search(rf"^  {topic} +{schema} .* {enc}$", out, re.M), out
     odom = next(ln for ln in out.splitlines() if ln.strip().startswith("bot/odom "))
     assert f" {counts['bot/odom']} " in odom and "10.00 Hz" in odom
     info = bag_info(path)
@@ -81,3 +84,24 @@ def test_not_mcap_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture
 def test_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cli(["info", str(tmp_path / "nope.mcap")]) == 2
     assert "cannot read" in capsys.readouterr().err
+
+
+def test_info_into_a_pipe_closed_early_ends_without_a_traceback(tmp_path: Path) -> None:
+    """``mazebot bag info FILE | head``: the reader has gone before the output is written
+    (closed here before the command starts writing, so every write meets a closed pipe)."""
+    import os
+
+    from tests.helpers import mazebot_cmd, python_env
+
+    path = tmp_path / "run.mcap"
+    make_bag(path)
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        info = subprocess.run([*mazebot_cmd(), "bag", "info", str(path)], env=python_env(),
+                              stdout=write_end, stderr=subprocess.PIPE, timeout=60)
+    finally:
+        os.close(write_end)
+    err = info.stderr.decode()
+    assert info.returncode == 0, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from mazebot.common import topics as T
 from mazebot.common.messages import Event, MazeInfo, Plan, encode
-from mazebot.services.recorder import fxtypes as fx
 from mazebot.services.recorder.foxglove import CHANNELS, FoxgloveScene, wall_categories
 from mazebot.services.recorder.reader import read_bag
 from mazebot.services.recorder.writer import BagWriter, stamp_of
@@ -21,11 +20,11 @@ from mcap.reader import make_reader
 
 from tests.recorder_samples import (
     TICK_NS,
-    assert_all_fields_present,
     lockstep_run,
     seed_maze,
     validate,
 )
+from tests.test_foxglove_schemas import check_message
 
 
 class FakeClock:
@@ -59,8 +58,12 @@ def test_every_key_gets_its_channel_schema_bytes_and_stamps(tmp_path: Path) -> N
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             counts[channel.topic] += 1
             assert schema is not None
-            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
-            validate(schema.data, message.data)
+            if schema.encoding == "protobuf":  # the Foxglove channels (foxglove-sdk)
+                assert channel.message_encoding == "protobuf"
+                check_message(schema.name, message.data)
+            else:
+                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+                validate(schema.data, message.data)
             assert message.log_time == message.publish_time
             topic = T.topic_for_key(channel.topic, "bot")
             if topic is not None:
@@ -120,7 +123,9 @@ def test_flush_every_interval_leaves_a_recoverable_prefix(tmp_path: Path) -> Non
     assert bag.meta("maze") is None and bag.namespace == "bot"
 
 
-def test_foxglove_messages_match_their_schemas_with_every_field() -> None:
+def test_foxglove_messages_decode_with_the_official_schemas() -> None:
+    from tests.test_foxglove_channels import check_derived
+
     scene = FoxgloveScene()
     out = scene.set_maze(seed_maze().to_info())
     for t, m in lockstep_run(12):
@@ -129,36 +134,14 @@ def test_foxglove_messages_match_their_schemas_with_every_field() -> None:
                                             message="bump", x_m=1.0, y_m=2.0, cell=(1, 2)))
     seen = Counter(d.channel for d in out)
     assert set(seen) == set(CHANNELS)
-    for d in out:
-        schema = fx.schema_of(CHANNELS[d.channel])
-        validate(json.dumps(schema).encode(), d.data)
-        assert_all_fields_present(json.loads(d.data), schema)
-    log = json.loads([d for d in out if d.channel == "foxglove/log"][-1].data)
-    assert log["level"] == fx.LogLevel.ERROR and log["timestamp"] == {"sec": 0, "nsec": 5}
-    tf = json.loads([d for d in out if d.channel == "foxglove/tf"][0].data)
-    assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("map", "base_link")
-    assert tf["rotation"]["z"] == pytest.approx(np.sin(np.pi / 4))
-
-
-@pytest.mark.parametrize("typ", fx.TOP_LEVEL, ids=lambda t: t.__name__)
-def test_foxglove_schemas_are_complete_and_named(typ: type[msgspec.Struct]) -> None:
-    schema = fx.schema_of(typ)
-    assert schema["title"] == f"foxglove.{typ.__name__}"
-    assert schema["required"] == list(typ.__struct_fields__)
-    text = json.dumps(schema)
-    assert "$ref" not in text  # every nested type inlined, as Foxglove's own schemas
-
-    def walk(s: dict[str, object]) -> None:
-        if s.get("type") == "object" and s.get("title") not in ("time", "duration"):
-            props = s["properties"]
-            assert isinstance(props, dict)
-            assert s["required"] == list(props)
-            for p in props.values():
-                walk(p)
-        if s.get("type") == "array":
-            walk(s["items"])  # type: ignore[arg-type]
-
-    walk(schema)
+    parsed = [(d.channel, check_derived(d)) for d in out]
+    log = [pb for ch, pb in parsed if ch == "foxglove/log"][-1]
+    assert log.level == 4 and (log.timestamp.seconds, log.timestamp.nanos) == (0, 5)
+    tf = [pb for ch, pb in parsed if ch == "foxglove/tf"][0]
+    assert (tf.parent_frame_id, tf.child_frame_id) == ("map", "base_link")
+    assert tf.rotation.z == pytest.approx(np.sin(np.pi / 4))
+    status = [st for ch, st in parsed if ch == "foxglove/status"]
+    assert len(status) == 12 and status[-1]["planner"] == "astar"
 
 
 def test_wall_categories_known_unknown_missed_phantom() -> None:
@@ -179,11 +162,17 @@ def test_plan_scene_only_on_change() -> None:
     scene = FoxgloveScene()
     p = Plan(stamp_ns=0, status="exploring", path=[(0, 0), (0, 1)], next_x_m=0.5,
              next_y_m=0.5, planner="astar")
-    assert len(scene.on_message(T.PLANNER, p)) == 1
-    assert scene.on_message(T.PLANNER, msgspec.structs.replace(p, stamp_ns=1)) == []
+    def channels(plan: Plan) -> list[str]:
+        return [d.channel for d in scene.on_message(T.PLANNER, plan)]
+
+    # The status goes out with every plan, the scene only when the plan changes.
+    assert channels(p) == ["foxglove/status", "foxglove/plan"]
+    assert channels(msgspec.structs.replace(p, stamp_ns=1)) == ["foxglove/status"]
     empty = msgspec.structs.replace(p, stamp_ns=2, path=[], status="no_path")
-    (d,) = scene.on_message(T.PLANNER, empty)
-    assert json.loads(d.data)["entities"][0]["lines"] == []
+    (d,) = [d for d in scene.on_message(T.PLANNER, empty) if d.channel == "foxglove/plan"]
+    from tests.test_foxglove_schemas import check_message
+
+    assert list(check_message("foxglove.SceneUpdate", d.data).entities[0].lines) == []
     info = seed_maze().to_info()
     assert isinstance(info, MazeInfo)
 

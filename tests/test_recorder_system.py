@@ -15,12 +15,13 @@ import pytest
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus
 from mazebot.common.messages import encode
-from mazebot.services.recorder.foxglove import CHANNELS
+from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
 from mazebot.services.recorder.reader import read_bag
 from mcap.reader import make_reader
 
 from tests.helpers import mazebot_cmd, python_env, wait_until
 from tests.recorder_samples import lockstep_run, seed_maze, validate
+from tests.test_foxglove_schemas import check_message
 
 NS = "test"
 
@@ -81,7 +82,10 @@ def test_recorder_records_every_message_of_a_lockstep_run(bus: Bus, service: Any
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             assert schema is not None, channel.topic
-            validate(schema.data, message.data)
+            if schema.encoding == "protobuf":  # the Foxglove channels (foxglove-sdk)
+                check_message(schema.name, message.data)
+            else:
+                validate(schema.data, message.data)
             counts[channel.topic] += 1
             schemas[channel.topic] = schema.name
             recorded.setdefault(channel.topic, []).append(message.data)
@@ -91,10 +95,10 @@ def test_recorder_records_every_message_of_a_lockstep_run(bus: Bus, service: Any
         assert counts[key] == n, f"{key}: recorded {counts[key]} of {n} sent"
         assert recorded[key] == payloads[key], f"{key}: bytes differ from those sent"
     assert counts[maze_key] == 1 and recorded[maze_key] == [encode(maze.to_info())]
-    for name, typ in CHANNELS.items():
+    for name in CHANNELS:
         key = f"{NS}/{name}"
         assert counts[key] > 0, f"no Foxglove channel {key}"
-        assert schemas[key] == f"foxglove.{typ.__name__}"
+        assert schemas[key] == channel_schema(name).name
     assert counts[f"{NS}/foxglove/scan"] == sent[T.SCAN.key(NS)]
     assert counts[f"{NS}/foxglove/tf"] == sent[T.ODOM.key(NS)]
     assert counts[f"{NS}/foxglove/log"] == sent[T.EVENTS.key(NS)]

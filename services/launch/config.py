@@ -24,6 +24,9 @@ from mazebot.common.errors import ConfigError
 from mazebot.common.mazeio import seed_maze_path
 
 ALL_SERVICES = ("router", "recorder", "range_detect", "planner", "controller", "sim")
+#: Known but not started unless asked for (``services``, ``mazebot run --view``): the live
+#: Foxglove view is off the critical path and nobody waits for it.
+OPTIONAL_SERVICES = ("view",)
 #: Never restarted after a crash: a new simulator would start its world and clock again at
 #: tick 0.
 NEVER_RESTARTED = ("sim",)
@@ -31,7 +34,7 @@ NEVER_RESTARTED = ("sim",)
 #: The programs' own config files in a config folder (``--config-dir``) or ``deploy/``.
 SERVICE_CONFIGS = {"recorder": "recorder.toml", "range_detect": "range_detect.toml",
                    "planner": "planner.toml", "controller": "controller.toml",
-                   "sim": "sim.toml"}
+                   "sim": "sim.toml", "view": "view.toml"}
 ROUTER_CONFIG = "zenoh/router.json5"
 BUS_CONFIG = "bus.toml"
 CONF_NAME = "supervisord.conf"
@@ -61,6 +64,8 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: A program that crashes is restarted after this delay, at most this many times.
     restart_delay_s: float = 1.0
     restart_limit: int = 5
+    #: The live view's WebSocket port (``--view-port``); None = view.toml's.
+    view_port: int | None = None
     #: Services the simulator waits for (liveliness tokens) before its first tick.
     await_services: list[str] = msgspec.field(
         default_factory=lambda: ["range_detect", "planner", "controller", "recorder"])
@@ -131,9 +136,10 @@ class StackPlan:
 
 def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
     """The process graph of ``cfg`` for ``run_dir`` (nothing is started or written)."""
-    unknown = set(cfg.services) - set(ALL_SERVICES)
+    unknown = set(cfg.services) - set(ALL_SERVICES) - set(OPTIONAL_SERVICES)
     if unknown:
-        raise ConfigError(f"services: unknown {sorted(unknown)}; known {list(ALL_SERVICES)}")
+        raise ConfigError(f"services: unknown {sorted(unknown)}; known "
+                          f"{list(ALL_SERVICES + OPTIONAL_SERVICES)}")
     run_dir = run_dir.resolve()
     conf_dir = cfg.config_folder()
     router = cfg.router
@@ -173,6 +179,8 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
                                 "--mode", cfg.mode, *planner_flags)),
         "controller": (30, service("controller", "--mode", cfg.mode)),
         "sim": (40, service("sim", "--maze", maze, "--mode", cfg.mode, *sim_flags)),
+        "view": (50, service("view", *(["--port", str(cfg.view_port)]
+                                       if cfg.view_port is not None else []))),
     }
     programs = [Program(name, cmd, prio, name in cfg.services,
                         # never restarted: a new simulator starts again at tick 0

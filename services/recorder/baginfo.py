@@ -157,4 +157,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cli(argv: list[str] | None = None) -> int:
-    return run_cli("mazebot bag", _info, build_parser(), argv)
+    from mazebot.common.pipes import quiet_broken_pipe
+
+    return quiet_broken_pipe(lambda: run_cli("mazebot bag", _info, build_parser(), argv))

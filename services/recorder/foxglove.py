@@ -1,8 +1,12 @@
-"""Bus messages to Foxglove's schemas: what the 3D panel draws of a run.
+"""Bus messages to Foxglove's schemas: what the 3D panel, the plots and the logs show of a run.
 
-Pure: no zenoh, no MCAP. :class:`FoxgloveScene` is fed the decoded bus messages in the order
-they were recorded (and the true maze when the simulator's queryable answers) and returns the
-Foxglove messages to write, each stamped with the simulation time of its source:
+One code path for the recording and the live view (``mazebot view``): :class:`FoxgloveScene`
+is fed the decoded bus messages in the order they were published (and the true maze when the
+simulator's queryable answers) and returns the Foxglove messages to write or send, each
+stamped with the simulation time of its source. The messages are built with the official
+``foxglove-sdk`` schema types (``foxglove.messages``) and encoded by it (protobuf, with the
+SDK's schema: the Foxglove app decodes them natively), so the channels cannot drift from
+Foxglove's schemas.
 
 - ``walls`` (``foxglove.SceneUpdate``): the true maze walls as cubes, coloured by what the
   robot's map (``obstacles``) knows of each: known (mapped as a wall), unknown (not yet
@@ -11,36 +15,53 @@ Foxglove messages to write, each stamped with the simulation time of its source:
   alone. Emitted when the map's version changes or the maze arrives.
 - ``plan`` (``foxglove.SceneUpdate``): the planned path as a line through cell centres and
   the current waypoint as a sphere; emitted when the plan changes.
+- ``robot`` (``foxglove.SceneUpdate``): the robot drawn from ``sim/burger.urdf`` (its visual
+  cylinders and spheres, in ``base_link``, frame-locked) and a heading arrow; emitted with
+  the first odometry.
 - ``tf`` (``foxglove.FrameTransform``): map -> base_link from each odom.
-- ``scan`` (``foxglove.LaserScan``): each scan in base_link. Rays with no return keep the
-  finite value the simulator gives them (range_max + 1), so they show as a ring just beyond
-  the LIDAR's reach.
+- ``scan`` (``foxglove.LaserScan``): each scan in base_link. A ray with no return (range >
+  range_max, see docs/conventions.md) is sent as +inf (REP-117's "no return"), which
+  Foxglove does not draw, instead of the bus's finite range_max + 1 ring.
 - ``trail`` (``foxglove.PosesInFrame``): the path the robot drove, every ``trail_every``
   odometry messages.
 - ``log`` (``foxglove.Log``): each event.
+- ``status`` (JSON, ``mazebot.RunStatus``): per plan, the plan's status, cells, moves so far,
+  the cross-track error (the controller's metric: distance from the segment between the last
+  two waypoints) and the controller's distance and heading errors, for plot and state panels.
 """
 
 from __future__ import annotations
 
+import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from importlib import resources
+from typing import Any
 
 import msgspec
 import numpy as np
+from foxglove import messages as fm
 from mazebot.common import topics as T
 from mazebot.common.maze import Maze
 from mazebot.common.messages import (
     OPEN,
     UNKNOWN,
     WALL,
+    Cell,
     Event,
     LaserScan,
     MazeInfo,
     Odometry,
     Plan,
+    VelocityCommand,
     WallMap,
+    json_schema,
 )
+from mazebot.services.controller.core import cross_track_m
 
-from . import fxtypes as fx
+#: base_link's height above the floor: the wheel axle (docs/conventions.md, sim/robot.py;
+#: not imported from there, which would load pybullet).
+AXLE_HEIGHT_M = 0.033
 
 
 class SceneConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -55,31 +76,79 @@ class SceneConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     trail_min_step_m: float = 0.05
 
 
-#: Derived channel name (under the namespace) -> Foxglove type.
-CHANNELS: dict[str, type[msgspec.Struct]] = {
-    "foxglove/walls": fx.SceneUpdate,
-    "foxglove/plan": fx.SceneUpdate,
-    "foxglove/tf": fx.FrameTransform,
-    "foxglove/scan": fx.LaserScan,
-    "foxglove/trail": fx.PosesInFrame,
-    "foxglove/log": fx.Log,
+class RunStatus(msgspec.Struct, frozen=True, kw_only=True):
+    """The run's state at one plan, for Foxglove's plot and state panels."""
+
+    stamp_ns: int
+    status: str
+    planner: str
+    cell: Cell
+    arrived: Cell
+    moves: int
+    path_cells: int
+    replans: int
+    map_version: int
+    cross_track_m: float
+    distance_error_m: float
+    heading_error_rad: float
+
+
+#: Derived channel name (under the namespace) -> its type: a ``foxglove.messages`` type
+#: (protobuf, the SDK's schema) or a msgspec Struct (JSON, its JSON Schema).
+CHANNELS: dict[str, type[Any]] = {
+    "foxglove/walls": fm.SceneUpdate,
+    "foxglove/plan": fm.SceneUpdate,
+    "foxglove/robot": fm.SceneUpdate,
+    "foxglove/tf": fm.FrameTransform,
+    "foxglove/scan": fm.LaserScan,
+    "foxglove/trail": fm.PosesInFrame,
+    "foxglove/log": fm.Log,
+    "foxglove/status": RunStatus,
 }
+
+
+@dataclass(frozen=True)
+class ChannelSchema:
+    """How one derived channel is written: MCAP/WebSocket schema and message encodings."""
+
+    name: str
+    encoding: str
+    data: bytes
+    message_encoding: str
+
+
+def channel_schema(channel: str) -> ChannelSchema:
+    """The schema of a derived channel (a name in :data:`CHANNELS`)."""
+    typ = CHANNELS[channel]
+    if issubclass(typ, msgspec.Struct):
+        return ChannelSchema(f"mazebot.{typ.__name__}", "jsonschema",
+                             msgspec.json.encode(json_schema(typ)), "json")
+    s = typ.get_schema()
+    return ChannelSchema(s.name, s.encoding, bytes(s.data), "protobuf")
+
+
+def _rgba(r: float, g: float, b: float, a: float) -> fm.Color:
+    return fm.Color(r=r, g=g, b=b, a=a)
+
 
 #: Wall colours by category.
-COLORS: dict[str, fx.Color] = {
-    "known": fx.Color(r=0.15, g=0.35, b=0.85, a=1.0),
-    "unknown": fx.Color(r=0.6, g=0.6, b=0.6, a=0.35),
-    "missed": fx.Color(r=0.9, g=0.1, b=0.1, a=1.0),
-    "phantom": fx.Color(r=0.9, g=0.2, b=0.9, a=0.8),
-    "start": fx.Color(r=0.2, g=0.4, b=1.0, a=0.35),
-    "goal": fx.Color(r=0.1, g=0.8, b=0.2, a=0.45),
-    "path": fx.Color(r=0.1, g=0.8, b=0.2, a=1.0),
-    "waypoint": fx.Color(r=1.0, g=0.8, b=0.0, a=1.0),
+COLORS: dict[str, tuple[float, float, float, float]] = {
+    "known": (0.15, 0.35, 0.85, 1.0),
+    "unknown": (0.6, 0.6, 0.6, 0.35),
+    "missed": (0.9, 0.1, 0.1, 1.0),
+    "phantom": (0.9, 0.2, 0.9, 0.8),
+    "start": (0.2, 0.4, 1.0, 0.35),
+    "goal": (0.1, 0.8, 0.2, 0.45),
+    "path": (0.1, 0.8, 0.2, 1.0),
+    "waypoint": (1.0, 0.8, 0.0, 1.0),
+    "robot": (0.25, 0.25, 0.28, 1.0),
+    "wheel": (0.08, 0.08, 0.08, 1.0),
+    "heading": (1.0, 0.45, 0.0, 1.0),
 }
 
-_LEVELS = {"collision": fx.LogLevel.ERROR, "no_path": fx.LogLevel.WARNING,
-           "timeout": fx.LogLevel.WARNING, "goal_reached": fx.LogLevel.INFO,
-           "info": fx.LogLevel.INFO}
+_LEVELS = {"collision": fm.LogLevel.Error, "error": fm.LogLevel.Error,
+           "no_path": fm.LogLevel.Warning, "timeout": fm.LogLevel.Warning,
+           "goal_reached": fm.LogLevel.Info, "info": fm.LogLevel.Info}
 
 
 @dataclass(frozen=True)
@@ -89,6 +158,24 @@ class Derived:
     channel: str
     stamp_ns: int
     data: bytes
+
+
+def timestamp(ns: int) -> fm.Timestamp:
+    return fm.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def _pose(x: float = 0.0, y: float = 0.0, z: float = 0.0,
+          q: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)) -> fm.Pose:
+    return fm.Pose(position=fm.Vector3(x=x, y=y, z=z),
+                   orientation=fm.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
 
 
 def wall_categories(truth: Maze | None, mapped: Maze | None
@@ -110,13 +197,65 @@ def wall_categories(truth: Maze | None, mapped: Maze | None
 
 
 def _box(x: float, y: float, z: float, sx: float, sy: float, sz: float,
-         color: fx.Color) -> fx.CubePrimitive:
-    return fx.CubePrimitive(pose=fx.Pose(position=fx.Vector3(x=x, y=y, z=z)),
-                            size=fx.Vector3(x=sx, y=sy, z=sz), color=color)
+         color: str) -> fm.CubePrimitive:
+    return fm.CubePrimitive(pose=_pose(x, y, z), size=fm.Vector3(x=sx, y=sy, z=sz),
+                            color=_rgba(*COLORS[color]))
 
 
+# ----- the robot model -------------------------------------------------------------------------
+def _floats(text: str | None, n: int = 3) -> tuple[float, ...]:
+    vals = tuple(float(v) for v in (text or "").split())
+    return vals if len(vals) == n else (0.0,) * n
+
+
+def _origin(el: ET.Element | None) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    o = el.find("origin") if el is not None else None
+    if o is None:
+        return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    return _floats(o.get("xyz")), _floats(o.get("rpy"))
+
+
+def robot_primitives(urdf: str) -> tuple[list[fm.CylinderPrimitive], list[fm.SpherePrimitive]]:
+    """The visual (else collision) cylinders and spheres of a URDF's links, in its root
+    link's frame: joint offsets one level deep from the root, as the burger's are (their
+    rpy is 0); each shape's own rpy is kept, which is how the wheels lie sideways."""
+    root = ET.fromstring(urdf)
+    offsets: dict[str, tuple[float, ...]] = {}
+    for j in root.iter("joint"):
+        child = j.find("child")
+        if child is not None:
+            offsets[child.get("link", "")] = _origin(j)[0]
+    cylinders: list[fm.CylinderPrimitive] = []
+    spheres: list[fm.SpherePrimitive] = []
+    for link in root.iter("link"):
+        jx, jy, jz = offsets.get(link.get("name", ""), (0.0, 0.0, 0.0))
+        colour = "wheel" if "wheel" in link.get("name", "") else "robot"
+        # A link without a visual (the burger's caster) is drawn from its collision shape.
+        for vis in link.findall("visual") or link.findall("collision"):
+            (x, y, z), rpy = _origin(vis)
+            pose = _pose(jx + x, jy + y, jz + z, _quat(*rpy))
+            geo = vis.find("geometry")
+            cyl = geo.find("cylinder") if geo is not None else None
+            sph = geo.find("sphere") if geo is not None else None
+            if cyl is not None:
+                d, h = 2 * float(cyl.get("radius", 0)), float(cyl.get("length", 0))
+                cylinders.append(fm.CylinderPrimitive(
+                    pose=pose, size=fm.Vector3(x=d, y=d, z=h), bottom_scale=1.0,
+                    top_scale=1.0, color=_rgba(*COLORS[colour])))
+            elif sph is not None:
+                d = 2 * float(sph.get("radius", 0))
+                spheres.append(fm.SpherePrimitive(pose=pose, size=fm.Vector3(x=d, y=d, z=d),
+                                                  color=_rgba(*COLORS[colour])))
+    return cylinders, spheres
+
+
+def burger_urdf() -> str:
+    return resources.files("mazebot.sim").joinpath("burger.urdf").read_text()
+
+
+# ----- the converter ---------------------------------------------------------------------------
 class FoxgloveScene:
-    """Turns recorded bus messages into Foxglove messages (see the module docstring)."""
+    """Turns bus messages into Foxglove messages (see the module docstring)."""
 
     def __init__(self, cfg: SceneConfig | None = None) -> None:
         self.cfg = cfg or SceneConfig()
@@ -124,9 +263,15 @@ class FoxgloveScene:
         self.mapped: Maze | None = None
         self._map_version: int | None = None
         self._last_plan: tuple[object, ...] | None = None
-        self._trail: list[fx.Pose] = []
+        self._trail: list[fm.Pose] = []
         self._last_trail_xy: tuple[float, float] | None = None
         self._odom_count = 0
+        self._odoms: dict[int, Odometry] = {}
+        self._cmd: VelocityCommand | None = None
+        self._waypoints: tuple[tuple[float, float] | None, tuple[float, float] | None] = (
+            None, None)
+        self._arrived: Cell | None = None
+        self.moves = 0
         self.last_stamp_ns = 0
 
     # ----- inputs -----------------------------------------------------------------------
@@ -149,32 +294,46 @@ class FoxgloveScene:
             return self._plan(msg)
         if isinstance(msg, Event):
             return [self._log(msg)]
+        if isinstance(msg, VelocityCommand):
+            self._cmd = msg
         return []
+
+    def robot(self, stamp_ns: int) -> Derived:
+        """The robot model (``foxglove/robot``)."""
+        cylinders, spheres = robot_primitives(burger_urdf())
+        arrow = fm.ArrowPrimitive(pose=_pose(0.0, 0.0, 0.16), shaft_length=0.12,
+                                  shaft_diameter=0.02, head_length=0.05, head_diameter=0.05,
+                                  color=_rgba(*COLORS["heading"]))
+        entity = fm.SceneEntity(timestamp=timestamp(stamp_ns), frame_id="base_link",
+                                id="robot", frame_locked=True, cylinders=cylinders,
+                                spheres=spheres, arrows=[arrow],
+                                metadata=[fm.KeyValuePair(key="model", value="burger.urdf")])
+        return Derived("foxglove/robot", stamp_ns, fm.SceneUpdate(entities=[entity]).encode())
 
     # ----- conversions ------------------------------------------------------------------
     def _walls(self, stamp_ns: int) -> Derived:
         c = self.cfg
         ref = self.truth or self.mapped
-        entities: list[fx.SceneEntity] = []
-        t = fx.Time.from_ns(stamp_ns)
+        entities: list[fm.SceneEntity] = []
+        t = timestamp(stamp_ns)
         if ref is not None:
             s, th, hz = ref.cell_size_m, c.wall_thickness_m, c.wall_height_m
             for name, (hmask, vmask) in wall_categories(self.truth, self.mapped).items():
-                cubes = [_box((i + 0.5) * s, j * s, hz / 2, s + th, th, hz, COLORS[name])
+                cubes = [_box((i + 0.5) * s, j * s, hz / 2, s + th, th, hz, name)
                          for j, i in np.argwhere(hmask).tolist()]
-                cubes += [_box(i * s, (j + 0.5) * s, hz / 2, th, s + th, hz, COLORS[name])
+                cubes += [_box(i * s, (j + 0.5) * s, hz / 2, th, s + th, hz, name)
                           for j, i in np.argwhere(vmask).tolist()]
-                entities.append(fx.SceneEntity(
+                entities.append(fm.SceneEntity(
                     timestamp=t, frame_id="map", id=f"walls/{name}", cubes=cubes,
-                    metadata=[fx.KeyValuePair(key="category", value=name),
-                              fx.KeyValuePair(key="count", value=str(len(cubes)))]))
+                    metadata=[fm.KeyValuePair(key="category", value=name),
+                              fm.KeyValuePair(key="count", value=str(len(cubes)))]))
             tiles = [_box((ref.start[0] + 0.5) * s, (ref.start[1] + 0.5) * s, 0.005,
-                          s * 0.9, s * 0.9, 0.01, COLORS["start"])]
+                          s * 0.9, s * 0.9, 0.01, "start")]
             tiles += [_box((g[0] + 0.5) * s, (g[1] + 0.5) * s, 0.005, s * 0.9, s * 0.9, 0.01,
-                           COLORS["goal"]) for g in ref.goals]
-            entities.append(fx.SceneEntity(timestamp=t, frame_id="map", id="cells",
+                           "goal") for g in ref.goals]
+            entities.append(fm.SceneEntity(timestamp=t, frame_id="map", id="cells",
                                            cubes=tiles))
-        return Derived("foxglove/walls", stamp_ns, fx.encode(fx.SceneUpdate(entities=entities)))
+        return Derived("foxglove/walls", stamp_ns, fm.SceneUpdate(entities=entities).encode())
 
     def _map(self, msg: WallMap) -> list[Derived]:
         if self.mapped is None or (self.mapped.width, self.mapped.height) != (msg.width,
@@ -188,65 +347,96 @@ class FoxgloveScene:
         return [self._walls(msg.stamp_ns)]
 
     def _plan(self, msg: Plan) -> list[Derived]:
+        out = [self._status(msg)]
         key = (msg.status, tuple(map(tuple, msg.path)), msg.next_x_m, msg.next_y_m)
         if key == self._last_plan:
-            return []
+            return out
         self._last_plan = key
         c = self.cfg
         ref = self.truth or self.mapped
         s = ref.cell_size_m if ref is not None else 1.0
-        t = fx.Time.from_ns(msg.stamp_ns)
-        points = [fx.Point3(x=(i + 0.5) * s, y=(j + 0.5) * s, z=0.03) for i, j in msg.path]
-        lines = [fx.LinePrimitive(type=fx.LineType.LINE_STRIP, pose=fx.Pose(),
+        points = [fm.Point3(x=(i + 0.5) * s, y=(j + 0.5) * s, z=0.03) for i, j in msg.path]
+        lines = [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=_pose(),
                                   thickness=c.path_thickness_m, scale_invariant=False,
-                                  points=points, color=COLORS["path"])] if points else []
+                                  points=points, color=_rgba(*COLORS["path"]))
+                 ] if points else []
         d = c.waypoint_diameter_m
-        sphere = fx.SpherePrimitive(
-            pose=fx.Pose(position=fx.Vector3(x=msg.next_x_m, y=msg.next_y_m, z=d / 2)),
-            size=fx.Vector3(x=d, y=d, z=d), color=COLORS["waypoint"])
-        entity = fx.SceneEntity(
-            timestamp=t, frame_id="map", id="plan", lines=lines, spheres=[sphere],
-            metadata=[fx.KeyValuePair(key="status", value=msg.status),
-                      fx.KeyValuePair(key="planner", value=msg.planner),
-                      fx.KeyValuePair(key="path_cells", value=str(len(msg.path)))])
-        return [Derived("foxglove/plan", msg.stamp_ns,
-                        fx.encode(fx.SceneUpdate(entities=[entity])))]
+        sphere = fm.SpherePrimitive(pose=_pose(msg.next_x_m, msg.next_y_m, d / 2),
+                                    size=fm.Vector3(x=d, y=d, z=d),
+                                    color=_rgba(*COLORS["waypoint"]))
+        entity = fm.SceneEntity(
+            timestamp=timestamp(msg.stamp_ns), frame_id="map", id="plan", lines=lines,
+            spheres=[sphere],
+            metadata=[fm.KeyValuePair(key="status", value=msg.status),
+                      fm.KeyValuePair(key="planner", value=msg.planner),
+                      fm.KeyValuePair(key="path_cells", value=str(len(msg.path)))])
+        out.append(Derived("foxglove/plan", msg.stamp_ns,
+                           fm.SceneUpdate(entities=[entity]).encode()))
+        return out
+
+    def _status(self, msg: Plan) -> Derived:
+        wp = (msg.next_x_m, msg.next_y_m)
+        previous, current = self._waypoints
+        if current is None or math.hypot(wp[0] - current[0], wp[1] - current[1]) > 1e-6:
+            previous, current = current, wp
+            self._waypoints = (previous, current)
+        arrived = tuple(msg.arrived)
+        if self._arrived is not None and arrived != self._arrived:
+            self.moves += 1
+        self._arrived = arrived  # type: ignore[assignment]
+        odom = self._odoms.get(msg.stamp_ns)
+        xt = 0.0
+        if odom is not None and previous is not None and msg.status == "exploring":
+            xt = cross_track_m(*previous, *current, odom.x_m, odom.y_m)
+        cmd = self._cmd
+        status = RunStatus(
+            stamp_ns=msg.stamp_ns, status=msg.status, planner=msg.planner, cell=msg.cell,
+            arrived=msg.arrived, moves=self.moves, path_cells=len(msg.path),
+            replans=msg.replans, map_version=msg.map_version, cross_track_m=round(xt, 6),
+            distance_error_m=cmd.distance_error_m if cmd else 0.0,
+            heading_error_rad=cmd.heading_error_rad if cmd else 0.0)
+        return Derived("foxglove/status", msg.stamp_ns, msgspec.json.encode(status))
 
     def _odom(self, msg: Odometry) -> list[Derived]:
-        t = fx.Time.from_ns(msg.stamp_ns)
-        rot = fx.Quaternion.from_yaw(msg.yaw_rad)
-        out = [Derived("foxglove/tf", msg.stamp_ns, fx.encode(fx.FrameTransform(
+        # Odometry by stamp, for the plan of the same tick (cross-track); a few kept.
+        self._odoms[msg.stamp_ns] = msg
+        if len(self._odoms) > 8:
+            del self._odoms[min(self._odoms)]
+        t = timestamp(msg.stamp_ns)
+        q = _quat(0.0, 0.0, msg.yaw_rad)
+        out = [Derived("foxglove/tf", msg.stamp_ns, fm.FrameTransform(
             timestamp=t, parent_frame_id=msg.frame_id or "map", child_frame_id="base_link",
-            translation=fx.Vector3(x=msg.x_m, y=msg.y_m, z=0.0), rotation=rot)))]
+            translation=fm.Vector3(x=msg.x_m, y=msg.y_m, z=AXLE_HEIGHT_M),
+            rotation=fm.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])).encode())]
+        if self._odom_count == 0:
+            out.append(self.robot(msg.stamp_ns))
         c = self.cfg
         last = self._last_trail_xy
         if last is None or (msg.x_m - last[0]) ** 2 + (msg.y_m - last[1]) ** 2 >= \
                 c.trail_min_step_m ** 2:
-            # Rounded (1 mm, 1e-4): the whole trail is re-sent each time, keep it small.
-            self._trail.append(fx.Pose(
-                position=fx.Vector3(x=round(msg.x_m, 3), y=round(msg.y_m, 3), z=0.01),
-                orientation=fx.Quaternion(z=round(rot.z, 4), w=round(rot.w, 4))))
+            self._trail.append(_pose(msg.x_m, msg.y_m, 0.01, q))
             self._last_trail_xy = (msg.x_m, msg.y_m)
             del self._trail[:-c.trail_max_poses]
         if self._odom_count % max(c.trail_every, 1) == 0:
-            out.append(Derived("foxglove/trail", msg.stamp_ns, fx.encode(fx.PosesInFrame(
-                timestamp=t, frame_id=msg.frame_id or "map", poses=list(self._trail)))))
+            out.append(Derived("foxglove/trail", msg.stamp_ns, fm.PosesInFrame(
+                timestamp=t, frame_id=msg.frame_id or "map", poses=list(self._trail)).encode()))
         self._odom_count += 1
         return out
 
     def _scan(self, msg: LaserScan) -> Derived:
         n = len(msg.ranges_m)
         end = msg.angle_min_rad + max(n - 1, 0) * msg.angle_increment_rad
-        return Derived("foxglove/scan", msg.stamp_ns, fx.encode(fx.LaserScan(
-            timestamp=fx.Time.from_ns(msg.stamp_ns), frame_id=msg.frame_id, pose=fx.Pose(),
-            start_angle=msg.angle_min_rad, end_angle=end, ranges=list(msg.ranges_m),
-            intensities=[])))
+        rmax = msg.range_max_m
+        ranges = [r if r <= rmax else math.inf for r in msg.ranges_m]
+        return Derived("foxglove/scan", msg.stamp_ns, fm.LaserScan(
+            timestamp=timestamp(msg.stamp_ns), frame_id=msg.frame_id, pose=_pose(),
+            start_angle=msg.angle_min_rad, end_angle=end, ranges=ranges,
+            intensities=[]).encode())
 
     def _log(self, msg: Event) -> Derived:
         text = f"{msg.kind}: {msg.message}"
         if msg.kind != "info":
             text += f" at ({msg.x_m:.2f}, {msg.y_m:.2f}) m, cell {tuple(msg.cell)}"
-        return Derived("foxglove/log", msg.stamp_ns, fx.encode(fx.Log(
-            timestamp=fx.Time.from_ns(msg.stamp_ns), level=_LEVELS.get(msg.kind,
-                                                                       fx.LogLevel.INFO),
-            message=text, name=msg.source, file="", line=0)))
+        return Derived("foxglove/log", msg.stamp_ns, fm.Log(
+            timestamp=timestamp(msg.stamp_ns), level=_LEVELS.get(msg.kind, fm.LogLevel.Info),
+            message=text, name=msg.source, file="", line=0).encode())

@@ -8,7 +8,9 @@ Pure (no zenoh): :class:`BagWriter` is handed ``(key, payload bytes)`` in arriva
 - log_time and publish_time are the message's ``stamp_ns`` (simulation time). A payload that
   does not decode is still written on its channel (nothing received is lost), at the last stamp
   seen, and counted in :attr:`BagWriter.rejected`.
-- The Foxglove channels (:mod:`.foxglove`) are written alongside, from the decoded messages.
+- The Foxglove channels (:mod:`.foxglove`) are written alongside, from the decoded messages:
+  the foxglove-sdk's protobuf encoding and schemas (``foxglove.SceneUpdate``, ...), and one
+  JSON channel of our own (``foxglove/status``).
 - zstd chunks; :meth:`BagWriter.maybe_flush` closes the chunk in progress and flushes the file
   once ``flush_interval_s`` of wall time has passed since the last flush, so a killed recorder
   loses at most that. (Wall time paces file I/O only; no recorded time comes from it.)
@@ -30,8 +32,7 @@ from mazebot.common import topics as T
 from mazebot.common.messages import MazeInfo, decode, encode, json_schema
 from mcap.writer import CompressionType, Writer
 
-from . import fxtypes as fx
-from .foxglove import CHANNELS, Derived, FoxgloveScene, SceneConfig
+from .foxglove import Derived, FoxgloveScene, SceneConfig, channel_schema
 
 log = logging.getLogger("mazebot.recorder")
 
@@ -103,11 +104,11 @@ class BagWriter:
         self._f.flush()
 
     # ----- channels ---------------------------------------------------------------------
-    def _schema(self, name: str, schema: dict[str, Any]) -> int:
+    def _schema(self, name: str, encoding: str, data: bytes) -> int:
         sid = self._schemas.get(name)
         if sid is None:
             sid = self._schemas[name] = self._w.register_schema(
-                name=name, encoding="jsonschema", data=json.dumps(schema).encode())
+                name=name, encoding=encoding, data=data)
         return sid
 
     def _channel(self, key: str, typ: type[msgspec.Struct] | None, *, source: str) -> int:
@@ -116,13 +117,22 @@ class BagWriter:
             meta = {"source": source}
             if typ is None:
                 sid = 0
-            elif issubclass(typ, fx.TOP_LEVEL):
-                sid = self._schema(fx.schema_name(typ), fx.schema_of(typ))
             else:
-                sid = self._schema(SCHEMA_PREFIX + typ.__name__, json_schema(typ))
+                sid = self._schema(SCHEMA_PREFIX + typ.__name__, "jsonschema",
+                                   json.dumps(json_schema(typ)).encode())
                 meta["type"] = typ.__name__
             cid = self._channels[key] = self._w.register_channel(
                 topic=key, message_encoding="json", schema_id=sid, metadata=meta)
+        return cid
+
+    def _derived_channel(self, key: str, channel: str) -> int:
+        cid = self._channels.get(key)
+        if cid is None:
+            s = channel_schema(channel)
+            cid = self._channels[key] = self._w.register_channel(
+                topic=key, message_encoding=s.message_encoding,
+                schema_id=self._schema(s.name, s.encoding, s.data),
+                metadata={"source": "foxglove"})
         return cid
 
     def _write(self, key: str, cid: int, stamp_ns: int, data: bytes) -> None:
@@ -181,8 +191,7 @@ class BagWriter:
     def _derived(self, items: list[Derived]) -> None:
         for d in items:
             key = f"{self.namespace}/{d.channel}"
-            self._write(key, self._channel(key, CHANNELS[d.channel], source="foxglove"),
-                        d.stamp_ns, d.data)
+            self._write(key, self._derived_channel(key, d.channel), d.stamp_ns, d.data)
 
     # ----- durability -------------------------------------------------------------------
     def maybe_flush(self) -> bool:

@@ -1,0 +1,1 @@
+"""``mazebot view``: the running stack, live, in Foxglove (WebSocket protocol)."""

@@ -1,0 +1,223 @@
+"""The live view: bus samples in, Foxglove WebSocket messages out, never holding anyone up.
+
+:class:`LiveView` owns a foxglove-sdk WebSocket server on its own ``foxglove.Context`` (so
+nothing else in the process logs to it) and one thread. The bus callback only puts ``(key,
+bytes)`` into a bounded queue and, when the queue is full, drops the sample and counts it:
+the view is never on the lockstep's critical path, however slow its clients are (the SDK
+itself drops the oldest data for a client whose backlog is full).
+
+The thread sends, for each sample:
+
+- the raw mazebot channel (``bot/odom``, ...), the bytes as they travelled, with the same
+  JSON Schema as the recording's channel, so a layout made for a recording works live;
+- the Foxglove channels the recording has (:mod:`mazebot.services.recorder.foxglove`, the
+  same converter: walls, plan, robot, tf, scan, trail, log, status).
+
+Every message's log time is its ``stamp_ns`` (simulation time), and the server broadcasts
+the latest stamp as its time, so Foxglove's clock follows the simulation. What a late client
+would otherwise never see (the walls, the plan, the robot model, the trail, the true maze)
+is sent again when a client subscribes to its channel.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from collections import Counter
+from dataclasses import dataclass
+
+import foxglove
+import msgspec
+from foxglove.websocket import Capability, ChannelView, Client, ServerListener
+from mazebot.common import topics as T
+from mazebot.common.bus import BaseBus
+from mazebot.common.messages import MazeInfo, decode, encode, json_schema
+from mazebot.services.recorder.foxglove import (
+    CHANNELS,
+    Derived,
+    FoxgloveScene,
+    SceneConfig,
+    channel_schema,
+)
+
+log = logging.getLogger("mazebot.view")
+
+#: Derived channels whose last message a newly subscribed client is sent.
+LATCHED = ("foxglove/walls", "foxglove/plan", "foxglove/robot", "foxglove/trail")
+
+
+@dataclass(frozen=True)
+class ViewStats:
+    received: int
+    dropped: int
+    malformed: int
+    sent: int
+
+
+class _Listener(ServerListener):
+    """Server callbacks (in the server's thread): note which channels want a re-send."""
+
+    def __init__(self, view: LiveView) -> None:
+        self.view = view
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        self.view.want_resend(channel.topic)
+
+
+class LiveView:
+    """A Foxglove WebSocket server fed from the bus (see the module docstring)."""
+
+    def __init__(self, *, namespace: str, host: str = "127.0.0.1", port: int = 8765,
+                 name: str = "mazebot", queue_size: int = 512,
+                 scene: SceneConfig | None = None, tls_cert: bytes | None = None,
+                 tls_key: bytes | None = None) -> None:
+        self.namespace = namespace
+        self.host = host
+        self.tls = tls_cert is not None
+        self.ctx = foxglove.Context()
+        self.scene = FoxgloveScene(scene)
+        self._q: queue.Queue[tuple[str, bytes] | None] = queue.Queue(maxsize=queue_size)
+        # Raw channels are made per key as samples arrive (a topic may have a key per
+        # publishing service).
+        self._raw: dict[str, foxglove.Channel] = {}
+        self._maze_key = T.MAZE.key(namespace)
+        self._raw[self._maze_key] = self._json_channel(self._maze_key, MazeInfo)
+        self._derived: dict[str, foxglove.Channel] = {}
+        for ch in CHANNELS:
+            s = channel_schema(ch)
+            self._derived[ch] = foxglove.Channel(
+                f"{namespace}/{ch}", schema=foxglove.Schema(name=s.name, encoding=s.encoding,
+                                                            data=s.data),
+                message_encoding=s.message_encoding, context=self.ctx)
+        self._latched: dict[str, Derived] = {}
+        self._maze_bytes: bytes | None = None
+        self._resend: set[str] = set()
+        self._resend_lock = threading.Lock()
+        self.counts: Counter[str] = Counter()
+        self.dropped = 0
+        self.malformed = 0
+        self.sent = 0
+        self._last_stamp = -1
+        self.server = foxglove.start_server(
+            name=name, host=host, port=port, context=self.ctx,
+            capabilities=[Capability.Time], server_listener=_Listener(self),
+            tls_cert=tls_cert, tls_key=tls_key)
+        self._thread = threading.Thread(target=self._run, name="view", daemon=True)
+        self._thread.start()
+
+    def _json_channel(self, key: str, typ: type[msgspec.Struct]) -> foxglove.Channel:
+        schema = foxglove.Schema(name=f"mazebot.{typ.__name__}", encoding="jsonschema",
+                                 data=msgspec.json.encode(json_schema(typ)))
+        return foxglove.Channel(key, schema=schema, message_encoding="json", context=self.ctx)
+
+    @property
+    def port(self) -> int:
+        return int(self.server.port)
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{'wss' if self.tls else 'ws'}://{host}:{self.port}"
+
+    # ----- inputs (any thread) -------------------------------------------------------------
+    def on_sample(self, key: str, data: bytes, _ts: int | None = None) -> None:
+        """A bus callback: queue the sample, or drop it when the queue is full."""
+        try:
+            self._q.put_nowait((key, data))
+        except queue.Full:
+            self.dropped += 1
+
+    def set_maze(self, info: MazeInfo) -> None:
+        self.on_sample(self._maze_key, encode(info))
+
+    def want_resend(self, topic: str) -> None:
+        with self._resend_lock:
+            self._resend.add(topic)
+
+    def attach(self, bus: BaseBus) -> None:
+        """Subscribe to every topic under the bus's namespace."""
+        bus.subscribe_raw(T.all_topics_key(bus.ns), self.on_sample)
+
+    # ----- the thread -------------------------------------------------------------------------
+    def _run(self) -> None:
+        while True:
+            try:
+                item = self._q.get(timeout=0.2)
+            except queue.Empty:
+                item = ("", b"")
+            if item is None:
+                return
+            try:
+                self._resend_latched()
+                if item[0]:
+                    self._handle(*item)
+            except Exception as e:  # noqa: BLE001 - a view must never stop: log, count, go on
+                self.malformed += 1
+                log.warning("view: could not show a message on %s: %r", item[0], e)
+
+    def _handle(self, key: str, data: bytes) -> None:
+        self.counts[key] += 1
+        raw = self._raw.get(key)
+        if key == self._maze_key:
+            info = decode(data, MazeInfo)
+            self._maze_bytes = data
+            assert raw is not None
+            raw.log(data, log_time=max(info.stamp_ns, 0))
+            self._send(self.scene.set_maze(info))
+            return
+        topic = T.topic_for_key(key, self.namespace)
+        if topic is None:
+            return
+        try:
+            msg = decode(data, topic.type)
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as e:
+            self.malformed += 1
+            log.warning("view: malformed %s on %s (dropped, %d so far): %s",
+                        topic.type.__name__, key, self.malformed, e)
+            return
+        stamp = int(msg.stamp_ns)
+        if raw is None:
+            raw = self._raw[key] = self._json_channel(key, topic.type)
+        raw.log(data, log_time=stamp)
+        self._send(self.scene.on_message(topic, msg))
+        if stamp > self._last_stamp:
+            self._last_stamp = stamp
+            self.server.broadcast_time(stamp)
+
+    def _send(self, items: list[Derived]) -> None:
+        for d in items:
+            self._derived[d.channel].log(d.data, log_time=d.stamp_ns)
+            self.sent += 1
+            if d.channel in LATCHED:
+                self._latched[d.channel] = d
+
+    def _resend_latched(self) -> None:
+        with self._resend_lock:
+            topics, self._resend = self._resend, set()
+        for topic in topics:
+            if topic == self._maze_key and self._maze_bytes is not None:
+                self._raw[self._maze_key].log(self._maze_bytes, log_time=0)
+            ch = topic.removeprefix(f"{self.namespace}/")
+            d = self._latched.get(ch)
+            if d is not None:
+                self._derived[ch].log(d.data, log_time=d.stamp_ns)
+
+    # ----- lifecycle --------------------------------------------------------------------------
+    def stats(self) -> ViewStats:
+        return ViewStats(received=sum(self.counts.values()), dropped=self.dropped,
+                         malformed=self.malformed, sent=self.sent)
+
+    def close(self) -> None:
+        """Stop the thread (what is queued is dropped) and the server."""
+        while True:
+            try:
+                self._q.put_nowait(None)
+                break
+            except queue.Full:
+                try:
+                    self._q.get_nowait()
+                except queue.Empty:
+                    pass
+        self._thread.join(timeout=5.0)
+        self.server.stop()

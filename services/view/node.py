@@ -1,0 +1,204 @@
+"""``mazebot view``: watch the running stack live in Foxglove.
+
+Serves the Foxglove WebSocket protocol (foxglove-sdk's server) on ws://127.0.0.1:8765 by
+default. Open Foxglove, "Open connection", Foxglove WebSocket, ws://127.0.0.1:8765, then
+import the layout deploy/foxglove/layout.json. The view subscribes to every topic under the
+namespace as a plain subscriber (no lockstep answer, nobody waits for it) and drops samples
+rather than hold anything up.
+
+Loopback only, unless a TLS certificate and key are given (then wss:// only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import logging
+import sys
+import threading
+from pathlib import Path
+
+import msgspec
+from mazebot.common import topics as T
+from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
+from mazebot.common.config import override
+from mazebot.common.errors import ConfigError
+from mazebot.common.service import add_bus_args, bus_config, run_cli, service_config
+from mazebot.services.recorder.foxglove import SceneConfig
+
+from .live import LiveView
+
+log = logging.getLogger("mazebot.view")
+
+
+class ViewConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """``deploy/view.toml``."""
+
+    host: str = "127.0.0.1"
+    port: int = 8765
+    name: str = "mazebot"
+    queue_size: int = 512
+    tls_cert: str = ""
+    tls_key: str = ""
+    maze_retry_s: float = 1.0
+    scene: SceneConfig = msgspec.field(default_factory=SceneConfig)
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def parse_listen(text: str, *, default_port: int) -> tuple[str, int]:
+    """``HOST[:PORT]`` (``[::1]:PORT`` for IPv6) -> (host, port)."""
+    host, port = text, default_port
+    if text.startswith("["):
+        end = text.find("]")
+        if end < 0:
+            raise ConfigError(f"--listen {text!r}: expected HOST[:PORT]")
+        host, rest = text[1:end], text[end + 1:]
+        if rest:
+            port = _port(rest.removeprefix(":"), text)
+    elif text.count(":") == 1:
+        host, p = text.split(":")
+        port = _port(p, text)
+    if not host:
+        raise ConfigError(f"--listen {text!r}: no host")
+    return host, port
+
+
+def _port(text: str, whole: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise ConfigError(f"--listen {whole!r}: port {text!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"--listen {whole!r}: port {port} out of range")
+    return port
+
+
+def _read(path: str, what: str) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{what} {path}: {e.strerror}") from None
+
+
+def tls_files(cfg: ViewConfig) -> tuple[bytes | None, bytes | None]:
+    """The TLS certificate and key, or (None, None); a non-loopback host needs both."""
+    if bool(cfg.tls_cert) != bool(cfg.tls_key):
+        raise ConfigError("view: tls_cert and tls_key go together (--tls-cert, --tls-key)")
+    if not cfg.tls_cert:
+        if not is_loopback(cfg.host):
+            raise ConfigError(
+                f"view: refusing to listen on {cfg.host} without TLS: the live view shows "
+                "everything on the bus; give --tls-cert and --tls-key (PEM) to serve wss:// "
+                "beyond loopback, or listen on 127.0.0.1")
+        return None, None
+    return _read(cfg.tls_cert, "--tls-cert"), _read(cfg.tls_key, "--tls-key")
+
+
+def start_view(cfg: ViewConfig, *, namespace: str) -> LiveView:
+    """The live view's server, started (checks the address and TLS first)."""
+    cert, key = tls_files(cfg)
+    try:
+        return LiveView(namespace=namespace, host=cfg.host, port=cfg.port, name=cfg.name,
+                        queue_size=cfg.queue_size, scene=cfg.scene, tls_cert=cert,
+                        tls_key=key)
+    except Exception as e:  # the SDK raises its own error types for bind failures
+        raise ConfigError(f"view: cannot serve on {cfg.host}:{cfg.port}: {e}") from None
+
+
+def _fetch_maze(bus: BaseBus, view: LiveView, stop: threading.Event, retry_s: float) -> None:
+    while not stop.is_set():
+        info = bus.fetch(T.MAZE, timeout_s=retry_s)
+        if info is not None:
+            view.set_maze(info)
+            return
+        stop.wait(retry_s)
+
+
+def serve(bus: BaseBus, view: LiveView, stop: StopFlag, *, maze_retry_s: float = 1.0,
+          announce: bool = True) -> int:
+    """Feed ``view`` from ``bus`` until ``stop``; closes both. Exit code 0."""
+    fetch_stop = threading.Event()
+    try:
+        view.attach(bus)
+        fetcher = threading.Thread(target=_fetch_maze, name="view-maze", daemon=True,
+                                   args=(bus, view, fetch_stop, maze_retry_s))
+        fetcher.start()
+        bus.declare_alive()
+        line = f"view ready: {bus.ns}/* on {view.url}"
+        if announce:
+            print(line, flush=True)
+        else:
+            log.info("%s", line)
+        while not stop.wait(0.2):
+            pass
+        fetch_stop.set()
+        fetcher.join(timeout=maze_retry_s + 2.0)
+    finally:
+        bus.close()
+        s = view.stats()
+        view.close()
+    log.info("view stopped: %d samples, %d dropped, %d malformed, %d Foxglove messages sent",
+             s.received, s.dropped, s.malformed, s.sent)
+    return 0
+
+
+def main(cfg: ViewConfig, bus_cfg: BusConfig) -> int:
+    stop = StopFlag().install()
+    view = start_view(cfg, namespace=bus_cfg.namespace)
+    try:
+        bus = Bus(bus_cfg, "view").__enter__()
+    except BaseException:
+        view.close()
+        raise
+    return serve(bus, view, stop, maze_retry_s=cfg.maze_retry_s)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mazebot view", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                conflict_handler="resolve")
+    p.add_argument("--config", type=Path, default=None,
+                   help="view TOML (default deploy/view.toml)")
+    add_bus_args(p)
+    # After the bus flags: this --listen (the WebSocket address) replaces theirs (the view is
+    # a client of a router, never a listening zenoh peer).
+    p.add_argument("--listen", dest="ws_listen", default=None, metavar="HOST[:PORT]",
+                   help="WebSocket address (default 127.0.0.1:8765, from view.toml); a "
+                        "non-loopback host needs --tls-cert and --tls-key")
+    p.add_argument("--port", type=int, default=None, help="WebSocket port (0: any free)")
+    p.add_argument("--tls-cert", default=None, metavar="PEM",
+                   help="certificate: serve wss:// only")
+    p.add_argument("--tls-key", default=None, metavar="PEM", help="its PKCS#8 private key")
+    return p
+
+
+def load(args: argparse.Namespace) -> ViewConfig:
+    cfg = service_config(args.config, "view.toml", ViewConfig)
+    host, port = cfg.host, cfg.port
+    if args.ws_listen:
+        host, port = parse_listen(args.ws_listen, default_port=port)
+    if args.port is not None:
+        port = _port(str(args.port), str(args.port))
+    return override(cfg, host=host, port=port, tls_cert=args.tls_cert, tls_key=args.tls_key)
+
+
+def _run(args: argparse.Namespace) -> int:
+    cfg = load(args)
+    args.listen = None  # the bus's --listen was replaced by the WebSocket's
+    return main(cfg, bus_config(args))
+
+
+def cli(argv: list[str] | None = None) -> int:
+    return run_cli("mazebot view", _run, build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())
