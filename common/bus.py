@@ -299,6 +299,10 @@ class BaseBus:
         return chosen
 
 
+class NoRouterError(MazebotError):
+    """No router answered a bounded connect in time (the endpoint may still come up)."""
+
+
 class Interrupted(SystemExit):
     """A stop was asked for (a signal, or ``stop``) while the bus was still connecting.
 
@@ -368,7 +372,7 @@ class Bus(BaseBus):
                     raise MazebotError(f"{self.service}: cannot open a zenoh session to "
                                        f"{where}: {e}") from e
                 if deadline is not None and time.monotonic() >= deadline:
-                    raise MazebotError(
+                    raise NoRouterError(
                         f"no zenoh router answered at {where} within "
                         f"{self.connect_timeout_s:g} s (is `mazebot router` running there?)"
                     ) from e

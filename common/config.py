@@ -37,9 +37,15 @@ def load_config(path: str | Path, typ: type[T], *, section: str | None = None) -
     """Decode a TOML file (or one table of it) into ``typ``, strictly."""
     p = Path(path)
     try:
-        raw = tomllib.loads(p.read_text())
+        data = p.read_bytes()
     except OSError as e:
         raise ConfigError(f"{p}: cannot read config: {e.strerror}") from e
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not a TOML text file (byte {e.start} is not UTF-8)") from e
+    try:
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: invalid TOML: {e}") from e
     if section is not None:

@@ -27,9 +27,27 @@ def show(path: Path | None) -> int:
     return 0
 
 
+#: The largest side ``maze gen`` makes: what a WallMap message carries (the simulator takes
+#: up to 64, see mazebot.sim.config.MAX_MAZE_SIDE).
+MAX_GEN_SIDE = 1024
+
+
 def gen(width: int, height: int, *, seed: int, braid: float, out: Path) -> int:
+    for flag, n in (("--width", width), ("--height", height)):
+        if not 1 <= n <= MAX_GEN_SIDE:
+            raise MazebotError(f"{flag}: expected 1 to {MAX_GEN_SIDE} cells, got {n}")
+    if not 0.0 <= braid <= 1.0:  # also refuses nan
+        raise MazebotError(f"--braid: expected a fraction in [0, 1], got {braid:g}")
+    if out.suffix == ".maz" and (width, height) != (16, 16):
+        raise MazebotError(f"--out {out}: a .maz file holds a 16x16 maze only, not "
+                           f"{width}x{height}")
+    if not out.parent.is_dir():
+        raise MazebotError(f"--out {out}: no such folder {out.parent}")
     maze = generate(width, height, seed=seed, braid=braid)
-    save_maze(maze, out)
+    try:
+        save_maze(maze, out)
+    except OSError as e:
+        raise MazebotError(f"--out {out}: cannot write: {e.strerror}") from e
     p = maze.shortest_path(unknown_open=False)
     print(f"wrote {out}: {width}x{height}, seed {seed}, braid {braid:g}, "
           f"shortest path {len(p) - 1 if p else 'none'} moves")

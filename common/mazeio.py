@@ -49,6 +49,10 @@ def load_maze(path: str | Path | None = None, *, check_reachable: bool = True) -
 
 def parse_maze(data: bytes, *, filename: str = "<maze>") -> Maze:
     """Parse maze bytes, detecting the format from the content."""
+    if not data.strip():
+        raise MazeFormatError(f"empty maze file ({len(data)} bytes, nothing but blanks): "
+                              "expected an ASCII drawing, mms num lines or a 256-byte .maz",
+                              file=filename, line=1, column=1)
     if filename.endswith(".maz") or (len(data) == 256 and not _looks_textual(data)):
         return parse_maz(data, filename=filename)
     try:
@@ -78,6 +82,8 @@ def parse_ascii(text: str, *, filename: str = "<maze>") -> Maze:
     start = 0
     while start < len(lines) and not lines[start].strip():
         start += 1
+    if start == len(lines):
+        raise MazeFormatError("empty maze drawing", file=filename, line=1, column=1)
     first = lines[start].rstrip()
     indent = len(first) - len(first.lstrip())
     drawing: list[str] = []

@@ -11,6 +11,7 @@ the environment.
 
 from __future__ import annotations
 
+import math
 import re
 import shlex
 import sys
@@ -69,6 +70,18 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: Services the simulator waits for (liveliness tokens) before its first tick.
     await_services: list[str] = msgspec.field(
         default_factory=lambda: ["range_detect", "planner", "controller", "recorder"])
+
+    def __post_init__(self) -> None:
+        # A nan or negative limit would start a stack that never (or at once) times out.
+        for name in ("timeout_s", "max_sim_s", "scan_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        if not (math.isfinite(self.restart_delay_s) and self.restart_delay_s >= 0):
+            raise ValueError(f"restart_delay_s must be a finite number >= 0, got "
+                             f"{self.restart_delay_s}")
+        if self.restart_limit < 0:
+            raise ValueError(f"restart_limit must be >= 0, got {self.restart_limit}")
 
     def maze_path(self) -> Path:
         return Path(self.maze).resolve() if self.maze else seed_maze_path()

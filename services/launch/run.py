@@ -18,7 +18,14 @@ from typing import Any
 
 import msgspec
 from mazebot.common import topics as T
-from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag, configure_logging
+from mazebot.common.bus import (
+    BaseBus,
+    Bus,
+    BusConfig,
+    NoRouterError,
+    StopFlag,
+    configure_logging,
+)
 from mazebot.common.errors import MazebotError
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
@@ -26,12 +33,17 @@ from mazebot.common.messages import Event, Plan
 
 from .config import NEVER_RESTARTED, StackConfig, load_stack_config, stack_plan
 from .figures import plot_run
+from .preflight import check_listen_free, check_maze, check_seconds
 from .summary import read_run, recordings, summarize, traversal
 from .supervise import LaunchError, Supervisor
 
 log = logging.getLogger("mazebot.run")
 
 EXIT_REACHED, EXIT_FAILED, EXIT_ERROR = 0, 1, 2
+#: While waiting for the router: the longest connect attempt between two looks at the router
+#: program's state.
+ROUTER_POLL_S = 0.25
+
 
 
 @dataclass
@@ -76,12 +88,25 @@ class StackRun:
 
     def _wait_router(self, endpoint: str, *, timeout_s: float) -> Bus:
         """The run's bus session, opened as soon as the router (started by supervisord, no
-        pipe to read) accepts it: a bounded connect, failing after ``timeout_s`` with the
-        router program's state and log."""
-        try:
-            return Bus(BusConfig(connect=[endpoint], namespace=self.cfg.namespace), "run",
-                       connect_timeout_s=timeout_s).__enter__()
-        except MazebotError as e:
+        pipe to read) accepts it: short connect attempts, between two the router program's
+        state, so a router that exited fails the run at once with its own last log line;
+        else failing after ``timeout_s`` with the router program's state and log."""
+        bus_cfg = BusConfig(connect=[endpoint], namespace=self.cfg.namespace)
+        deadline = time.monotonic() + timeout_s
+        first_start: list[int] = []
+        while True:
+            try:
+                return Bus(bus_cfg, "run", connect_timeout_s=max(
+                    0.05, min(ROUTER_POLL_S, deadline - time.monotonic()))).__enter__()
+            except NoRouterError as e:
+                failed = self._router_failed(first_start)
+                if failed:
+                    raise LaunchError(failed) from e
+                if time.monotonic() < deadline:
+                    continue
+                err: MazebotError = e
+            except MazebotError as e:
+                err = e
             import xmlrpc.client
 
             path = self.out / "logs" / "router.log"
@@ -92,7 +117,29 @@ class StackRun:
                 except (OSError, xmlrpc.client.Fault):
                     pass
             tail = path.read_text(errors="replace")[-2000:] if path.exists() else ""
-            raise LaunchError(f"router not ready: {e}{state}; see {path}:\n{tail}") from e
+            raise LaunchError(f"router not ready: {err}{state}; see {path}:\n{tail}") from err
+
+    def _router_failed(self, first_start: list[int]) -> str:
+        """Why the router program this run started is gone ("" while it may still come up):
+        it exited (BACKOFF, EXITED, FATAL), or supervisord started it again since the first
+        look (``first_start`` keeps that start time)."""
+        import xmlrpc.client
+
+        if self.supervisor is None or "router" not in self.cfg.services:
+            return ""
+        try:
+            info = self.supervisor.process("router")
+        except (OSError, xmlrpc.client.Fault):
+            return ""
+        if not first_start and info["start"]:
+            first_start.append(info["start"])
+        restarted = bool(first_start) and info["start"] != first_start[0]
+        if info["statename"] not in ("BACKOFF", "EXITED", "FATAL") and not restarted:
+            return ""
+        path = self.out / "logs" / "router.log"
+        lines = path.read_text(errors="replace").splitlines() if path.exists() else []
+        last = next((ln.strip() for ln in reversed(lines) if ln.strip()), "(empty log)")
+        return f"the router could not start: {last} (see {path})"
 
     def watch(self, stop: StopFlag | None = None, *, until_arrived: int | None = None) -> str:
         """Follow the run until it ends (returns the outcome) or, with ``until_arrived``, until
@@ -262,11 +309,20 @@ def out_dir(requested: Path | None) -> Path:
                                "choose another folder or remove it")
         return requested
     base = Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
-    out, n = base, 1
-    while out.exists():
-        n += 1
-        out = base.with_name(f"{base.name}-{n}")
-    return out
+    try:
+        base.parent.mkdir(parents=True, exist_ok=True)
+        for n in range(1, 10_000):
+            out = base if n == 1 else base.with_name(f"{base.name}-{n}")
+            try:
+                # Made, not looked for: of runs started in the same second each gets its own.
+                out.mkdir()
+                return out
+            except FileExistsError:
+                continue
+    except OSError as e:
+        raise MazebotError(f"cannot create a run folder in {base.parent}: {e.strerror}") from e
+    raise MazebotError(f"no free run folder name for {base}")
+
 
 
 def cli(argv: list[str]) -> int:
@@ -302,7 +358,12 @@ def cli(argv: list[str]) -> int:
             changes["stop_on_collision"] = False
         if a.maze is not None and not Path(a.maze).exists():
             raise MazebotError(f"--maze: no such file {a.maze}")
+        if a.timeout is not None:
+            check_seconds(a.timeout, what="--timeout")
         cfg = msgspec.structs.replace(cfg, **changes)
+        check_maze(cfg.maze_path(), what="--maze" if a.maze is not None else "maze")
+        if a.router is not None and a.bus == "zenoh" and "router" in cfg.services:
+            check_listen_free(a.router, what="--router")
         from mazebot.services.planner.registry import PLANNERS
 
         if cfg.planner not in PLANNERS:
