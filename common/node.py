@@ -29,6 +29,7 @@ import msgspec
 
 from . import topics as T
 from .bus import BaseBus, StopFlag, TypedPublisher
+from .checks import Bounds, problem
 from .messages import Event
 
 log = logging.getLogger("mazebot.node")
@@ -99,6 +100,10 @@ class ServiceCore:
 
     def restore(self, q: T.Queryable, msg: Any) -> None:
         """Latched state fetched on start."""
+
+    def bounds(self) -> Bounds:
+        """The world incoming messages must fit (default: no maze known, speeds only)."""
+        return Bounds()
 
     def describe(self) -> str:
         """One line for the ready message."""
@@ -208,6 +213,8 @@ class NodeCounters:
     errors: int = 0
     late: int = 0
     by_output: Counter[str] = field(default_factory=Counter)
+    #: Input dropped by the runtime's checks, by (topic, reason).
+    rejected: Counter[tuple[str, str]] = field(default_factory=Counter)
 
 
 class _Runtime:
@@ -224,11 +231,21 @@ class _Runtime:
         self.counters = NodeCounters()
         self._pubs: dict[type, TypedPublisher] = {}
         self._events: TypedPublisher | None = None
+        self._bounds = service.bounds()
+        #: Lockstep: the newest tick answered; input older than it, or more than
+        #: ``max_ahead_ns`` newer, cannot belong to the pipeline's clock.
+        self.current_ns: int | None = None
+        self.max_ahead_ns = 1_000_000_000
+
+    def _extra_inputs(self) -> tuple[T.Topic, ...]:
+        return ()
 
     def start(self) -> None:
         """Subscribe, declare publishers, fetch and serve latched state, declare the
         liveliness token."""
         spec, bus = self.spec, self.bus
+        for t in self._extra_inputs():
+            bus.subscribe(t)
         # Companions must come before their trigger (the simulator publishes the scan
         # first): one ordered subscription. Joined inputs are matched by stamp, in any order.
         bus.subscribe_many(spec.inputs, ordered=bool(spec.companions))
@@ -263,6 +280,27 @@ class _Runtime:
                 sent.append((pub, data))
         return sent
 
+    def accept(self, topic: T.Topic, msg: Any, *, lockstep: bool) -> bool:
+        """Whether ``msg`` may reach the step; a rejected one is counted and logged, the
+        first time for each topic and reason and then every 1000th."""
+        why = problem(msg, self._bounds)
+        reason = "out_of_range"
+        if why is None and lockstep and self.current_ns is not None:
+            if msg.stamp_ns < self.current_ns:
+                reason, why = "stale", (f"stamped {msg.stamp_ns}, older than the current tick "
+                                        f"{self.current_ns}")
+            elif msg.stamp_ns > self.current_ns + self.max_ahead_ns:
+                reason, why = "future", (f"stamped {msg.stamp_ns}, ahead of the clock at "
+                                         f"{self.current_ns}")
+        if why is None:
+            return True
+        self.counters.rejected[(topic.name, reason)] += 1
+        n = self.counters.rejected[(topic.name, reason)]
+        if n == 1 or n % 1000 == 0:
+            log.warning("%s: dropped %s (%s, %d so far): %s", self.spec.name, topic.name,
+                        reason, n, why)
+        return False
+
     def _report_error(self, stamp_ns: int, exc: Exception) -> None:
         self.counters.errors += 1
         log.error("%s: step failed at tick %d (%d so far):\n%s", self.spec.name, stamp_ns,
@@ -276,9 +314,11 @@ class _Runtime:
     def _finish(self) -> None:
         c = self.counters
         line = self.service.summary()
+        checked = {f"{t}/{r}": n for (t, r), n in c.rejected.items()}
         log.info("%s: stopped after %d ticks (%d repeated, %d step errors, %d late inputs); "
-                 "malformed input dropped: %s%s", self.spec.name, c.ticks, c.repeats,
-                 c.errors, c.late, dict(self.bus.rejected) or "none",
+                 "malformed input dropped: %s; out of range or out of step: %s%s",
+                 self.spec.name, c.ticks, c.repeats, c.errors, c.late,
+                 dict(self.bus.rejected) or "none", checked or "none",
                  f"; {line}" if line else "")
         if line and self.announce:
             print(line, flush=True)
@@ -294,7 +334,9 @@ class Node(_Runtime):
         self.joiner = Joiner(service.spec, lockstep=lockstep, keep=keep)
 
     def handle(self, topic: T.Topic, msg: Any) -> None:
-        """One received message: join it and, when a tick is ready, answer it."""
+        """One received message: check it, join it and, when a tick is ready, answer it."""
+        if not self.accept(topic, msg, lockstep=self.lockstep):
+            return
         ready = self.joiner.add(topic.name, msg)
         self.counters.late = self.joiner.late_count
         if ready is None:
@@ -318,6 +360,7 @@ class Node(_Runtime):
         if sent:
             self.joiner.answered(tick.stamp_ns, sent)
             self.counters.ticks += 1
+            self.current_ns = max(self.current_ns or 0, tick.stamp_ns)
 
     def drain(self) -> int:
         """Handle every message already received, in this thread; how many (tests and
@@ -378,6 +421,7 @@ class ClockNode(_Runtime):
     def __init__(self, service: ClockCore, bus: BaseBus, *, lockstep: bool, tick_s: float,
                  resend_s: float, await_services: Sequence[str] = (),
                  await_timeout_s: float = 30.0, max_ticks: int = 0,
+                 max_sim_s: float = 0.0, ack: T.Topic | None = None, ack_lag_s: float = 1.0,
                  announce: bool = True) -> None:
         super().__init__(service, bus, announce=announce)
         self.clock = service
@@ -387,11 +431,41 @@ class ClockNode(_Runtime):
         self.await_services = tuple(await_services)
         self.await_timeout_s = await_timeout_s
         self.max_ticks = max_ticks
+        self.max_sim_ns = round(max_sim_s * 1e9)
+        #: Lockstep: tick k + 1 only once ``ack`` has acknowledged a tick at most
+        #: ``ack_lag_s`` older than k (the recorder: what it has not written is bounded).
+        self.ack = ack
+        self.ack_lag_ns = round(ack_lag_s * 1e9)
+        self.acked_ns = -1
         self.clock_counters = ClockCounters()
         self._cached: list[tuple[TypedPublisher, bytes]] = []
 
     def _done(self, stop: StopFlag) -> bool:
-        return stop.is_set() or bool(self.max_ticks and self.clock.tick >= self.max_ticks)
+        if stop.is_set() or (self.max_ticks and self.clock.tick >= self.max_ticks):
+            return True
+        if self.max_sim_ns and self.clock.stamp_ns >= self.max_sim_ns:
+            self._hold(stop)
+            return True
+        return False
+
+    def _hold(self, stop: StopFlag) -> None:
+        """Past the simulated-time limit: stop stepping, say so, keep serving until stopped
+        (a stack left running does not tick and record for ever)."""
+        msg = (f"{self.spec.name}: simulated-time limit {self.max_sim_ns / 1e9:g} s reached: "
+               "stopped stepping")
+        log.warning("%s", msg)
+        if self.announce:
+            print(msg, flush=True)
+        assert self._events is not None
+        self._events.put(Event(stamp_ns=self.clock.stamp_ns, kind="info",
+                               source=self.spec.name, message=msg))
+        stop.wait()
+
+    def _extra_inputs(self) -> tuple[T.Topic, ...]:
+        return () if self.ack is None else (self.ack,)
+
+    def _acked(self) -> bool:
+        return self.ack is None or self.acked_ns >= self.clock.stamp_ns - self.ack_lag_ns
 
     def _emit(self, msgs: Sequence[msgspec.Struct]) -> None:
         self._cached = self._publish(msgs)
@@ -426,23 +500,35 @@ class ClockNode(_Runtime):
     def _run_lockstep(self, stop: StopFlag) -> None:
         self._emit(self.clock.first())
         last_sent = time.monotonic()
+        command: Any | None = None  # the current tick's, once it came
         while not self._done(stop):
             try:
-                _, msg = self.bus.inbox.get(timeout=min(0.05, self.resend_s))
+                topic, msg = self.bus.inbox.get(timeout=min(0.05, self.resend_s))
             except queue.Empty:
                 if time.monotonic() - last_sent >= self.resend_s:
+                    waiting = (f"the {self.ack.name} of a tick after "
+                               f"{(self.clock.stamp_ns - self.ack_lag_ns) / 1e9:g} s"
+                               if command is not None else self.spec.trigger.name)
                     log.info("no %s for tick %d within %.1f s: publishing it again",
-                             self.spec.trigger.name, self.clock.tick, self.resend_s)
+                             waiting, self.clock.tick, self.resend_s)
                     for pub, data in self._cached:
                         pub.put_raw(data)
                     self.clock_counters.resends += 1
                     last_sent = time.monotonic()
                 continue
-            if msg.stamp_ns != self.clock.stamp_ns:
+            if self.ack is not None and topic is self.ack:
+                self.acked_ns = max(self.acked_ns, msg.stamp_ns)
+            elif not self.accept(topic, msg, lockstep=False):
+                continue
+            elif msg.stamp_ns != self.clock.stamp_ns:
                 self.clock_counters.stale += 1
                 continue
-            self._advance(msg)
-            last_sent = time.monotonic()
+            else:
+                command = msg
+            if command is not None and self._acked():
+                self._advance(command)
+                command = None
+                last_sent = time.monotonic()
 
     def _run_realtime(self, stop: StopFlag) -> None:
         self._emit(self.clock.first())
@@ -452,9 +538,12 @@ class ClockNode(_Runtime):
             latest: Any | None = None
             while (left := next_t - time.monotonic()) > 0 and not stop.is_set():
                 try:
-                    _, latest = self.bus.inbox.get(timeout=min(left, 0.1))
+                    topic, msg = self.bus.inbox.get(timeout=min(left, 0.1))
                 except queue.Empty:
                     continue
+                # Realtime steps on the wall clock, acknowledged or not.
+                if topic is not self.ack and self.accept(topic, msg, lockstep=False):
+                    latest = msg
             self._advance(latest)
             if time.monotonic() - next_t > self.tick_s:
                 self.clock_counters.overruns += 1

@@ -41,6 +41,11 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     resend_s: Positive = 1.0
     await_services: list[str] = msgspec.field(default_factory=list)
     await_timeout_s: Positive = 30.0
+    #: Lockstep: step past tick k only once the recorder has acknowledged a tick at most this
+    #: much simulated time older (0: do not wait for the recorder).
+    recorder_lag_s: NonNegative = 0.0
+    #: Stop stepping at this simulated time, and say so (0: no limit).
+    max_sim_s: NonNegative = 0.0
     # physics
     physics_hz: Positive = 120.0
     solver_iterations: Annotated[int, msgspec.Meta(ge=1)] = 10

@@ -96,7 +96,9 @@ def clock_node(sim: Simulation, bus: BaseBus, *, max_ticks: int = 0,
     return ClockNode(SimService(sim), bus, lockstep=cfg.mode == "lockstep", tick_s=cfg.tick_s,
                      resend_s=cfg.resend_s, await_services=cfg.await_services,
                      await_timeout_s=cfg.await_timeout_s, max_ticks=max_ticks,
-                     announce=announce)
+                     max_sim_s=cfg.max_sim_s,
+                     ack=T.RECORDER_ACK if cfg.recorder_lag_s > 0 else None,
+                     ack_lag_s=cfg.recorder_lag_s, announce=announce)
 
 
 def summary(node: ClockNode) -> str:
@@ -138,6 +140,11 @@ def parser() -> argparse.ArgumentParser:
                    help="services whose liveliness to wait for before tick 0")
     p.add_argument("--resend-s", type=float, default=None,
                    help="lockstep: publish the tick again after this long without a command")
+    p.add_argument("--recorder-lag-s", type=float, default=None, metavar="S",
+                   help="lockstep: step only while the recorder has acknowledged a tick at "
+                        "most S simulated seconds old (0: do not wait for it)")
+    p.add_argument("--max-sim-s", type=float, default=None, metavar="S",
+                   help="stop stepping at this simulated time and say so (0: no limit)")
     p.add_argument("--max-ticks", type=int, default=0,
                    help="stop after this many ticks (0: run until stopped)")
     return p

@@ -273,3 +273,25 @@ def test_a_controller_step_that_raises_stops_the_robot_and_blames_itself() -> No
     assert (cmd.linear_mps, cmd.angular_radps) == (0.0, 0.0) and cmd.stamp_ns == TICK_NS
     [nxt] = h.feed(odom(2), plan(2))
     assert isinstance(nxt, VelocityCommand) and nxt.linear_mps > 0, "it goes on afterwards"
+
+
+def test_lockstep_drops_input_older_than_the_current_tick_or_far_ahead_of_it() -> None:
+    h = Harness(Echo())
+    for k in range(6):
+        h.feed(odom(k), plan(k))
+    assert h.feed(odom(3), plan(3)) == [], "older than the current tick"
+    assert h.feed(odom(60), plan(60)) == [], "5 s ahead of a clock that steps 0.1 s at a time"
+    assert h.node.counters.rejected == {("odom", "stale"): 1, ("planner", "stale"): 1,
+                                        ("odom", "future"): 1, ("planner", "future"): 1}
+    [again] = h.feed(odom(5))
+    assert again.stamp_ns == 5 * TICK_NS, "a re-sent current tick is still answered"
+    [cmd] = h.feed(odom(6), plan(6))
+    assert cmd.stamp_ns == 6 * TICK_NS
+
+
+def test_speeds_no_robot_has_are_dropped_before_the_step() -> None:
+    svc = Echo()
+    h = Harness(svc)
+    wild = msgspec.structs.replace(odom(0), v_mps=50.0)
+    assert h.feed(wild, plan(0)) == []
+    assert h.node.counters.rejected == {("odom", "out_of_range"): 1} and svc.seen == []

@@ -127,7 +127,8 @@ def test_ticks_integrate_a_late_scan_and_count_rejections() -> None:
     [first] = h.feed(odom0)
     assert first.version == 0
     h.feed(scan0)  # after its odom: integrated with the next tick, with its own pose
-    outside = msgspec.structs.replace(odom1, x_m=-1.0)
+    # Outside the maze but within the runtime's margin: the detector rejects the pose.
+    outside = msgspec.structs.replace(odom1, x_m=-0.3)
     [again] = h.feed(scan1, outside)
     assert det.version == 1, "the late scan of tick 0 was integrated"
     assert h.node.service.rejected == {"pose_outside": 1}
@@ -139,3 +140,15 @@ def test_realtime_answers_every_odom() -> None:
     h = _harness("cell", lockstep=False)
     _, odom = _pairs(1)[0]
     assert len(h.feed(odom)) == 1 and len(h.feed(odom)) == 1
+
+
+def test_a_pose_far_outside_the_maze_never_reaches_the_detector() -> None:
+    h = _harness("cell")
+    (scan0, odom0), _ = _pairs(2)
+    far = msgspec.structs.replace(odom0, x_m=-5.0)
+    assert h.feed(scan0, far) == [], "a pose 5 m outside the maze is not a tick"
+    assert h.node.counters.rejected == {("odom", "out_of_range"): 1}
+    assert h.node.service.detector.integrated == 0
+    [wm] = h.feed(odom0)
+    assert wm.stamp_ns == odom0.stamp_ns, "the true tick is answered afterwards"
+

@@ -22,6 +22,7 @@ from typing import Any, Literal
 import msgspec
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig, StopFlag
+from mazebot.common.checks import Bounds
 from mazebot.common.config import override
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
@@ -108,6 +109,9 @@ class RangeService(ServiceCore):
         det.restore(msg)
         log.info("%s: picked up the latched wall map (version %d, %d edges known)", SERVICE,
                  msg.version, det.known())
+
+    def bounds(self) -> Bounds:
+        return Bounds.of(self.detector.map)
 
     def describe(self) -> str:
         d = self.detector
