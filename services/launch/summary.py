@@ -47,7 +47,10 @@ def read_run(paths: list[Path], namespace: str) -> RunRecord:
         elif isinstance(msg, Odometry):
             rec.odoms.append(msg)
         elif isinstance(msg, Event):
-            rec.events.append(msg)
+            # Only the owner's word counts for a run-ending kind (a collision is the
+            # simulator's to report), as in the live run.
+            if msg.source == T.EVENT_OWNERS.get(msg.kind, msg.source):
+                rec.events.append(msg)
         elif isinstance(msg, WallMap):
             rec.last_map = msg
     rec.complete = recording.complete

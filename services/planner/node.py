@@ -20,6 +20,7 @@ from typing import Any
 import msgspec
 from mazebot.common import topics
 from mazebot.common.bus import Bus, BusConfig, StopFlag
+from mazebot.common.checks import Bounds
 from mazebot.common.config import override
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
@@ -105,6 +106,9 @@ class PlannerService(ServiceCore):
     def summary(self) -> str:
         return (f"planner: {self.plans} plans, {self.planner.searches} searches, "
                 f"{self.bad_maps} bad maps")
+    def bounds(self) -> Bounds:
+        return Bounds.of(self.maze)
+
 
 
 def build(cfg: PlannerConfig) -> PlannerService:
