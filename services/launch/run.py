@@ -137,9 +137,8 @@ class StackRun:
         if info["statename"] not in ("BACKOFF", "EXITED", "FATAL") and not restarted:
             return ""
         path = self.out / "logs" / "router.log"
-        lines = path.read_text(errors="replace").splitlines() if path.exists() else []
-        last = next((ln.strip() for ln in reversed(lines) if ln.strip()), "(empty log)")
-        return f"the router could not start: {last} (see {path})"
+        return f"the router could not start: {self.supervisor.last_log_line('router')} " \
+               f"(see {path})"
 
     def watch(self, stop: StopFlag | None = None, *, until_arrived: int | None = None) -> str:
         """Follow the run until it ends (returns the outcome) or, with ``until_arrived``, until

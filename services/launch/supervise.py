@@ -20,6 +20,8 @@ from mazebot.common.errors import MazebotError
 from supervisor.xmlrpc import SupervisorTransport
 
 from .config import CONF_NAME, StackPlan, connectable, load_stack_config, stack_plan
+from .orphans import session_processes, stop_orphans, supervisord_session
+from .preflight import check_listen_free, check_maze
 
 log = logging.getLogger("mazebot.launch")
 
@@ -111,14 +113,30 @@ class Supervisor:
         states: dict[str, str] = {}
         while time.monotonic() < deadline:
             states = {p["name"]: p["statename"] for p in self.processes()}
-            bad = {n: s for n, s in states.items() if n in names and s in ("FATAL",)}
+            # BACKOFF: it exited within startsecs; supervisord would try again, but a program
+            # that cannot start (a port in use, a bad file) fails the same way each time.
+            bad = [n for n in names if states.get(n) in ("BACKOFF", "EXITED", "FATAL")]
             if bad:
-                raise LaunchError(f"programs failed to start: {bad}; logs in "
-                                  f"{self.run_dir / 'logs'}")
+                raise LaunchError("programs failed to start: " + "; ".join(
+                    f"{n} {states[n].lower()}: {self.last_log_line(n)}" for n in bad)
+                    + f" (logs in {self.run_dir / 'logs'})")
             if all(states.get(n) == "RUNNING" for n in names):
                 return
             time.sleep(0.05)  # supervisord has no push channel for state changes here
         raise LaunchError(f"programs not RUNNING after {timeout_s}s: {states}")
+
+    def last_log_line(self, name: str) -> str:
+        """A program's own last error, from its log, on one line: from the last line that
+        says "error" to the end (a message over several lines), else the last line."""
+        path = self.run_dir / "logs" / f"{name}.log"
+        text = path.read_text(errors="replace")[-20_000:] if path.exists() else ""
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        if not lines:
+            return "(empty log)"
+        first = next((i for i in range(len(lines) - 1, -1, -1) if "error" in lines[i].lower()),
+                     len(lines) - 1)
+        line = " ".join(lines[first:])
+        return line if len(line) <= 400 else line[:397] + "..."
 
     def stop_stages(self, *, timeout_s: float = 30.0) -> None:
         """Stop the programs in stages, each stage's programs at once: the pipeline, then the
@@ -132,7 +150,9 @@ class Supervisor:
         stages = [[n for n in procs if n not in last],
                   [n for n in procs if n == "recorder"], [n for n in procs if n == "router"]]
         for stage in stages:
-            stopping = [n for n in stage if procs[n]["statename"] in ("RUNNING", "STARTING")]
+            # BACKOFF too: supervisord would wait for one to start again before it shuts down.
+            stopping = [n for n in stage
+                        if procs[n]["statename"] in ("RUNNING", "STARTING", "BACKOFF")]
             for name in stopping:
                 try:
                     rpc.stopProcess(name, False)  # signal now, do not wait for it
@@ -215,6 +235,15 @@ def cli_up(argv: list[str]) -> int:
                                   f"--run-dir {a.run_dir})")
             except (OSError, xmlrpc.client.Fault):
                 pass  # a stale socket of a supervisord that is gone
+        sid = supervisord_session(run_dir)
+        left = session_processes(sid) if sid is not None else []
+        if left:
+            raise LaunchError(f"processes of an earlier stack in {run_dir} still run: "
+                              f"{', '.join(map(str, left))} (mazebot down --run-dir "
+                              f"{a.run_dir} stops them)")
+        if "router" in cfg.services:
+            check_listen_free(plan.router, what="router")
+        check_maze(cfg.maze_path(), what="maze")
         plan.write()
         (run_dir / "router.endpoint").write_text(plan.connect + "\n")
         sup.start(foreground=False)
@@ -269,10 +298,33 @@ def cli_down(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="mazebot down")
     p.add_argument("--run-dir", type=Path, default=DEFAULT_RUN_DIR)
     a = p.parse_args(argv)
-    sup = Supervisor(a.run_dir.resolve())
-    if not sup.socket.exists():
-        print(f"mazebot down: no stack running in {a.run_dir}", file=sys.stderr)
-        return 1
-    sup.shutdown()
-    print("stack down")
+    run_dir = a.run_dir.resolve()
+    sup = Supervisor(run_dir)
+    sid = supervisord_session(run_dir)
+    running: list[str] = []
+    if sup.socket.exists():
+        try:
+            running = [p["name"] for p in sup.processes()
+                       if p["statename"] in ("RUNNING", "STARTING", "BACKOFF")]
+        except (OSError, xmlrpc.client.Fault):
+            sup.socket.unlink(missing_ok=True)  # a supervisord that is gone left it
+        else:
+            sup.shutdown()
+            print(f"stack down: stopped {', '.join(running) or 'no running program'} "
+                  f"and supervisord")
+    # Programs left behind by a supervisord that was killed (or that missed them).
+    orphans = session_processes(sid) if sid is not None else []
+    if orphans:
+        left = stop_orphans(orphans)
+        print(f"stack down: supervisord of {a.run_dir} was gone; stopped its orphans "
+              f"{', '.join(str(o) for o in orphans if o not in left)}")
+        if left:
+            print(f"mazebot down: still running: {', '.join(map(str, left))}",
+                  file=sys.stderr)
+            return 1
+    elif not running and not sup.socket.exists():
+        if sid is None or not (run_dir / "supervisord.pid").exists():
+            print(f"mazebot down: no stack running in {a.run_dir}", file=sys.stderr)
+            return 1
+    (run_dir / "supervisord.pid").unlink(missing_ok=True)
     return 0
