@@ -147,7 +147,7 @@ class Joiner:
         stamp = int(msg.stamp_ns)
         if name in self.companions:
             self._companion(name, stamp, msg)
-            return None
+            return self._companion_came(stamp) if self.lockstep else None
         self.latest[name] = msg
         if not self.lockstep:
             if name != self.trigger:
@@ -161,9 +161,25 @@ class Joiner:
         slot[name] = msg
         _trim(self._pending, self.keep)
         if self.trigger in slot and all(k in slot for k in self.joined):
+            if self._announced_missing(stamp, slot[self.trigger]):
+                return None  # its companion is on the way
             del self._pending[stamp]
             return self._ready(stamp, slot)
         return None
+
+    def _announced_missing(self, stamp: int, trigger: Any) -> bool:
+        """The trigger says a companion belongs to its tick (odometry's ``with_scan``) and it
+        has not come yet: the tick waits for it, in whatever order the two arrive."""
+        return bool(self.companions and getattr(trigger, "with_scan", False)
+                    and not self._extra.get(stamp))
+
+    def _companion_came(self, stamp: int) -> Ready | None:
+        slot = self._pending.get(stamp)
+        if (slot is None or self.trigger not in slot
+                or not all(k in slot for k in self.joined)):
+            return None
+        del self._pending[stamp]
+        return self._ready(stamp, slot)
 
     def _companion(self, name: str, stamp: int, msg: Any) -> None:
         if (name, stamp) in self._used:
@@ -246,9 +262,10 @@ class _Runtime:
         spec, bus = self.spec, self.bus
         for t in self._extra_inputs():
             bus.subscribe(t)
-        # Companions must come before their trigger (the simulator publishes the scan
-        # first): one ordered subscription. Joined inputs are matched by stamp, in any order.
-        bus.subscribe_many(spec.inputs, ordered=bool(spec.companions))
+        # Inputs are matched by stamp, in any order (odometry announces its scan), so each
+        # key gets its own subscriber: only these keys are routed here, and a router's access
+        # control can grant exactly them.
+        bus.subscribe_many(spec.inputs, ordered=False)
         for t in (*spec.outputs, T.EVENTS):
             if t.type not in self._pubs:
                 self._pubs[t.type] = bus.publisher(t)

@@ -63,11 +63,10 @@ class SimService(ClockCore):
         return self.sim.tick
 
     def first(self) -> Sequence[msgspec.Struct]:
-        out: list[msgspec.Struct] = []
-        if self.sim.scan_due():
-            out.append(self.sim.scan())
-        out.append(self.sim.odometry())
-        return out
+        if not self.sim.scan_due():
+            return [self.sim.odometry()]
+        odom = msgspec.structs.replace(self.sim.odometry(), with_scan=True)
+        return [self.sim.scan(), odom]
 
     def advance(self, command: VelocityCommand | None) -> Sequence[msgspec.Struct]:
         if command is not None:

@@ -295,3 +295,15 @@ def test_speeds_no_robot_has_are_dropped_before_the_step() -> None:
     wild = msgspec.structs.replace(odom(0), v_mps=50.0)
     assert h.feed(wild, plan(0)) == []
     assert h.node.counters.rejected == {("odom", "out_of_range"): 1} and svc.seen == []
+
+
+def test_a_tick_whose_odometry_announces_a_scan_waits_for_it_in_any_order() -> None:
+    svc = Echo()
+    h = Harness(svc)
+    announced = msgspec.structs.replace(odom(0), with_scan=True)
+    assert h.feed(announced, plan(0)) == [], "the announced scan has not come yet"
+    [cmd] = h.feed(scan(0))
+    assert cmd.stamp_ns == 0 and svc.seen[0].get("scan") == scan(0) and svc.seen[0].late == ()
+    # Scan first works as before.
+    [cmd] = h.feed(scan(1), msgspec.structs.replace(odom(1), with_scan=True), plan(1))
+    assert svc.seen[1].get("scan") == scan(1)
