@@ -38,7 +38,10 @@ class Odometry(msgspec.Struct, frozen=True, kw_only=True):
     yaw_rad: float
     v_mps: float = 0.0
     w_radps: float = 0.0
-    frame_id: str = "map"
+    frame_id: Name = "map"
+    #: This tick has a scan too (the simulator publishes it first): whoever joins the two
+    #: waits for it, whatever order they arrive in.
+    with_scan: bool = False
 
     def __post_init__(self) -> None:
         _finite("odometry", self.x_m, self.y_m, self.yaw_rad, self.v_mps, self.w_radps)
