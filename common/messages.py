@@ -18,7 +18,13 @@ UNKNOWN = -1
 OPEN = 0
 WALL = 1
 
-Stamp = Annotated[int, msgspec.Meta(ge=0, description="simulation time, integer nanoseconds")]
+#: Simulation time, integer nanoseconds; bounded well inside MCAP's unsigned 64-bit log time
+#: (2**62 ns is 146 years of simulated time).
+Stamp = Annotated[int, msgspec.Meta(ge=0, le=2**62,
+                                    description="simulation time, integer nanoseconds")]
+#: Short names (frames, services, planners): bounded so no field can carry a payload.
+Name = Annotated[str, msgspec.Meta(max_length=64)]
+Text = Annotated[str, msgspec.Meta(max_length=4096)]
 Cell = tuple[int, int]
 WallState = Annotated[int, msgspec.Meta(ge=-1, le=1)]
 
@@ -29,7 +35,7 @@ def _finite(name: str, *values: float) -> None:
             raise ValueError(f"{name} must be finite, got {v!r}")
 
 
-class Odometry(msgspec.Struct, frozen=True, kw_only=True):
+class Odometry(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Pose of base_link in the map frame and its body-frame velocity."""
 
     stamp_ns: Stamp
@@ -47,7 +53,7 @@ class Odometry(msgspec.Struct, frozen=True, kw_only=True):
         _finite("odometry", self.x_m, self.y_m, self.yaw_rad, self.v_mps, self.w_radps)
 
 
-class LaserScan(msgspec.Struct, frozen=True, kw_only=True):
+class LaserScan(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A planar LIDAR scan in the robot frame (base_link), like ROS sensor_msgs/LaserScan.
 
     Ray ``i`` points at ``angle_min_rad + i * angle_increment_rad`` counter-clockwise from the
@@ -60,8 +66,8 @@ class LaserScan(msgspec.Struct, frozen=True, kw_only=True):
     angle_increment_rad: float
     range_min_m: float
     range_max_m: float
-    ranges_m: list[float]
-    frame_id: str = "base_link"
+    ranges_m: Annotated[list[float], msgspec.Meta(max_length=4096)]
+    frame_id: Name = "base_link"
 
     def __post_init__(self) -> None:
         _finite("scan limits", self.angle_min_rad, self.angle_increment_rad,
@@ -75,7 +81,7 @@ class LaserScan(msgspec.Struct, frozen=True, kw_only=True):
         return [self.angle_min_rad + i * self.angle_increment_rad for i in range(n)]
 
 
-class WallMap(msgspec.Struct, frozen=True, kw_only=True):
+class WallMap(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Tri-state wall knowledge, each edge stored once (two edge grids, row-major).
 
     ``h_walls[j * width + i]``, j in 0..height: the horizontal edge on the south side of cell
@@ -91,7 +97,7 @@ class WallMap(msgspec.Struct, frozen=True, kw_only=True):
     version: Annotated[int, msgspec.Meta(ge=0)]
     h_walls: list[WallState]
     v_walls: list[WallState]
-    sensing: str = ""
+    sensing: Name = ""
 
     def __post_init__(self) -> None:
         if len(self.h_walls) != self.width * (self.height + 1):
@@ -104,7 +110,7 @@ class WallMap(msgspec.Struct, frozen=True, kw_only=True):
                 f"{(self.width + 1) * self.height}")
 
 
-class MazeInfo(msgspec.Struct, frozen=True, kw_only=True):
+class MazeInfo(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The true maze (ground truth), answered by the simulator's queryable for visualisation
     and scoring. Edge layout as :class:`WallMap`."""
 
@@ -122,7 +128,7 @@ class MazeInfo(msgspec.Struct, frozen=True, kw_only=True):
 PlanStatus = Literal["exploring", "reached", "no_path"]
 
 
-class Plan(msgspec.Struct, frozen=True, kw_only=True):
+class Plan(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The planner's answer for one tick.
 
     ``path`` is the whole path of cells from the robot's cell (first) to a goal cell (last);
@@ -134,10 +140,10 @@ class Plan(msgspec.Struct, frozen=True, kw_only=True):
 
     stamp_ns: Stamp
     status: PlanStatus
-    path: list[Cell]
+    path: Annotated[list[Cell], msgspec.Meta(max_length=65536)]
     next_x_m: float
     next_y_m: float
-    planner: str
+    planner: Name
     cell: Cell = (0, 0)
     map_version: int = 0
     replans: int = 0
@@ -148,7 +154,8 @@ class Plan(msgspec.Struct, frozen=True, kw_only=True):
         _finite("plan waypoint", self.next_x_m, self.next_y_m)
 
 
-class VelocityCommand(msgspec.Struct, frozen=True, kw_only=True):
+class VelocityCommand(msgspec.Struct, frozen=True, kw_only=True,
+                      forbid_unknown_fields=True):
     """Body-frame velocity command (ROS geometry_msgs/Twist, planar).
 
     The controller also reports the errors it acted on, for plotting; other publishers may
@@ -171,25 +178,32 @@ class VelocityCommand(msgspec.Struct, frozen=True, kw_only=True):
 EventKind = Literal["collision", "goal_reached", "no_path", "timeout", "info", "error"]
 
 
-class Event(msgspec.Struct, frozen=True, kw_only=True):
+class Event(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Something that happened in the run (collision, goal reached, no path, ...)."""
 
     stamp_ns: Stamp
     kind: EventKind
-    source: str
-    message: str
+    source: Name
+    message: Text
     x_m: float = 0.0
     y_m: float = 0.0
     cell: Cell = (0, 0)
 
 
 MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
-    Odometry, LaserScan, WallMap, MazeInfo, Plan, VelocityCommand, Event)
+    Odometry, LaserScan, WallMap, MazeInfo, Plan, VelocityCommand, Event, RecorderAck)
 
 _encoder = msgspec.json.Encoder()
 
 
 def encode(msg: msgspec.Struct) -> bytes:
+class RecorderAck(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The recorder holds every message of the ticks up to ``stamp_ns`` (its file has them
+    once this is published)."""
+
+    stamp_ns: Stamp
+
+
     """JSON bytes of a message."""
     return _encoder.encode(msg)
 
