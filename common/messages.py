@@ -190,13 +190,6 @@ class Event(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     cell: Cell = (0, 0)
 
 
-MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
-    Odometry, LaserScan, WallMap, MazeInfo, Plan, VelocityCommand, Event, RecorderAck)
-
-_encoder = msgspec.json.Encoder()
-
-
-def encode(msg: msgspec.Struct) -> bytes:
 class RecorderAck(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The recorder holds every message of the ticks up to ``stamp_ns`` (its file has them
     once this is published)."""
@@ -204,6 +197,13 @@ class RecorderAck(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     stamp_ns: Stamp
 
 
+MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
+    Odometry, LaserScan, WallMap, MazeInfo, Plan, VelocityCommand, Event, RecorderAck)
+
+_encoder = msgspec.json.Encoder()
+
+
+def encode(msg: msgspec.Struct) -> bytes:
     """JSON bytes of a message."""
     return _encoder.encode(msg)
 
