@@ -360,7 +360,8 @@ def cli(argv: list[str]) -> int:
         if a.timeout is not None:
             check_seconds(a.timeout, what="--timeout")
         cfg = msgspec.structs.replace(cfg, **changes)
-        check_maze(cfg.maze_path(), what="--maze" if a.maze is not None else "maze")
+        check_maze(Path(a.maze) if a.maze is not None else cfg.maze_path(),
+                   what="--maze" if a.maze is not None else "maze")
         if a.router is not None and a.bus == "zenoh" and "router" in cfg.services:
             check_listen_free(a.router, what="--router")
         from mazebot.services.planner.registry import PLANNERS

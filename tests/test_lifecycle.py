@@ -1,0 +1,165 @@
+"""Process lifecycle: signals while connecting, a router that cannot start, orphans of a
+killed supervisord, run folders of runs started in the same second. Real processes, a real
+supervisord; every wait is on a line, a process exit or a pidfd, with a timeout."""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from mazebot.common.cli import main
+from mazebot.services.launch.orphans import session_processes
+from mazebot.services.launch.run import out_dir
+from mazebot.services.launch.supervise import Supervisor
+
+from tests.helpers import free_port, mazebot_cmd, start_process
+
+#: Every service, with the arguments it needs besides the bus, and the signal it gets.
+SERVICES = [
+    ("controller", (), signal.SIGINT),
+    ("planner", (), signal.SIGTERM),
+    ("range_detect", (), signal.SIGINT),
+    ("sim", (), signal.SIGTERM),
+    ("recorder", ("--out", "{tmp}/run.mcap"), signal.SIGINT),
+]
+
+
+def test_every_service_stops_on_a_signal_while_still_connecting(tmp_path: Path) -> None:
+    """No router listens on the port: each service is still waiting for its first session
+    (it has said so) when it is signalled, and exits 0 within 2 s."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    procs = [(start_process(name, mazebot_cmd(name, "--connect", endpoint, *[
+        a.format(tmp=tmp_path) for a in extra]), log_dir=tmp_path), sig)
+        for name, extra, sig in SERVICES]
+    try:
+        for proc, _ in procs:
+            proc.wait_for_line("no router at", timeout_s=30)
+        for proc, sig in procs:
+            t0 = time.monotonic()
+            proc.popen.send_signal(sig)
+            try:
+                code = proc.child.wait_exit(timeout_s=2.0)
+            except subprocess.TimeoutExpired:
+                raise AssertionError(f"{proc.name} still running 2 s after "
+                                     f"{signal.Signals(sig).name}:\n{proc.log_text()}") from None
+            assert code == 0, f"{proc.name} exited {code}:\n{proc.log_text()}"
+            assert time.monotonic() - t0 < 2.0
+            assert "Traceback" not in proc.log_text()
+    finally:
+        for proc, _ in procs:
+            proc.stop(timeout_s=2.0)
+
+
+def test_a_router_that_cannot_start_fails_the_run_at_once(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch,
+                                                          capsys: pytest.CaptureFixture[str]
+                                                          ) -> None:
+    """A router config the router refuses (passes every check made before the start): the
+    run fails within 5 s with the router's own error, and leaves no process behind."""
+    conf = tmp_path / "conf"
+    (conf / "zenoh").mkdir(parents=True)
+    (conf / "zenoh" / "router.json5").write_text("{ listen: not json5 ")
+    (conf / "stack.toml").write_text('services = ["router", "recorder", "controller"]\n'
+                                     "await_services = []\n")
+    monkeypatch.chdir(tmp_path)
+    t0 = time.monotonic()
+    code = main(["run", "--config-dir", str(conf), "--out", "out"])
+    elapsed = time.monotonic() - t0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, err
+    assert elapsed < 5.0, f"{elapsed:.1f} s to fail"
+    assert err[-1].startswith("mazebot run: error: the router could not start: mazebot "
+                              "router: error: "), err
+    assert "router.json5: cannot load zenoh router config" in err[-1]
+    assert str(tmp_path / "out" / "logs" / "router.log") in err[-1]
+    sid_left = Supervisor(tmp_path / "out").socket.exists()
+    assert not sid_left, "supervisord still up"
+
+
+def _gone(pids: list[int], timeout_s: float) -> list[int]:
+    """The pids still alive after waiting on their pidfds (an exited orphan no parent reaps
+    stays a zombie: it counts as gone)."""
+    fds = {}
+    for pid in pids:
+        try:
+            fds[os.pidfd_open(pid)] = pid
+        except ProcessLookupError:
+            continue
+    try:
+        poller = select.poll()
+        for fd in fds:
+            poller.register(fd, select.POLLIN)
+        deadline = time.monotonic() + timeout_s
+        left = dict(fds)
+        while left and (remaining := deadline - time.monotonic()) > 0:
+            for fd, _ in poller.poll(remaining * 1000):
+                poller.unregister(fd)
+                left.pop(fd, None)
+        return sorted(left.values())
+    finally:
+        for fd in fds:
+            os.close(fd)
+
+
+def test_down_stops_the_orphans_of_a_killed_supervisord(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    run_dir = tmp_path / "stack"
+    stack = tmp_path / "stack.toml"
+    stack.write_text(f'router = "tcp/127.0.0.1:{free_port()}"\n'
+                     'services = ["router", "recorder", "controller"]\n')
+    assert main(["up", "--config", str(stack), "--run-dir", str(run_dir)]) == 0
+    sup = Supervisor(run_dir)
+    pids: dict[str, int] = {}
+    try:
+        pids = {p["name"]: p["pid"] for p in sup.processes()
+                if p["pid"] > 0 and p["name"] != "crashguard"}  # pid 0: not started
+        assert sorted(pids) == ["controller", "recorder", "router"]
+        supervisord = int((run_dir / "supervisord.pid").read_text())
+        os.kill(supervisord, signal.SIGKILL)
+        assert _gone([supervisord], 5.0) == []
+        left = {o.name: o.pid for o in session_processes(supervisord)}
+        assert {n: left.get(n) for n in pids} == pids, "they outlive their supervisord"
+        capsys.readouterr()
+        assert main(["down", "--run-dir", str(run_dir)]) == 0
+        said = capsys.readouterr().out
+        for name, pid in pids.items():
+            assert f"{name} (pid {pid})" in said, said
+        assert _gone(list(pids.values()), 5.0) == [], said
+        # Nothing left to stop, and the run folder can hold a new stack.
+        assert main(["down", "--run-dir", str(run_dir)]) == 1
+    finally:
+        for pid in pids.values():  # each is its own process group (supervisord's setpgrp)
+            try:
+                if pid > 0 and os.getpgid(pid) == pid:
+                    os.killpg(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def test_run_folders_of_runs_started_in_the_same_second_differ(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    got: list[Path] = []
+    lock = threading.Lock()
+    start = threading.Barrier(8)
+
+    def make() -> None:
+        start.wait(timeout=10)
+        folder = out_dir(None)
+        with lock:
+            got.append(folder)
+
+    threads = [threading.Thread(target=make) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=10)
+    assert len(got) == 8 and len(set(got)) == 8, got
+    assert all(f.is_dir() and f.parent == Path("runs") for f in got)
