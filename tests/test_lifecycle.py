@@ -124,7 +124,7 @@ def test_down_stops_the_orphans_of_a_killed_supervisord(tmp_path: Path,
         supervisord = int((run_dir / "supervisord.pid").read_text())
         os.kill(supervisord, signal.SIGKILL)
         assert _gone([supervisord], 5.0) == []
-        left = {o.name: o.pid for o in session_processes(supervisord)}
+        left = {o.name: o.pid for o in session_processes(supervisord, sup.socket)}
         assert {n: left.get(n) for n in pids} == pids, "they outlive their supervisord"
         capsys.readouterr()
         assert main(["down", "--run-dir", str(run_dir)]) == 0

@@ -5,8 +5,10 @@ A daemonised supervisord is a session leader, and every program it starts stays 
 session (supervisord gives each its own process group, not its own session): the session id
 is supervisord's pid, kept in ``<run dir>/supervisord.pid``, and it outlives supervisord for
 as long as one of its processes lives (Linux does not hand out a pid still used as a session
-id). Only processes whose command line is mazebot's are taken, so an unrelated session that
-got the number later is never touched. Linux only (``/proc``); elsewhere nothing is found.
+id). Only processes that supervisord started for this run folder are taken: supervisord
+puts its socket's URL in each program's environment (``SUPERVISOR_SERVER_URL``), so another
+stack's processes, or an unrelated session that got the number later, are never touched.
+Linux only (``/proc``); elsewhere nothing is found.
 """
 
 from __future__ import annotations
@@ -53,8 +55,19 @@ def program_name(argv: list[str]) -> str:
     return ""
 
 
-def session_processes(sid: int) -> list[Orphan]:
-    """mazebot's processes in session ``sid``, this process excepted."""
+def _supervisor_env(pid: int) -> dict[str, str]:
+    """The ``SUPERVISOR_*`` variables of ``pid``'s environment (empty if unreadable)."""
+    try:
+        raw = Path(f"/proc/{pid}/environ").read_bytes()
+    except OSError:
+        return {}
+    pairs = (item.partition("=") for item in raw.decode(errors="replace").split("\0"))
+    return {k: v for k, _, v in pairs if k.startswith("SUPERVISOR_")}
+
+
+def session_processes(sid: int, socket: Path) -> list[Orphan]:
+    """The processes in session ``sid`` that the supervisord of ``socket`` started, this
+    process excepted."""
     found = []
     proc = Path("/proc")
     if not proc.is_dir():
@@ -66,13 +79,15 @@ def session_processes(sid: int) -> list[Orphan]:
         st = _stat(pid)
         if st is None or st[1] != sid:
             continue
+        env = _supervisor_env(pid)
+        if env.get("SUPERVISOR_SERVER_URL") != f"unix://{socket}":
+            continue
         try:
             argv = (entry / "cmdline").read_bytes().decode(errors="replace").split("\0")
         except OSError:
             continue
-        name = program_name(argv)
-        if name:
-            found.append(Orphan(pid, st[0], name))
+        found.append(Orphan(pid, st[0], env.get("SUPERVISOR_PROCESS_NAME")
+                            or program_name(argv) or "?"))
     return sorted(found, key=lambda o: o.pid)
 
 

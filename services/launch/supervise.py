@@ -236,7 +236,7 @@ def cli_up(argv: list[str]) -> int:
             except (OSError, xmlrpc.client.Fault):
                 pass  # a stale socket of a supervisord that is gone
         sid = supervisord_session(run_dir)
-        left = session_processes(sid) if sid is not None else []
+        left = session_processes(sid, sup.socket) if sid is not None else []
         if left:
             raise LaunchError(f"processes of an earlier stack in {run_dir} still run: "
                               f"{', '.join(map(str, left))} (mazebot down --run-dir "
@@ -313,7 +313,7 @@ def cli_down(argv: list[str]) -> int:
             print(f"stack down: stopped {', '.join(running) or 'no running program'} "
                   f"and supervisord")
     # Programs left behind by a supervisord that was killed (or that missed them).
-    orphans = session_processes(sid) if sid is not None else []
+    orphans = session_processes(sid, sup.socket) if sid is not None else []
     if orphans:
         left = stop_orphans(orphans)
         print(f"stack down: supervisord of {a.run_dir} was gone; stopped its orphans "
