@@ -48,9 +48,10 @@ def test_bus_messages_keep_file_order_and_skip_foxglove_and_state(tmp_path: Path
         bus_messages(bag, topics=["nope"])
 
 
-def test_bus_messages_replay_a_payload_that_does_not_decode_as_recorded(tmp_path: Path
-                                                                        ) -> None:
-    """The recorder kept it, so the replay republishes it: the services see what they saw."""
+def test_bus_messages_skip_a_recorded_payload_that_does_not_decode_and_say_so(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The recorder keeps a malformed payload for debugging; a replay leaves it out (every
+    receiver would drop it) and says how many it left out."""
     w = BagWriter(tmp_path / "r.mcap", namespace="bot", foxglove=False)
     expected = []
     for topic, msg in lockstep_run(4):
@@ -58,11 +59,10 @@ def test_bus_messages_replay_a_payload_that_does_not_decode_as_recorded(tmp_path
         expected.append((topic.name, encode(msg)))
         if topic is T.ODOM and msg.stamp_ns == 2 * TICK_NS:
             w.record("bot/odom", b"{not json")
-            expected.append(("odom", b"{not json"))
     w.finish()
     bag = read_bag(tmp_path / "r.mcap")
     assert [(t.name, m.data) for t, m in bus_messages(bag)] == expected
-    assert [m.data for _, m in bus_messages(bag, topics=["odom"])].count(b"{not json") == 1
+    assert "left out 1 recorded message that does not decode" in capsys.readouterr().err
 
 
 def test_pace_keeps_file_order_for_equal_and_out_of_order_stamps() -> None:

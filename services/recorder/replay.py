@@ -47,9 +47,9 @@ def bus_messages(bag: Bag, *, topics: Iterable[str] | None = None,
     """The recorded bus-topic messages to replay, in file order: only registered topics
     (``topics`` names or keys narrow them), from ``start_offset_s`` after the first stamp.
 
-    The bytes are replayed as recorded, a payload that does not decode included (the
-    recorder kept it, and a replay reproduces what the services received), so this takes the
-    reader's topic selection without its decoding."""
+    The bytes are replayed as recorded. A payload that does not decode (the recorder keeps
+    them, for debugging) is left out, since every receiver would drop it, and the number
+    left out is said on stderr."""
     ns = bag.namespace
     wanted = list(T.TOPICS)
     if topics:
@@ -58,7 +58,13 @@ def bus_messages(bag: Bag, *, topics: Iterable[str] | None = None,
             t = T.topic_for_key(name, ns) if "/" in name else None
             names.add((t or T.topic(name)).name)
         wanted = [t for t in T.TOPICS if t.name in names]
-    picked = list(Recording(bag, namespace=ns, topics=wanted).undecoded())
+    recording = Recording(bag, namespace=ns, topics=wanted)
+    picked = [(t, m) for t, m, _ in recording]
+    if recording.skipped_total:
+        n = recording.skipped_total
+        print(f"replay: left out {n} recorded message{'s' if n > 1 else ''} that "
+              f"{'do' if n > 1 else 'does'} not decode ({', '.join(recording.skipped)})",
+              file=sys.stderr)
     if not picked:
         return []
     t0 = min(m.log_time_ns for _, m in picked)
