@@ -12,7 +12,7 @@ from pathlib import Path
 import msgspec
 import pytest
 from mazebot.services.launch.config import load_stack_config
-from mazebot.services.launch.run import StackRun
+from mazebot.services.launch.run import StackRun, gaps_line
 from mazebot.services.recorder.reader import read_bag
 
 from tests.helpers import mazebot_cmd, python_env, start_process, wait_until
@@ -123,3 +123,51 @@ def test_run_refuses_a_folder_holding_an_earlier_run(tmp_path: Path) -> None:
                           text=True, env=python_env(), timeout=60)
     assert proc.returncode == 2
     assert f"--out {tmp_path}: holds an earlier run (run.mcap)" in proc.stderr
+
+
+@pytest.mark.system
+@pytest.mark.timeout(200)
+def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: Path) -> None:
+    """The simulator runs at most 1 s of simulated time ahead of what the recorder has
+    written: a recorder killed mid-run and restarted leaves a gap of at most that, and the
+    run reports it."""
+    maze = tmp_path / "corridor.txt"
+    maze.write_text("o---o---o---o---o\n| S           G |\no---o---o---o---o\n")
+    cfg = msgspec.structs.replace(load_stack_config(None), router="auto", timeout_s=120,
+                                  maze=str(maze), planner="astar")
+    out = tmp_path / "reckill"
+    stack = StackRun(cfg, out, quiet=True)
+    try:
+        stack.start()
+        assert stack.watch(until_arrived=2) == "", "robot did not reach its second cell"
+        assert stack.supervisor is not None
+        stack.supervisor.wait_running(["recorder"], timeout_s=10)  # past startsecs
+        pid = stack.supervisor.process("recorder")["pid"]
+        os.kill(pid, signal.SIGKILL)
+        outcome = stack.watch()
+        restarted = stack.supervisor.process("recorder")["pid"] != pid
+    finally:
+        stack.stop()
+    s = stack.finish()
+    assert outcome == "reached", stack.progress.message
+    assert restarted, "the crash guard did not restart the recorder"
+    assert cells(s["traversed"]) == [(0, 0), (1, 0), (2, 0), (3, 0)]
+    assert (out / "run.1.mcap").exists(), "the restarted recorder writes run.1.mcap"
+    lost = sum(b - a for a, b in s["recording_gaps"])
+    assert lost <= 1.0 + 0.1, s["recording_gaps"]
+    if s["recording_gaps"]:
+        assert "its recorder was restarted" in gaps_line(s)
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_a_recording_that_cannot_be_written_is_one_clear_error(tmp_path: Path) -> None:
+    """/dev/full: every write fails with ENOSPC, as on a full disk."""
+    proc = subprocess.run(mazebot_cmd("recorder", "--out", "/dev/full", "--overwrite",
+                                      "--connect", "tcp/127.0.0.1:9"),
+                          capture_output=True, text=True, env=python_env(), timeout=30)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert lines[-1].startswith("mazebot recorder: error: /dev/full: cannot write the "
+                                "recording: No space left on device"), proc.stderr
+    assert "Traceback" not in proc.stderr

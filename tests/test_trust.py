@@ -203,3 +203,23 @@ def test_forged_run_ending_events_change_nothing(tmp_path: Path) -> None:
     assert outcome == "reached" and s["collisions"] == 0, s["message"]
     assert cells(s["traversed"]) == REPORT_TRAVERSAL
     assert s["ignored_events"] == 3, s  # not the owner's twice, not at the goal once
+
+
+@pytest.mark.timeout(60)
+def test_the_simulator_stops_stepping_at_its_simulated_time_limit_and_says_so(
+        tmp_path: Path) -> None:
+    """A stack left running does not tick and record for ever."""
+    from mazebot.services.launch.summary import read_run
+
+    cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=60, max_sim_s=3.0)
+    stack = InProcessRun(cfg, tmp_path / "limit", quiet=True)
+    try:
+        stack.start()
+        outcome = stack.watch(StopFlag())
+    finally:
+        stack.stop()
+    assert outcome == "timeout" and "simulated-time limit 3s" in stack.progress.message
+    rec = read_run([tmp_path / "limit" / "run.mcap"], "bot")
+    assert max(o.stamp_ns for o in rec.odoms) == 3_000_000_000, "stepped past the limit"
+    said = [e for e in rec.events if e.kind == "info" and e.source == "sim"]
+    assert said and "stopped stepping" in said[0].message, rec.events
