@@ -26,13 +26,21 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "recorder": ("mazebot.services.recorder.node", "cli", "record every message to MCAP"),
     "explore": ("mazebot.services.planner.explore", "cli",
                 "grid-level exploration without physics"),
-    "bag": ("mazebot.services.recorder.baginfo", "cli", "inspect a recorded MCAP (bag info)"),
+    "bag": ("mazebot.services.recorder.baginfo", "cli",
+            "inspect a recorded MCAP (bag info); bag export --ros2: a rosbag2 bag"),
     "replay": ("mazebot.services.recorder.replay", "cli", "replay a recording onto the bus"),
     "plot": ("mazebot.services.controller.plot", "cli", "plots from a recorded run (plot pid)"),
     "bench": ("mazebot.common.benchcli", "cli", "benchmarks: sim, range, planner, stack, view"),
     "view": ("mazebot.services.view.node", "cli", "watch the running stack live in Foxglove"),
     "topic": ("mazebot.services.introspect", "cli",
               "bus introspection: topic list, echo, hz (like ros2 topic)"),
+    "ros2": ("mazebot.services.ros2.bridge", "cli",
+             "bridge to ROS 2: observe the run, or drive a ROS 2 robot (docs/ros2.md)"),
+}
+
+#: ``mazebot <command> <sub> ...`` handled by another module than the command's.
+SUBCOMMANDS: dict[tuple[str, str], tuple[str, str]] = {
+    ("bag", "export"): ("mazebot.services.ros2.bag", "cli"),
 }
 
 
@@ -70,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mazebot: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
     module, func, _ = COMMANDS[name]
+    if rest and (name, rest[0]) in SUBCOMMANDS:  # e.g. bag export: rosbag2 (services/ros2)
+        (module, func), rest = SUBCOMMANDS[(name, rest[0])], rest[1:]
     fn = getattr(importlib.import_module(module), func)
     return int(fn(rest) or 0)
 

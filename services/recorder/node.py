@@ -13,7 +13,7 @@ import logging
 import queue
 import threading
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import msgspec
 from mazebot.common import topics as T
@@ -38,6 +38,8 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     foxglove: bool = True
     maze_retry_s: float = 1.0
     scene: SceneConfig = msgspec.field(default_factory=SceneConfig)
+    #: Record the ROS 2 form instead: a rosbag2 bag folder at ``--out`` (docs/ros2.md).
+    ros2: bool = False
 
 
 _MAZE = object()
@@ -137,10 +139,17 @@ def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
     bus, then writes what is queued and the file's summary. Exit code 0, or 1 when writing
     failed (the file is finished up to the error)."""
     q: queue.Queue[Item] = queue.Queue()
-    writer = BagWriter(out, namespace=bus.ns, metadata=metadata,
-                       chunk_size_bytes=cfg.chunk_size_bytes,
-                       compression=cfg.compression, flush_interval_s=cfg.flush_interval_s,
-                       foxglove=cfg.foxglove, scene=cfg.scene)
+    if cfg.ros2:
+        from mazebot.services.ros2.bag import Ros2BagWriter
+
+        # BagWriter's interface (record, record_maze, flush, finish, counts), rosbag2 bytes.
+        writer = cast(BagWriter, Ros2BagWriter(out, namespace=bus.ns, metadata=metadata,
+                                               flush_interval_s=cfg.flush_interval_s))
+    else:
+        writer = BagWriter(out, namespace=bus.ns, metadata=metadata,
+                           chunk_size_bytes=cfg.chunk_size_bytes,
+                           compression=cfg.compression, flush_interval_s=cfg.flush_interval_s,
+                           foxglove=cfg.foxglove, scene=cfg.scene)
     thread = WriterThread(writer, q)
     thread.start()
     fetch_stop = threading.Event()
@@ -200,6 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default=None)
     p.add_argument("--no-foxglove", action="store_true",
                    help="do not write the Foxglove channels")
+    p.add_argument("--ros2", action="store_true", default=None,
+                   help="record the ROS 2 form: --out is a rosbag2 bag folder (mcap, cdr, "
+                        "standard types; docs/ros2.md)")
     add_bus_args(p)
     return p
 
@@ -209,6 +221,7 @@ def _run(args: argparse.Namespace) -> int:
     comp: Compression | None = args.compression
     cfg = override(cfg, flush_interval_s=args.flush_interval, compression=comp,
                    foxglove=False if args.no_foxglove else None)
+    cfg = override(cfg, ros2=args.ros2)
     return main(cfg, bus_config(args), args.out, metadata=parse_meta(args.meta),
                 overwrite=args.overwrite, rotate=args.rotate)
 

@@ -1,0 +1,227 @@
+"""rosbag2 bags of a run: ``mazebot bag export --ros2 RUN.mcap OUTDIR`` and the recorder's
+``--ros2`` form.
+
+A bag is a folder, ``metadata.yaml`` plus ``<name>.mcap`` (profile ``ros2``, ``ros2msg``
+schemas, ``cdr`` messages), written by rosbags' rosbag2 writer (format version 9, as ROS 2
+Jazzy writes). The messages are the mapping's (:mod:`.mapping`): the same converter turns
+a recorded run and the live bus into ROS 2 messages, so an exported run and one recorded with
+``--ros2`` hold the same topics. Times are the messages' ``stamp_ns`` (simulation time).
+
+:class:`Ros2BagWriter` takes what the MCAP recorder's writer takes (``record(key, payload)``
+in arrival order, ``record_maze``, ``finish``), so the recorder's thread drives either.
+Unlike the MCAP recorder's file, a bag is complete only once finished: rosbags writes the
+chunk index, the summary and ``metadata.yaml`` on close.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shutil
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import msgspec
+from mazebot.common import topics as T
+from mazebot.common.errors import MazebotError
+from mazebot.common.messages import MazeInfo, decode
+from mazebot.common.service import run_cli
+from rosbags.interfaces import (
+    Connection,
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from .mapping import IDENTITY, Converter, Pose2D, RosMessage, Topics
+
+log = logging.getLogger("mazebot.ros2.bag")
+
+_NEVER = QosTime(0, 0)
+
+
+def qos(*, latched: bool = False) -> Qos:
+    """Reliable, keep last 10; ``latched``: transient local depth 1 (``/tf_static``, as
+    tf2's static broadcaster offers it)."""
+    return Qos(QosHistory.KEEP_LAST, 1 if latched else 10, QosReliability.RELIABLE,
+               QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+               _NEVER, _NEVER, QosLiveliness.AUTOMATIC, _NEVER, False)
+
+
+class Ros2BagWriter:
+    """Writes one rosbag2 bag from mazebot bus samples (see the module docstring)."""
+
+    def __init__(self, out: str | Path, *, namespace: str,
+                 metadata: dict[str, str] | None = None, maze_in_odom: Pose2D = IDENTITY,
+                 flush_interval_s: float = 0.5) -> None:
+        self.out = Path(out)
+        self.namespace = namespace
+        self.flush_interval_s = flush_interval_s
+        self.converter = Converter(namespace=namespace, maze_in_odom=maze_in_odom)
+        self._w = Writer(self.out, version=Writer.VERSION_LATEST,
+                         storage_plugin=StoragePlugin.MCAP)
+        self._w.open()
+        meta = {"namespace": namespace, "clock": "simulation time (stamp_ns)",
+                "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        self.set_metadata({**meta, **(metadata or {})})
+        self._conns: dict[str, Connection] = {}
+        self._types = Topics(namespace).types()
+        #: Bus samples received per key, and ROS 2 messages written per ROS topic.
+        self.received: Counter[str] = Counter()
+        self.counts: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self.last_stamp_ns = 0
+        self.finished = False
+        self._static_written = False
+
+    def set_metadata(self, meta: dict[str, str]) -> None:
+        """Key-value pairs for metadata.yaml's custom_data (as ``mazebot.<key>``)."""
+        for k, v in meta.items():
+            self._w.set_custom_data(f"mazebot.{k}", str(v))
+
+    def _connection(self, topic: str, typename: str) -> Connection:
+        conn = self._conns.get(topic)
+        if conn is None:
+            from .types import typestore
+
+            conn = self._conns[topic] = self._w.add_connection(
+                topic, typename, typestore=typestore(),
+                offered_qos_profiles=[qos(latched=topic == Topics.tf_static)])
+        return conn
+
+    def write(self, m: RosMessage) -> None:
+        self._w.write(self._connection(m.topic, m.typename), m.stamp_ns, m.cdr())
+        self.counts[m.topic] += 1
+
+    def record_message(self, msg: msgspec.Struct) -> None:
+        """One decoded mazebot message: its ROS 2 messages written."""
+        stamp = int(getattr(msg, "stamp_ns", 0))
+        self.last_stamp_ns = max(self.last_stamp_ns, stamp)
+        if not self._static_written:
+            self.write(self.converter.tf_static(stamp))
+            self._static_written = True
+        for m in self.converter.convert(msg):
+            self.write(m)
+
+    def record(self, key: str, payload: bytes) -> None:
+        """One bus sample; a key outside the registry is skipped (it has no ROS 2 form), a
+        payload that does not decode is counted and logged."""
+        self.received[key] += 1
+        topic = T.topic_for_key(key, self.namespace)
+        if topic is None:
+            return
+        try:
+            msg = decode(payload, topic.type)
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as e:
+            self.rejected[key] += 1
+            log.warning("ros2 bag: malformed %s on %s (%d so far, not written): %s",
+                        topic.type.__name__, key, self.rejected[key], e)
+            return
+        self.record_message(msg)
+
+    def record_maze(self, info: MazeInfo) -> None:
+        self.record_message(info)
+
+    def maybe_flush(self) -> bool:
+        """Nothing to do: rosbags closes a chunk every MiB and indexes on :meth:`finish`."""
+        return False
+
+    def flush(self) -> None:
+        """See :meth:`maybe_flush`."""
+
+    def finish(self) -> None:
+        if self.finished:
+            return
+        self._w.set_custom_data("mazebot.rejected", str(dict(self.rejected)))
+        self._w.close()
+        self.finished = True
+
+    @property
+    def channels(self) -> list[str]:
+        return list(self._conns)
+
+
+def export(src: str | Path, out: str | Path, *, namespace: str | None = None,
+           maze_in_odom: Pose2D = IDENTITY) -> Ros2BagWriter:
+    """Export a mazebot recording (MCAP) to a rosbag2 bag folder ``out`` (must not exist).
+    Messages in file order; the Foxglove channels are left out (the bag has its own
+    standard types for the same views)."""
+    from mazebot.services.recorder.reader import read_bag
+
+    bag = read_bag(src)  # whole: the namespace is in the metadata record
+    ns = namespace or bag.namespace or T.DEFAULT_NAMESPACE
+    out = Path(out)
+    if out.exists():
+        raise MazebotError(f"{out} exists; a bag is written into a new folder")
+    meta = {f"source.{k}": v for k, v in bag.metadata.get("mazebot", {}).items()
+            if k not in ("namespace", "clock")}
+    meta["source"] = Path(src).name
+    w = Ros2BagWriter(out, namespace=ns, metadata=meta, maze_in_odom=maze_in_odom)
+    try:
+        for m in bag.messages:
+            if m.topic == T.MAZE.key(ns):
+                w.record_maze(decode(m.data, MazeInfo))
+            else:
+                w.record(m.topic, m.data)
+    except BaseException:
+        w.finish()
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    w.finish()
+    if not bag.complete:
+        log.warning("%s is truncated: exported up to its last complete chunk", src)
+    return w
+
+
+def describe(w: Ros2BagWriter) -> str:
+    lines = [f"wrote {w.out} (rosbag2, mcap, {sum(w.counts.values())} messages)"]
+    width = max([len(t) for t in w.counts] + [5])
+    types = Topics(w.namespace).types()
+    for t in sorted(w.counts):
+        lines.append(f"  {t:<{width}}  {types.get(t, '?'):<36}  {w.counts[t]:>7}")
+    if w.rejected:
+        lines.append(f"  malformed (skipped): {dict(w.rejected)}")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mazebot bag export",
+                                description="export a recorded run to a rosbag2 bag folder "
+                                            "(ROS 2 Jazzy standard types; docs/ros2.md)")
+    p.add_argument("--ros2", action="store_true", required=True,
+                   help="the rosbag2 form (the only export there is)")
+    p.add_argument("file", type=Path, help="a mazebot recording (run.mcap)")
+    p.add_argument("out", type=Path, help="the bag folder to create")
+    p.add_argument("--namespace", default=None,
+                   help="robot namespace (default: the recording's)")
+    p.add_argument("--log-level", default="WARNING")
+    return p
+
+
+def _export(args: argparse.Namespace) -> int:
+    w = export(args.file, args.out, namespace=args.namespace)
+    try:
+        print(describe(w), flush=True)
+    except BrokenPipeError:  # `| head`: the bag is written, the reader left early
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - for the interpreter's exit flush
+    return 0
+
+
+def cli(argv: list[str] | None = None) -> int:
+    return run_cli("mazebot bag export", _export, build_parser(), argv)
+
+
+def summary_counts(path: str | Path) -> dict[str, Any]:
+    """What a bag's metadata.yaml says: topic -> (type, count)."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(Path(path)) as r:
+        return {c.topic: (c.msgtype, c.msgcount) for c in r.connections}
