@@ -43,6 +43,9 @@ from mazebot.services.recorder.foxglove import (
 
 log = logging.getLogger("mazebot.view")
 
+#: Seconds between the view thread's batches, and the most samples in one.
+BATCH_S = 0.1
+MAX_BATCH = 2000
 #: Derived channels whose last message a newly subscribed client is sent.
 LATCHED = ("foxglove/walls", "foxglove/plan", "foxglove/robot", "foxglove/trail")
 
@@ -69,7 +72,7 @@ class LiveView:
     """A Foxglove WebSocket server fed from the bus (see the module docstring)."""
 
     def __init__(self, *, namespace: str, host: str = "127.0.0.1", port: int = 8765,
-                 name: str = "mazebot", queue_size: int = 512,
+                 name: str = "mazebot", queue_size: int = 2048,
                  scene: SceneConfig | None = None, tls_cert: bytes | None = None,
                  tls_key: bytes | None = None) -> None:
         self.namespace = namespace
@@ -99,6 +102,7 @@ class LiveView:
         self.malformed = 0
         self.sent = 0
         self._last_stamp = -1
+        self._stop = threading.Event()
         self.server = foxglove.start_server(
             name=name, host=host, port=port, context=self.ctx,
             capabilities=[Capability.Time], server_listener=_Listener(self),
@@ -141,20 +145,33 @@ class LiveView:
 
     # ----- the thread -------------------------------------------------------------------------
     def _run(self) -> None:
+        # In batches, BATCH_S apart: a display needs no more, and one wake-up per batch
+        # rather than per sample keeps the view from contending for the interpreter with
+        # the pipeline's threads (the in-memory stack runs them all in one process).
         while True:
+            batch: list[tuple[str, bytes] | None] = []
             try:
-                item = self._q.get(timeout=0.2)
+                batch.append(self._q.get(timeout=0.2))
+                while len(batch) < MAX_BATCH:
+                    batch.append(self._q.get_nowait())
             except queue.Empty:
-                item = ("", b"")
-            if item is None:
-                return
+                pass
+            stamp = self._last_stamp
+            for item in batch:
+                if item is None:
+                    return
+                try:
+                    self._handle(*item)
+                except Exception as e:  # noqa: BLE001 - a view never stops: log, count, go on
+                    self.malformed += 1
+                    log.warning("view: could not show a message on %s: %r", item[0], e)
             try:
                 self._resend_latched()
-                if item[0]:
-                    self._handle(*item)
-            except Exception as e:  # noqa: BLE001 - a view must never stop: log, count, go on
-                self.malformed += 1
-                log.warning("view: could not show a message on %s: %r", item[0], e)
+                if self._last_stamp > stamp:
+                    self.server.broadcast_time(self._last_stamp)
+            except Exception as e:  # noqa: BLE001
+                log.warning("view: %r", e)
+            self._stop.wait(BATCH_S)
 
     def _handle(self, key: str, data: bytes) -> None:
         self.counts[key] += 1
@@ -169,6 +186,9 @@ class LiveView:
         topic = T.topic_for_key(key, self.namespace)
         if topic is None:
             return
+        if topic.name == "scan" and not self._derived["foxglove/scan"].has_sinks() and (
+                raw is None or not raw.has_sinks()):
+            return  # nobody watches the scan, and the scene keeps no state of it
         try:
             msg = decode(data, topic.type)
         except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as e:
@@ -180,10 +200,8 @@ class LiveView:
         if raw is None:
             raw = self._raw[key] = self._json_channel(key, topic.type)
         raw.log(data, log_time=stamp)
+        self._last_stamp = max(self._last_stamp, stamp)
         self._send(self.scene.on_message(topic, msg))
-        if stamp > self._last_stamp:
-            self._last_stamp = stamp
-            self.server.broadcast_time(stamp)
 
     def _send(self, items: list[Derived]) -> None:
         for d in items:
@@ -210,6 +228,7 @@ class LiveView:
 
     def close(self) -> None:
         """Stop the thread (what is queued is dropped) and the server."""
+        self._stop.set()
         while True:
             try:
                 self._q.put_nowait(None)

@@ -37,7 +37,7 @@ class ViewConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     host: str = "127.0.0.1"
     port: int = 8765
     name: str = "mazebot"
-    queue_size: int = 512
+    queue_size: int = 2048
     tls_cert: str = ""
     tls_key: str = ""
     maze_retry_s: float = 1.0

@@ -69,6 +69,10 @@ class FoxgloveClient:
             if isinstance(frame, str):
                 self._control(frame)
 
+    @property
+    def subscribed(self) -> set[str]:
+        return set(self._subs.values())
+
     def subscribe(self, topics: Iterable[str]) -> None:
         subs = []
         for t in topics:
@@ -78,11 +82,13 @@ class FoxgloveClient:
             subs.append({"id": sid, "channelId": self.channels[t]["id"]})
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
-    def messages(self, *, timeout_s: float, limit: int = 100_000) -> Iterator[WsMessage]:
-        """Message data of the subscriptions, until ``timeout_s`` passes without a frame or
-        ``limit`` messages."""
+    def messages(self, *, timeout_s: float, limit: int = 100_000,
+                 duration_s: float | None = None) -> Iterator[WsMessage]:
+        """Message data of the subscriptions, until ``timeout_s`` passes without a frame,
+        ``limit`` messages or ``duration_s`` in all."""
         n = 0
-        while n < limit:
+        end = None if duration_s is None else time.monotonic() + duration_s
+        while n < limit and (end is None or time.monotonic() < end):
             try:
                 frame = self.ws.recv(timeout=timeout_s)
             except TimeoutError:
