@@ -149,9 +149,15 @@ class Plan(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
     replans: int = 0
     diagonal: bool = False
     arrived: Cell = (0, 0)
+    #: The competition task's phase (search, prove, return, speed_run, done); "" for reach.
+    phase: Annotated[str, msgspec.Meta(max_length=16)] = ""
+    #: Speed run: the start of the segment being driven (a cell centre, map frame); the
+    #: waypoint is its end.
+    from_x_m: float = 0.0
+    from_y_m: float = 0.0
 
     def __post_init__(self) -> None:
-        _finite("plan waypoint", self.next_x_m, self.next_y_m)
+        _finite("plan waypoint", self.next_x_m, self.next_y_m, self.from_x_m, self.from_y_m)
 
 
 class VelocityCommand(msgspec.Struct, frozen=True, kw_only=True,
@@ -175,7 +181,8 @@ class VelocityCommand(msgspec.Struct, frozen=True, kw_only=True,
                 self.distance_error_m, self.heading_error_rad)
 
 
-EventKind = Literal["collision", "goal_reached", "no_path", "timeout", "info", "error"]
+EventKind = Literal["collision", "goal_reached", "no_path", "timeout", "info", "error",
+                    "phase"]
 
 
 class Event(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

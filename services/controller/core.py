@@ -28,6 +28,9 @@ What is the seed's (report Figures IV-VI) and what differs, on purpose:
   bearing of a point under the robot is meaningless); keep it below the planner's arrival
   tolerance or the robot stops short of arriving. Both loops reset on a new waypoint, on any
   stop, and after a stamp gap longer than the watchdog.
+- **Speed run** (the competition task, ``Plan.phase == "speed_run"``): the robot follows the
+  plan's segment (``from`` -> waypoint) with a motion profile (:mod:`.profile`) instead of
+  the PID loops.
 - **Stops**: zero command on plan status ``reached`` and ``no_path``, before the first plan,
   and (watchdog) when the odometry or the plan is older than ``watchdog_s`` of simulation time.
 """
@@ -41,6 +44,7 @@ import msgspec
 from mazebot.common.messages import Odometry, Plan, PlanStatus, VelocityCommand
 
 from .pid import PID, PIDGains, saturate, wrap_angle
+from .profile import ProfileConfig, SegmentFollower
 
 NS_PER_S = 1_000_000_000
 
@@ -78,6 +82,8 @@ class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     watchdog_s: float = 0.5
     #: node: lockstep (answer each tick once) or realtime (answer each odom with latest plan).
     lockstep: bool = True
+    #: the speed run's segment follower (motion profile).
+    speed: ProfileConfig = ProfileConfig()
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "max_linear_mps", "max_angular_radps", "priority_divisor",
@@ -106,6 +112,9 @@ class ControlInputs(msgspec.Struct, frozen=True, kw_only=True):
     next_x_m: float = 0.0
     next_y_m: float = 0.0
     plan_stamp_ns: int = 0
+    phase: str = ""
+    from_x_m: float = 0.0
+    from_y_m: float = 0.0
 
     @classmethod
     def from_messages(cls, stamp_ns: int, odom: Odometry, plan: Plan | None) -> ControlInputs:
@@ -114,7 +123,8 @@ class ControlInputs(msgspec.Struct, frozen=True, kw_only=True):
                        odom_stamp_ns=odom.stamp_ns)
         return cls(stamp_ns=stamp_ns, x_m=odom.x_m, y_m=odom.y_m, yaw_rad=odom.yaw_rad,
                    odom_stamp_ns=odom.stamp_ns, status=plan.status, next_x_m=plan.next_x_m,
-                   next_y_m=plan.next_y_m, plan_stamp_ns=plan.stamp_ns)
+                   next_y_m=plan.next_y_m, plan_stamp_ns=plan.stamp_ns, phase=plan.phase,
+                   from_x_m=plan.from_x_m, from_y_m=plan.from_y_m)
 
 
 class Command(msgspec.Struct, frozen=True, kw_only=True):
@@ -168,11 +178,14 @@ class Controller:
         self.waypoint: tuple[float, float] | None = None
         self.segment_start: tuple[float, float] | None = None
         self.mode: Mode = "no_plan"
+        self.follower = SegmentFollower(cfg.speed, max_linear_mps=cfg.max_linear_mps,
+                                        max_angular_radps=cfg.max_angular_radps)
 
     def reset(self) -> None:
-        """Reset both loops (integral and previous error)."""
+        """Reset both loops (integral and previous error) and the segment follower."""
         self.distance.reset()
         self.heading.reset()
+        self.follower.reset()
 
     def _stop(self, mode: Mode, d: float = 0.0, he: float = 0.0) -> Command:
         self.reset()
@@ -223,6 +236,14 @@ class Controller:
             return self._stop("reached", d, he_wp)
         if inp.status == "no_path":
             return self._stop("no_path", d, he_wp)
+        if inp.phase == "speed_run":
+            v, w, fmode, left, fe = self.follower.step((inp.from_x_m, inp.from_y_m), (wx, wy),
+                                                       (px, py, yaw), dt_s)
+            self.mode = "hold" if fmode == "hold" else "turn" if fmode == "turn" else "track"
+            return Command(linear_mps=saturate(v, cfg.max_linear_mps),
+                           angular_radps=saturate(w, cfg.max_angular_radps),
+                           distance_error_m=left, heading_error_rad=fe, mode=self.mode)
+        self.follower.reset()
         if d < cfg.reached_tolerance_m:
             return self._stop("hold", d, he_wp)
 

@@ -45,6 +45,8 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     maze: str = ""
     planner: str = "seed"
     diagonal: bool = False
+    #: "reach" (stop at the goal) or "competition" (search, prove, return, speed run).
+    task: Literal["reach", "competition"] = "reach"
     sensing: Literal["cell", "lidar"] = "cell"
     mode: Literal["lockstep", "realtime"] = "lockstep"
     namespace: str = "bot"
@@ -173,6 +175,8 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
                 "--connect", connect, "--namespace", cfg.namespace, *extra]
 
     planner_flags = ["--diagonal"] if cfg.diagonal else []
+    if cfg.task != "reach":
+        planner_flags += ["--task", cfg.task]
     sim_flags = ["--scan-hz", f"{cfg.scan_hz:g}", "--odom", cfg.odom]
     if cfg.await_services:
         sim_flags += ["--await", *cfg.await_services]  # last: --await takes the rest

@@ -1,5 +1,5 @@
 """``run.png``: the maze, the path traversed and the shortest path found (the report's
-Figures II and III side by side)."""
+Figures II and III side by side); for the competition task, the speed run's path too."""
 
 from __future__ import annotations
 
@@ -47,7 +47,8 @@ def _path(ax: plt.Axes, maze: Maze, cells: Sequence[Sequence[int]], **kw: object
 
 def plot_run(maze: Maze, known: Maze | None, traversed: Sequence[Sequence[int]],
              shortest: Sequence[Sequence[int]], out: Path, *, title: str = "",
-             trail: Sequence[tuple[float, float]] = ()) -> Path:
+             trail: Sequence[tuple[float, float]] = (),
+             speed_path: Sequence[Sequence[int]] | None = None) -> Path:
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 6.5), constrained_layout=True)
     _draw_maze(a, maze, known)
     if trail:
@@ -60,7 +61,12 @@ def plot_run(maze: Maze, known: Maze | None, traversed: Sequence[Sequence[int]],
     _draw_maze(b, maze, known)
     _path(b, maze, shortest, color="tab:red", lw=2.5, marker="o", ms=4,
           label=f"shortest found ({max(len(shortest) - 1, 0)} moves)")
-    b.set_title("Shortest path found (final known map)")
+    if speed_path:
+        _path(b, maze, speed_path, color="tab:purple", lw=4, alpha=0.6, ls="--",
+              label=f"speed run ({max(len(speed_path) - 1, 0)} moves)")
+        b.set_title("Shortest path found and the speed run (final known map)")
+    else:
+        b.set_title("Shortest path found (final known map)")
     b.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=8)
     if title:
         fig.suptitle(title)

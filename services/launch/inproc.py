@@ -60,7 +60,7 @@ def pipeline_configs(cfg: StackConfig, *, config_dir: Path | None = None) -> Pip
                                      lockstep=lockstep),
         planner=planner_node.load(path("planner.toml"), maze=str(cfg.maze_path()),
                                   planner=cfg.planner, diagonal=cfg.diagonal,
-                                  lockstep=lockstep),
+                                  lockstep=lockstep, task=cfg.task),
         controller=controller_node.load(path("controller.toml"), lockstep=lockstep),
         recorder=load_config(path("recorder.toml"), recorder_node.RecorderConfig),
     )
@@ -113,7 +113,9 @@ class InProcessRun(StackRun):
         if "recorder" in wanted:
             meta = {"maze": str(self.cfg.maze_path()), "planner": self.cfg.planner,
                     "sensing": self.cfg.sensing, "mode": self.cfg.mode,
-                    "planner_flags": "--diagonal" if self.cfg.diagonal else "",
+                    "planner_flags": " ".join((["--diagonal"] if self.cfg.diagonal else [])
+                                              + (["--task", self.cfg.task]
+                                                 if self.cfg.task != "reach" else [])),
                     "bus": "memory"}
             rbus = self._bus("recorder")
             self._spawn("recorder", lambda: recorder_node.record(

@@ -34,7 +34,7 @@ from mazebot.common.messages import Event, Plan
 from .config import NEVER_RESTARTED, StackConfig, load_stack_config, stack_plan
 from .figures import plot_run
 from .preflight import check_listen_free, check_maze, check_seconds
-from .summary import read_run, recordings, summarize, traversal
+from .summary import competition_lines, read_run, recordings, summarize, traversal
 from .supervise import LaunchError, Supervisor
 
 log = logging.getLogger("mazebot.run")
@@ -177,6 +177,8 @@ class StackRun:
                 if msg.kind == "goal_reached":
                     p.goal_wall_s = time.monotonic() - self.t0
                     return self._end("reached", msg.message)
+                if msg.kind == "phase":
+                    self._say(f"  {msg.message}")
                 if msg.kind == "no_path":
                     return self._end("no_path", msg.message)
                 if msg.kind == "collision":
@@ -233,7 +235,7 @@ class StackRun:
         summary = summarize(rec, self.maze, planner=self.cfg.planner + (
             "+diagonal" if self.cfg.diagonal else ""), sensing=self.cfg.sensing,
             wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome,
-            diagonal=self.cfg.diagonal)
+            diagonal=self.cfg.diagonal, task=self.cfg.task)
         summary["message"] = self.progress.message
         summary["wall_time_total_s"] = round(time.monotonic() - self.t0, 3)
         text = json.dumps(summary, indent=2)
@@ -245,6 +247,7 @@ class StackRun:
             known.update_from_wallmap(rec.last_map)
         plot_run(self.maze, known, summary["traversed"], summary["shortest"],
                  self.out / "run.png", trail=[(o.x_m, o.y_m) for o in rec.odoms[::5]],
+                 speed_path=summary.get("speed_path"),
                  title=f"{self.maze.name}: {summary['planner']}, {self.cfg.sensing} sensing, "
                        f"{summary['moves']} moves, {summary['collisions']} collisions")
         from mazebot.common.errors import BagError
@@ -272,7 +275,8 @@ def run(cfg: StackConfig, out_dir: Path, *, bus: str = "zenoh",
     stop = StopFlag().install()
     print(f"mazebot run: maze {stack.maze.name} ({stack.maze.width}x{stack.maze.height}), "
           f"planner {cfg.planner}{' +diagonal' if cfg.diagonal else ''}, sensing "
-          f"{cfg.sensing}, {cfg.mode}, {bus} bus; output {stack.out}", flush=True)
+          f"{cfg.sensing}, {cfg.mode}, {bus} bus, task {cfg.task}; output {stack.out}",
+          flush=True)
     try:
         stack.start()
         outcome = stack.watch(stop)
@@ -288,6 +292,8 @@ def run(cfg: StackConfig, out_dir: Path, *, bus: str = "zenoh",
           f"max {s['cross_track_max_m']:.3f} m; {s['time_per_cell_mean_s']:.1f} s per cell")
     print(f"  time        {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s wall "
           f"({s['realtime_factor']:.1f}x real time, startup included)")
+    if cfg.task == "competition":
+        print(competition_lines(s))
     print(f"  wrote       {stack.out / 'run.mcap'}, summary.json, run.png, pid.png")
     if s["reached"]:
         return EXIT_REACHED
@@ -333,6 +339,9 @@ def cli(argv: list[str]) -> int:
     p.add_argument("--maze", default=None, help="maze file (default: the shipped seed maze)")
     p.add_argument("--planner", default=None, help="seed | astar | dstar | floodfill")
     p.add_argument("--diagonal", action="store_true", default=None)
+    p.add_argument("--task", choices=("reach", "competition"), default=None,
+                   help="reach: stop at the goal (default); competition: search, prove the "
+                        "shortest path, return to the start, speed run")
     p.add_argument("--sensing", choices=("cell", "lidar"), default=None)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>)")
@@ -350,6 +359,7 @@ def cli(argv: list[str]) -> int:
     try:
         cfg = load_stack_config(a.config, config_dir=a.config_dir)
         changes = {k: v for k, v in dict(maze=a.maze, planner=a.planner, diagonal=a.diagonal,
+                                         task=a.task,
                                          sensing=a.sensing, mode=a.mode,
                                          timeout_s=a.timeout).items() if v is not None}
         changes["router"] = a.router or "auto"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -10,6 +11,7 @@ from mazebot.common import topics as T
 from mazebot.common.maze import Maze
 from mazebot.common.messages import Cell, Event, Odometry, Plan, WallMap
 from mazebot.services.controller.metrics import cross_track, time_per_cell_s
+from mazebot.services.planner.competition import PHASES, prove_state, segments
 from mazebot.services.planner.explore import shortest_in
 from mazebot.services.recorder.reader import iter_decoded
 
@@ -69,8 +71,87 @@ def traversal(plans: list[Plan]) -> list[Cell]:
     return out
 
 
+#: The robot's limits the speed run is measured against (TurtleBot3 Burger).
+MAX_LINEAR_MPS = 0.22
+MAX_ANGULAR_RADPS = 2.84
+
+
+def speed_bound_s(maze: Maze, path: list[Cell], yaw0_rad: float) -> tuple[float, float, float]:
+    """``(bound s, path length m, total turn rad)``: the speed run's time at the robot's
+    limits, ``length / 0.22 m/s + turning / 2.84 rad/s``, the turning including the first
+    turn from ``yaw0_rad`` onto the path."""
+    corners = segments(path)
+    length = sum(math.dist(a, b) for a, b in zip(path, path[1:], strict=False)) * \
+        maze.cell_size_m
+    turn, heading = 0.0, yaw0_rad
+    for a, b in zip(corners, corners[1:], strict=False):
+        h = math.atan2(b[1] - a[1], b[0] - a[0])
+        turn += abs((h - heading + math.pi) % (2 * math.pi) - math.pi)
+        heading = h
+    return length / MAX_LINEAR_MPS + turn / MAX_ANGULAR_RADPS, length, turn
+
+
+def competition(rec: RunRecord, maze: Maze, known: Maze, goal: Event | None) -> dict[str, Any]:
+    """The competition task's figures from a recording: phases (moves and simulated time,
+    from the plans' ``phase`` and the ``phase`` events), the speed run's path and time."""
+    starts: dict[str, int] = {"search": 0}
+    for e in rec.events:
+        if e.kind == "phase" and e.source == "planner":
+            name = e.message.split()[1] if e.message.startswith("phase ") else ""
+            if name in PHASES and name not in starts:
+                starts[name] = e.stamp_ns
+    end_ns = goal.stamp_ns if goal else (rec.odoms[-1].stamp_ns if rec.odoms else 0)
+    moves = {p: 0 for p in PHASES}
+    last_cell: Cell | None = None
+    driving = "search"
+    speed: list[Cell] = []
+    for plan in sorted(rec.plans, key=lambda p: p.stamp_ns):
+        cell = (int(plan.arrived[0]), int(plan.arrived[1]))
+        if last_cell is not None and cell != last_cell and driving in moves:
+            moves[driving] += 1  # the move belongs to the phase it was driven in
+        last_cell = cell
+        driving = plan.phase or driving
+        if plan.phase == "speed_run" and not speed:
+            speed = [(int(c[0]), int(c[1])) for c in plan.path]
+    phases: dict[str, dict[str, float]] = {}
+    for i, p in enumerate(PHASES):
+        if p not in starts:
+            phases[p] = {"moves": moves[p], "sim_s": 0.0}
+            continue
+        nxt = next((starts[q] for q in PHASES[i + 1:] if q in starts), end_ns)
+        phases[p] = {"moves": moves[p], "sim_s": round((nxt - starts[p]) / 1e9, 3)}
+    out: dict[str, Any] = {
+        "proven": prove_state(known, maze.start, maze.goals).proven,
+        "speed_path": [list(c) for c in speed],
+        "speed_moves": max(len(speed) - 1, 0),
+        "speed_run_s": phases["speed_run"]["sim_s"] if goal is not None and speed else 0.0,
+        "phases": phases,
+    }
+    if speed and "speed_run" in starts:
+        odom = min(rec.odoms, key=lambda o: abs(o.stamp_ns - starts["speed_run"]),
+                   default=None)
+        bound, length, turn = speed_bound_s(maze, speed, odom.yaw_rad if odom else 0.0)
+        out.update(speed_path_m=round(length, 3), speed_turn_rad=round(turn, 3),
+                   speed_bound_s=round(bound, 3),
+                   speed_ratio=round(out["speed_run_s"] / bound, 3) if bound > 0 else 0.0)
+    return out
+
+
+def competition_lines(s: dict[str, Any]) -> str:
+    """The competition result lines ``mazebot run`` prints."""
+    ph = s.get("phases", {})
+    lines = ["  phases      " + ", ".join(
+        f"{p} {int(v['moves'])} moves {v['sim_s']:.1f} s" for p, v in ph.items())]
+    lines.append(f"  proven      {'yes' if s.get('proven') else 'no'}; speed run "
+                 f"{s.get('speed_moves', 0)} moves (optimal {s['optimal_moves']}), "
+                 f"{s.get('speed_path_m', 0):g} m in {s.get('speed_run_s', 0):.1f} s simulated"
+                 + (f" = {s['speed_ratio']:.2f}x the limit bound {s['speed_bound_s']:.1f} s"
+                    if s.get("speed_bound_s") else ""))
+    return "\n".join(lines)
+
+
 def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_time_s: float,
-              outcome: str, diagonal: bool = False) -> dict[str, Any]:
+              outcome: str, diagonal: bool = False, task: str = "reach") -> dict[str, Any]:
     traversed = traversal(rec.plans)
     known = maze.unknown_copy()
     if rec.last_map is not None:
@@ -85,7 +166,7 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
     sim_time_s = end_ns / 1e9
     xt = cross_track(rec.odoms, rec.plans)
     per_cell = time_per_cell_s(rec.plans)
-    return {
+    out = {
         "reached": goal is not None and collisions == 0,
         "outcome": outcome,
         "traversed": [list(c) for c in traversed],
@@ -107,4 +188,8 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
         "ticks": len(rec.odoms),
         "recording_complete": rec.complete,
         "messages": rec.counts,
+        "task": task,
     }
+    if task == "competition":
+        out.update(competition(rec, maze, known, goal))
+    return out

@@ -14,6 +14,13 @@ time / baseline time (< 1: faster than the baseline).
 
 Also (``--explore N``): mean moves to the goal over N generated braided 16x16 mazes, per
 planner and sensing, with the grid-level explorer.
+
+And (``--competition N``): the competition run (:mod:`.competition`) on N generated braided
+16x16 mazes, lidar sensing: the median over the mazes of (search + prove + return moves) /
+optimal moves, for the **reference mouse** (flood fill, proving on the unknown edges of one
+shortest free-space path, nearest first: ``strategy="line"``) and for each planner with the
+default proof strategy; "gain" is 1 - planner / reference (> 0: fewer moves). Every run must
+end proven with a speed-run path as long as the true shortest path (a floor).
 """
 
 from __future__ import annotations
@@ -34,7 +41,8 @@ from mazebot.common.mazegen import generate
 from mazebot.common.messages import WALL, Cell
 
 from .base import Planner
-from .explore import explore
+from .competition import Strategy
+from .explore import ExploreResult, explore
 from .registry import PLANNERS, make_planner
 
 State = tuple[Cell, Edge | None]
@@ -160,6 +168,40 @@ def explore_means(count: int, *, size: int = 16, braid: float = 0.5) -> list[dic
     return out
 
 
+def _competition_row(name: str, label: str, mazes: Sequence[Maze],
+                     strategy: Strategy) -> dict[str, Any]:
+    rs: list[ExploreResult] = [explore(m, make_planner(name), sensing="lidar",
+                                       task="competition", strategy=strategy) for m in mazes]
+    ratios: list[float] = []
+    moves: dict[str, list[int]] = {"search": [], "prove": [], "return": []}
+    bad = []
+    for m, r in zip(mazes, rs, strict=True):
+        if not (r.proven and r.speed_moves == r.optimal_moves):
+            bad.append(m.name)
+        for k in moves:
+            moves[k].append(int(r.phases[k]["moves"]))
+        ratios.append(sum(int(r.phases[k]["moves"]) for k in moves) / max(r.optimal_moves, 1))
+    return {"planner": label, "strategy": strategy, "mazes": len(mazes),
+            "median_ratio": statistics.median(ratios),
+            "median_moves": {k: statistics.median(v) for k, v in moves.items()},
+            "median_optimal": statistics.median(r.optimal_moves for r in rs),
+            "not_proven_or_not_optimal": bad}
+
+
+def competition_figures(count: int, *, size: int = 16, braid: float = 0.5,
+                        planners: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """The reference mouse and each planner on ``count`` braided mazes (lidar sensing)."""
+    mazes = [generate(size, size, seed=s, braid=braid) for s in range(count)]
+    ref = _competition_row("floodfill", "reference", mazes, "line")
+    rows = [ref]
+    for name in planners or list(PLANNERS):
+        row = _competition_row(name, name, mazes, "home")
+        row["gain"] = 1.0 - row["median_ratio"] / ref["median_ratio"]
+        rows.append(row)
+    ref["gain"] = 0.0
+    return rows
+
+
 def check_floors(rows: list[dict[str, Any]]) -> list[str]:
     """The floors the planners must meet; returns the failures. On a 16x16 map every
     planner replans in under 1 ms; on 256x256, D* Lite's replan is faster than the
@@ -183,6 +225,8 @@ def cli(argv: list[str] | None = None) -> int:
     p.add_argument("--planners", nargs="+", choices=sorted(PLANNERS), default=list(PLANNERS))
     p.add_argument("--explore", type=int, default=50, metavar="N",
                    help="also explore N braided 16x16 mazes (0: skip)")
+    p.add_argument("--competition", type=int, default=30, metavar="N",
+                   help="also run the competition task on N braided 16x16 mazes (0: skip)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     rows: list[dict[str, Any]] = []
@@ -190,9 +234,15 @@ def cli(argv: list[str] | None = None) -> int:
         rows += bench_size(n, discoveries=args.discoveries, planners=args.planners,
                            repeats=args.repeats)
     means = explore_means(args.explore) if args.explore > 0 else []
+    comp = competition_figures(args.competition, planners=args.planners) \
+        if args.competition > 0 else []
     fails = check_floors(rows)
+    fails += [f"competition: {c['planner']} not proven or not optimal on "
+              f"{', '.join(c['not_proven_or_not_optimal'])}"
+              for c in comp if c["not_proven_or_not_optimal"]]
     if args.json:
-        print(json.dumps({"timings": rows, "explore": means, "floor_failures": fails}))
+        print(json.dumps({"timings": rows, "explore": means, "competition": comp,
+                          "floor_failures": fails}))
     else:
         print(f"{'size':>5} {'planner':<12} {'first ms':>9} {'x base':>7} "
               f"{'replan ms':>10} {'x base':>7} {'replans':>7}")
@@ -206,6 +256,15 @@ def cli(argv: list[str] | None = None) -> int:
             for m in means:
                 print(f"  {m['planner']:<10} {m['sensing']:<6} {m['mean_moves']:7.2f} "
                       f"(optimal {m['mean_optimal']:.2f}, reached {m['reached']}/{m['mazes']})")
+        if comp:
+            print(f"\ncompetition, {args.competition} braided 16x16 mazes, lidar sensing: "
+                  "median (search + prove + return) / optimal moves")
+            for c in comp:
+                mm = c["median_moves"]
+                print(f"  {c['planner']:<10} {c['strategy']:<5} {c['median_ratio']:6.3f}  "
+                      f"gain {100 * c['gain']:+5.1f} %  (median moves: search {mm['search']:g}, "
+                      f"prove {mm['prove']:g}, return {mm['return']:g}; optimal "
+                      f"{c['median_optimal']:g})")
         for f in fails:
             print(f"FLOOR FAILED: {f}", file=sys.stderr)
     return 1 if fails else 0

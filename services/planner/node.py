@@ -35,6 +35,7 @@ from mazebot.common.service import (
     service_config,
 )
 
+from .competition import TASKS, Competition, Task
 from .registry import PLANNERS, make_planner
 from .tracker import Tracker
 
@@ -54,6 +55,10 @@ class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     maze: str = ""
     lockstep: bool = True
     fetch_map_timeout_s: float = 2.0
+    #: "reach" (stop at the goal) or "competition" (search, prove, return, speed run).
+    task: Task = "reach"
+    #: speed run: a segment's end is reached within this distance (m) of its centre.
+    corner_tol_m: float = 0.05
 
 
 class PlannerService(ServiceCore):
@@ -65,7 +70,10 @@ class PlannerService(ServiceCore):
         self.cfg = cfg
         self.maze = maze
         self.planner = make_planner(cfg.planner, diagonal=cfg.diagonal)
-        self.tracker = Tracker(maze, self.planner, arrive_tol_m=cfg.arrive_tol_m)
+        mission = Competition(self.planner, start=maze.start, goals=maze.goals) \
+            if cfg.task == "competition" else None
+        self.tracker = Tracker(maze, self.planner, arrive_tol_m=cfg.arrive_tol_m,
+                               mission=mission, corner_tol_m=cfg.corner_tol_m)
         self.last_map: WallMap | None = None
         self.bad_maps = 0
         self.plans = 0
@@ -98,17 +106,18 @@ class PlannerService(ServiceCore):
         self.last_map = msg
         log.info("picked up the latched wall map (version %d)", msg.version)
 
+    def bounds(self) -> Bounds:
+        return Bounds.of(self.maze)
+
     def describe(self) -> str:
         m = self.maze
-        return (f"{self.planner.name}{' diagonal' if self.cfg.diagonal else ''}, maze "
+        return (f"{self.planner.name}{' diagonal' if self.cfg.diagonal else ''}, task "
+                f"{self.cfg.task}, maze "
                 f"{m.name} {m.width}x{m.height}, goals {list(m.goals)}")
 
     def summary(self) -> str:
         return (f"planner: {self.plans} plans, {self.planner.searches} searches, "
                 f"{self.bad_maps} bad maps")
-    def bounds(self) -> Bounds:
-        return Bounds.of(self.maze)
-
 
 
 def build(cfg: PlannerConfig) -> PlannerService:
@@ -132,6 +141,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--diagonal", action="store_true", default=None,
                    help="allow diagonal moves through known-open corners")
     p.add_argument("--arrive-tol-m", type=float, default=None)
+    p.add_argument("--task", choices=TASKS, default=None,
+                   help="reach: stop at the goal; competition: search, prove, return, speed run")
     add_mode_args(p)
     add_bus_args(p)
     return p
@@ -144,7 +155,7 @@ def load(path: Path | None = None, **changes: object) -> PlannerConfig:
 
 def _run(args: argparse.Namespace) -> int:
     cfg = load(args.config, maze=args.maze, planner=args.planner, diagonal=args.diagonal,
-               arrive_tol_m=args.arrive_tol_m, lockstep=lockstep_flag(args))
+               arrive_tol_m=args.arrive_tol_m, lockstep=lockstep_flag(args), task=args.task)
     return main(cfg, bus_config(args), stop=StopFlag().install())
 
 

@@ -14,6 +14,14 @@ Semantics the controller and range detection rely on (docs/lockstep.md):
   ``goal_reached`` event); ``no_path`` when no goal is reachable (one ``no_path`` event, the
   waypoint stays on the robot's cell centre so the robot stops).
 
+Competition task (a :class:`~.competition.Competition` given as ``mission``): the path
+comes from the mission's current phase; each time the robot reaches a cell centre the mission
+may change phase, which is one ``phase`` event (``Plan.phase`` says the phase). ``reached``
+and ``goal_reached`` come only at the end of the speed run. In the speed run the waypoints are
+the path's corners: ``from_x_m, from_y_m`` is the start of the segment being driven and the
+waypoint its end, handed on when the robot is within ``corner_tol_m`` of it (the controller
+follows the segment with a motion profile and stops there).
+
 Positions are metres in the map frame; times are the message stamps (simulation time).
 """
 
@@ -26,6 +34,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.messages import Cell, Event, Odometry, Plan, PlanStatus, WallMap
 
 from .base import Planner
+from .competition import Competition, segments
 
 
 @dataclass(frozen=True)
@@ -40,9 +49,16 @@ class Tracker:
     """Turns odometry and wall maps into plans, one call per tick."""
 
     def __init__(self, maze: Maze, planner: Planner, *, arrive_tol_m: float = 0.1,
-                 source: str = "planner") -> None:
+                 source: str = "planner", mission: Competition | None = None,
+                 corner_tol_m: float = 0.05) -> None:
         if arrive_tol_m <= 0:
             raise ValueError(f"arrive_tol_m must be > 0, got {arrive_tol_m}")
+        if corner_tol_m <= 0:
+            raise ValueError(f"corner_tol_m must be > 0, got {corner_tol_m}")
+        self.mission = mission
+        self.corner_tol_m = corner_tol_m
+        self._corners: list[Cell] = []
+        self._corner = 0
         self.known = maze.unknown_copy()
         self.goals: tuple[Cell, ...] = tuple(maze.goals)
         self.planner = planner
@@ -94,6 +110,8 @@ class Tracker:
             self.cell = cell
             self._centre_reached = False
             self._committed = None
+        if self.mission is not None:
+            return self._mission_step(odom, stamp, cell)
         if self._planned_for != (cell, self.map_version):
             self.path = self.planner.plan(self.known, cell, self.goals)
             self.replans += 1
@@ -139,6 +157,118 @@ class Tracker:
                     cell=cell, map_version=self.map_version, replans=self.replans,
                     diagonal=self.planner.diagonal, arrived=self.arrived)
         return TickOutput(plan, events)
+
+    def _replan(self, cell: Cell) -> None:
+        assert self.mission is not None
+        self.path = self.mission.plan(self.known, cell)
+        self.replans += 1
+        self._planned_for = (cell, self.map_version)
+        nxt = self.path[1] if self.path is not None and len(self.path) > 1 else None
+        if self._committed is not None and nxt != self._committed:
+            self._centre_reached = False
+            self._committed = None
+
+    def _mission_step(self, odom: Odometry, stamp: int, cell: Cell) -> TickOutput:
+        """One tick of the competition task (see the module doc)."""
+        m = self.mission
+        assert m is not None
+        events: list[Event] = []
+        changes = len(m.changes)
+        cx, cy = self.known.cell_center(cell)
+        at_centre = math.hypot(odom.x_m - cx, odom.y_m - cy) <= self.arrive_tol_m
+        if at_centre:
+            self._centre_reached = True
+            self.arrived = cell
+        if self.arrived is None:
+            self.arrived = cell
+        if m.phase == "speed_run":
+            return self._speed_step(odom, stamp, cell, changes)
+        if self._planned_for != (cell, self.map_version):
+            self._replan(cell)
+        if self._centre_reached and m.arrive(self.known, cell):
+            self._replan(cell)
+        if m.phase == "speed_run":
+            self._corners = segments(m.speed_path)
+            self._corner = 1
+            return self._speed_step(odom, stamp, cell, changes)
+        events += self._phase_events(stamp, cell, odom, changes)
+        waypoint = (cx, cy)
+        status: PlanStatus = "exploring"
+        path = self.path
+        if path is None:
+            status = "no_path"
+            if not self._no_path_announced:
+                self._no_path_announced = True
+                events.append(self._event(stamp, "no_path", cell, odom,
+                                          f"no path from cell {cell} in phase {m.phase}: "
+                                          "every route is walled off; stopping"))
+        else:
+            self._no_path_announced = False
+            if self._centre_reached and len(path) > 1:
+                self._committed = path[1]
+                waypoint = self.known.cell_center(path[1])
+        plan = Plan(stamp_ns=stamp, status=status, path=list(path or []),
+                    next_x_m=waypoint[0], next_y_m=waypoint[1], planner=self.planner.name,
+                    cell=cell, map_version=self.map_version, replans=self.replans,
+                    diagonal=self.planner.diagonal, arrived=self.arrived, phase=m.phase,
+                    from_x_m=cx, from_y_m=cy)
+        return TickOutput(plan, events)
+
+    def _speed_step(self, odom: Odometry, stamp: int, cell: Cell, changes: int) -> TickOutput:
+        m = self.mission
+        assert m is not None
+        corners = self._corners
+        events: list[Event] = []
+        status: PlanStatus = "exploring"
+        if len(corners) < 2:
+            # start == goal, or no known-open path (cannot happen once proven)
+            if cell in self.goals:
+                m.arrive(self.known, cell)
+            status = "reached" if m.done else "no_path"
+        else:
+            k = min(self._corner, len(corners) - 1)
+            ex, ey = self.known.cell_center(corners[k])
+            d = math.hypot(odom.x_m - ex, odom.y_m - ey)
+            # Hand on once the robot has stopped there (it turns in place next), or is on it.
+            if d <= self.corner_tol_m and (abs(odom.v_mps) < 0.05 or d < 0.015):
+                self.arrived = corners[k]
+                if k == len(corners) - 1:
+                    m.arrive(self.known, corners[k])
+                else:
+                    self._corner = k = k + 1
+            if m.done:
+                status = "reached"
+        events += self._phase_events(stamp, cell, odom, changes)
+        k = min(self._corner, max(len(corners) - 1, 0))
+        if status == "exploring":
+            tx, ty = self.known.cell_center(corners[k])
+            fx, fy = self.known.cell_center(corners[k - 1])
+        else:
+            tx, ty = fx, fy = self.known.cell_center(self.arrived or cell)
+        if status == "reached" and not self._goal_announced:
+            self._goal_announced = True
+            events.append(self._event(stamp, "goal_reached", cell, odom,
+                                      f"goal reached at cell {cell} at the end of the speed "
+                                      f"run ({len(m.speed_path) - 1} moves) after "
+                                      f"{self.replans} plans"))
+        path = m.speed_path[m.speed_path.index(cell):] if cell in m.speed_path else \
+            list(m.speed_path)
+        plan = Plan(stamp_ns=stamp, status=status, path=path, next_x_m=tx, next_y_m=ty,
+                    planner=self.planner.name, cell=cell, map_version=self.map_version,
+                    replans=self.replans, diagonal=self.planner.diagonal,
+                    arrived=self.arrived or cell, phase=m.phase, from_x_m=fx, from_y_m=fy)
+        return TickOutput(plan, events)
+
+    def _phase_events(self, stamp: int, cell: Cell, odom: Odometry,
+                      since: int) -> list[Event]:
+        assert self.mission is not None
+        out = []
+        for phase, at in self.mission.changes[since:]:
+            if phase == "done":
+                continue
+            out.append(self._event(stamp, "phase", at, odom,
+                                   f"phase {phase} at cell {at} (t={stamp / 1e9:.1f}s)"))
+        return out
 
     def _event(self, stamp: int, kind: str, cell: Cell, odom: Odometry, message: str) -> Event:
         return Event(stamp_ns=stamp, kind=kind, source=self.source,  # type: ignore[arg-type]
