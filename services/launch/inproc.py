@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, StopFlag
@@ -91,6 +92,8 @@ class InProcessRun(StackRun):
                  config_dir: Path | None = None) -> None:
         super().__init__(cfg, out_dir, quiet=quiet)
         self.configs = pipeline_configs(cfg, config_dir=config_dir)
+        self.config_dir = config_dir
+        self.view: Any = None  # the live view (services.view.live.LiveView), when asked
         self.router = MemoryRouter()
         self.services_stop = StopFlag()
         self.recorder_stop = StopFlag()
@@ -110,6 +113,8 @@ class InProcessRun(StackRun):
         wanted = set(self.cfg.services)
         self.bus = self._bus("run")
         self.bus.subscribe_many((T.EVENTS, T.PLANNER))
+        if "view" in wanted:
+            self._start_view(config_dir=self.config_dir)
         if "recorder" in wanted:
             meta = {"maze": str(self.cfg.maze_path()), "planner": self.cfg.planner,
                     "sensing": self.cfg.sensing, "mode": self.cfg.mode,
@@ -152,6 +157,21 @@ class InProcessRun(StackRun):
 
             self._spawn("sim", run_sim)
 
+    def _start_view(self, *, config_dir: Path | None) -> None:
+        """The live view's server (started here, so its port is known when start returns)
+        and its thread; it only subscribes, nobody waits for it."""
+        from mazebot.services.view import node as view_node
+
+        vcfg = load_config(deploy_path("view.toml", config_dir=config_dir),
+                           view_node.ViewConfig)
+        if self.cfg.view_port is not None:
+            vcfg = override(vcfg, port=self.cfg.view_port)
+        self.view = view_node.start_view(vcfg, namespace=self.cfg.namespace)
+        vbus, view = self._bus("view"), self.view
+        self._spawn("view", lambda: view_node.serve(
+            vbus, view, self.recorder_stop, maze_retry_s=vcfg.maze_retry_s, announce=False))
+        self._say(f"  live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)")
+
     def _spawn(self, name: str, target: Callable[[], int]) -> None:
         w = _Worker(name, target)
         self.workers.append(w)
@@ -169,7 +189,7 @@ class InProcessRun(StackRun):
         # messages before finishing the file.
         self.services_stop.set()
         for w in self.workers:
-            if w.service != "recorder":
+            if w.service not in ("recorder", "view"):  # these two stop on recorder_stop
                 w.join(timeout=30)
         self.recorder_stop.set()
         for w in self.workers:

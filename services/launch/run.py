@@ -353,6 +353,11 @@ def cli(argv: list[str]) -> int:
     p.add_argument("--bus", choices=("zenoh", "memory"), default="zenoh",
                    help="zenoh: every service a process under supervisord, through a router "
                         "(default); memory: the whole pipeline in this process, same results")
+    p.add_argument("--view", action="store_true",
+                   help="also serve the run live to Foxglove (ws://127.0.0.1:8765, see "
+                        "mazebot view --help)")
+    p.add_argument("--view-port", type=int, default=None, metavar="N",
+                   help="the live view's port (implies --view)")
     p.add_argument("--log-level", default="WARNING")
     a = p.parse_args(argv)
     configure_logging(a.log_level)
@@ -365,6 +370,11 @@ def cli(argv: list[str]) -> int:
         changes["router"] = a.router or "auto"
         if a.keep_going:
             changes["stop_on_collision"] = False
+        if a.view or a.view_port is not None:
+            changes["services"] = [*cfg.services, *(["view"] if "view" not in cfg.services
+                                                     else [])]
+            if a.view_port is not None:
+                changes["view_port"] = a.view_port
         if a.maze is not None and not Path(a.maze).exists():
             raise MazebotError(f"--maze: no such file {a.maze}")
         if a.timeout is not None:
