@@ -105,7 +105,7 @@ def test_the_view_drops_rather_than_blocks_and_survives_bad_input() -> None:
             for k in range(50):
                 view.on_sample(f"{NS}/odom", encode(Odometry(stamp_ns=k, x_m=0.5, y_m=0.5,
                                                              yaw_rad=0.0)))
-            assert view.dropped >= 50 - 4 - 1
+            assert view.dropped >= 40  # 4 queued, a first batch taken, the rest dropped
         wait_until(lambda: view.stats().received == 50 - view.dropped, timeout_s=5,
                    what="the view to take the queued samples")
         view.on_sample(f"{NS}/odom", b'{"stamp_ns": "not a number"}')
