@@ -15,6 +15,7 @@ import argparse
 import logging
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgspec
 from mazebot.common import topics as T
@@ -33,7 +34,9 @@ from mazebot.common.service import (
 )
 
 from .config import SimConfig, check_maze_size
-from .core import Simulation
+
+if TYPE_CHECKING:  # pybullet prints a banner on import: not for `mazebot sim --help`
+    from .core import Simulation
 
 log = logging.getLogger("mazebot.sim")
 
@@ -113,6 +116,8 @@ def summary(node: ClockNode) -> str:
 def main(cfg: SimConfig, maze: Maze, bus_cfg: BusConfig, *, stop: StopFlag,
          max_ticks: int = 0) -> int:
     """Run the simulator service until ``stop`` (or ``max_ticks`` ticks); exit code."""
+    from .core import Simulation
+
     with Bus(bus_cfg, SERVICE) as bus, Simulation(maze, cfg) as sim:
         node = clock_node(sim, bus, max_ticks=max_ticks)
         try:
