@@ -48,11 +48,23 @@ class BusConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     namespace: str = T.DEFAULT_NAMESPACE
     multicast_scouting: bool = False
     lease_ms: int = 10000
+    #: A credentials file (``<identity>.cred``, docs/security.md); "" = the session's own in
+    #: the folder named by $MAZEBOT_SECRETS, if any. Routers refuse sessions without.
+    credentials: str = ""
+    #: For ``tls/`` endpoints: the deployment's CA and this side's certificate and key
+    #: (mutual TLS).
+    tls_root_ca: str = ""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
 
 
-def zenoh_config(cfg: BusConfig) -> zenoh.Config:
-    """The zenoh.Config of a client or peer session."""
+def zenoh_config(cfg: BusConfig, *, identity: str = "") -> zenoh.Config:
+    """The zenoh.Config of a client or peer session joining as ``identity``."""
+    from .security import client_auth
+
     conf = zenoh.Config()
+    for key, value in client_auth(cfg, identity).items():
+        conf.insert_json5(key, json.dumps(value))
     conf.insert_json5("mode", json.dumps(cfg.mode))
     conf.insert_json5("connect/endpoints", json.dumps(cfg.connect))
     if cfg.mode == "client":
@@ -339,7 +351,7 @@ class Bus(BaseBus):
     # ----- lifecycle ----------------------------------------------------------------------
     def __enter__(self) -> Bus:
         if self.cfg.mode != "client":
-            self._session = zenoh.open(zenoh_config(self.cfg))
+            self._session = zenoh.open(zenoh_config(self.cfg, identity=self.service))
             return self
         if self.connect_timeout_s is not None and not self.connect_timeout_s > 0:
             raise MazebotError(f"connect timeout must be > 0, got {self.connect_timeout_s}")
@@ -362,7 +374,7 @@ class Bus(BaseBus):
             attempt_s = CONNECT_ATTEMPTS_S[min(n, len(CONNECT_ATTEMPTS_S) - 1)]
             if deadline is not None:
                 attempt_s = min(attempt_s, deadline - time.monotonic())
-            conf = zenoh_config(self.cfg)
+            conf = zenoh_config(self.cfg, identity=self.service)
             conf.insert_json5("connect/timeout_ms", str(max(1, int(attempt_s * 1000))))
             conf.insert_json5("connect/exit_on_failure", "true")
             try:
@@ -374,7 +386,8 @@ class Bus(BaseBus):
                 if deadline is not None and time.monotonic() >= deadline:
                     raise NoRouterError(
                         f"no zenoh router answered at {where} within "
-                        f"{self.connect_timeout_s:g} s (is `mazebot router` running there?)"
+                        f"{self.connect_timeout_s:g} s (is `mazebot router` running there, "
+                        f"and does it know these credentials?)"
                     ) from e
                 if n == 0:
                     log.info("%s: no router at %s yet: retrying", self.service, where)

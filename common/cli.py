@@ -17,6 +17,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                "supervisor states and live services"),
     "down": ("mazebot.services.launch.supervise", "cli_down", "stop the stack"),
     "router": ("mazebot.common.router", "cli", "run a zenoh router"),
+    "certs": ("mazebot.common.security", "cli_certs",
+              "a deployment's secrets: CA, host certificates, credentials, ACL"),
     "maze": ("mazebot.common.mazecli", "cli", "show or generate maze files"),
     "sim": ("mazebot.sim.node", "cli", "the pybullet simulator service"),
     "range_detect": ("mazebot.services.range_detect.node", "cli",

@@ -28,6 +28,9 @@ def add_bus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--bus-mode", dest="bus_mode", choices=("client", "peer"), default=None,
                    help="zenoh session mode (default client of a router)")
     g.add_argument("--namespace", "--ns", default=None, help="robot namespace (default bot)")
+    g.add_argument("--credentials", type=Path, default=None, metavar="FILE",
+                   help="this service's credentials file (<identity>.cred, docs/security.md; "
+                        "default: its file in $MAZEBOT_SECRETS)")
     g.add_argument("--log-level", default="INFO")
 
 
@@ -53,8 +56,10 @@ def lockstep_flag(args: argparse.Namespace) -> bool | None:
 def bus_config(args: argparse.Namespace) -> BusConfig:
     path = args.bus_config or deploy_path("bus.toml")
     cfg = load_config(path, BusConfig) if path.exists() else BusConfig()
+    creds = getattr(args, "credentials", None)
     return override(cfg, source="command line", connect=args.connect, listen=args.listen,
-                    mode=args.bus_mode, namespace=args.namespace)
+                    mode=args.bus_mode, namespace=args.namespace,
+                    credentials=None if creds is None else str(creds))
 
 
 def service_config(path: Path | None, default_name: str, typ: type[T]) -> T:

@@ -1,21 +1,45 @@
 """Fixtures: a real zenoh router on a free loopback port, bus sessions and service processes
-connected to it."""
+connected to it.
+
+Every test router authenticates and enforces the access-control list, as in production:
+one secrets folder per test worker (credentials for every identity, an ACL for any
+one-chunk namespace), named by $MAZEBOT_SECRETS so that routers, services and tools started
+by a test take their own identity's credentials from it. Sessions with a name of no
+identity (``pytest``, ``probe``, ...) join as ``pytest``, allowed everything: a test driver
+plays any service."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from mazebot.common import security as S
 from mazebot.common.bus import Bus, BusConfig
 
 from tests.helpers import Proc, free_port, mazebot_cmd, start_process
 
 
+@pytest.fixture(scope="session", autouse=True)
+def secrets(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """This worker's secrets folder, named by $MAZEBOT_SECRETS for the whole session."""
+    folder = S.write_secrets(tmp_path_factory.mktemp("bus") / "secrets", namespace="*",
+                             extra={"pytest": S.full_access()}, default="pytest")
+    before = os.environ.get(S.SECRETS_ENV)
+    os.environ[S.SECRETS_ENV] = str(folder)
+    yield folder
+    if before is None:
+        os.environ.pop(S.SECRETS_ENV, None)
+    else:
+        os.environ[S.SECRETS_ENV] = before
+
+
 @pytest.fixture
 def router(tmp_path: Path) -> Iterator[str]:
     """A real zenoh router (``mazebot router``) on 127.0.0.1:<free port>, multicast and
-    gossip off; yields its endpoint and stops it cleanly (exit code checked)."""
+    gossip off, authenticating with the worker's secrets and enforcing their ACL; yields its
+    endpoint and stops it cleanly (exit code checked)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = start_process("router", mazebot_cmd("router", "--listen", endpoint),
                          log_dir=tmp_path)

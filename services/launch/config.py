@@ -72,6 +72,15 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: Services the simulator waits for (liveliness tokens) before its first tick.
     await_services: list[str] = msgspec.field(
         default_factory=lambda: ["range_detect", "planner", "controller", "recorder"])
+    #: The deployment's secrets folder (``mazebot certs``: credentials, ACL, certificates);
+    #: "" = fresh credentials per run in ``<run dir>/secrets`` (docs/security.md).
+    secrets: str = ""
+    #: This host's router identity in the secrets folder (its certificate towards other
+    #: routers); "router" for a single host.
+    host: str = "router"
+    #: More endpoints the router listens on (other hosts' routers dial them); beyond
+    #: loopback only ``tls/``.
+    listen: list[str] = msgspec.field(default_factory=list)
 
     def __post_init__(self) -> None:
         # A nan or negative limit would start a stack that never (or at once) times out.
@@ -142,9 +151,22 @@ class StackPlan:
     def supervisord_conf(self) -> str:
         return render_supervisord_conf(self)
 
+    @property
+    def secrets(self) -> Path:
+        """The secrets folder every program takes its credentials from."""
+        return secrets_folder(self.cfg, self.run_dir)
+
+    def credentials(self, identity: str) -> Path:
+        return credentials_file(self.secrets, identity)
+
     def write(self) -> Path:
-        """Write ``<run dir>/supervisord.conf`` (and create ``logs/``)."""
+        """Write ``<run dir>/supervisord.conf`` (and create ``logs/``), and fresh
+        credentials in ``<run dir>/secrets`` unless the stack uses a deployment's."""
         (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        if not self.cfg.secrets:
+            from mazebot.common.security import write_secrets
+
+            write_secrets(self.secrets, namespace=self.cfg.namespace)
         self.conf_path.write_text(self.supervisord_conf())
         return self.conf_path
 
@@ -168,11 +190,15 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
     router_conf = (config_file(cfg.router_config, conf_dir) if cfg.router_config
                    else deploy_path(ROUTER_CONFIG, config_dir=conf_dir))
 
+    secrets = secrets_folder(cfg, run_dir)
+    check_stack_security(cfg, router, secrets)
+
     def service(name: str, *extra: str) -> list[str]:
         return [*py, name, "--config", str(deploy_path(SERVICE_CONFIGS[name],
                                                        config_dir=conf_dir)),
                 "--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
-                "--connect", connect, "--namespace", cfg.namespace, *extra]
+                "--connect", connect, "--namespace", cfg.namespace,
+                "--credentials", str(credentials_file(secrets, identity_of(name))), *extra]
 
     planner_flags = ["--diagonal"] if cfg.diagonal else []
     if cfg.task != "reach":
@@ -182,7 +208,9 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
         sim_flags += ["--await", *cfg.await_services]  # last: --await takes the rest
     commands: dict[str, tuple[int, list[str]]] = {
         "router": (10, [*py, "router", "--config", str(router_conf), "--listen", router,
-                        *[w for c in cfg.connect for w in ("--connect", c)]]),
+                        *[w for ep in cfg.listen for w in ("--listen", ep)],
+                        *[w for c in cfg.connect for w in ("--connect", c)],
+                        "--secrets", str(secrets), "--name", cfg.host]),
         "recorder": (20, service(
             "recorder", "--out", str(run_dir / "run.mcap"), "--rotate",
             "--meta", f"maze={maze}", "--meta", f"planner={cfg.planner}",
@@ -208,6 +236,38 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
                   "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
                   "--exclude", *NEVER_RESTARTED]
     return StackPlan(cfg, run_dir, router, programs, crashguard)
+
+
+def secrets_folder(cfg: StackConfig, run_dir: Path) -> Path:
+    """The stack's secrets folder: the deployment's, or the run folder's own."""
+    return Path(cfg.secrets).resolve() if cfg.secrets else run_dir.resolve() / "secrets"
+
+
+def check_stack_security(cfg: StackConfig, router: str, secrets: Path) -> None:
+    """Refuse a stack whose router would listen or dial beyond loopback without TLS, or link
+    to other hosts without a deployment's secrets folder and this host's certificate."""
+    from mazebot.common import security as S
+
+    S.check_listen([router, *cfg.listen], what="stack config (router, listen)")
+    S.check_listen(cfg.connect, what="stack config (connect)")
+    beyond = [ep for ep in [router, *cfg.listen, *cfg.connect] if not S.is_loopback(ep)]
+    if beyond and not cfg.secrets:
+        raise ConfigError(f"stack config: {beyond[0]} links hosts: set secrets = the "
+                          "deployment's folder (mazebot certs --out DIR --names HOSTS), "
+                          "copied to every host")
+    if any(S.endpoint_host(ep)[0] == "tls" for ep in [router, *cfg.listen, *cfg.connect]):
+        S.tls_settings(secrets, cfg.host)  # the host's certificate must be there
+
+
+def identity_of(program: str) -> str:
+    """The identity a program joins the bus as (its credentials file)."""
+    from mazebot.common.security import SESSION_IDENTITY
+
+    return SESSION_IDENTITY.get(program, program)
+
+
+def credentials_file(secrets: Path, identity: str) -> Path:
+    return secrets / f"{identity}.cred"
 
 
 def config_file(name: str, config_dir: Path | None) -> Path:

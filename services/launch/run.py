@@ -82,16 +82,18 @@ class StackRun:
         plan.write()  # <run dir>/supervisord.conf: supervisorctl -c it status
         self.supervisor = Supervisor(self.out)
         self.supervisor.start(foreground=True)
-        self.bus = self._wait_router(plan.connect, timeout_s=30)
+        self.bus = self._wait_router(plan.connect, timeout_s=30,
+                                     credentials=str(plan.credentials("run")))
         self.bus.subscribe(T.EVENTS)
         self.bus.subscribe(T.PLANNER)
 
-    def _wait_router(self, endpoint: str, *, timeout_s: float) -> Bus:
+    def _wait_router(self, endpoint: str, *, timeout_s: float, credentials: str = "") -> Bus:
         """The run's bus session, opened as soon as the router (started by supervisord, no
         pipe to read) accepts it: short connect attempts, between two the router program's
         state, so a router that exited fails the run at once with its own last log line;
         else failing after ``timeout_s`` with the router program's state and log."""
-        bus_cfg = BusConfig(connect=[endpoint], namespace=self.cfg.namespace)
+        bus_cfg = BusConfig(connect=[endpoint], namespace=self.cfg.namespace,
+                            credentials=credentials)
         deadline = time.monotonic() + timeout_s
         first_start: list[int] = []
         while True:

@@ -19,7 +19,14 @@ from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.errors import MazebotError
 from supervisor.xmlrpc import SupervisorTransport
 
-from .config import CONF_NAME, StackPlan, connectable, load_stack_config, stack_plan
+from .config import (
+    CONF_NAME,
+    StackPlan,
+    connectable,
+    load_stack_config,
+    secrets_folder,
+    stack_plan,
+)
 from .orphans import session_processes, stop_orphans, supervisord_session
 from .preflight import check_listen_free, check_maze
 
@@ -283,8 +290,12 @@ def cli_status(argv: list[str]) -> int:
     cfg = load_stack_config(a.config)
     saved = a.run_dir.resolve() / "router.endpoint"  # what `mazebot up` resolved
     endpoint = saved.read_text().strip() if saved.exists() else connectable(cfg.router)
+    # Read-only, as the observer: the stack's own secrets (its run folder's or the
+    # deployment's).
+    creds = secrets_folder(cfg, a.run_dir) / "observer.cred"
     try:
-        with Bus(BusConfig(connect=[endpoint], namespace=cfg.namespace), "status",
+        with Bus(BusConfig(connect=[endpoint], namespace=cfg.namespace,
+                           credentials=str(creds) if creds.exists() else ""), "status",
                  connect_timeout_s=3.0) as bus:
             alive = sorted(bus.alive_services(timeout_s=2.0) - {"status"})
     except MazebotError as e:

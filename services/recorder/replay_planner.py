@@ -177,12 +177,15 @@ def _maze_file(bag: Bag, maze: str | None, tmp: Path) -> Path:
 
 
 def start_planner(bus_cfg: BusConfig, namespace: str, planner: str, maze: Path,
-                  log_path: Path, extra: Sequence[str] = ()) -> Child:
+                  log_path: Path, extra: Sequence[str] = (), *, credentials: str = ""
+                  ) -> Child:
     """The planner process, its output piped to ``log_path`` (waited on by line)."""
     args = [sys.executable, "-m", "mazebot.common.cli", "planner", "--namespace", namespace,
             "--planner", planner, "--maze", str(maze), "--bus-mode", bus_cfg.mode]
     for ep in bus_cfg.connect:
         args += ["--connect", ep]
+    if credentials:
+        args += ["--credentials", credentials]
     args += list(extra)
     log.info("replay: starting %s", " ".join(args))
     return Child("the planner", args, log_path=log_path)
@@ -235,11 +238,16 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
     ns = namespace or DEFAULT_NAMESPACE
     cfg = msgspec.structs.replace(bus_cfg, namespace=ns)
     comparison = Comparison()
+    # The planner started here joins as the planner: with the private router's credentials,
+    # else those of $MAZEBOT_SECRETS (never the replay's own, which may not put plans).
+    planner_credentials = ""
     with contextlib.ExitStack() as stack:
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="mazebot-replay-")))
         if private_router:
-            endpoint = stack.enter_context(local_router())
-            cfg = msgspec.structs.replace(cfg, connect=[endpoint])
+            endpoint = stack.enter_context(local_router(namespace=ns))
+            cfg = msgspec.structs.replace(cfg, connect=[endpoint.endpoint],
+                                          credentials=endpoint.credentials("replay"))
+            planner_credentials = endpoint.credentials("planner")
             print(f"replay: private router on {endpoint}", flush=True)
         bus = stack.enter_context(Bus(cfg, "replay", connect_timeout_s=connect_timeout_s))
         plans: queue.Queue[Plan] = queue.Queue()
@@ -265,7 +273,7 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
             if realtime and "--realtime" not in flags:
                 flags.append("--realtime")
             child = start_planner(cfg, ns, name, _maze_file(bag, maze, tmp),
-                                  tmp / "planner.log", flags)
+                                  tmp / "planner.log", flags, credentials=planner_credentials)
             proc = child.popen
             stack.callback(_stop_planner, proc)
             try:  # its ready line; fails at once, with its exit code, if it exits first
