@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import queue
-import subprocess
 import threading
 from pathlib import Path
 from typing import Any
@@ -75,6 +74,17 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return d / "run"
 
 
+@pytest.fixture(scope="module")
+def exported(run_dir: Path) -> Path:
+    """The run exported by ``mazebot bag export --ros2`` (the command's entry point, in this
+    process)."""
+    from mazebot.common.cli import main
+
+    out = run_dir.parent / "bag"
+    assert main(["bag", "export", "--ros2", str(run_dir / "run.mcap"), str(out)]) == 0
+    return out
+
+
 def recorded(run: Path) -> dict[str, list[Any]]:
     """The recording's messages by topic name (the maze as ``maze``), in file order."""
     bag = read_bag(run / "run.mcap")
@@ -115,11 +125,8 @@ def yaw(q: Any) -> float:
 
 
 def test_export_reads_back_with_rosbags_standard_types_counts_and_values(
-        run_dir: Path, tmp_path: Path) -> None:
-    out = tmp_path / "bag"
-    proc = subprocess.run(mazebot_cmd("bag", "export", "--ros2", str(run_dir / "run.mcap"),
-                                      str(out)), capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
+        run_dir: Path, exported: Path) -> None:
+    out = exported
     assert (out / "metadata.yaml").exists(), list(out.iterdir())
     with open(out / "bag.mcap", "rb") as f:
         r = make_reader(f)
@@ -207,11 +214,10 @@ def test_export_reads_back_with_rosbags_standard_types_counts_and_values(
     assert any(lg.msg.startswith("goal_reached") and lg.level == 20 for lg in logs)
 
 
-def test_recorder_ros2_writes_the_same_bag_as_the_export(run_dir: Path, tmp_path: Path
-                                                         ) -> None:
+def test_recorder_ros2_writes_the_same_bag_as_the_export(run_dir: Path, exported: Path,
+                                                         tmp_path: Path) -> None:
     from mazebot.common.config import load_config
     from mazebot.services.recorder import node as recorder_node
-    from mazebot.services.ros2.bag import export
 
     router = MemoryRouter()
     cfg = msgspec.structs.replace(load_config(REPO / "deploy" / "recorder.toml",
@@ -237,7 +243,7 @@ def test_recorder_ros2_writes_the_same_bag_as_the_export(run_dir: Path, tmp_path
     th.join(timeout=30)
     assert result == [0], "the recorder did not stop cleanly"
     live = read_ros_bag(tmp_path / "live")
-    exported = read_ros_bag(export(run_dir / "run.mcap", tmp_path / "exported").out)
+    export = read_ros_bag(exported)
     skip = {"/bot/maze", "/bot/walls"}  # the true maze: served here, maybe not in the run
     (m0,) = live[1]["/bot/maze"]
     assert (m0.name, m0.width, m0.height, m0.v_walls.tolist(), (m0.start.x, m0.goals[0].x)) \
@@ -245,9 +251,9 @@ def test_recorder_ros2_writes_the_same_bag_as_the_export(run_dir: Path, tmp_path
     truth = [mk for mk in live[1]["/bot/walls"][-1].markers if mk.ns == "maze"]
     assert [len(mk.points) for mk in truth] == [4, 2], "maze walls: 4 horizontal, 2 vertical"
     count = {k: len(v) for k, v in live[1].items() if "@" not in k and k not in skip}
-    assert count == {k: len(v) for k, v in exported[1].items()
+    assert count == {k: len(v) for k, v in export[1].items()
                      if "@" not in k and k not in skip}
-    assert live[1]["/bot/odom@t"] == exported[1]["/bot/odom@t"]
+    assert live[1]["/bot/odom@t"] == export[1]["/bot/odom@t"]
     assert count["/bot/odom"] > 100 and sent > 500
 
 
@@ -319,7 +325,7 @@ def test_robot_mode_replays_a_run_from_ros2_cdr_and_drives_with_twist(run_dir: P
     probe = MemoryBus(router, "pytest", namespace="bot")
     twists: list[bytes] = []
     probe.subscribe_raw("ros2/cmd_vel", lambda _k, data, _ts: twists.append(data))
-    probe.subscribe_many((T.PLANNER, T.CMD_VEL), ordered=False)
+    probe.subscribe_many((T.PLANNER, T.CMD_VEL, T.ODOM), ordered=False)
     # The robot: each scan as it came (before its odometry), then the odometry.
     scans = {s.stamp_ns: s for s in rec["scan"]}
     odoms = list({o.stamp_ns: o for o in rec["odom"]}.values())  # re-sent ticks once
@@ -333,9 +339,15 @@ def test_robot_mode_replays_a_run_from_ros2_cdr_and_drives_with_twist(run_dir: P
     assert dict(stack.bridge.counters.rejected) == {"ros2/odom": 1}
     plans: list[Plan] = []
     cmds: list[VelocityCommand] = []
+    poses: list[Odometry] = []
     while not probe.inbox.empty():
         topic, msg = probe.inbox.get_nowait()
-        (plans if topic is T.PLANNER else cmds).append(msg)
+        {"planner": plans, "cmd_vel": cmds, "odom": poses}[topic.name].append(msg)
+    # The robot's odometry, placed in the maze: the recorded poses again.
+    assert len(poses) == len(odoms)
+    for p, o in zip(poses, odoms, strict=True):
+        assert (p.x_m, p.y_m, p.v_mps) == pytest.approx((o.x_m, o.y_m, o.v_mps), abs=1e-9)
+        assert abs(math.remainder(p.yaw_rad - o.yaw_rad, math.tau)) < 1e-9
     # One Twist per odometry, the controller's commands, decoded with rosbags.
     assert len(twists) == len(cmds) == len(odoms)
     decoded = [ts.deserialize_cdr(b, "geometry_msgs/msg/Twist") for b in twists]
@@ -358,9 +370,6 @@ def test_robot_mode_replays_a_run_from_ros2_cdr_and_drives_with_twist(run_dir: P
     assert all(any(g == w for g in it) for w in want_paths), (want_paths, got_paths)
     assert len(got_paths) <= len(want_paths) + 2, got_paths
     assert plans[-1].status == "reached" and tuple(plans[-1].cell) == (4, 0)
-    # The poses went through the maze's placement in odom and back.
-    first = plans[0]
-    assert tuple(first.cell) == (0, 0)
 
 
 def test_observe_mode_puts_standard_messages_on_bridge_keys() -> None:

@@ -31,7 +31,7 @@ from typing import Any
 
 import msgspec
 from mazebot.common import topics as T
-from mazebot.common.bus import BaseBus, Bus, StopFlag
+from mazebot.common.bus import BaseBus, Bus, StopFlag, TypedPublisher
 from mazebot.common.config import deploy_path, load_config, override
 from mazebot.common.maze import Maze
 from mazebot.common.membus import MemoryBus
@@ -42,6 +42,7 @@ from mazebot.common.service import add_bus_args, bus_config, run_cli
 from . import mapping as M
 from . import types as R
 from .config import BridgeConfig, RobotConfig
+from .mapping import Topics
 
 log = logging.getLogger("mazebot.ros2")
 SERVICE = "ros2"
@@ -94,21 +95,26 @@ class Bridge:
         self._undeclare: list[Callable[[], None]] = []
         self._pending_scan: LaserScan | None = None
         self._maze_seen = False
-        self._odom_pub = self._scan_pub = None
+        self._odom_pub: TypedPublisher | None = None
+        self._scan_pub: TypedPublisher | None = None
         self._last_cmd_stamp = 0
 
     # ----- keys ---------------------------------------------------------------------------
     def key(self, ros_topic: str) -> str:
         return self.cfg.key(ros_topic)
 
-    def _put(self, ros_topic: str, data: bytes) -> None:
+    def _putter(self, ros_topic: str) -> Callable[[bytes], None]:
+        """The raw publisher of a ROS 2 topic's key, declared on first use."""
         key = self.key(ros_topic)
         put = self._puts.get(key)
         if put is None:
             put, undeclare = raw_putter(self.bus, key)
             self._puts[key] = put
             self._undeclare.append(undeclare)
-        put(data)
+        return put
+
+    def _put(self, ros_topic: str, data: bytes) -> None:
+        self._putter(ros_topic)(data)
         self.counters.to_ros[ros_topic] += 1
 
     # ----- lifecycle ----------------------------------------------------------------------
@@ -126,17 +132,10 @@ class Bridge:
                                        lambda _k, data, _ts, what=what: self.inbox.put(
                                            (what, data)))
             # Declared now, so a ROS 2 subscriber behind the bridge finds it at once.
-            self._put_declare(self._cmd_topic())
+            self._putter(self._cmd_topic())
         else:
             self._fetch_maze()
         self.bus.declare_alive()
-
-    def _put_declare(self, ros_topic: str) -> None:
-        key = self.key(ros_topic)
-        if key not in self._puts:
-            put, undeclare = raw_putter(self.bus, key)
-            self._puts[key] = put
-            self._undeclare.append(undeclare)
 
     def _cmd_topic(self) -> str:
         return self.cfg.robot.cmd_vel_topic
@@ -361,6 +360,8 @@ def parser() -> argparse.ArgumentParser:
                    help="robot mode: run the bridge alone (the services run elsewhere)")
     p.add_argument("--config-dir", type=Path, default=None,
                    help="robot mode: a folder of range_detect/planner/controller TOMLs")
+    p.add_argument("--print-keys", action="store_true",
+                   help="print the ROS 2 topics, types and Zenoh keys of this mode, and exit")
     add_bus_args(p)
     return p
 
@@ -368,6 +369,10 @@ def parser() -> argparse.ArgumentParser:
 def _run(args: argparse.Namespace) -> int:
     cfg = load(args.config, mode=args.bridge_mode, key_prefix=args.key_prefix)
     bus_cfg = bus_config(args)
+    if args.print_keys:
+        for topic, typ, key, way in iter_keys(cfg, bus_cfg.namespace):
+            print(f"{way:<4} {topic:<24} {typ:<38} {key}")
+        return 0
     stop = StopFlag().install()
     with contextlib.ExitStack() as sessions:
         def bus_for(name: str) -> BaseBus:
@@ -383,17 +388,21 @@ def cli(argv: list[str] | None = None) -> int:
     return run_cli("mazebot ros2", _run, parser(), argv)
 
 
-def iter_keys(cfg: BridgeConfig, namespace: str) -> Iterator[tuple[str, str, str]]:
-    """(ROS 2 topic, type, Zenoh key) of everything the bridge publishes in ``cfg.mode``."""
-    types = M.Topics(namespace).types()
-    rc = cfg.robot
+def iter_keys(cfg: BridgeConfig, namespace: str) -> Iterator[tuple[str, str, str, str]]:
+    """(ROS 2 topic, type, Zenoh key, "out" or "in") of everything the bridge puts on or
+    takes from the ROS 2 side in ``cfg.mode``."""
+    topics = M.Topics(namespace)
+    types = topics.types()
+    shown: tuple[str, ...]
     if cfg.mode == "robot":
-        for t in (M.Topics(namespace).plan, M.Topics(namespace).plan_status,
-                  M.Topics(namespace).wall_map, M.Topics(namespace).walls, "/rosout", "/tf"):
-            yield t, types[t], cfg.key(t)
+        rc = cfg.robot
+        yield rc.odom_topic, R.ODOMETRY, cfg.key(rc.odom_topic), "in"
+        yield rc.scan_topic, R.LASER_SCAN, cfg.key(rc.scan_topic), "in"
         yield (rc.cmd_vel_topic, "geometry_msgs/msg/TwistStamped" if rc.cmd_vel_stamped
-               else R.TWIST, cfg.key(rc.cmd_vel_topic))
-        return
-    for t, typ in types.items():
-        if t != "/tf_static":
-            yield t, typ, cfg.key(t)
+               else R.TWIST, cfg.key(rc.cmd_vel_topic), "out")
+        shown = (topics.plan, topics.plan_status, topics.wall_map, topics.walls,
+                 Topics.rosout, Topics.tf)
+    else:
+        shown = tuple(t for t in types if t != Topics.tf_static)
+    for t in shown:
+        yield t, types[t], cfg.key(t), "out"
