@@ -79,11 +79,17 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"mazebot: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
+    from .helptext import install
+
+    install()  # the commands' --help without reST markup
     module, func, _ = COMMANDS[name]
     if rest and (name, rest[0]) in SUBCOMMANDS:  # e.g. bag export: rosbag2 (services/ros2)
         (module, func), rest = SUBCOMMANDS[(name, rest[0])], rest[1:]
     fn = getattr(importlib.import_module(module), func)
-    return int(fn(rest) or 0)
+    from .pipes import quiet_broken_pipe
+
+    # `mazebot ... | head`: the reader leaving is no error.
+    return quiet_broken_pipe(lambda: int(fn(rest) or 0))
 
 
 if __name__ == "__main__":

@@ -113,6 +113,7 @@ class InProcessRun(StackRun):
         wanted = set(self.cfg.services)
         self.bus = self._bus("run")
         self.bus.subscribe_many((T.EVENTS, T.PLANNER))
+        self.bus.subscribe(T.OBSTACLES)  # cells known, for the progress line
         if "view" in wanted:
             self._start_view(config_dir=self.config_dir)
         if "recorder" in wanted:

@@ -34,6 +34,7 @@ from mazebot.common.messages import Event, Plan
 from .config import NEVER_RESTARTED, StackConfig, load_stack_config, stack_plan
 from .figures import plot_run
 from .preflight import check_listen_free, check_maze, check_seconds
+from .progress import LiveLine
 from .summary import competition_lines, read_run, recordings, summarize, traversal
 from .supervise import LaunchError, Supervisor
 
@@ -73,6 +74,9 @@ class StackRun:
         self.bus: BaseBus | None = None
         self.t0 = 0.0
         self._exited_since: dict[str, float] = {}
+        # On a terminal, one progress line redrawn in place; else a line per cell.
+        self.live = LiveLine(enabled=not quiet and sys.stdout.isatty(),
+                             cells=self.maze.width * self.maze.height, t0=lambda: self.t0)
 
     # ----- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -86,6 +90,7 @@ class StackRun:
                                      credentials=str(plan.credentials("run")))
         self.bus.subscribe(T.EVENTS)
         self.bus.subscribe(T.PLANNER)
+        self.bus.subscribe(T.OBSTACLES)  # cells known, for the progress line
 
     def _wait_router(self, endpoint: str, *, timeout_s: float, credentials: str = "") -> Bus:
         """The run's bus session, opened as soon as the router (started by supervisord, no
@@ -163,14 +168,17 @@ class StackRun:
                 topic, msg = self.bus.inbox.get(timeout=0.2)
             except queue.Empty:
                 continue
+            self.live.on_message(msg, max(len(p.arrived) - 1, 0))
             if isinstance(msg, Plan):
                 p.sim_s = msg.stamp_ns / 1e9
                 p.status = msg.status
                 cell = (int(msg.arrived[0]), int(msg.arrived[1]))
                 if not p.arrived or p.arrived[-1] != cell:
                     p.arrived.append(cell)
-                    self._say(f"  t_sim={p.sim_s:7.1f}s  cell {cell}  moves {len(p.arrived) - 1}"
-                              f"  plan {len(msg.path) - 1 if msg.path else '-'} to go")
+                    if not self.live.enabled:
+                        self._say(f"  t_sim={p.sim_s:7.1f}s  cell {cell}  moves "
+                                  f"{len(p.arrived) - 1}  plan "
+                                  f"{len(msg.path) - 1 if msg.path else '-'} to go")
                     if until_arrived is not None and len(p.arrived) >= until_arrived:
                         return ""
                 if p.sim_s > self.cfg.max_sim_s:
@@ -213,6 +221,7 @@ class StackRun:
         return ""
 
     def _end(self, outcome: str, message: str) -> str:
+        self.live.newline()
         self.progress.outcome, self.progress.message = outcome, message
         if not self.progress.goal_wall_s:
             self.progress.goal_wall_s = time.monotonic() - self.t0
@@ -228,6 +237,7 @@ class StackRun:
 
     def _say(self, text: str) -> None:
         if not self.quiet:
+            self.live.newline()
             print(text, flush=True)
 
     # ----- results -------------------------------------------------------------------------
