@@ -1,5 +1,6 @@
 """Multi-host: the simulator on one host and the other services on a second, each host with
-its own router, the routers joined over a veth pair between two network namespaces."""
+its own router, the routers joined over a veth pair between two network namespaces, over
+mutual TLS with the deployment's certificates and the access-control list on both routers."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from mazebot.common.security import SECRETS_ENV
 from mazebot.services.recorder.reader import read_bag
 
 from tests.helpers import free_port, python_env
@@ -51,30 +53,51 @@ def two_hosts() -> Iterator[tuple[str, str, str, str]]:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
 
 
-def _in(ns: str, *cmd: str, timeout: float) -> subprocess.CompletedProcess[str]:
+def _in(ns: str, *cmd: str, timeout: float,
+        secrets: Path | None = None) -> subprocess.CompletedProcess[str]:
+    env = python_env()
+    if secrets is not None:  # the deployment's, not the test worker's
+        env[SECRETS_ENV] = str(secrets)
     return subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-m", *cmd],
-                          capture_output=True, text=True, env=python_env(), timeout=timeout)
+                          capture_output=True, text=True, env=env, timeout=timeout)
 
 
 @pytest.mark.timeout(300)
 def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
         two_hosts: tuple[str, str, str, str], tmp_path: Path) -> None:
     ns_a, ns_b, addr_a, _ = two_hosts
-    port_a, port_b = free_port(), free_port()
+    port_a, port_b, port_tls = free_port(), free_port(), free_port()
+    # The deployment's secrets, made once and shared by both hosts: a CA, a certificate per
+    # host (the robot's valid for its address), credentials per identity, the ACL.
+    secrets = tmp_path / "secrets"
+    made = subprocess.run([sys.executable, "-m", "mazebot.common.cli", "certs", "--out",
+                           str(secrets), "--names", "robot", "workstation",
+                           "--san", f"robot={addr_a}"],
+                          capture_output=True, text=True, env=python_env(), timeout=60)
+    assert made.returncode == 0, made.stderr
     # A short corridor: the test is about crossing hosts, not about exploring a maze.
     maze = tmp_path / "corridor.txt"
     maze.write_text("o---o---o---o\n| S       G |\no---o---o---o\n")
     robot = tmp_path / "robot.toml"
     robot.write_text(
-        f'router = "tcp/{addr_a}:{port_a}"\nrouter_config = "deploy/zenoh/robot.json5"\n'
+        f'router = "tcp/127.0.0.1:{port_a}"\nlisten = ["tls/{addr_a}:{port_tls}"]\n'
+        f'router_config = "deploy/zenoh/robot.json5"\n'
+        f'secrets = "{secrets}"\nhost = "robot"\n'
         f'maze = "{maze}"\nservices = ["router", "sim"]\n'
         'await_services = ["range_detect", "planner", "controller", "recorder", "watch"]\n')
     workstation = tmp_path / "workstation.toml"
     workstation.write_text(
         f'router = "tcp/127.0.0.1:{port_b}"\nrouter_config = "deploy/zenoh/workstation.json5"\n'
+        f'secrets = "{secrets}"\nhost = "workstation"\n'
         f'maze = "{maze}"\n'
-        f'connect = ["tcp/{addr_a}:{port_a}"]\n'
+        f'connect = ["tls/{addr_a}:{port_tls}"]\n'
         'services = ["router", "recorder", "range_detect", "planner", "controller"]\n')
+    # The robot's router listens beyond loopback: never without TLS.
+    plain = tmp_path / "plain.toml"
+    plain.write_text(robot.read_text().replace(f"tls/{addr_a}", f"tcp/{addr_a}"))
+    refused = _in(ns_a, "mazebot.common.cli", "up", "--config", str(plain), "--run-dir",
+                  str(tmp_path / "plain"), timeout=60)
+    assert refused.returncode == 2 and "without TLS" in refused.stderr, refused.stderr
     run_a, run_b = tmp_path / "robot", tmp_path / "workstation"
     up = []
     try:
@@ -92,7 +115,7 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
         assert "alive on the bus (bot): controller, planner, range_detect, recorder, sim" \
             in st.stdout, st.stdout
         w = _in(ns_b, "mazebot.services.launch.watch", "--connect", f"tcp/127.0.0.1:{port_b}",
-                "--timeout", "200", timeout=230)
+                "--timeout", "200", timeout=230, secrets=secrets)
         assert w.returncode == 0, f"watch on the workstation:\n{w.stdout}{w.stderr}"
         assert "goal_reached" in w.stdout
     finally:
