@@ -39,7 +39,7 @@ from rosbags.interfaces import (
     QosReliability,
     QosTime,
 )
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
 from .mapping import IDENTITY, Converter, Pose2D, RosMessage, Topics
 
@@ -66,9 +66,15 @@ class Ros2BagWriter:
         self.namespace = namespace
         self.flush_interval_s = flush_interval_s
         self.converter = Converter(namespace=namespace, maze_in_odom=maze_in_odom)
+        if self.out.exists():
+            raise MazebotError(f"{self.out} exists: a rosbag2 bag is written into a new "
+                               "folder (another --out, or --rotate)")
         self._w = Writer(self.out, version=Writer.VERSION_LATEST,
                          storage_plugin=StoragePlugin.MCAP)
-        self._w.open()
+        try:
+            self._w.open()
+        except WriterError as e:
+            raise MazebotError(f"{self.out}: cannot write the bag: {e}") from e
         meta = {"namespace": namespace, "clock": "simulation time (stamp_ns)",
                 "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         self.set_metadata({**meta, **(metadata or {})})
