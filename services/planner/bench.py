@@ -20,7 +20,9 @@ And (``--competition N``): the competition run (:mod:`.competition`) on N genera
 optimal moves, for the **reference mouse** (flood fill, proving on the unknown edges of one
 shortest free-space path, nearest first: ``strategy="line"``) and for each planner with the
 default proof strategy; "gain" is 1 - planner / reference (> 0: fewer moves). Every run must
-end proven with a speed-run path as long as the true shortest path (a floor).
+end proven with a speed-run path as long as the true shortest path (a floor). ``--physics``:
+the same task in the physics stack, the speed run against the robot's limits
+(:mod:`mazebot.services.launch.competition_bench`).
 """
 
 from __future__ import annotations
@@ -227,6 +229,10 @@ def cli(argv: list[str] | None = None) -> int:
                    help="also explore N braided 16x16 mazes (0: skip)")
     p.add_argument("--competition", type=int, default=30, metavar="N",
                    help="also run the competition task on N braided 16x16 mazes (0: skip)")
+    p.add_argument("--physics", action="store_true",
+                   help="also run the competition task in the physics stack on the seed maze "
+                        "(dstar, lidar; with and without --diagonal): the speed run against "
+                        "the robot's limits")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     rows: list[dict[str, Any]] = []
@@ -240,9 +246,15 @@ def cli(argv: list[str] | None = None) -> int:
     fails += [f"competition: {c['planner']} not proven or not optimal on "
               f"{', '.join(c['not_proven_or_not_optimal'])}"
               for c in comp if c["not_proven_or_not_optimal"]]
+    physics: list[dict[str, Any]] = []
+    if args.physics:
+        from mazebot.services.launch.competition_bench import physics_figures
+
+        physics, physics_fails = physics_figures()
+        fails += physics_fails
     if args.json:
         print(json.dumps({"timings": rows, "explore": means, "competition": comp,
-                          "floor_failures": fails}))
+                          "physics": physics, "floor_failures": fails}))
     else:
         print(f"{'size':>5} {'planner':<12} {'first ms':>9} {'x base':>7} "
               f"{'replan ms':>10} {'x base':>7} {'replans':>7}")
@@ -265,6 +277,10 @@ def cli(argv: list[str] | None = None) -> int:
                       f"gain {100 * c['gain']:+5.1f} %  (median moves: search {mm['search']:g}, "
                       f"prove {mm['prove']:g}, return {mm['return']:g}; optimal "
                       f"{c['median_optimal']:g})")
+        if physics:
+            from mazebot.services.launch.competition_bench import print_figures
+
+            print_figures(physics)
         for f in fails:
             print(f"FLOOR FAILED: {f}", file=sys.stderr)
     return 1 if fails else 0

@@ -33,12 +33,13 @@ goal set (it plans to the nearest).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
 from mazebot.common import grid as G
-from mazebot.common.grid import DIRECTION_ORDER, Grid
+from mazebot.common.grid import Grid
 from mazebot.common.maze import Maze
 from mazebot.common.messages import UNKNOWN, WALL, Cell
 
@@ -95,15 +96,15 @@ def prove_state(known: Maze, start: Cell, goals: Sequence[Cell], *,
                             if known.edge(G.edge_index(a, G.direction_of(a, b))) == UNKNOWN]
         return proof
     dg = G.bfs_distances(goals, free.moves)
-    for a in ds:
-        for d in DIRECTION_ORDER[:2]:  # each edge once: east and north of a
-            if known.wall(a, d) != UNKNOWN:
+    far = l_free + 2
+    h, v = free.h, free.v
+    for a, da in ds.items():
+        x, y = a
+        # each edge once: east of a (v[y][x + 1]) and north of a (h[y + 1][x])
+        for b, state in (((x + 1, y), v[y][x + 1]), ((x, y + 1), h[y + 1][x])):
+            if state != UNKNOWN or b not in ds:
                 continue
-            b = G.step(a, d)
-            if not known.in_bounds(b) or b not in ds:
-                continue
-            if ds[a] + 1 + dg.get(b, l_free + 2) == l_free or \
-                    ds[b] + 1 + dg.get(a, l_free + 2) == l_free:
+            if da + 1 + dg.get(b, far) == l_free or ds[b] + 1 + dg.get(a, far) == l_free:
                 proof.candidates.append((a, b))
     return proof
 
@@ -118,18 +119,21 @@ class Competition:
     """
 
     def __init__(self, planner: Planner, *, start: Cell, goals: Sequence[Cell],
-                 strategy: Strategy = "home", speed_diagonal: bool | None = None) -> None:
+                 strategy: Strategy = "home", speed_diagonal: bool | None = None,
+                 sight: int = 0) -> None:
         self.planner = planner
         # Separate instances: incremental planners keep their state per map and goal set.
         self.home_planner = type(planner)(diagonal=False)
         self.start = (int(start[0]), int(start[1]))
         self.goals: tuple[Cell, ...] = tuple((int(g[0]), int(g[1])) for g in goals)
         self.strategy: Strategy = strategy
+        self.sight = sight
         self.speed_diagonal = planner.diagonal if speed_diagonal is None else speed_diagonal
         self.phase: Phase = "search"
         self.changes: list[tuple[Phase, Cell]] = []
         self.speed_path: list[Cell] = []
         self.proof: Proof | None = None
+        self._proof_key: tuple[bytes, bytes] | None = None
 
     @property
     def done(self) -> bool:
@@ -159,7 +163,10 @@ class Competition:
         return len(self.changes) != before
 
     def _proven(self, known: Maze) -> bool:
-        self.proof = prove_state(known, self.start, self.goals, strategy=self.strategy)
+        key = (known.h.tobytes(), known.v.tobytes())
+        if self.proof is None or key != self._proof_key:
+            self.proof = prove_state(known, self.start, self.goals, strategy=self.strategy)
+            self._proof_key = key
         return self.proof.proven
 
     def plan(self, known: Maze, cell: Cell) -> list[Cell] | None:
@@ -190,6 +197,8 @@ class Competition:
         if self.strategy == "line":
             return cells
         free = Grid.from_maze(known)
+        if self.sight > 0:
+            cells = list(dict.fromkeys(c for e in cells for c in _seen_from(free, e, self.sight)))
         dr = G.bfs_distances([cell], free.moves)
         ds = G.bfs_distances([self.start], free.moves)
         reach = [c for c in cells if c in dr]
@@ -199,6 +208,23 @@ class Competition:
         near = [c for c in reach if dr[c] == best]
         home = min(ds.get(c, 0) for c in near)
         return [c for c in near if ds.get(c, 0) == home]
+
+
+def _seen_from(free: Grid, cell: Cell, sight: int) -> list[Cell]:
+    """Cells from which line-of-sight sensing of ``sight`` cells would sense ``cell``'s walls:
+    ``cell`` and the cells up to ``sight`` straight steps away through edges not known to be
+    walls (an unknown one on the way is sensed first: progress either way)."""
+    out = [cell]
+    x, y = cell
+    for dx, dy in ((1, 0), (0, 1), (-1, 0), (0, -1)):
+        c = (x, y)
+        for _ in range(sight):
+            n = (c[0] + dx, c[1] + dy)
+            if not free.in_bounds(n) or math.isinf(free.cost(c, n)):
+                break
+            out.append(n)
+            c = n
+    return out
 
 
 def speed_path(known: Maze, start: Cell, goals: Sequence[Cell], *,

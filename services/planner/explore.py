@@ -154,7 +154,8 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
     known = true.unknown_copy()
     limit = max_moves if max_moves is not None else 16 * true.width * true.height + 16
     truth = Grid.from_maze(true, diagonal=True)
-    comp = Competition(planner, start=true.start, goals=goals, strategy=strategy)
+    comp = Competition(planner, start=true.start, goals=goals, strategy=strategy,
+                       sight=LIDAR_CELLS if sensing == "lidar" and strategy == "home" else 0)
     cell = true.start
     sense(true, known, cell, sensing)
     traversed = [cell]
