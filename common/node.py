@@ -525,7 +525,8 @@ class ClockNode(_Runtime):
                 if time.monotonic() - last_sent >= self.resend_s:
                     waiting = (f"the {self.ack.name} of a tick after "
                                f"{(self.clock.stamp_ns - self.ack_lag_ns) / 1e9:g} s"
-                               if command is not None else self.spec.trigger.name)
+                               if command is not None and self.ack is not None
+                               else self.spec.trigger.name)
                     log.info("no %s for tick %d within %.1f s: publishing it again",
                              waiting, self.clock.tick, self.resend_s)
                     for pub, data in self._cached:
