@@ -1,7 +1,8 @@
 """``mazebot topic list|echo|hz`` against a running stack: a real router and a real simulator
 process in realtime mode (it publishes scan and odom at 10 Hz on the wall clock, nobody
-needed to answer), the tools run as the user runs them, as processes joining with
-``--connect``. The formatting and rate statistics are checked on their own as well."""
+needed to answer); the tool run as the user runs it, a process joining with ``--connect``,
+and the commands' functions on a session of the tools' identity. The formatting and the rate
+statistics are checked on their own as well."""
 
 from __future__ import annotations
 
@@ -12,8 +13,17 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.messages import Odometry, decode
-from mazebot.services.introspect import format_fields, rate_of, resolve_key
+from mazebot.services.introspect import (
+    echo,
+    format_fields,
+    format_list,
+    hz,
+    list_topics,
+    rate_of,
+    resolve_key,
+)
 
 from tests.helpers import mazebot_cmd, python_env
 
@@ -36,41 +46,50 @@ def running_sim(router: str, service: Any, tmp_path: Path) -> str:
 
 @pytest.mark.system
 @pytest.mark.timeout(120)
-def test_list_echo_and_hz_against_a_running_simulator(running_sim: str) -> None:
+def test_list_echo_and_hz_against_a_running_simulator(
+        running_sim: str, capsys: pytest.CaptureFixture[str]) -> None:
     router = running_sim
-    # echo --once --json: the first odometry, the payload as it travelled.
+    # As the user runs it: a process joining the stack with --connect.
     once = topic(router, "echo", "odom", "--once", "--json", "--timeout", "20")
     assert once.returncode == 0, once.stderr
     (line,) = once.stdout.splitlines()
     odom = decode(line.encode(), Odometry)
     assert (odom.x_m, odom.y_m) == (pytest.approx(0.5, abs=0.05), pytest.approx(0.5, abs=0.05))
-    # echo, readable: field by field, "---" after each message.
-    two = topic(router, "echo", f"{NS}/odom", "--count", "2", "--timeout", "20")
-    assert two.returncode == 0, two.stderr
-    assert two.stdout.count("\n---\n") == 2 and "frame_id: 'map'" in two.stdout, two.stdout
-    # list: the keys seen, their types, the publisher alive.
-    ls = topic(router, "list", "--window", "1")
-    assert ls.returncode == 0, ls.stderr
-    rows = {ln.split()[0]: ln for ln in ls.stdout.splitlines()[1:] if ln.startswith(NS)}
-    assert {f"{NS}/odom", f"{NS}/scan"} <= set(rows), ls.stdout
-    assert "mazebot.Odometry" in rows[f"{NS}/odom"] and "sim (alive)" in rows[f"{NS}/odom"]
-    assert int(rows[f"{NS}/scan"].split()[2]) >= 5, ls.stdout  # ~10 in one second
-    assert re.search(r"^alive: .*\bsim\b", ls.stdout, re.M), ls.stdout
-    # hz: ~10 Hz on the wall clock, exactly 10 Hz in simulation time.
-    rate = topic(router, "hz", "odom", "--duration", "2.2")
-    assert rate.returncode == 0, rate.stderr
-    rates = [float(x) for x in re.findall(r"average rate: ([\d.]+)", rate.stdout)]
-    assert rates and 5.0 < rates[-1] < 20.0, rate.stdout
-    assert re.search(r"min: [\d.]+s max: [\d.]+s std dev: [\d.]+s window: \d+", rate.stdout)
-    sim_rate = topic(router, "hz", "scan", "--stamps", "--duration", "2.2")
-    last = re.findall(r"average rate: ([\d.]+)", sim_rate.stdout)
-    assert last and float(last[-1]) == pytest.approx(10.0, rel=1e-3), sim_rate.stdout
+    # The rest in this process, on a session of the tools' own identity ("topic").
+    stop = StopFlag()
+    with Bus(BusConfig(connect=[router], namespace=NS), "topic", connect_timeout_s=10) as bus:
+        # echo, readable: field by field, "---" after each message.
+        assert echo(bus, f"{NS}/odom", stop, as_json=False, once=False, count=2,
+                    timeout_s=20) == 0
+        out = capsys.readouterr().out
+        assert out.count("\n---\n") == 2 and "frame_id: 'map'" in out, out
+        # list: the keys seen, their types, the publisher alive.
+        topics, alive = list_topics(bus, window_s=0.6)
+        text = format_list(topics, alive, window_s=0.6)
+        rows = {t.key: t for t in topics}
+        assert {f"{NS}/odom", f"{NS}/scan"} <= set(rows), text
+        assert rows[f"{NS}/odom"].type == "mazebot.Odometry"
+        assert rows[f"{NS}/odom"].publishers == [("sim", True)], text
+        assert rows[f"{NS}/scan"].count >= 3, text  # 10 Hz for 0.6 s
+        assert re.search(r"^test/odom +mazebot.Odometry +\d+  sim \(alive\)$", text, re.M), text
+        assert re.search(r"^alive: .*\bsim\b", text, re.M), text
+        # hz: ~10 Hz on the wall clock, exactly 10 Hz in simulation time.
+        assert hz(bus, f"{NS}/odom", stop, window=100, stamps=False, duration_s=1.3) == 0
+        assert hz(bus, f"{NS}/scan", stop, window=100, stamps=True, duration_s=1.3) == 0
+        out = capsys.readouterr().out
+    wall, sim = [float(x) for x in re.findall(r"average rate: ([\d.]+)", out)]
+    assert 5.0 < wall < 20.0, out
+    assert sim == pytest.approx(10.0, rel=1e-3), out
+    assert re.search(r"min: [\d.]+s max: [\d.]+s std dev: [\d.]+s window: \d+", out), out
 
 
 @pytest.mark.timeout(60)
-def test_echo_times_out_with_a_clear_message_when_nothing_comes(router: str) -> None:
-    r = topic(router, "echo", "planner", "--timeout", "0.5")
-    assert r.returncode == 1 and f"no message on {NS}/planner in 0.5 s" in r.stderr, r.stderr
+def test_echo_times_out_with_a_clear_message_when_nothing_comes(
+        router: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with Bus(BusConfig(connect=[router], namespace=NS), "topic", connect_timeout_s=10) as bus:
+        assert echo(bus, f"{NS}/planner", StopFlag(), as_json=True, once=True,
+                    timeout_s=0.3) == 1
+    assert f"no message on {NS}/planner in 0.3 s" in capsys.readouterr().err
 
 
 def test_keys_names_and_formatting() -> None:
