@@ -22,6 +22,7 @@ from mazebot.common.bus import (
     BaseBus,
     Bus,
     BusConfig,
+    Interrupted,
     NoRouterError,
     StopFlag,
     configure_logging,
@@ -290,7 +291,12 @@ def run(cfg: StackConfig, out_dir: Path, *, bus: str = "zenoh",
           f"{cfg.sensing}, {cfg.mode}, {bus} bus, task {cfg.task}; output {stack.out}",
           flush=True)
     try:
-        stack.start()
+        try:
+            stack.start()
+        except Interrupted:
+            print("mazebot run: interrupted while starting; everything started is stopped",
+                  file=sys.stderr)
+            return EXIT_FAILED
         outcome = stack.watch(stop)
     finally:
         stack.stop()
