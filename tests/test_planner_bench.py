@@ -27,10 +27,16 @@ def test_baseline_bfs_is_a_shortest_path_like_the_seed_planner() -> None:
 def test_bench_cli_prints_timings_and_meets_the_16x16_floor(
         capsys: pytest.CaptureFixture[str]) -> None:
     assert cli(["--sizes", "16", "--discoveries", "8", "--repeats", "1", "--explore", "2",
-                "--json"]) == 0
+                "--competition", "2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     names = [r["planner"] for r in out["timings"]]
     assert names == ["csgraph-bfs", "seed", "astar", "dstar", "floodfill"]
     assert all(r["replans"] == 8 for r in out["timings"])
     assert out["floor_failures"] == [] == check_floors(out["timings"])
     assert {(m["planner"], m["sensing"]) for m in out["explore"]} >= {("seed", "cell")}
+    comp = {c["planner"]: c for c in out["competition"]}
+    assert list(comp) == ["reference", "seed", "astar", "dstar", "floodfill"]
+    assert comp["reference"]["strategy"] == "line" and comp["reference"]["gain"] == 0.0
+    for c in comp.values():
+        # search + prove + return covers at least the way there and back
+        assert c["median_ratio"] >= 2.0 and c["not_proven_or_not_optimal"] == []
