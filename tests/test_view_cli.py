@@ -23,10 +23,10 @@ from tests.helpers import mazebot_cmd, python_env
 def test_the_view_program_is_known_to_the_stack_and_off_by_default(tmp_path: Path) -> None:
     cfg = load_stack_config(None)
     progs = {p.name: p for p in stack_plan(cfg, tmp_path).programs}
-    assert "view" not in cfg.services and not progs["view"].autostart
-    assert progs["view"].command[3:5] == ["view", "--config"]
+    assert "view" not in cfg.services and "view" not in progs
     on = msgspec.structs.replace(cfg, services=[*cfg.services, "view"], view_port=9123)
     view = {p.name: p for p in stack_plan(on, tmp_path).programs}["view"]
+    assert view.command[3:5] == ["view", "--config"]
     assert view.autostart and view.command[-2:] == ["--port", "9123"]
     assert "--connect" in view.command  # it joins the stack's router like any service
 

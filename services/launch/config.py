@@ -231,7 +231,9 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
                         # never restarted: a new simulator starts again at tick 0
                         startretries=0 if name in NEVER_RESTARTED else 5,
                         stopwaitsecs=20 if name == "recorder" else 10)
-                for name, (prio, cmd) in commands.items()]
+                for name, (prio, cmd) in commands.items()
+                # an optional service is a program only when asked for
+                if name not in OPTIONAL_SERVICES or name in cfg.services]
     crashguard = [sys.executable, "-m", "mazebot.services.launch.crashguard",
                   "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
                   "--exclude", *NEVER_RESTARTED]
