@@ -35,7 +35,8 @@ MAX_GEN_SIDE = 1024
 def gen(width: int, height: int, *, seed: int, braid: float, out: Path) -> int:
     for flag, n in (("--width", width), ("--height", height)):
         if not 1 <= n <= MAX_GEN_SIDE:
-            raise MazebotError(f"{flag}: expected 1 to {MAX_GEN_SIDE} cells, got {n}")
+            raise MazebotError(f"{flag}: expected 1 to {MAX_GEN_SIDE} cells (a maze is at "
+                               f"least 1x1), got {n}")
     if not 0.0 <= braid <= 1.0:  # also refuses nan
         raise MazebotError(f"--braid: expected a fraction in [0, 1], got {braid:g}")
     if out.suffix == ".maz" and (width, height) != (16, 16):

@@ -69,7 +69,7 @@ CASES = [
     (["maze", "gen", "--width", "5", "--height", "5", "--seed", "1", "--out", "."],
      "--out .: cannot write: Is a directory"),
     (["maze", "gen", "--width", "0", "--height", "5", "--seed", "1", "--out", "x.txt"],
-     "--width: expected 1 to 1024 cells, got 0"),
+     "--width: expected 1 to 1024 cells (a maze is at least 1x1), got 0"),
     (["maze", "gen", "--width", "5", "--height", "5", "--seed", "1", "--braid", "nan",
       "--out", "x.txt"], "--braid: expected a fraction in [0, 1], got nan"),
 ]
