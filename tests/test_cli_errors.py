@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 from mazebot.common.cli import main
-from mazebot.common.mazegen import generate
+from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze, save_maze, seed_maze_path
 from mazebot.services.launch.config import StackConfig, stack_plan
 from mazebot.services.launch.preflight import check_maze
@@ -25,8 +25,9 @@ def bad_inputs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp_path = tmp_path_factory.mktemp("bad")
     (tmp_path / "empty.txt").write_bytes(b"")
     (tmp_path / "blank.txt").write_text("\n  \n\t\n")
-    save_maze(generate(MAX_MAZE_SIDE + 1, 3, seed=1), tmp_path / "wide.txt")
-    save_maze(generate(200, 200, seed=1), tmp_path / "big.txt")
+    # Open inside, walls around: parsed fast, refused for its size only.
+    save_maze(Maze.empty(MAX_MAZE_SIDE + 1, 3, fill=0, boundary=1), tmp_path / "wide.txt")
+    save_maze(Maze.empty(200, 200, fill=0, boundary=1), tmp_path / "big.txt")
     (tmp_path / "binary.toml").write_bytes(bytes(range(256)))
     (tmp_path / "bad.toml").write_text("timeout_s = \n")
     (tmp_path / "nan.toml").write_text("timeout_s = nan\n")
