@@ -19,6 +19,7 @@ from mazebot.common.errors import ConfigError
 from mazebot.common.messages import Odometry, encode
 from mazebot.services.launch.config import load_stack_config
 from mazebot.services.launch.inproc import InProcessRun
+from mazebot.services.launch.summary import read_run, recordings, traversal
 from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
 from mazebot.services.view.live import LiveView
 from mazebot.services.view.node import ViewConfig, cli, parse_listen, tls_files
@@ -92,9 +93,8 @@ def test_a_foxglove_client_watches_the_run_live_and_the_run_is_unchanged(tmp_pat
         assert outcome == [""], stack.progress.message
     finally:
         stack.stop()
-    summary = stack.finish()
-    traversed = [tuple(c) for c in summary["traversed"]]
-    assert traversed[:ARRIVED] == REPORT_TRAVERSAL[:ARRIVED]
+    rec = read_run(recordings(stack.out), NS)  # the recording, without the figures
+    assert traversal(rec.plans)[:ARRIVED] == REPORT_TRAVERSAL[:ARRIVED]
     assert stack.view.stats().malformed == 0
 
 

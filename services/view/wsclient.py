@@ -35,7 +35,8 @@ class FoxgloveClient:
         from websockets.sync.client import connect
 
         self._conn = connect(url, subprotocols=list(SUBPROTOCOLS),  # type: ignore[arg-type]
-                             open_timeout=open_timeout_s, max_size=None, compression=None)
+                             open_timeout=open_timeout_s, max_size=None, compression=None,
+                             close_timeout=1.0)
         self.ws = self._conn.__enter__()
         self.subprotocol = self.ws.subprotocol
         self.server_info: dict[str, Any] = {}
