@@ -123,7 +123,10 @@ def test_ticks_answer_each_odom_once_and_repeat_the_cached_answer() -> None:
 def test_ticks_integrate_a_late_scan_and_count_rejections() -> None:
     h = _harness("cell")
     det = h.node.service.detector
-    (scan0, odom0), (scan1, odom1) = _pairs(2)
+    # Odometry that does not announce its scan (realtime, or a recording of an earlier
+    # version): the tick is answered at once and a scan after it is late.
+    (scan0, odom0), (scan1, odom1) = ((s, msgspec.structs.replace(o, with_scan=False))
+                                      for s, o in _pairs(2))
     [first] = h.feed(odom0)
     assert first.version == 0
     h.feed(scan0)  # after its odom: integrated with the next tick, with its own pose

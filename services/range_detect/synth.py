@@ -104,8 +104,9 @@ def path_poses(maze: Maze, path: Sequence[Cell], *, step_m: float = 0.05,
 
 def drive(synth: ScanSynth, poses: Sequence[Pose], *, tick_ns: int = 100_000_000,
           first_tick: int = 0) -> Iterator[tuple[LaserScan, Odometry]]:
-    """(scan, odom) pairs along ``poses``, tick k stamped ``k * tick_ns``."""
+    """(scan, odom) pairs along ``poses``, tick k stamped ``k * tick_ns``; each odometry
+    announces its scan, as the simulator's do."""
     for k, (x, y, yaw) in enumerate(poses, start=first_tick):
         stamp = k * tick_ns
         yield (synth.scan(x, y, yaw, stamp_ns=stamp),
-               Odometry(stamp_ns=stamp, x_m=x, y_m=y, yaw_rad=yaw))
+               Odometry(stamp_ns=stamp, x_m=x, y_m=y, yaw_rad=yaw, with_scan=True))
