@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import re
 import subprocess
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -74,12 +75,21 @@ def test_list_echo_and_hz_against_a_running_simulator(
         assert re.search(r"^test/odom +mazebot.Odometry +\d+  sim \(alive\)$", text, re.M), text
         assert re.search(r"^alive: .*\bsim\b", text, re.M), text
         # hz: ~10 Hz on the wall clock, exactly 10 Hz in simulation time.
-        assert hz(bus, f"{NS}/odom", stop, window=100, stamps=False, duration_s=1.3) == 0
-        assert hz(bus, f"{NS}/scan", stop, window=100, stamps=True, duration_s=1.3) == 0
+        # Both at once (one report each, after 1 s): the odometry on the wall clock in a
+        # thread, the scan's stamps here.
+        codes: list[int] = []
+        wall_hz = threading.Thread(target=lambda: codes.append(hz(
+            bus, f"{NS}/odom", stop, window=100, stamps=False, duration_s=1.05)))
+        wall_hz.start()
+        codes.append(hz(bus, f"{NS}/scan", stop, window=100, stamps=True, duration_s=1.05))
+        wall_hz.join(timeout=10)
+        assert codes == [0, 0]
         out = capsys.readouterr().out
-    wall, sim = [float(x) for x in re.findall(r"average rate: ([\d.]+)", out)]
+    rates = [float(x) for x in re.findall(r"average rate: ([\d.]+)", out)]
+    assert len(rates) == 2, out
+    sim = next(r for r in rates if r == pytest.approx(10.0, rel=1e-3))  # stamps: exactly 10 Hz
+    wall = rates[1 - rates.index(sim)]
     assert 5.0 < wall < 20.0, out
-    assert sim == pytest.approx(10.0, rel=1e-3), out
     assert re.search(r"min: [\d.]+s max: [\d.]+s std dev: [\d.]+s window: \d+", out), out
 
 
