@@ -55,8 +55,8 @@ def test_recorder_records_every_message_of_a_lockstep_run(bus: Bus, service: Any
     payloads: dict[str, list[bytes]] = {}
     for topic, msg in lockstep_run(60):
         data = pubs[topic.name].put(msg)
-        sent[topic.key(NS)] += 1
-        payloads.setdefault(topic.key(NS), []).append(data)
+        sent[pubs[topic.name].key] += 1  # events: this session's own key
+        payloads.setdefault(pubs[topic.name].key, []).append(data)
     # The recorder flushes every 0.5 s of wall time: wait until the file on disk holds every
     # message sent and the true maze fetched from our queryable.
     maze_key = T.MAZE.key(NS)
@@ -101,7 +101,7 @@ def test_recorder_records_every_message_of_a_lockstep_run(bus: Bus, service: Any
         assert schemas[key] == channel_schema(name).name
     assert counts[f"{NS}/foxglove/scan"] == sent[T.SCAN.key(NS)]
     assert counts[f"{NS}/foxglove/tf"] == sent[T.ODOM.key(NS)]
-    assert counts[f"{NS}/foxglove/log"] == sent[T.EVENTS.key(NS)]
+    assert counts[f"{NS}/foxglove/log"] == sent[pubs["events"].key]
 
 
 @pytest.mark.system
@@ -117,7 +117,7 @@ def test_sigkill_loses_at_most_the_last_second(bus: Bus, service: Any, tmp_path:
     start = time.monotonic()
     for topic, msg in lockstep_run(1000):
         pubs[topic.name].put(msg)
-        published.append((time.monotonic(), topic.key(NS), msg.stamp_ns))
+        published.append((time.monotonic(), pubs[topic.name].key, msg.stamp_ns))
         if topic is T.CMD_VEL:
             pacer.wait(0.01)
         if time.monotonic() - start > 2.5:
