@@ -25,6 +25,7 @@ import zenoh
 from . import topics as T
 from .errors import MazebotError
 from .messages import decode, encode
+from .timing import Timing, for_service
 
 log = logging.getLogger("mazebot.bus")
 
@@ -130,13 +131,25 @@ class TypedPublisher:
         self.topic = topic
         self.key = key
         self.sent = 0
+        #: Set by the runtime when the run is profiled ($MAZEBOT_PROFILE).
+        self.timing: Timing | None = None
 
     def put(self, msg: msgspec.Struct) -> bytes:
         if not isinstance(msg, self.topic.type):
             raise TypeError(f"{self.key} carries {self.topic.type.__name__}, "
                             f"not {type(msg).__name__}")
-        data = encode(msg)
-        self._put(data)
+        tm = self.timing
+        if tm is None:
+            data = encode(msg)
+            self._put(data)
+        else:
+            t0 = time.perf_counter()
+            data = encode(msg)
+            t1 = time.perf_counter()
+            tm.mark("sent", self.topic.name, getattr(msg, "stamp_ns", 0), time.time_ns())
+            self._put(data)
+            tm.add(f"encode {self.topic.name}", t1 - t0)
+            tm.add(f"put {self.topic.name}", time.perf_counter() - t1)
         self.sent += 1
         return data
 
@@ -144,6 +157,8 @@ class TypedPublisher:
         """Publish bytes as they are (replay, or a repeated answer)."""
         self._put(data)
         self.sent += 1
+        if self.timing is not None:
+            self.timing.add(f"put_raw {self.topic.name}", 0.0)
 
     def matching(self) -> bool:
         """Whether a subscriber for this key is known to be there."""
@@ -170,6 +185,10 @@ class BaseBus:
         self.rejected: Counter[str] = Counter()
         self.rejected_by: Counter[tuple[str, str]] = Counter()
         self.received: Counter[str] = Counter()
+        self.timing = for_service(service)
+        #: Set by the runtime before it declares publishers: realtime may drop droppable
+        #: topics under congestion, lockstep never.
+        self.lockstep = True
 
     def __enter__(self) -> Any:
         return self
@@ -181,7 +200,9 @@ class BaseBus:
         raise NotImplementedError
 
     # ----- the bus primitives every implementation provides --------------------------------
-    def publisher(self, topic: T.Topic) -> TypedPublisher:
+    def publisher(self, topic: T.Topic, *, source: str | None = None) -> TypedPublisher:
+        """A publisher of ``topic``; a per-sender topic goes on this session's key, or on
+        ``source``'s (a replay republishing what another service sent)."""
         raise NotImplementedError
 
     def subscribe_raw(self, key_expr: str,
@@ -257,6 +278,9 @@ class BaseBus:
         """Decode at the edge: a payload over the topic's size limit, one that does not
         decode to the topic's type (unknown fields included), or one whose sender does not
         match its key is logged (once per key and reason, with the count), counted, dropped."""
+        tm = self.timing
+        if tm is not None:
+            t_recv, t0 = time.time_ns(), time.perf_counter()
         if len(payload) > topic.max_bytes:
             self._reject(topic, key, "too_large", f"oversized {topic.type.__name__}",
                          f"{len(payload)} bytes, over the {topic.max_bytes} allowed")
@@ -272,6 +296,9 @@ class BaseBus:
                          f"says it is from {msg.source!r}, sent on {source!r}'s key")
             return
         self.received[topic.name] += 1
+        if tm is not None:
+            tm.add(f"decode {topic.name}", time.perf_counter() - t0)
+            tm.mark("recv", topic.name, msg.stamp_ns, t_recv)
         deliver(topic, msg)
 
     def _reject(self, topic: T.Topic, key: str, reason: str, what: str, detail: str) -> None:
@@ -309,6 +336,11 @@ class BaseBus:
             if chosen is None or best(msg) > best(chosen):
                 chosen = msg
         return chosen
+
+
+#: Topic priorities (common/topics.py) as Zenoh's.
+PRIORITIES = {"interactive_high": zenoh.Priority.INTERACTIVE_HIGH,
+              "data_high": zenoh.Priority.DATA_HIGH, "data": zenoh.Priority.DATA}
 
 
 class NoRouterError(MazebotError):
@@ -411,10 +443,16 @@ class Bus(BaseBus):
         return self._session
 
     # ----- publish / subscribe -------------------------------------------------------------
-    def publisher(self, topic: T.Topic) -> TypedPublisher:
-        key = topic.publish_key(self.ns, self.service)
+    def publisher(self, topic: T.Topic, *, source: str | None = None) -> TypedPublisher:
+        key = topic.publish_key(self.ns, source or self.service)
+        # Lockstep never drops (a lost sample stalls the clock until the resend); realtime
+        # lets a droppable topic (the scan) go under congestion rather than delay the rest.
+        drop = topic.droppable and not self.lockstep
         pub = self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK,
+            key, encoding=zenoh.Encoding(topic.encoding),
+            congestion_control=(zenoh.CongestionControl.DROP if drop
+                                else zenoh.CongestionControl.BLOCK),
+            priority=PRIORITIES[topic.priority], express=topic.express,
             reliability=zenoh.Reliability.RELIABLE)
         self._keep.append(pub)
         return TypedPublisher(pub.put, topic, key,

@@ -140,8 +140,8 @@ class MemoryBus(BaseBus):
             self.router.drop(self._owner)
             self._open = False
 
-    def publisher(self, topic: T.Topic) -> TypedPublisher:
-        key = topic.publish_key(self.ns, self.service)
+    def publisher(self, topic: T.Topic, *, source: str | None = None) -> TypedPublisher:
+        key = topic.publish_key(self.ns, source or self.service)
         return TypedPublisher(lambda data: self.router.put(key, data), topic, key,
                               matching=lambda: self.router.matching(key))
 

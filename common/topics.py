@@ -39,6 +39,19 @@ class Topic:
     per_source: bool = False
     #: Payloads over this many bytes are dropped before decoding.
     max_bytes: int = 4096
+    #: Quality of service (docs/conventions.md, "Quality of service"): Zenoh's priority by
+    #: name ("interactive_high", "data_high", "data"), whether a sample is sent at once
+    #: rather than batched (``express``: every lockstep hop is on the tick's path), and
+    #: whether it may be dropped under congestion in realtime (lockstep never drops).
+    priority: str = "data"
+    express: bool = True
+    droppable: bool = False
+
+    @property
+    def encoding(self) -> str:
+        """The payload's declared encoding: JSON of the topic's message type, so a generic
+        Zenoh subscriber can tell what it is."""
+        return f"application/json;mazebot.{self.type.__name__}"
 
     def key(self, namespace: str = DEFAULT_NAMESPACE) -> str:
         """The key expression to subscribe to (every source's key, for a per-source topic)."""
@@ -64,22 +77,28 @@ class Topic:
         if not self.per_source:
             return None
         head, sep, source = key.rpartition("/")
-        return source if sep and head.endswith("/" + self.suffix) else None
+        if not sep or not head.endswith("/" + self.suffix) or not source.isidentifier():
+            return None  # a bare key of an earlier version, or a key expression
+        return source
 
 
-ODOM = Topic("odom", "odom", Odometry, "/odom", "sim", ("range_detect", "planner", "controller"))
+ODOM = Topic("odom", "odom", Odometry, "/odom", "sim", ("range_detect", "planner", "controller"),
+             priority="data_high")
 SCAN = Topic("scan", "scan", LaserScan, "/scan", "sim", ("range_detect",),
-             max_bytes=128 * 1024)
+             max_bytes=128 * 1024, droppable=True)
 OBSTACLES = Topic("obstacles", "obstacles", WallMap, "/obstacles", "range_detect", ("planner",),
-                  max_bytes=8 * 1024 * 1024)
+                  max_bytes=8 * 1024 * 1024, priority="data_high")
 PLANNER = Topic("planner", "planner", Plan, "/planner", "planner", ("controller",),
-                max_bytes=1024 * 1024)
-CMD_VEL = Topic("cmd_vel", "cmd_vel", VelocityCommand, "/cmd_vel", "controller", ("sim",))
+                max_bytes=1024 * 1024, priority="data_high")
+CMD_VEL = Topic("cmd_vel", "cmd_vel", VelocityCommand, "/cmd_vel", "controller", ("sim",),
+                priority="interactive_high")
 EVENTS = Topic("events", "events", Event, "", "every service, on its own key",
-               ("recorder", "run"), per_source=True, max_bytes=16 * 1024)
+               ("recorder", "run"), per_source=True, max_bytes=16 * 1024,
+               priority="interactive_high")
 #: The recorder's acknowledgement of each tick: in lockstep the simulator steps only once
 #: the recorder has the tick, so a recorder that dies stops the clock instead of losing it.
-RECORDER_ACK = Topic("recorder_ack", "recorder/ack", RecorderAck, "", "recorder", ("sim",))
+RECORDER_ACK = Topic("recorder_ack", "recorder/ack", RecorderAck, "", "recorder", ("sim",),
+                     priority="interactive_high")
 
 #: Who may end a run with an event of each kind (the owner's key is the only one believed).
 EVENT_OWNERS: dict[str, str] = {"goal_reached": "planner", "no_path": "planner",

@@ -91,3 +91,9 @@ def write_chunked_and_cut(writer: Any, records: Iterator[tuple[str, bytes]], ful
     data = full.read_bytes()
     part.write_bytes(data[:int(len(data) * keep)])
     return part
+
+
+def record_key(topic: T.Topic, ns: str = "bot") -> str:
+    """The key a sample is recorded on, as the live bus has it: events on the key of their
+    sender ("test")."""
+    return topic.publish_key(ns, "test")

@@ -23,14 +23,20 @@ from mazebot.services.recorder.replay import bus_messages, expected_answers, pac
 from mazebot.services.recorder.writer import BagWriter
 
 from tests.helpers import free_port, mazebot_cmd, python_env, start_process, wait_until
-from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze, write_chunked_and_cut
+from tests.recorder_samples import (
+    TICK_NS,
+    lockstep_run,
+    record_key,
+    seed_maze,
+    write_chunked_and_cut,
+)
 
 
 def make_bag(path: Path, ticks: int = 20) -> Bag:
     w = BagWriter(path, namespace="bot")
     w.record_maze(seed_maze().to_info())
     for topic, msg in lockstep_run(ticks):
-        w.record(topic.key("bot"), encode(msg))
+        w.record(record_key(topic), encode(msg))
     w.finish()
     return read_bag(path)
 
@@ -55,7 +61,7 @@ def test_bus_messages_skip_a_recorded_payload_that_does_not_decode_and_say_so(
     w = BagWriter(tmp_path / "r.mcap", namespace="bot", foxglove=False)
     expected = []
     for topic, msg in lockstep_run(4):
-        w.record(topic.key("bot"), encode(msg))
+        w.record(record_key(topic), encode(msg))
         expected.append((topic.name, encode(msg)))
         if topic is T.ODOM and msg.stamp_ns == 2 * TICK_NS:
             w.record("bot/odom", b"{not json")
@@ -99,14 +105,14 @@ def test_replay_republishes_the_recorded_bytes_under_a_remapped_namespace(
     bag = make_bag(tmp_path / "r.mcap", ticks=30)
     got: queue.Queue[tuple[str, bytes]] = queue.Queue()
     with Bus(BusConfig(connect=[router], namespace="other"), "pytest") as bus:
-        bus.subscribe_raw("other/*", lambda k, d, ts: got.put((k, d)))
+        bus.subscribe_raw("other/**", lambda k, d, ts: got.put((k, d)))
         proc = start_process("replay", mazebot_cmd(
             "replay", str(bag.path), "--rate", "10", "--remap", "other", "--connect", router,
             "--wait-subscribers", "10"), log_dir=tmp_path)
         assert proc.popen.wait(timeout=60) == 0, proc.log_text()
     log = proc.log_text()
     assert "replay done" in log and "100.0%" in log
-    expected = [(f"other/{t.suffix}", encode(m)) for t, m in lockstep_run(30)]
+    expected = [(record_key(t, "other"), encode(m)) for t, m in lockstep_run(30)]
     received = []
     while not got.empty():
         received.append(got.get_nowait())
@@ -123,7 +129,7 @@ def test_lockstep_replay_waits_for_the_live_answer_and_resends(router: str,
     bag = make_bag(tmp_path / "r.mcap", ticks=8)
     with Bus(BusConfig(connect=[router], namespace="ls"), "planner") as bus:
         bus.subscribe(T.ODOM)
-        bus.subscribe_raw("ls/*", lambda k, d, ts: None)  # every replayed key has a subscriber
+        bus.subscribe_raw("ls/**", lambda k, d, ts: None)  # every replayed key has a subscriber
         plans = bus.publisher(T.PLANNER)
         bus.declare_alive()
         proc = start_process("replay", mazebot_cmd(
@@ -200,7 +206,7 @@ def cut_bag(tmp_path: Path, *, ticks: int = 40, keep: float = 0.6) -> Path:
     full = tmp_path / "full.mcap"
     w = BagWriter(full, namespace="bot", flush_interval_s=0.0)
     w.record_maze(seed_maze().to_info())
-    records = ((topic.key("bot"), encode(msg)) for topic, msg in lockstep_run(ticks))
+    records = ((record_key(topic), encode(msg)) for topic, msg in lockstep_run(ticks))
     return write_chunked_and_cut(w, records, full, tmp_path / "part.mcap", every=30,
                                  keep=keep)
 
@@ -216,7 +222,7 @@ def test_replay_of_a_truncated_recording_publishes_what_it_recovered_and_exits_3
     assert recovered > 0
     got: queue.Queue[str] = queue.Queue()
     with Bus(BusConfig(connect=[router], namespace="cut"), "pytest") as bus:
-        bus.subscribe_raw("cut/*", lambda k, d, ts: got.put(k))
+        bus.subscribe_raw("cut/**", lambda k, d, ts: got.put(k))
         done = subprocess.run(mazebot_cmd(
             "replay", str(part), "--rate", "20", "--remap", "cut", "--connect", router,
             "--wait-subscribers", "10", "--no-progress"),
@@ -233,10 +239,10 @@ def test_replay_of_a_truncated_recording_publishes_what_it_recovered_and_exits_3
 def test_loop_replays_the_recording_again_until_interrupted(router: str,
                                                             tmp_path: Path) -> None:
     bag = make_bag(tmp_path / "r.mcap", ticks=3)
-    expected = Counter((f"loop/{t.suffix}", encode(m)) for t, m in lockstep_run(3))
+    expected = Counter((record_key(t, "loop"), encode(m)) for t, m in lockstep_run(3))
     got: queue.Queue[tuple[str, bytes]] = queue.Queue()
     with Bus(BusConfig(connect=[router], namespace="loop"), "pytest") as bus:
-        bus.subscribe_raw("loop/*", lambda k, d, ts: got.put((k, d)))
+        bus.subscribe_raw("loop/**", lambda k, d, ts: got.put((k, d)))
         proc = start_process("replay", mazebot_cmd(
             "replay", str(bag.path), "--loop", "--rate", "2", "--remap", "loop",
             "--connect", router, "--wait-subscribers", "10", "--no-progress"),

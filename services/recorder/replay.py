@@ -117,10 +117,21 @@ def pace(items: Sequence[tuple[T.Topic, BagMessage]], rate: float
 
 
 # ----- node ----------------------------------------------------------------------------------
+def _pub_key(t: T.Topic, m: BagMessage) -> str:
+    """Which publisher replays a record: one per topic, and per sender for events (each
+    goes back on its sender's key, so receivers still know who sent it)."""
+    src = t.source_of(m.topic)
+    return f"{t.name}/{src}" if src else t.name
+
+
 def _publishers(bus: Bus, items: Sequence[tuple[T.Topic, BagMessage]]
                 ) -> dict[str, TypedPublisher]:
-    names = {t.name for t, _ in items}
-    return {n: bus.publisher(T.topic(n)) for n in sorted(names)}
+    out: dict[str, TypedPublisher] = {}
+    for t, m in items:
+        k = _pub_key(t, m)
+        if k not in out:
+            out[k] = bus.publisher(t, source=t.source_of(m.topic))
+    return out
 
 
 def replay(bag: Bag, bus_cfg: BusConfig, *, topics: Sequence[str] | None = None,
@@ -178,7 +189,7 @@ def _paced(items: Sequence[tuple[T.Topic, BagMessage]], pubs: dict[str, TypedPub
             break
         if stop.is_set():
             break
-        pubs[t.name].put_raw(m.data)
+        pubs[_pub_key(t, m)].put_raw(m.data)
         n += 1
         if bar is not None:
             bar.update(n, m.log_time_ns)
@@ -196,7 +207,7 @@ def _lockstep(items: Sequence[tuple[T.Topic, BagMessage]], pubs: dict[str, Typed
             if stop.is_set():
                 return n
             for t, m in g.items:
-                pubs[t.name].put_raw(m.data)
+                pubs[_pub_key(t, m)].put_raw(m.data)
             if attempt == 0:
                 n += len(g.items)
             deadline = time.monotonic() + resend_s
