@@ -62,7 +62,11 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     scan_hz: float = 10.0
     odom: Literal["truth", "wheel"] = "truth"
     timeout_s: float = 600.0
+    #: The simulator stops stepping here (a stack left running stops ticking and recording).
     max_sim_s: float = 3600.0
+    #: Lockstep with a recorder: the simulator runs at most this much simulated time ahead
+    #: of what the recorder has written, so a killed recorder loses at most this.
+    recorder_lag_s: float = 1.0
     stop_on_collision: bool = True
     #: A program that crashes is restarted after this delay, at most this many times.
     restart_delay_s: float = 1.0
@@ -203,7 +207,9 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
     planner_flags = ["--diagonal"] if cfg.diagonal else []
     if cfg.task != "reach":
         planner_flags += ["--task", cfg.task]
-    sim_flags = ["--scan-hz", f"{cfg.scan_hz:g}", "--odom", cfg.odom]
+    sim_flags = ["--scan-hz", f"{cfg.scan_hz:g}", "--odom", cfg.odom,
+                 "--recorder-lag-s", f"{recorder_lag_s(cfg):g}", "--max-sim-s",
+                 f"{cfg.max_sim_s:g}"]
     if cfg.await_services:
         sim_flags += ["--await", *cfg.await_services]  # last: --await takes the rest
     commands: dict[str, tuple[int, list[str]]] = {
@@ -384,3 +390,11 @@ def render_supervisord_conf(plan: StackPlan) -> str:
             "",
         ]
     return "\n".join(lines)
+
+
+def recorder_lag_s(cfg: StackConfig) -> float:
+    """How far the simulator may run ahead of the recorder (0: it does not wait for it,
+    in realtime or without a recorder in the stack)."""
+    if cfg.mode != "lockstep" or "recorder" not in cfg.services:
+        return 0.0
+    return cfg.recorder_lag_s

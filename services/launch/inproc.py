@@ -30,7 +30,7 @@ from mazebot.services.range_detect import node as range_node
 from mazebot.services.recorder import node as recorder_node
 from mazebot.sim.config import SimConfig
 
-from .config import StackConfig
+from .config import StackConfig, recorder_lag_s
 from .run import StackRun
 
 log = logging.getLogger("mazebot.inproc")
@@ -56,7 +56,8 @@ def pipeline_configs(cfg: StackConfig, *, config_dir: Path | None = None) -> Pip
 
     return PipelineConfigs(
         sim=override(load_config(path("sim.toml"), SimConfig), mode=cfg.mode,
-                     scan_hz=cfg.scan_hz, odom=cfg.odom, await_services=cfg.await_services),
+                     scan_hz=cfg.scan_hz, odom=cfg.odom, await_services=cfg.await_services,
+                     recorder_lag_s=recorder_lag_s(cfg), max_sim_s=cfg.max_sim_s),
         range_detect=range_node.load(path("range_detect.toml"), sensing=cfg.sensing,
                                      lockstep=lockstep),
         planner=planner_node.load(path("planner.toml"), maze=str(cfg.maze_path()),
@@ -112,7 +113,7 @@ class InProcessRun(StackRun):
         c = self.configs
         wanted = set(self.cfg.services)
         self.bus = self._bus("run")
-        self.bus.subscribe_many((T.EVENTS, T.PLANNER))
+        self.bus.subscribe_many((T.EVENTS, T.PLANNER, T.ODOM), ordered=False)
         self.bus.subscribe(T.OBSTACLES)  # cells known, for the progress line
         if "view" in wanted:
             self._start_view(config_dir=self.config_dir)

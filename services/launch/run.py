@@ -30,7 +30,7 @@ from mazebot.common.bus import (
 from mazebot.common.errors import MazebotError
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
-from mazebot.common.messages import Event, Plan
+from mazebot.common.messages import Event, Odometry, Plan
 
 from .config import NEVER_RESTARTED, StackConfig, load_stack_config, stack_plan
 from .figures import plot_run
@@ -47,7 +47,6 @@ EXIT_REACHED, EXIT_FAILED, EXIT_ERROR = 0, 1, 2
 ROUTER_POLL_S = 0.25
 
 
-
 @dataclass
 class Progress:
     """What the monitor has seen on the bus."""
@@ -58,6 +57,9 @@ class Progress:
     collisions: int = 0
     outcome: str = ""
     message: str = ""
+    #: Run-ending events not believed (not from their owner, or the robot not at the goal).
+    ignored_events: int = 0
+    errors: int = 0
     goal_wall_s: float = 0.0
 
 
@@ -78,6 +80,11 @@ class StackRun:
         # On a terminal, one progress line redrawn in place; else a line per cell.
         self.live = LiveLine(enabled=not quiet and sys.stdout.isatty(),
                              cells=self.maze.width * self.maze.height, t0=lambda: self.t0)
+        self._odom: Odometry | None = None
+        self._goal_claim: Event | None = None
+        #: Wall instants of the first and the last odometry seen: the stepping's span.
+        self.first_tick_t: float | None = None
+        self.last_tick_t = 0.0
 
     # ----- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -92,6 +99,7 @@ class StackRun:
         self.bus.subscribe(T.EVENTS)
         self.bus.subscribe(T.PLANNER)
         self.bus.subscribe(T.OBSTACLES)  # cells known, for the progress line
+        self.bus.subscribe(T.ODOM)  # the simulator's pose: a goal_reached is checked on it
 
     def _wait_router(self, endpoint: str, *, timeout_s: float, credentials: str = "") -> Bus:
         """The run's bus session, opened as soon as the router (started by supervisord, no
@@ -182,12 +190,39 @@ class StackRun:
                                   f"{len(msg.path) - 1 if msg.path else '-'} to go")
                     if until_arrived is not None and len(p.arrived) >= until_arrived:
                         return ""
-                if p.sim_s > self.cfg.max_sim_s:
+                if p.sim_s >= self.cfg.max_sim_s:
                     return self._end("timeout", f"simulated-time limit {self.cfg.max_sim_s:g}s")
+            elif isinstance(msg, Odometry):
+                self._odom = msg
+                self.last_tick_t = time.monotonic()
+                if self.first_tick_t is None:
+                    self.first_tick_t = self.last_tick_t
+                if self._goal_claim is not None and msg.stamp_ns >= self._goal_claim.stamp_ns:
+                    claim, self._goal_claim = self._goal_claim, None
+                    if self._robot_at_goal(msg, claim):
+                        p.goal_wall_s = time.monotonic() - self.t0
+                        return self._end("reached", claim.message)
             elif isinstance(msg, Event):
+                owner = T.EVENT_OWNERS.get(msg.kind)
+                if owner is not None and msg.source != owner:
+                    p.ignored_events += 1
+                    log.warning("ignored a %s event from %s: only %s's are believed",
+                                msg.kind, msg.source, owner)
+                    continue
+                if msg.kind == "error":
+                    p.errors += 1
+                    self._say(f"  error: {msg.message}")
+                    if msg.source == "recorder":  # nothing would be recorded from here on
+                        return self._end("failed", f"{msg.message} (run folder {self.out})")
                 if msg.kind == "goal_reached":
-                    p.goal_wall_s = time.monotonic() - self.t0
-                    return self._end("reached", msg.message)
+                    # Believed once the simulator's own pose is in a goal cell at that tick.
+                    odom = self._odom
+                    if odom is not None and odom.stamp_ns >= msg.stamp_ns:
+                        if self._robot_at_goal(odom, msg):
+                            p.goal_wall_s = time.monotonic() - self.t0
+                            return self._end("reached", msg.message)
+                    else:
+                        self._goal_claim = msg
                 if msg.kind == "phase":
                     self._say(f"  {msg.message}")
                 if msg.kind == "no_path":
@@ -198,6 +233,15 @@ class StackRun:
                     if self.cfg.stop_on_collision:
                         return self._end("collision", msg.message)
         return self._end("interrupted", "stopped by signal")
+
+    def _robot_at_goal(self, odom: Odometry, claim: Event) -> bool:
+        cell = self.maze.cell_at(odom.x_m, odom.y_m)
+        if cell in self.maze.goals:
+            return True
+        self.progress.ignored_events += 1
+        log.warning("ignored goal_reached stamped %d: the simulator has the robot in cell %s "
+                    "at %d, not in a goal cell", claim.stamp_ns, cell, odom.stamp_ns)
+        return False
 
     def _failed_program(self, now: float) -> str:
         """A message naming a program that died for good (FATAL, or EXITED for longer than
@@ -250,7 +294,12 @@ class StackRun:
             wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome,
             diagonal=self.cfg.diagonal, task=self.cfg.task)
         summary["message"] = self.progress.message
+        summary["ignored_events"] = self.progress.ignored_events
+        summary["error_events"] = self.progress.errors
+        summary["recording_gaps"] = recording_gaps(rec.odoms)
         summary["wall_time_total_s"] = round(time.monotonic() - self.t0, 3)
+        summary["stepping_wall_s"] = round(self.last_tick_t - (self.first_tick_t or
+                                                               self.last_tick_t), 3)
         text = json.dumps(summary, indent=2)
         # One line per cell: [x, y] rather than three lines.
         text = re.sub(r"\[\s+(-?\d+),\s+(-?\d+)\s+\]", r"[\1, \2]", text)
@@ -313,6 +362,9 @@ def run(cfg: StackConfig, out_dir: Path, *, bus: str = "zenoh",
     if cfg.task == "competition":
         print(competition_lines(s))
     print(f"  wrote       {stack.out / 'run.mcap'}, summary.json, run.png, pid.png")
+    gaps = gaps_line(s)
+    if gaps:
+        print(gaps)
     if s["reached"]:
         return EXIT_REACHED
     why = {"no_path": "no path to the goal", "collision": "the robot hit a wall",
@@ -320,6 +372,26 @@ def run(cfg: StackConfig, out_dir: Path, *, bus: str = "zenoh",
            }.get(outcome, outcome)
     print(f"mazebot run: goal not reached: {why}", file=sys.stderr)
     return EXIT_FAILED
+
+
+def gaps_line(summary: dict[str, Any]) -> str:
+    """The line that ends a run whose recording has gaps ("" when it has none)."""
+    gaps = summary.get("recording_gaps") or []
+    if not gaps:
+        return ""
+    lost = sum(b - a for a, b in gaps)
+    return ("mazebot run: the recording has " + ", ".join(f"a gap {a:.1f}-{b:.1f} s"
+                                                          for a, b in gaps)
+            + f" of simulated time ({lost:.1f} s in all): its recorder was restarted")
+
+
+def recording_gaps(odoms: list[Odometry], *, tick_ns: int = 100_000_000
+                   ) -> list[list[float]]:
+    """``[start_s, end_s]`` of simulated time missing from the recording: between two
+    recorded ticks more than a tick apart (a recorder that died and was restarted)."""
+    stamps = sorted({o.stamp_ns for o in odoms})
+    pairs = zip(stamps, stamps[1:], strict=False)
+    return [[round(a / 1e9, 3), round(b / 1e9, 3)] for a, b in pairs if b - a > tick_ns]
 
 
 def out_dir(requested: Path | None) -> Path:
@@ -345,7 +417,6 @@ def out_dir(requested: Path | None) -> Path:
     except OSError as e:
         raise MazebotError(f"cannot create a run folder in {base.parent}: {e.strerror}") from e
     raise MazebotError(f"no free run folder name for {base}")
-
 
 
 def cli(argv: list[str]) -> int:

@@ -12,6 +12,8 @@ import argparse
 import logging
 import queue
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal, cast
 
@@ -20,8 +22,9 @@ from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.errors import ConfigError, MazebotError
-from mazebot.common.messages import MazeInfo
+from mazebot.common.messages import Event, MazeInfo, RecorderAck
 from mazebot.common.service import add_bus_args, bus_config, run_cli, service_config
+from mazebot.common.timing import Timing
 
 from .foxglove import SceneConfig
 from .writer import BagWriter, Compression
@@ -37,6 +40,9 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     compression: Literal["zstd", "lz4", "none"] = "zstd"
     foxglove: bool = True
     maze_retry_s: float = 1.0
+    #: Simulated seconds between acknowledgements: each closes the chunk and flushes the
+    #: file; the simulator runs at most its lag limit ahead of the last one.
+    ack_every_s: float = 0.5
     scene: SceneConfig = msgspec.field(default_factory=SceneConfig)
     #: Record the ROS 2 form instead: a rosbag2 bag folder at ``--out`` (docs/ros2.md).
     ros2: bool = False
@@ -50,11 +56,29 @@ Item = tuple[object, object]
 class WriterThread(threading.Thread):
     """Drains the queue into the writer; stops on the end marker after writing the rest."""
 
-    def __init__(self, writer: BagWriter, q: queue.Queue[Item]) -> None:
+    def __init__(self, writer: BagWriter, q: queue.Queue[Item], *,
+                 ack: Callable[[int], None] | None = None, tick_end_key: str = "",
+                 ack_every_ns: int = 500_000_000) -> None:
         super().__init__(name="mcap-writer", daemon=True)
         self.writer = writer
         self.q = q
         self.error: BaseException | None = None
+        self.ack = ack
+        self.tick_end_key = tick_end_key
+        self.ack_every_ns = ack_every_ns
+        self.acked_ns = -1
+        self.timing: Timing | None = None
+
+    def _tick_written(self) -> None:
+        """The last message of a tick (its command) is written: every ``ack_every_ns`` of
+        simulated time, close the chunk, flush the file and acknowledge the tick, so what
+        the simulator may run ahead of the file is bounded in simulated time."""
+        stamp = self.writer.last_stamp_ns
+        if self.ack is None or (self.acked_ns >= 0 and stamp - self.acked_ns < self.ack_every_ns):
+            return
+        self.writer.flush()
+        self.acked_ns = stamp
+        self.ack(stamp)
 
     def run(self) -> None:
         w = self.writer
@@ -73,7 +97,15 @@ class WriterThread(threading.Thread):
                     w.record_maze(payload)
                 else:
                     assert isinstance(key, str) and isinstance(payload, bytes)
+                    t0 = time.perf_counter()
                     w.record(key, payload)
+                    if self.timing is not None:
+                        self.timing.add("record", time.perf_counter() - t0)
+                    if key == self.tick_end_key:
+                        t0 = time.perf_counter()
+                        self._tick_written()
+                        if self.timing is not None:
+                            self.timing.add("flush and ack", time.perf_counter() - t0)
                 w.maybe_flush()
         except Exception as e:  # noqa: BLE001 - disk full, closed file, a bug: report it
             self.error = e
@@ -127,30 +159,49 @@ def main(cfg: RecorderConfig, bus_cfg: BusConfig, out: Path, *,
                            "record to a new numbered file next to it")
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
+    writer = open_writer(cfg, out, namespace=bus_cfg.namespace, metadata=metadata)
     stop = StopFlag().install()  # before connecting: a signal during connect stops cleanly
     with Bus(bus_cfg, "recorder") as bus:
-        return record(bus, cfg, out, metadata=metadata, stop=stop)
+        return record(bus, cfg, out, metadata=metadata, stop=stop, writer=writer)
+
+
+def open_writer(cfg: RecorderConfig, out: Path, *, namespace: str,
+                metadata: dict[str, str] | None = None) -> BagWriter:
+    """The recording's writer, its header written: a file that cannot be written (a full
+    disk, a read-only folder) is one clear error, before anything connects."""
+    try:
+        if cfg.ros2:
+            from mazebot.services.ros2.bag import Ros2BagWriter
+
+            # BagWriter's interface (record, record_maze, flush, finish, counts), rosbag2 bytes.
+            writer = cast(BagWriter, Ros2BagWriter(out, namespace=namespace, metadata=metadata,
+                                                   flush_interval_s=cfg.flush_interval_s))
+        else:
+            writer = BagWriter(out, namespace=namespace, metadata=metadata,
+                               chunk_size_bytes=cfg.chunk_size_bytes,
+                               compression=cfg.compression,
+                               flush_interval_s=cfg.flush_interval_s,
+                               foxglove=cfg.foxglove, scene=cfg.scene)
+    except OSError as e:
+        raise MazebotError(f"{out}: cannot write the recording: {e.strerror or e}") from e
+    return writer
 
 
 def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
            metadata: dict[str, str] | None = None, stop: StopFlag,
-           announce: bool = True) -> int:
+           announce: bool = True, writer: BagWriter | None = None) -> int:
     """Record everything under ``bus``'s namespace to ``out`` until ``stop``; closes the
     bus, then writes what is queued and the file's summary. Exit code 0, or 1 when writing
     failed (the file is finished up to the error)."""
     q: queue.Queue[Item] = queue.Queue()
-    if cfg.ros2:
-        from mazebot.services.ros2.bag import Ros2BagWriter
-
-        # BagWriter's interface (record, record_maze, flush, finish, counts), rosbag2 bytes.
-        writer = cast(BagWriter, Ros2BagWriter(out, namespace=bus.ns, metadata=metadata,
-                                               flush_interval_s=cfg.flush_interval_s))
-    else:
-        writer = BagWriter(out, namespace=bus.ns, metadata=metadata,
-                           chunk_size_bytes=cfg.chunk_size_bytes,
-                           compression=cfg.compression, flush_interval_s=cfg.flush_interval_s,
-                           foxglove=cfg.foxglove, scene=cfg.scene)
-    thread = WriterThread(writer, q)
+    if writer is None:
+        writer = open_writer(cfg, out, namespace=bus.ns, metadata=metadata)
+    ack_pub = bus.publisher(T.RECORDER_ACK)
+    events = bus.publisher(T.EVENTS)
+    thread = WriterThread(writer, q, ack=lambda stamp: ack_pub.put(RecorderAck(stamp_ns=stamp)),
+                          tick_end_key=T.CMD_VEL.key(bus.ns),
+                          ack_every_ns=round(cfg.ack_every_s * 1e9))
+    thread.timing = ack_pub.timing = bus.timing
     thread.start()
     fetch_stop = threading.Event()
     try:
@@ -164,6 +215,10 @@ def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
             print(f"recorder ready: recording {bus.ns}/* to {out}", flush=True)
         while not stop.wait(0.2):
             if not thread.is_alive():
+                # Writing failed (a full disk, a closed file): say so on the bus, so the run
+                # ends naming the recording instead of waiting for acknowledgements.
+                events.put(Event(stamp_ns=writer.last_stamp_ns, kind="error", source="recorder",
+                                 message=f"recorder: writing {out} failed: {thread.error!r}"))
                 break
         fetch_stop.set()
         fetcher.join(timeout=cfg.maze_retry_s + 2.0)
