@@ -161,7 +161,11 @@ def acl_config(ns: str, identities: Mapping[str, Role], *,
     alive = f"{ns}/alive/**" if ns != "**" else "**"
     rules.append(_rule("watch_liveliness", ["liveliness_query", "declare_liveliness_subscriber"],
                        ["ingress"], [alive]))
-    rules.append(_rule("see_liveliness", ["liveliness_token"], ["egress"], [alive]))
+    # A liveliness query is answered by the token holders as well as by the router: it
+    # goes out to them and their replies come back.
+    rules.append(_rule("see_liveliness", ["liveliness_token", "liveliness_query"],
+                       ["egress"], [alive]))
+    rules.append(_rule("answer_liveliness", ["reply"], ["ingress", "egress"], [alive]))
     everything = everything_of(ns)
     for h in hosts:
         # Another host's router: it carries its own clients' traffic (checked by its own
@@ -171,7 +175,7 @@ def acl_config(ns: str, identities: Mapping[str, Role], *,
         policies.append({"id": f"policy_{h.name}", "rules": [f"host_{h.name}"],
                          "subjects": [f"subject_{h.name}"]})
     for name, role in identities.items():
-        ids = ["watch_liveliness", "see_liveliness"]
+        ids = ["watch_liveliness", "see_liveliness", "answer_liveliness"]
 
         def add(suffix: str, messages: Sequence[str], flows: Sequence[str],
                 keys: tuple[str, ...], name: str = name, ids: list[str] = ids) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import msgspec
 import pytest
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
@@ -107,3 +108,28 @@ def test_client_started_before_the_router_connects_once_it_is_up(tmp_path: Path)
         assert probe.stop() == 0, probe.log_text()
         if router is not None:
             assert router.stop() == 0, router.log_text()
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_each_session_joins_as_its_own_identity(bus: Bus, bus_config: BusConfig,
+                                                 secrets: Path) -> None:
+    """A session named after a service takes that identity's credentials (from
+    $MAZEBOT_SECRETS, or from a folder given as its credentials) and gets only its rights
+    on the test router: the controller's odom is dropped, its cmd_vel goes through."""
+    import queue
+
+    from tests.helpers import get_from
+
+    seen: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    bus.subscribe_raw("test/**", lambda key, data, _ts: seen.put((key, data)))
+    bus.declare_alive()
+    by_folder = msgspec.structs.replace(bus_config, credentials=str(secrets))
+    for cfg in (bus_config, by_folder):
+        with Bus(cfg, "controller") as ctl:
+            assert not ctl.wait_alive(["pytest"], timeout_s=10), "the test's token"
+            ctl.session.put("test/odom", b"forged")
+            ctl.session.put("test/cmd_vel", b"allowed")
+            # One session's samples arrive in order: the forged odom, had it passed, first.
+            assert get_from(seen, timeout_s=10, what="the controller's cmd_vel") \
+                == ("test/cmd_vel", b"allowed")
