@@ -111,7 +111,7 @@ def roles(ns: str, *, ros2_cmd_vel: bool = False) -> dict[str, Role]:
                          fetch=k("state/**"), tokens=k("alive/recorder")),
         "run": Role(receive=everything, fetch=k("state/**"), tokens=k("alive/run")),
         "observer": Role(receive=everything, fetch=k("state/**"),
-                         tokens=k("alive/watch", "alive/observer")),
+                         tokens=k("alive/watch", "alive/view", "alive/observer")),
         # A recording republished: every topic a stack publishes, and the planner's answers
         # back when replaying into it.
         "replay": Role(put=k("odom", "scan", "obstacles", "planner", "cmd_vel", "events/**",

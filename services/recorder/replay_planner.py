@@ -239,8 +239,14 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
     cfg = msgspec.structs.replace(bus_cfg, namespace=ns)
     comparison = Comparison()
     # The planner started here joins as the planner: with the private router's credentials,
-    # else those of $MAZEBOT_SECRETS (never the replay's own, which may not put plans).
+    # or planner.cred beside the replay's own, else $MAZEBOT_SECRETS's (never the replay's,
+    # which may not put plans).
     planner_credentials = ""
+    if bus_cfg.credentials and not Path(bus_cfg.credentials).is_dir():
+        sibling = Path(bus_cfg.credentials).with_name("planner.cred")
+        planner_credentials = str(sibling) if sibling.exists() else ""
+    elif bus_cfg.credentials:
+        planner_credentials = bus_cfg.credentials  # a secrets folder: its planner.cred
     with contextlib.ExitStack() as stack:
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="mazebot-replay-")))
         if private_router:
