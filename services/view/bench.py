@@ -40,9 +40,20 @@ class _Reader(threading.Thread):
 
     def run(self) -> None:
         try:
+            import time
+
             from .wsclient import FoxgloveClient
 
-            with FoxgloveClient(self.url) as c:
+            # Under supervisord the view process may not listen yet: retry, bounded.
+            deadline = time.monotonic() + 20.0
+            while True:
+                try:
+                    client = FoxgloveClient(self.url)
+                    break
+                except OSError:
+                    if time.monotonic() > deadline or self.done.wait(0.1):
+                        raise
+            with client as c:
                 c.wait_channels([], timeout_s=5)
                 self.ready.set()
                 while not self.done.is_set():

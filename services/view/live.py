@@ -6,12 +6,18 @@ bytes)`` into a bounded queue and, when the queue is full, drops the sample and 
 the view is never on the lockstep's critical path, however slow its clients are (the SDK
 itself drops the oldest data for a client whose backlog is full).
 
-The thread sends, for each sample:
+The thread takes what is queued every 0.1 s and sends:
 
 - the raw mazebot channel (``bot/odom``, ...), the bytes as they travelled, with the same
   JSON Schema as the recording's channel, so a layout made for a recording works live;
 - the Foxglove channels the recording has (:mod:`mazebot.services.recorder.foxglove`, the
   same converter: walls, plan, robot, tf, scan, trail, log, status).
+
+Every sample goes through the converter (the trail, the moves and the cross-track error
+need them all), but the channels of a state (odometry, scan, map, plan, command; tf, trail,
+status) send only their batch's last message: at real time that is every message, and a
+lockstep run going 40 times faster sends a display's worth, not hundreds a second. Events,
+walls, the plan's scene, the robot and the log go out in full.
 
 Every message's log time is its ``stamp_ns`` (simulation time), and the server broadcasts
 the latest stamp as its time, so Foxglove's clock follows the simulation. What a late client
@@ -46,6 +52,13 @@ log = logging.getLogger("mazebot.view")
 #: Seconds between the view thread's batches, and the most samples in one.
 BATCH_S = 0.1
 MAX_BATCH = 2000
+#: Channels of a state sampled once per batch (its last message): a run going faster than
+#: real time would otherwise send hundreds a second, more than a display shows, and load the
+#: machine the pipeline runs on. At real time (10 Hz ticks) every message goes out. Events,
+#: walls, the plan, the robot and the log are always sent in full.
+LATEST_RAW = frozenset({"odom", "scan", "obstacles", "planner", "cmd_vel", "recorder_ack"})
+LATEST_DERIVED = frozenset({"foxglove/tf", "foxglove/scan", "foxglove/trail",
+                            "foxglove/status"})
 #: Derived channels whose last message a newly subscribed client is sent.
 LATCHED = ("foxglove/walls", "foxglove/plan", "foxglove/robot", "foxglove/trail")
 
@@ -103,6 +116,10 @@ class LiveView:
         self.sent = 0
         self._last_stamp = -1
         self._stop = threading.Event()
+        self._latest: dict[str, tuple[foxglove.Channel, bytes, int]] = {}
+        self._scan_keys = {T.SCAN.key(namespace)}
+        #: Scans skipped for a later one in the same batch.
+        self.sampled = 0
         self.server = foxglove.start_server(
             name=name, host=host, port=port, context=self.ctx,
             capabilities=[Capability.Time], server_listener=_Listener(self),
@@ -157,15 +174,22 @@ class LiveView:
             except queue.Empty:
                 pass
             stamp = self._last_stamp
-            for item in batch:
+            # A scan keeps no state in the scene: only a batch's last one per key is shown.
+            last_scan = {item[0]: i for i, item in enumerate(batch)
+                         if item is not None and item[0] in self._scan_keys}
+            for i, item in enumerate(batch):
                 if item is None:
                     return
+                if item[0] in last_scan and last_scan[item[0]] != i:
+                    self.sampled += 1
+                    continue
                 try:
                     self._handle(*item)
                 except Exception as e:  # noqa: BLE001 - a view never stops: log, count, go on
                     self.malformed += 1
                     log.warning("view: could not show a message on %s: %r", item[0], e)
             try:
+                self._flush_latest()
                 self._resend_latched()
                 if self._last_stamp > stamp:
                     self.server.broadcast_time(self._last_stamp)
@@ -199,16 +223,29 @@ class LiveView:
         stamp = int(msg.stamp_ns)
         if raw is None:
             raw = self._raw[key] = self._json_channel(key, topic.type)
-        raw.log(data, log_time=stamp)
+        if topic.name in LATEST_RAW:
+            self._latest[key] = (raw, data, stamp)
+        else:
+            raw.log(data, log_time=stamp)
         self._last_stamp = max(self._last_stamp, stamp)
         self._send(self.scene.on_message(topic, msg))
 
     def _send(self, items: list[Derived]) -> None:
         for d in items:
-            self._derived[d.channel].log(d.data, log_time=d.stamp_ns)
-            self.sent += 1
             if d.channel in LATCHED:
                 self._latched[d.channel] = d
+            if d.channel in LATEST_DERIVED:
+                self._latest[d.channel] = (self._derived[d.channel], d.data, d.stamp_ns)
+                continue
+            self._derived[d.channel].log(d.data, log_time=d.stamp_ns)
+            self.sent += 1
+
+    def _flush_latest(self) -> None:
+        """Send the last message of each sampled channel this batch had (see LATEST_RAW)."""
+        latest, self._latest = self._latest, {}
+        for channel, data, stamp in latest.values():
+            channel.log(data, log_time=stamp)
+            self.sent += 1
 
     def _resend_latched(self) -> None:
         with self._resend_lock:
