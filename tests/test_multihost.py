@@ -106,14 +106,18 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
                     str(run_dir), timeout=90)
             assert r.returncode == 0, f"mazebot up in {ns}: {r.stdout}{r.stderr}"
             up.append((ns, run_dir))
-        st = _in(ns_b, "mazebot.common.cli", "status", "--run-dir", str(run_b), "--config",
-                 str(workstation), timeout=60)
-        assert st.returncode == 0, st.stdout + st.stderr
+        # The robot host's simulator is seen across the two routers once their TLS link is
+        # up and every token has crossed it: status again until then (at most 10 times).
+        everyone = "alive on the bus (bot): controller, planner, range_detect, recorder, sim"
+        for _ in range(10):
+            st = _in(ns_b, "mazebot.common.cli", "status", "--run-dir", str(run_b),
+                     "--config", str(workstation), timeout=60)
+            assert st.returncode == 0, st.stdout + st.stderr
+            if everyone in st.stdout:
+                break
         for name in ("router", "recorder", "range_detect", "planner", "controller"):
             assert re.search(rf"^{name}\s+RUNNING", st.stdout, re.M), st.stdout
-        # The robot host's simulator is seen across the two routers.
-        assert "alive on the bus (bot): controller, planner, range_detect, recorder, sim" \
-            in st.stdout, st.stdout
+        assert everyone in st.stdout, st.stdout
         w = _in(ns_b, "mazebot.services.launch.watch", "--connect", f"tcp/127.0.0.1:{port_b}",
                 "--timeout", "200", timeout=230, secrets=secrets)
         assert w.returncode == 0, f"watch on the workstation:\n{w.stdout}{w.stderr}"

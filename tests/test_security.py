@@ -232,12 +232,20 @@ def test_routers_link_over_mutual_tls_and_a_foreign_certificate_is_refused(
             ctl.declare_alive()
             assert not sim.wait_alive(["controller"], timeout_s=20), \
                 "the controller's token across the TLS link"
-            # The token may come before the subscriber's route: wait until the simulator's
-            # publisher knows a subscriber.
+            # The token may come before the subscriber's route through both routers is
+            # complete: put again until one arrives (at most 100 times, 0.1 s apart).
             pub = sim.publisher(T.ODOM)
             wait_until(pub.matching, timeout_s=10, what="a matching subscriber across the link")
-            pub.put_raw(b"across")
-            assert get_from(got, timeout_s=10, what="odom across the routers") == b"across"
+            for _ in range(100):
+                pub.put_raw(b"across")
+                try:
+                    arrived = got.get(timeout=0.1)
+                    break
+                except queue.Empty:
+                    continue
+            else:
+                raise AssertionError("no odom across the routers within 100 puts")
+            assert arrived == b"across"
         # A client presenting a certificate of another CA is refused on the TLS endpoint,
         # even with valid credentials.
         foreign = BusConfig(connect=[tls], namespace=NS,
