@@ -4,6 +4,7 @@ input, step errors reported as error events; the memory bus's Zenoh-like semanti
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 from collections.abc import Sequence
@@ -21,6 +22,7 @@ from mazebot.common.messages import (
     VelocityCommand,
     WallMap,
     decode,
+    encode,
 )
 from mazebot.common.node import Joiner, Node, NodeSpec, ServiceCore, Tick
 
@@ -307,3 +309,13 @@ def test_a_tick_whose_odometry_announces_a_scan_waits_for_it_in_any_order() -> N
     # Scan first works as before.
     [cmd] = h.feed(scan(1), msgspec.structs.replace(odom(1), with_scan=True), plan(1))
     assert svc.seen[1].get("scan") == scan(1)
+
+
+def test_a_payload_over_its_topics_size_limit_is_dropped_before_decoding() -> None:
+    h = Harness(Echo())
+    padded = json.dumps({**json.loads(encode(plan(0))), "junk": "x" * 2_000_000}).encode()
+    h.probe.put_raw(T.PLANNER.key(NS), padded)
+    assert h.feed(odom(0)) == []
+    assert h.node.bus.rejected_by == {(T.PLANNER.key(NS), "too_large"): 1}
+    [cmd] = h.feed(plan(0))
+    assert cmd.stamp_ns == 0

@@ -12,7 +12,7 @@ import msgspec
 import numpy as np
 import pytest
 from mazebot.common import topics as T
-from mazebot.common.messages import Event, MazeInfo, Plan, encode
+from mazebot.common.messages import Event, MazeInfo, Odometry, Plan, encode
 from mazebot.services.recorder.foxglove import CHANNELS, FoxgloveScene, wall_categories
 from mazebot.services.recorder.reader import read_bag
 from mazebot.services.recorder.writer import BagWriter, stamp_of
@@ -235,3 +235,18 @@ def test_a_message_the_foxglove_view_cannot_draw_is_still_recorded(tmp_path: Pat
     assert [m.data for m in raw] == [encode(m) for m in odd]
     assert w.foxglove_errors == 2
     assert bag.metadata["mazebot.recorder"]["foxglove_errors"] == "2"
+
+
+def test_a_stamp_beyond_mcaps_log_time_is_recorded_raw_and_the_file_stays_readable(
+        tmp_path: Path) -> None:
+    """A message stamped 10**30 ns does not fit MCAP's 64-bit log time: it is counted as
+    malformed and recorded at the last good stamp; the recorder goes on."""
+    w = BagWriter(tmp_path / "r.mcap", namespace="bot", foxglove=False)
+    good = encode(Odometry(stamp_ns=5, x_m=0.5, y_m=0.5, yaw_rad=0.0))
+    w.record("bot/odom", good)
+    w.record("bot/odom", good.replace(b'"stamp_ns":5', b'"stamp_ns":' + b"1" + b"0" * 30))
+    w.record("bot/odom", good)
+    w.finish()
+    bag = read_bag(tmp_path / "r.mcap")
+    assert bag.complete and [m.log_time_ns for m in bag.messages] == [5, 5, 5]
+    assert w.rejected["bot/odom"] == 1
