@@ -138,9 +138,13 @@ class Simulation:
         self._watchdog()
         events: list[Event] = []
         dt = 1.0 / cfg.physics_hz
+        # Dead reckoning only when it is what gets published: reading the wheel joints every
+        # substep is a tenth of a tick's physics, and the physics does not depend on it.
+        wheel = cfg.odom == "wheel"
         for _ in range(cfg.substeps):
             pb.stepSimulation(physicsClientId=self.client)
-            self.wheel_odom.update(self.robot.wheel_angles(), dt)
+            if wheel:
+                self.wheel_odom.update(self.robot.wheel_angles(), dt)
             touching = bool(pb.getContactPoints(self.robot.body_id, self.world.walls_id,
                                                 physicsClientId=self.client))
             if touching and not self._in_contact:

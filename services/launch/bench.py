@@ -1,49 +1,133 @@
-"""``mazebot bench stack``: the whole stack in lockstep on a maze, through the real processes:
-simulated time over wall time (startup included), per planner/sensing, repeated."""
+"""``mazebot bench stack``: the whole stack in lockstep on a maze, through the real processes
+(or ``--bus memory``, in one process): simulated time over wall time counted over the
+stepping (first tick to last) and over the whole run (start-up, shutdown and figures
+included), per planner/sensing, repeated. Every run checks that the recording holds every
+message the services published. ``--profile`` prints where each tick's time goes."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import tempfile
+import time
+from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import msgspec
+from mazebot.common import timing
+from mazebot.common import topics as T
+from mazebot.common.config import deploy_path, load_config
+from mazebot.sim.config import SimConfig
 
-from .config import load_stack_config
+from . import tickprofile
+from .config import StackConfig, load_stack_config
 from .run import StackRun
+
+
+def recorded_counts(run_dir: Path, namespace: str) -> Counter[str]:
+    """Messages per topic in the run's recordings."""
+    from mazebot.services.recorder.reader import iter_decoded
+
+    from .summary import recordings
+
+    it = iter_decoded(recordings(run_dir), namespace=namespace, topics=list(T.TOPICS))
+    for _ in it:
+        pass
+    out: Counter[str] = Counter()
+    for key, n in it.counts.items():
+        t = T.topic_for_key(key, namespace)
+        if t is not None:
+            out[t.name] += n
+    return out
+
+
+def one_run(cfg: StackConfig, *, bus: str, profile: bool, tick_ns: int) -> dict[str, Any]:
+    """One run with every service timed; its figures (and the profile's lines)."""
+    with tempfile.TemporaryDirectory(prefix="mazebot-bench-") as d:
+        folder = Path(d) / "timing"
+        os.environ[timing.ENV] = str(folder)  # inherited by supervisord and its programs
+        try:
+            t_start = time.monotonic()
+            stack: StackRun
+            if bus == "memory":
+                from .inproc import InProcessRun
+
+                stack = InProcessRun(cfg, Path(d) / "run", quiet=True)
+            else:
+                stack = StackRun(cfg, Path(d) / "run", quiet=True)
+            cpu: dict[str, float] = {}
+            try:
+                stack.start()
+                stack.watch()
+                if stack.supervisor is not None:
+                    for p in stack.supervisor.processes():
+                        if p.get("pid"):
+                            cpu[p["name"]] = tickprofile.proc_cpu_s(p["pid"])
+            finally:
+                stack.stop()
+            timing.dump_all()  # the in-process run's services (the processes dumped on exit)
+            s = stack.finish()
+            s["command_wall_s"] = time.monotonic() - t_start
+            timings = tickprofile.load(folder)
+            s["published"] = tickprofile.published(timings)
+            s["recorded"] = recorded_counts(Path(d) / "run", cfg.namespace)
+            s["profile"] = tickprofile.report(timings, tick_ns=tick_ns, cpu_by_program=cpu,
+                                              stepping_wall_s=s["stepping_wall_s"]
+                                              ) if profile else []
+        finally:
+            os.environ.pop(timing.ENV, None)
+    return s
+
+
+def lost_line(s: dict[str, Any]) -> str:
+    """"" when the recording has every published message, else what differs."""
+    pub, rec = s["published"], s["recorded"]
+    diff = {t: (pub.get(t, 0), rec.get(t, 0)) for t in set(pub) | set(rec)
+            if pub.get(t, 0) != rec.get(t, 0)}
+    return "" if not diff else "; ".join(f"{t}: published {p}, recorded {r}"
+                                         for t, (p, r) in sorted(diff.items()))
 
 
 def cli(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="mazebot bench stack", description=__doc__)
     p.add_argument("--maze", default="", help="maze file (default: the seed maze)")
     p.add_argument("--repeat", type=int, default=2)
-    p.add_argument("--configs", nargs="+", default=["seed:cell", "astar:lidar"],
+    p.add_argument("--configs", nargs="+", default=["seed:cell", "dstar:lidar"],
                    help="planner:sensing pairs")
+    p.add_argument("--bus", choices=("zenoh", "memory"), default="zenoh")
+    p.add_argument("--profile", action="store_true",
+                   help="print where each tick's time goes (segments of the tick's path, "
+                        "each service's phases, CPU per process)")
     a = p.parse_args(argv)
     base = load_stack_config(None)
-    print(f"{'planner':<10} {'sensing':<7} {'moves':>5} {'sim s':>7} {'wall s':>7} "
-          f"{'x real time':>11}")
+    tick_ns = load_config(deploy_path("sim.toml"), SimConfig).tick_ns
+    print(f"{'planner':<10} {'sensing':<7} {'moves':>5} {'sim s':>7} {'stepping s':>10} "
+          f"{'x stepping':>10} {'command s':>9} {'x command':>9}  recording")
     worst = float("inf")
+    lost = 0
     for pair in a.configs:
         planner, sensing = pair.split(":")
         factors = []
         for _ in range(a.repeat):
             cfg = msgspec.structs.replace(base, maze=a.maze, planner=planner, sensing=sensing,
                                           router="auto", timeout_s=600)
-            with tempfile.TemporaryDirectory(prefix="mazebot-bench-") as d:
-                stack = StackRun(cfg, Path(d) / "run", quiet=True)
-                try:
-                    stack.start()
-                    stack.watch()
-                finally:
-                    stack.stop()
-                s = stack.finish()
-            factors.append(s["realtime_factor"])
+            s = one_run(cfg, bus=a.bus, profile=a.profile, tick_ns=tick_ns)
+            step_x = s["sim_time_s"] / max(s["stepping_wall_s"], 1e-9)
+            cmd_x = s["sim_time_s"] / s["command_wall_s"]
+            missing = lost_line(s)
+            lost += bool(missing)
+            factors.append(step_x)
             print(f"{planner:<10} {sensing:<7} {s['moves']:>5} {s['sim_time_s']:>7.1f} "
-                  f"{s['wall_time_s']:>7.1f} {s['realtime_factor']:>10.1f}x", flush=True)
+                  f"{s['stepping_wall_s']:>10.2f} {step_x:>9.1f}x {s['command_wall_s']:>9.2f} "
+                  f"{cmd_x:>8.1f}x  {missing or 'every published message recorded'}",
+                  flush=True)
+            for line in s["profile"]:
+                print(line, flush=True)
         worst = min(worst, min(factors))
         print(f"{planner:<10} {sensing:<7} median {statistics.median(factors):.1f}x real time "
-              f"over {len(factors)} runs")
-    print(f"slowest run: {worst:.1f}x real time (floor 10x)")
-    return 0
+              f"over the stepping, {len(factors)} runs ({a.bus} bus)")
+    print(f"slowest run: {worst:.1f}x real time over the stepping; runs with messages not "
+          f"recorded: {lost}")
+    return 1 if lost else 0

@@ -19,6 +19,7 @@ import math
 from collections.abc import Sequence
 from typing import Literal
 
+import msgspec
 import numpy as np
 from mazebot.common.errors import MazebotError
 from mazebot.common.maze import Maze, edge_index
@@ -58,6 +59,9 @@ class RangeDetector:
         self._last_xy: tuple[float, float] | None = None
         self._visit: Cell | None = None
         self._visit_seen: set[str] = set()
+        #: The last map message and its version: a map that did not change is the same
+        #: message again with the new stamp, not rebuilt from the grids every tick.
+        self._wallmap: WallMap | None = None
 
     # ----- input checks ----------------------------------------------------------------------
     def check(self, scan: LaserScan, odom: Odometry) -> None:
@@ -147,7 +151,14 @@ class RangeDetector:
     # ----- output ----------------------------------------------------------------------------
     def wallmap(self, stamp_ns: int) -> WallMap:
         """The current map as the ``obstacles`` message of tick ``stamp_ns``."""
-        return self.map.to_wallmap(stamp_ns=stamp_ns, version=self.version, sensing=self.mode)
+        last = self._wallmap
+        if last is not None and last.version == self.version:
+            if last.stamp_ns != stamp_ns:
+                last = self._wallmap = msgspec.structs.replace(last, stamp_ns=stamp_ns)
+            return last
+        self._wallmap = self.map.to_wallmap(stamp_ns=stamp_ns, version=self.version,
+                                            sensing=self.mode)
+        return self._wallmap
 
     def known(self) -> int:
         """Number of edges decided (not UNKNOWN)."""
@@ -157,6 +168,7 @@ class RangeDetector:
         """Adopt a previously published map (e.g. after a restart): its decided edges start
         at the deciding score."""
         self.map.update_from_wallmap(msg)
+        self._wallmap = None  # the grids changed, the version may not have
         d = self.params.decide_score
         for score, grid in ((self._score_h, self.map.h), (self._score_v, self.map.v)):
             score[...] = np.where(grid == WALL, d, np.where(grid == OPEN, -d, 0.0))
