@@ -245,6 +245,7 @@ class _Runtime:
         self.spec = service.spec
         self.bus = bus
         self.counters = NodeCounters()
+        self.lockstep = True
         self._pubs: dict[type, TypedPublisher] = {}
         self._events: TypedPublisher | None = None
         self._bounds = service.bounds()
@@ -266,9 +267,11 @@ class _Runtime:
         # key gets its own subscriber: only these keys are routed here, and a router's access
         # control can grant exactly them.
         bus.subscribe_many(spec.inputs, ordered=False)
+        bus.lockstep = self.lockstep
         for t in (*spec.outputs, T.EVENTS):
             if t.type not in self._pubs:
                 self._pubs[t.type] = bus.publisher(t)
+                self._pubs[t.type].timing = bus.timing
         self._events = self._pubs[Event]
         for q in spec.fetches:
             msg = bus.fetch(q, timeout_s=self.fetch_timeout_s,
@@ -364,6 +367,10 @@ class Node(_Runtime):
             self.counters.repeats += 1
             return
         tick = Tick(ready.stamp_ns, ready.msgs, ready.late)
+        tm = self.bus.timing
+        if tm is not None:
+            tm.mark("ready", self.spec.name, tick.stamp_ns, time.time_ns())
+            t0 = time.perf_counter()
         try:
             out = self.service.step(tick)
         except Exception as e:  # noqa: BLE001 - any bug in a step: reported, never hidden
@@ -373,6 +380,8 @@ class Node(_Runtime):
             except Exception as e2:  # noqa: BLE001
                 self._report_error(tick.stamp_ns, e2)
                 out = ()
+        if tm is not None:
+            tm.add("step", time.perf_counter() - t0)
         sent = self._publish(out)
         if sent:
             self.joiner.answered(tick.stamp_ns, sent)
@@ -489,12 +498,16 @@ class ClockNode(_Runtime):
         self.counters.ticks += 1
 
     def _advance(self, command: Any | None) -> None:
+        tm = self.bus.timing
+        t0 = time.perf_counter()
         try:
             msgs = self.clock.advance(command)
         except Exception as e:
             # The clock cannot go on without its world: report, then stop the process.
             self._report_error(self.clock.stamp_ns, e)
             raise
+        if tm is not None:
+            tm.add("step", time.perf_counter() - t0)
         self._emit(msgs)
 
     def run(self, stop: StopFlag) -> int:
@@ -518,6 +531,7 @@ class ClockNode(_Runtime):
         self._emit(self.clock.first())
         last_sent = time.monotonic()
         command: Any | None = None  # the current tick's, once it came
+        waiting_ack = 0.0
         while not self._done(stop):
             try:
                 topic, msg = self.bus.inbox.get(timeout=min(0.05, self.resend_s))
@@ -543,7 +557,10 @@ class ClockNode(_Runtime):
                 continue
             else:
                 command = msg
+                waiting_ack = time.perf_counter()
             if command is not None and self._acked():
+                if self.bus.timing is not None and self.ack is not None:
+                    self.bus.timing.add("wait recorder_ack", time.perf_counter() - waiting_ack)
                 self._advance(command)
                 command = None
                 last_sent = time.monotonic()
