@@ -21,7 +21,7 @@ class Lidar:
 
     def __init__(self, client: int, *, rays: int = 360, range_min_m: float = 0.12,
                  range_max_m: float = 3.5, noise_sigma_m: float = 0.01, height_m: float = 0.17,
-                 seed: int = 0, hit_mask: int = 1, threads: int = 2) -> None:
+                 seed: int = 0, hit_mask: int = 1, threads: int = 1) -> None:
         self.client = client
         self.rays = rays
         self.range_min_m = range_min_m
@@ -29,9 +29,10 @@ class Lidar:
         self.noise_sigma_m = noise_sigma_m
         self.height_m = height_m
         self.hit_mask = hit_mask
-        #: Bullet casts the batch on this many threads: each ray is independent, so the
-        #: result is the same whatever the count, and a scan on two cores takes about two
-        #: thirds of the time (0.35 ms instead of 0.5 ms for 360 rays on the seed maze).
+        #: Bullet casts the batch on this many threads. Each ray is independent, so the
+        #: result is the same whatever the count; two threads cast 360 rays in 0.35 ms
+        #: instead of 0.5 ms on an idle machine, but in the stack the second core is the
+        #: other services', and the simulator then took more CPU per tick, not less.
         self.threads = threads
         self.angle_increment_rad = 2.0 * math.pi / rays
         angles = np.arange(rays) * self.angle_increment_rad

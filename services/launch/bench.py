@@ -74,7 +74,8 @@ def one_run(cfg: StackConfig, *, bus: str, profile: bool, tick_ns: int) -> dict[
             s["published"] = tickprofile.published(timings)
             s["recorded"] = recorded_counts(Path(d) / "run", cfg.namespace)
             s["profile"] = tickprofile.report(timings, tick_ns=tick_ns, cpu_by_program=cpu,
-                                              stepping_wall_s=s["stepping_wall_s"]
+                                              stepping_wall_s=s["stepping_wall_s"],
+                                              lockstep=cfg.mode == "lockstep"
                                               ) if profile else []
         finally:
             os.environ.pop(timing.ENV, None)
@@ -97,6 +98,10 @@ def cli(argv: list[str]) -> int:
     p.add_argument("--configs", nargs="+", default=["seed:cell", "dstar:lidar"],
                    help="planner:sensing pairs")
     p.add_argument("--bus", choices=("zenoh", "memory"), default="zenoh")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="realtime: give --max-sim-s too (the run takes that long)")
+    p.add_argument("--max-sim-s", type=float, default=0.0, metavar="S",
+                   help="end each run at this simulated time (0: at the goal)")
     p.add_argument("--profile", action="store_true",
                    help="print where each tick's time goes (segments of the tick's path, "
                         "each service's phases, CPU per process)")
@@ -112,7 +117,9 @@ def cli(argv: list[str]) -> int:
         factors = []
         for _ in range(a.repeat):
             cfg = msgspec.structs.replace(base, maze=a.maze, planner=planner, sensing=sensing,
-                                          router="auto", timeout_s=600)
+                                          router="auto", timeout_s=600, mode=a.mode)
+            if a.max_sim_s > 0:
+                cfg = msgspec.structs.replace(cfg, max_sim_s=a.max_sim_s)
             s = one_run(cfg, bus=a.bus, profile=a.profile, tick_ns=tick_ns)
             step_x = s["sim_time_s"] / max(s["stepping_wall_s"], 1e-9)
             cmd_x = s["sim_time_s"] / s["command_wall_s"]

@@ -109,13 +109,30 @@ def segments(timings: dict[str, ServiceTiming], *, tick_ns: int) -> dict[str, li
     return out
 
 
+def scan_to_cmd_ms(timings: dict[str, ServiceTiming]) -> list[float]:
+    """Per scan, ms from the simulator's put of it to the arrival of the command stamped
+    like it, at the simulator (both instants in the simulator's process)."""
+    sim = timings.get("sim")
+    if sim is None:
+        return []
+    out = []
+    for (ev, topic, stamp), t_scan in sim.first.items():
+        if ev == "sent" and topic == "scan":
+            t_cmd = sim.first.get(("recv", "cmd_vel", stamp))
+            if t_cmd is not None:
+                out.append((t_cmd - t_scan) / 1e6)
+    return out
+
+
 def report(timings: dict[str, ServiceTiming], *, tick_ns: int,
            cpu_by_program: dict[str, float] | None = None,
-           stepping_wall_s: float = 0.0) -> list[str]:
+           stepping_wall_s: float = 0.0, lockstep: bool = True) -> list[str]:
     """The profile as printed lines: the tick's segments (mean, p50, p99 ms, share of the
-    tick), then each service's phases per tick, then CPU per process."""
+    tick; lockstep only: in realtime a service answers without waiting for its joined
+    inputs, so the tick has no one path), the scan-to-command latency, then each service's
+    phases per tick, then CPU per process."""
     lines: list[str] = []
-    seg = segments(timings, tick_ns=tick_ns)
+    seg = segments(timings, tick_ns=tick_ns) if lockstep else {}
     ticks = len(seg.get("tick", []))
     if ticks:
         mean_tick = statistics.fmean(seg["tick"])
@@ -130,8 +147,14 @@ def report(timings: dict[str, ServiceTiming], *, tick_ns: int,
                          f"{q[len(q) // 2]:>7.3f} {q[min(len(q) - 1, int(len(q) * .99))]:>7.3f} "
                          f"{statistics.fmean(vals) / mean_tick:>6.1%}")
     else:
-        lines.append("tick critical path: no tick followed end to end (not lockstep?)")
-    n_ticks = max(ticks, 1)
+        lines.append("tick critical path: none (realtime, or no tick followed end to end)")
+    lat = scan_to_cmd_ms(timings)
+    if lat:
+        q = sorted(lat)
+        lines.append(f"scan to cmd_vel (the simulator's scan put to its command of the same "
+                     f"stamp arriving) over {len(q)} scans: p50 {q[len(q) // 2]:.3f} ms, "
+                     f"p99 {q[min(len(q) - 1, int(len(q) * .99))]:.3f} ms")
+    n_ticks = max(ticks or (timings["sim"].sent["odom"] if "sim" in timings else 0), 1)
     lines.append(f"phases per tick (ms, summed over the run / {n_ticks} ticks; count per tick)")
     for svc in sorted(timings):
         st = timings[svc]
