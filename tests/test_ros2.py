@@ -417,21 +417,27 @@ def test_bridge_keys_through_a_real_router(router: str, tmp_path: Path) -> None:
     got: queue.Queue[tuple[str, bytes]] = queue.Queue()
     with Bus(BusConfig(connect=[router], namespace="test"), "pytest") as bus:
         assert not bus.wait_alive(["ros2"], timeout_s=20), proc.log_text()[-2000:]
-        bus.subscribe_raw("test/*", lambda k, d, _ts: got.put((k, d)))
+        bus.subscribe_raw("test/**", lambda k, d, _ts: got.put((k, d)))
         bus.subscribe_raw("ros2/cmd_vel", lambda k, d, _ts: got.put((k, d)))
         scan_pub = bus.session.declare_publisher("ros2/scan")
         odom_pub = bus.session.declare_publisher("ros2/odom")
         cmd_pub = bus.publisher(T.CMD_VEL)
 
+        # Kept by key: samples of different keys come in any order (odometry has a higher
+        # Zenoh priority than the scan published just before it, so it may overtake it).
+        by_key: dict[str, list[bytes]] = {}
+
         def wait_for(key: str) -> bytes:
             for _ in range(200):
+                if by_key.get(key):
+                    return by_key[key].pop(0)
                 try:
                     k, d = got.get(timeout=0.1)
                 except queue.Empty:
                     continue
-                if k == key:
-                    return d
-            raise AssertionError(f"nothing on {key} within 20 s:\n{proc.log_text()[-2000:]}")
+                by_key.setdefault(k, []).append(d)
+            raise AssertionError(f"nothing on {key} within 20 s (got {sorted(by_key)}):\n"
+                                 f"{proc.log_text()[-2000:]}")
 
         # Its token is declared after its subscriptions, on the same link: they are routed.
         scan = LaserScan(stamp_ns=0, angle_min_rad=0.0, angle_increment_rad=math.tau / 360,
@@ -444,6 +450,7 @@ def test_bridge_keys_through_a_real_router(router: str, tmp_path: Path) -> None:
         assert s.stamp_ns == o.stamp_ns == odom.stamp_ns + OFFSET_NS
         assert s.ranges_m[0] == 4.5 and s.ranges_m[1] == pytest.approx(1.0)
         assert (o.x_m, o.y_m, o.yaw_rad) == pytest.approx((0.5, 0.5, 0.0), abs=1e-9)
+        assert o.with_scan, "the odometry does not announce the scan sent with it"
         cmd_pub.put(VelocityCommand(stamp_ns=o.stamp_ns, linear_mps=0.2, angular_radps=0.5))
         tw = ts.deserialize_cdr(wait_for("ros2/cmd_vel"), "geometry_msgs/msg/Twist")
         assert (tw.linear.x, tw.angular.z) == (0.2, 0.5)

@@ -209,10 +209,13 @@ class Bridge:
         self.counters.from_ros[rc.odom_topic] += 1
         assert self._odom_pub is not None and self._scan_pub is not None
         if self._pending_scan is not None:
-            # Scan before odometry, stamped alike: the pairing range detection expects.
+            # Scan before odometry, stamped alike and announced by the odometry's with_scan
+            # (as the simulator does): the pairing range detection expects. The two keys
+            # have different priorities, so a receiver may get them in either order.
             self._scan_pub.put(msgspec.structs.replace(self._pending_scan,
                                                        stamp_ns=odom.stamp_ns))
             self._pending_scan = None
+            odom = msgspec.structs.replace(odom, with_scan=True)
         self._odom_pub.put(odom)
         m = self.converter.map_to_odom(odom.stamp_ns)
         self._put(m.topic, m.cdr())
