@@ -78,7 +78,9 @@ class WriterThread(threading.Thread):
             return
         self.writer.flush()
         self.acked_ns = stamp
-        self.ack(stamp)
+        ack = self.ack  # read once, after the flush: None from the moment the session closes
+        if ack is not None:
+            ack(stamp)
 
     def run(self) -> None:
         w = self.writer
@@ -224,6 +226,8 @@ def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
         fetcher.join(timeout=cfg.maze_retry_s + 2.0)
     finally:
         # The session is closed: nothing more arrives. Write what is queued, then the summary.
+        # No acknowledgement from here on: nobody could receive it, nor record it.
+        thread.ack = None
         bus.close()
         q.put((_END, None))
         thread.join()
