@@ -39,7 +39,7 @@ class Topic:
     per_source: bool = False
     #: Payloads over this many bytes are dropped before decoding.
     max_bytes: int = 4096
-    #: Quality of service (docs/conventions.md, "Quality of service"): Zenoh's priority by
+    #: Quality of service (docs/performance.md): Zenoh's priority by
     #: name ("interactive_high", "data_high", "data"), whether a sample is sent at once
     #: rather than batched (``express``: every lockstep hop is on the tick's path), and
     #: whether it may be dropped under congestion in realtime (lockstep never drops).
