@@ -493,12 +493,37 @@ class Bus(BaseBus):
         tok = self.session.liveliness().declare_token(T.alive_key(self.service, self.ns))
         self._keep.append(tok)
 
-    def alive_services(self, *, timeout_s: float = 1.0) -> set[str]:
-        names = set()
-        for reply in self.session.liveliness().get(T.alive_prefix(self.ns), timeout=timeout_s):
-            if reply.ok is not None:
-                names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
-        return names
+    def alive_services(self, *, timeout_s: float = 1.0, settle_s: float = 0.2) -> set[str]:
+        # A liveliness get through a router was seen to return no reply now and then (2 of
+        # 15 tries) while the tokens were there: ask both ways, a get and a subscriber with
+        # history, and take the union once no new token came for ``settle_s``.
+        names: set[str] = set()
+        lock = threading.Lock()
+        arrived = threading.Event()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                with lock:
+                    names.add(str(sample.key_expr).rsplit("/", 1)[-1])
+                arrived.set()
+
+        sub = self.session.liveliness().declare_subscriber(
+            T.alive_prefix(self.ns), on_token, history=True)
+        try:
+            for reply in self.session.liveliness().get(T.alive_prefix(self.ns),
+                                                       timeout=timeout_s):
+                if reply.ok is not None:
+                    with lock:
+                        names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                arrived.clear()
+                if not arrived.wait(min(settle_s, max(deadline - time.monotonic(), 0.0))):
+                    break
+        finally:
+            sub.undeclare()
+        with lock:
+            return set(names)
 
     def wait_alive(self, services: Iterable[str], *, timeout_s: float,
                    stop: StopFlag | None = None) -> set[str]:
