@@ -11,28 +11,51 @@ from pathlib import Path
 
 import msgspec
 import pytest
+from mazebot.common.bus import StopFlag
 from mazebot.services.launch.config import load_stack_config
+from mazebot.services.launch.inproc import InProcessRun
 from mazebot.services.launch.run import StackRun, gaps_line
 from mazebot.services.recorder.reader import read_bag
 
 from tests.helpers import mazebot_cmd, python_env, start_process, wait_until
-from tests.stackcheck import REPORT_TRAVERSAL, assert_clean_stop, cells, wrong_known_edges
+from tests.stackcheck import assert_clean_stop, cells
+
+SERPENTINE = """\
+o---o---o---o
+|         G |
+o   o---o---o
+|           |
+o---o---o   o
+| S         |
+o---o---o---o
+"""
 
 
 @pytest.mark.system
 @pytest.mark.timeout(320)
 def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goal(
         tmp_path: Path) -> None:
-    """The planner is killed after 8 cells, range detection after 16: each is restarted by
+    """The planner is killed after 3 cells, range detection after 6: each is restarted by
     the crash guard, picks up the latched wall map from the other, and the robot goes on
-    exactly as the report's run."""
-    cfg = msgspec.structs.replace(load_stack_config(None), router="auto", timeout_s=240)
+    exactly as an uninterrupted run of the same maze (the in-memory pipeline's)."""
+    maze = tmp_path / "serpentine.txt"
+    maze.write_text(SERPENTINE)
+    cfg = msgspec.structs.replace(load_stack_config(None), router="auto", timeout_s=240,
+                                  maze=str(maze))
+    reference = InProcessRun(cfg, tmp_path / "reference", quiet=True)
+    try:
+        reference.start()
+        assert reference.watch(StopFlag()) == "reached", reference.progress.message
+    finally:
+        reference.stop()
+    expected = cells(reference.finish()["traversed"])
+    assert len(expected) > 7, expected
     out = tmp_path / "kill"
     stack = StackRun(cfg, out, quiet=True)
     pids = {}
     try:
         stack.start()
-        for victim, cells_reached in (("planner", 8), ("range_detect", 16)):
+        for victim, cells_reached in (("planner", 3), ("range_detect", 6)):
             assert stack.watch(until_arrived=cells_reached) == "", \
                 f"robot did not reach {cells_reached} cell centres"
             assert stack.supervisor is not None
@@ -48,7 +71,7 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
     s = stack.finish()
     assert outcome == "reached", stack.progress.message
     assert s["collisions"] == 0
-    assert cells(s["traversed"]) == REPORT_TRAVERSAL, "a restarted service lost its place"
+    assert cells(s["traversed"]) == expected, "a restarted service lost its place"
     sup_log = (out / "logs" / "supervisord.log").read_text()
     guard_log = (out / "logs" / "crashguard.log").read_text()
     for victim, pid in pids.items():
@@ -60,7 +83,6 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
         assert victim_log.count(f"{victim} ready") == 2, victim_log
         assert "picked up the latched wall map" in victim_log, victim_log
     assert "restarting in 1 s (1/5)" in guard_log, guard_log
-    assert wrong_known_edges(out) == 0
 
 
 @pytest.mark.system

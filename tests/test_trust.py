@@ -34,7 +34,7 @@ from mazebot.sim.node import clock_node
 
 from tests.harness import NS
 from tests.helpers import get_from
-from tests.stackcheck import REPORT_TRAVERSAL, cells
+from tests.stackcheck import cells
 from tests.test_node import odom, plan, scan
 
 SAMPLES: dict[str, msgspec.Struct] = {
@@ -171,7 +171,7 @@ class _Forger:
         self.done = False
 
     def maybe_forge(self, stamp_ns: int) -> None:
-        if self.done or stamp_ns < 20_000_000_000:
+        if self.done or stamp_ns < 5_000_000_000:
             return
         self.done = True
         ev = Event(stamp_ns=stamp_ns, kind="goal_reached", source="rogue", message="forged")
@@ -187,7 +187,9 @@ class _Forger:
 
 @pytest.mark.timeout(120)
 def test_forged_run_ending_events_change_nothing(tmp_path: Path) -> None:
-    cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=120)
+    maze = tmp_path / "corridor.txt"
+    maze.write_text("o---o---o---o---o\n| S           G |\no---o---o---o---o\n")
+    cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=120, maze=str(maze))
     stack = InProcessRun(cfg, tmp_path / "forged", quiet=True)
     forger = _Forger(stack.router)
     watcher = MemoryBus(stack.router, "watcher", namespace="bot")
@@ -201,7 +203,7 @@ def test_forged_run_ending_events_change_nothing(tmp_path: Path) -> None:
     s = stack.finish()
     assert forger.done, "the forger never sent its events"
     assert outcome == "reached" and s["collisions"] == 0, s["message"]
-    assert cells(s["traversed"]) == REPORT_TRAVERSAL
+    assert cells(s["traversed"]) == [(0, 0), (1, 0), (2, 0), (3, 0)]
     assert s["ignored_events"] == 3, s  # not the owner's twice, not at the goal once
 
 
