@@ -16,7 +16,6 @@ import msgspec
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from mazebot.common.bus import StopFlag
 from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.mazeio import parse_ascii
@@ -180,11 +179,7 @@ def test_physics_competition_run_is_proven_without_contact_and_speed_runs_the_op
                                   planner="dstar", sensing="lidar", maze=str(maze_file),
                                   router="auto", timeout_s=120)
     stack = InProcessRun(cfg, tmp_path / "run", quiet=True)
-    try:
-        stack.start()
-        outcome = stack.watch(StopFlag())
-    finally:
-        stack.stop()
+    outcome = stack.execute()
     s = stack.finish()
     assert outcome == "reached", stack.progress.message
     assert s["proven"] and s["collisions"] == 0 and s["task"] == "competition"

@@ -14,7 +14,6 @@ from typing import Any
 
 import msgspec
 import pytest
-from mazebot.common.bus import StopFlag
 from mazebot.common.messages import Plan
 from mazebot.services.launch.config import StackConfig, load_stack_config
 from mazebot.services.launch.inproc import InProcessRun
@@ -69,11 +68,7 @@ def memory_run(out: Path, *, quiet: bool = True, **changes: Any
     cfg: StackConfig = msgspec.structs.replace(load_stack_config(None), timeout_s=120,
                                                **changes)
     stack = InProcessRun(cfg, out, quiet=quiet)
-    try:
-        stack.start()
-        outcome = stack.watch(StopFlag())
-    finally:
-        stack.stop()
+    outcome = stack.execute()
     return outcome, stack, stack.finish()
 
 
@@ -218,11 +213,7 @@ def test_a_maze_without_a_path_ends_with_no_path_and_a_clear_message(tmp_path: P
 def test_a_run_past_its_timeout_stops_cleanly_and_fails(tmp_path: Path) -> None:
     cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=0.5)
     stack = InProcessRun(cfg, tmp_path / "short", quiet=True)
-    try:
-        stack.start()
-        outcome = stack.watch(StopFlag())
-    finally:
-        stack.stop()
+    outcome = stack.execute()
     s = stack.finish()
     assert outcome == "timeout" and s["outcome"] == "timeout" and s["reached"] is False, s
     assert not [w.service for w in stack.workers if w.is_alive()], "a service kept running"

@@ -195,11 +195,7 @@ def test_forged_run_ending_events_change_nothing(tmp_path: Path) -> None:
     watcher = MemoryBus(stack.router, "watcher", namespace="bot")
     watcher.subscribe_raw("bot/planner", lambda k, d, ts: forger.maybe_forge(
         json.loads(d)["stamp_ns"]))
-    try:
-        stack.start()
-        outcome = stack.watch(StopFlag())
-    finally:
-        stack.stop()
+    outcome = stack.execute()
     s = stack.finish()
     assert forger.done, "the forger never sent its events"
     assert outcome == "reached" and s["collisions"] == 0, s["message"]
@@ -215,11 +211,7 @@ def test_the_simulator_stops_stepping_at_its_simulated_time_limit_and_says_so(
 
     cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=60, max_sim_s=3.0)
     stack = InProcessRun(cfg, tmp_path / "limit", quiet=True)
-    try:
-        stack.start()
-        outcome = stack.watch(StopFlag())
-    finally:
-        stack.stop()
+    outcome = stack.execute()
     assert outcome == "timeout" and "simulated-time limit 3s" in stack.progress.message
     rec = read_run([tmp_path / "limit" / "run.mcap"], "bot")
     assert max(o.stamp_ns for o in rec.odoms) == 3_000_000_000, "stepped past the limit"

@@ -156,6 +156,15 @@ class StackRun:
         return f"the router could not start: {self.supervisor.last_log_line('router')} " \
                f"(see {path})"
 
+    def execute(self, stop: StopFlag | None = None) -> str:
+        """Start, follow the run to its end and stop everything, whatever happens: the
+        outcome (tests and embedders; ``mazebot run`` adds its messages around it)."""
+        try:
+            self.start()
+            return self.watch(stop)
+        finally:
+            self.stop()
+
     def watch(self, stop: StopFlag | None = None, *, until_arrived: int | None = None) -> str:
         """Follow the run until it ends (returns the outcome) or, with ``until_arrived``, until
         the robot has reached that many cell centres (returns "")."""

@@ -133,12 +133,9 @@ class Tracker:
         path = self.path
         if path is None:
             status = "no_path"
-            if not self._no_path_announced:
-                self._no_path_announced = True
-                events.append(self._event(stamp, "no_path", cell, odom,
-                                          f"no path from cell {cell} to the goal "
-                                          f"{_cells(self.goals)}: every route is walled off "
-                                          "(the queue ran empty); stopping"))
+            events += self._no_path(stamp, cell, odom,
+                                    f"to the goal {_cells(self.goals)}: every route is "
+                                    "walled off (the queue ran empty); stopping")
         else:
             self._no_path_announced = False
             if cell in self.goals:
@@ -197,11 +194,8 @@ class Tracker:
         path = self.path
         if path is None:
             status = "no_path"
-            if not self._no_path_announced:
-                self._no_path_announced = True
-                events.append(self._event(stamp, "no_path", cell, odom,
-                                          f"no path from cell {cell} in phase {m.phase}: "
-                                          "every route is walled off; stopping"))
+            events += self._no_path(stamp, cell, odom, f"in phase {m.phase}: every route is "
+                                    "walled off; stopping")
         else:
             self._no_path_announced = False
             if self._centre_reached and len(path) > 1:
@@ -269,6 +263,13 @@ class Tracker:
             out.append(self._event(stamp, "phase", at, odom,
                                    f"phase {phase} at cell {at} (t={stamp / 1e9:.1f}s)"))
         return out
+
+    def _no_path(self, stamp: int, cell: Cell, odom: Odometry, why: str) -> list[Event]:
+        """The no_path event, once each time the last path is lost."""
+        if self._no_path_announced:
+            return []
+        self._no_path_announced = True
+        return [self._event(stamp, "no_path", cell, odom, f"no path from cell {cell} {why}")]
 
     def _event(self, stamp: int, kind: str, cell: Cell, odom: Odometry, message: str) -> Event:
         return Event(stamp_ns=stamp, kind=kind, source=self.source,  # type: ignore[arg-type]
