@@ -11,7 +11,6 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from mazebot.common.bus import StopFlag
 from mazebot.services.launch.config import load_stack_config
 from mazebot.services.launch.inproc import InProcessRun
 from mazebot.services.launch.run import StackRun, gaps_line
@@ -43,11 +42,7 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
     cfg = msgspec.structs.replace(load_stack_config(None), router="auto", timeout_s=240,
                                   maze=str(maze))
     reference = InProcessRun(cfg, tmp_path / "reference", quiet=True)
-    try:
-        reference.start()
-        assert reference.watch(StopFlag()) == "reached", reference.progress.message
-    finally:
-        reference.stop()
+    assert reference.execute() == "reached", reference.progress.message
     expected = cells(reference.finish()["traversed"])
     assert len(expected) > 7, expected
     out = tmp_path / "kill"
