@@ -110,7 +110,16 @@ def test_realtime_node_answers_each_odom_and_its_watchdog_stops(bus: Bus, servic
     assert cmd.linear_mps == 0.0 == cmd.angular_radps
     plan_pub.put(Plan(stamp_ns=1 * TICK_NS, status="exploring", path=[(0, 0), (1, 0)],
                       next_x_m=1.5, next_y_m=0.5, planner="test"))
-    for k in range(1, 7):  # the plan of tick 1 stays fresh for 0.5 s
+    # Odometry and plans reach the controller on separate subscribers, so the plan may
+    # come after the next odometry: odometry of tick 1 again (realtime answers every one)
+    # until the controller acts on the plan.
+    for _ in range(50):
+        odom_pub.put(odom(1))
+        if next_command(bus, TICK_NS).linear_mps > 0.0:
+            break
+    else:
+        raise AssertionError("the controller never acted on the plan of tick 1")
+    for k in range(2, 7):  # the plan of tick 1 stays fresh for 0.5 s
         odom_pub.put(odom(k))
         cmd = next_command(bus, k * TICK_NS)
         assert cmd.linear_mps > 0.0, f"tick {k}: {cmd}"
