@@ -180,7 +180,7 @@ def test_physics_competition_run_is_proven_without_contact_and_speed_runs_the_op
                                   router="auto", timeout_s=120)
     stack = InProcessRun(cfg, tmp_path / "run", quiet=True)
     outcome = stack.execute()
-    s = stack.finish()
+    s = stack.finish(figures=False)
     assert outcome == "reached", stack.progress.message
     assert s["proven"] and s["collisions"] == 0 and s["task"] == "competition"
     true = parse_ascii(SMALL)

@@ -69,7 +69,7 @@ def memory_run(out: Path, *, quiet: bool = True, **changes: Any
                                                **changes)
     stack = InProcessRun(cfg, out, quiet=quiet)
     outcome = stack.execute()
-    return outcome, stack, stack.finish()
+    return outcome, stack, stack.finish(figures=False)
 
 
 _FLAGS = {"--planner": "planner", "--sensing": "sensing"}
@@ -214,7 +214,7 @@ def test_a_run_past_its_timeout_stops_cleanly_and_fails(tmp_path: Path) -> None:
     cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=0.5)
     stack = InProcessRun(cfg, tmp_path / "short", quiet=True)
     outcome = stack.execute()
-    s = stack.finish()
+    s = stack.finish(figures=False)
     assert outcome == "timeout" and s["outcome"] == "timeout" and s["reached"] is False, s
     assert not [w.service for w in stack.workers if w.is_alive()], "a service kept running"
     assert read_bag(tmp_path / "short" / "run.mcap").complete, "the recording was finished"

@@ -43,7 +43,7 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
                                   maze=str(maze))
     reference = InProcessRun(cfg, tmp_path / "reference", quiet=True)
     assert reference.execute() == "reached", reference.progress.message
-    expected = cells(reference.finish()["traversed"])
+    expected = cells(reference.finish(figures=False)["traversed"])
     assert len(expected) > 7, expected
     out = tmp_path / "kill"
     stack = StackRun(cfg, out, quiet=True)
@@ -63,7 +63,7 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
         after = {v: stack.supervisor.process(v)["pid"] for v in pids}
     finally:
         stack.stop()
-    s = stack.finish()
+    s = stack.finish(figures=False)
     assert outcome == "reached", stack.progress.message
     assert s["collisions"] == 0
     assert cells(s["traversed"]) == expected, "a restarted service lost its place"
@@ -130,7 +130,7 @@ def test_a_killed_simulator_fails_the_run_naming_it(tmp_path: Path) -> None:
     assert stack.progress.message.startswith("sim exited and was not restarted"), \
         stack.progress.message
     assert "sim exited unexpectedly" in guard.read_text()
-    s = stack.finish()
+    s = stack.finish(figures=False)
     assert s["reached"] is False and s["outcome"] == "failed"
 
 
@@ -165,7 +165,7 @@ def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: 
         restarted = stack.supervisor.process("recorder")["pid"] != pid
     finally:
         stack.stop()
-    s = stack.finish()
+    s = stack.finish(figures=False)
     assert outcome == "reached", stack.progress.message
     assert restarted, "the crash guard did not restart the recorder"
     assert cells(s["traversed"]) == [(0, 0), (1, 0), (2, 0), (3, 0)]

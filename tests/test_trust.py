@@ -196,7 +196,7 @@ def test_forged_run_ending_events_change_nothing(tmp_path: Path) -> None:
     watcher.subscribe_raw("bot/planner", lambda k, d, ts: forger.maybe_forge(
         json.loads(d)["stamp_ns"]))
     outcome = stack.execute()
-    s = stack.finish()
+    s = stack.finish(figures=False)
     assert forger.done, "the forger never sent its events"
     assert outcome == "reached" and s["collisions"] == 0, s["message"]
     assert cells(s["traversed"]) == [(0, 0), (1, 0), (2, 0), (3, 0)]

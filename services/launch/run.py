@@ -295,8 +295,9 @@ class StackRun:
             print(text, flush=True)
 
     # ----- results -------------------------------------------------------------------------
-    def finish(self) -> dict[str, Any]:
-        """Summarise from the recording; writes summary.json and run.png."""
+    def finish(self, *, figures: bool = True) -> dict[str, Any]:
+        """Summarise from the recording; writes summary.json and, with ``figures``, run.png
+        and pid.png."""
         rec = read_run(recordings(self.out), self.cfg.namespace)
         summary = summarize(rec, self.maze, planner=self.cfg.planner + (
             "+diagonal" if self.cfg.diagonal else ""), sensing=self.cfg.sensing,
@@ -313,6 +314,8 @@ class StackRun:
         # One line per cell: [x, y] rather than three lines.
         text = re.sub(r"\[\s+(-?\d+),\s+(-?\d+)\s+\]", r"[\1, \2]", text)
         (self.out / "summary.json").write_text(text + "\n")
+        if not figures:
+            return summary
         known = self.maze.unknown_copy()
         if rec.last_map is not None:
             known.update_from_wallmap(rec.last_map)
