@@ -113,20 +113,8 @@ class Tracker:
         if self.mission is not None:
             return self._mission_step(odom, stamp, cell)
         if self._planned_for != (cell, self.map_version):
-            self.path = self.planner.plan(self.known, cell, self.goals)
-            self.replans += 1
-            self._planned_for = (cell, self.map_version)
-            nxt = self.path[1] if self.path is not None and len(self.path) > 1 else None
-            if self._committed is not None and nxt != self._committed:
-                # path[1] changed after the robot left the centre: back to the centre first.
-                self._centre_reached = False
-                self._committed = None
-        cx, cy = self.known.cell_center(cell)
-        if math.hypot(odom.x_m - cx, odom.y_m - cy) <= self.arrive_tol_m:
-            self._centre_reached = True
-            self.arrived = cell
-        if self.arrived is None:
-            self.arrived = cell
+            self._adopt(cell, self.planner.plan(self.known, cell, self.goals))
+        cx, cy = self._arrive(odom, cell)
         events: list[Event] = []
         waypoint = (cx, cy)
         status: PlanStatus = "exploring"
@@ -155,15 +143,30 @@ class Tracker:
                     diagonal=self.planner.diagonal, arrived=self.arrived)
         return TickOutput(plan, events)
 
-    def _replan(self, cell: Cell) -> None:
-        assert self.mission is not None
-        self.path = self.mission.plan(self.known, cell)
+    def _adopt(self, cell: Cell, path: list[Cell] | None) -> None:
+        """Take a path just planned from ``cell``."""
+        self.path = path
         self.replans += 1
         self._planned_for = (cell, self.map_version)
-        nxt = self.path[1] if self.path is not None and len(self.path) > 1 else None
+        nxt = path[1] if path is not None and len(path) > 1 else None
         if self._committed is not None and nxt != self._committed:
+            # path[1] changed after the robot left the centre: back to the centre first.
             self._centre_reached = False
             self._committed = None
+
+    def _arrive(self, odom: Odometry, cell: Cell) -> tuple[float, float]:
+        """Note the robot reaching its cell's centre; the centre (map frame, m)."""
+        cx, cy = self.known.cell_center(cell)
+        if math.hypot(odom.x_m - cx, odom.y_m - cy) <= self.arrive_tol_m:
+            self._centre_reached = True
+            self.arrived = cell
+        if self.arrived is None:
+            self.arrived = cell
+        return cx, cy
+
+    def _replan(self, cell: Cell) -> None:
+        assert self.mission is not None
+        self._adopt(cell, self.mission.plan(self.known, cell))
 
     def _mission_step(self, odom: Odometry, stamp: int, cell: Cell) -> TickOutput:
         """One tick of the competition task (see the module doc)."""
@@ -171,13 +174,7 @@ class Tracker:
         assert m is not None
         events: list[Event] = []
         changes = len(m.changes)
-        cx, cy = self.known.cell_center(cell)
-        at_centre = math.hypot(odom.x_m - cx, odom.y_m - cy) <= self.arrive_tol_m
-        if at_centre:
-            self._centre_reached = True
-            self.arrived = cell
-        if self.arrived is None:
-            self.arrived = cell
+        cx, cy = self._arrive(odom, cell)
         if m.phase == "speed_run":
             return self._speed_step(odom, stamp, cell, changes)
         if self._planned_for != (cell, self.map_version):
