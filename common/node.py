@@ -147,7 +147,7 @@ class Joiner:
         stamp = int(msg.stamp_ns)
         if name in self.companions:
             self._companion(name, stamp, msg)
-            return self._companion_came(stamp) if self.lockstep else None
+            return self._complete(stamp) if self.lockstep else None
         self.latest[name] = msg
         if not self.lockstep:
             if name != self.trigger:
@@ -157,15 +157,9 @@ class Joiner:
             return self._ready(stamp, msgs)
         if stamp in self._answers:
             return Ready(stamp, {}, repeat=True) if name == self.trigger else None
-        slot = self._pending.setdefault(stamp, {})
-        slot[name] = msg
+        self._pending.setdefault(stamp, {})[name] = msg
         _trim(self._pending, self.keep)
-        if self.trigger in slot and all(k in slot for k in self.joined):
-            if self._announced_missing(stamp, slot[self.trigger]):
-                return None  # its companion is on the way
-            del self._pending[stamp]
-            return self._ready(stamp, slot)
-        return None
+        return self._complete(stamp)
 
     def _announced_missing(self, stamp: int, trigger: Any) -> bool:
         """The trigger says a companion belongs to its tick (odometry's ``with_scan``) and it
@@ -173,11 +167,15 @@ class Joiner:
         return bool(self.companions and getattr(trigger, "with_scan", False)
                     and not self._extra.get(stamp))
 
-    def _companion_came(self, stamp: int) -> Ready | None:
+    def _complete(self, stamp: int) -> Ready | None:
+        """The tick ``stamp`` if the trigger and every joined input are in, and its
+        announced companion too."""
         slot = self._pending.get(stamp)
         if (slot is None or self.trigger not in slot
                 or not all(k in slot for k in self.joined)):
             return None
+        if self._announced_missing(stamp, slot[self.trigger]):
+            return None  # its companion is on the way
         del self._pending[stamp]
         return self._ready(stamp, slot)
 
