@@ -149,7 +149,9 @@ def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: 
     written: a recorder killed mid-run and restarted leaves a gap of at most that, and the
     run reports it."""
     maze = tmp_path / "corridor.txt"
-    maze.write_text("o---o---o---o---o\n| S           G |\no---o---o---o---o\n")
+    edge = "o" + "---o" * 6
+    # Long enough that the kill lands mid-run even when this process reads the bus late.
+    maze.write_text(f"{edge}\n| S{' ' * 19}G |\n{edge}\n")
     cfg = msgspec.structs.replace(load_stack_config(None), router="auto", timeout_s=120,
                                   maze=str(maze), planner="astar")
     out = tmp_path / "reckill"
@@ -161,14 +163,22 @@ def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: 
         stack.supervisor.wait_running(["recorder"], timeout_s=10)  # past startsecs
         pid = stack.supervisor.process("recorder")["pid"]
         os.kill(pid, signal.SIGKILL)
+        sup = stack.supervisor
+
+        def restarted() -> bool:
+            info = sup.process("recorder")
+            return info["pid"] not in (0, pid) and info["statename"] == "RUNNING"
+
+        # supervisord notices the death on its next loop and the guard waits its delay, so
+        # the old pid may still be listed for a moment: wait for a new one.
+        wait_until(restarted, timeout_s=30, interval_s=0.1,
+                   what="the crash guard to restart the killed recorder")
         outcome = stack.watch()
-        restarted = stack.supervisor.process("recorder")["pid"] != pid
     finally:
         stack.stop()
     s = stack.finish(figures=False)
     assert outcome == "reached", stack.progress.message
-    assert restarted, "the crash guard did not restart the recorder"
-    assert cells(s["traversed"]) == [(0, 0), (1, 0), (2, 0), (3, 0)]
+    assert cells(s["traversed"]) == [(i, 0) for i in range(6)]
     assert (out / "run.1.mcap").exists(), "the restarted recorder writes run.1.mcap"
     lost = sum(b - a for a, b in s["recording_gaps"])
     assert lost <= 1.0 + 0.1, s["recording_gaps"]
