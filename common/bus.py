@@ -15,7 +15,7 @@ import signal
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from types import FrameType
 from typing import Any, ClassVar, Literal
 
@@ -59,8 +59,13 @@ class BusConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     tls_private_key: str = ""
 
 
-def zenoh_config(cfg: BusConfig, *, identity: str = "") -> zenoh.Config:
-    """The zenoh.Config of a client or peer session joining as ``identity``."""
+def zenoh_config(cfg: BusConfig, *, identity: str = "",
+                 max_rate_hz: Mapping[str, float] | None = None) -> zenoh.Config:
+    """The zenoh.Config of a client or peer session joining as ``identity``.
+
+    ``max_rate_hz`` maps keys to the most samples a second this session takes in on each
+    (zenoh's ingress downsampling: the rest are dropped inside zenoh, before any Python
+    callback runs). For a subscriber that needs a state, not every sample of it."""
     from .security import client_auth
 
     conf = zenoh.Config()
@@ -78,6 +83,11 @@ def zenoh_config(cfg: BusConfig, *, identity: str = "") -> zenoh.Config:
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("scouting/delay", "0")
     conf.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
+    rules = [{"key_expr": k, "freq": float(hz)} for k, hz in (max_rate_hz or {}).items()
+             if hz > 0]
+    if rules:
+        conf.insert_json5("downsampling", json.dumps(
+            [{"id": "max_rate", "flows": ["ingress"], "messages": ["put"], "rules": rules}]))
     return conf
 
 
@@ -372,9 +382,12 @@ class Bus(BaseBus):
     :class:`Interrupted`."""
 
     def __init__(self, cfg: BusConfig, service: str, *,
-                 connect_timeout_s: float | None = None, stop: StopFlag | None = None) -> None:
+                 connect_timeout_s: float | None = None, stop: StopFlag | None = None,
+                 max_rate_hz: Mapping[str, float] | None = None) -> None:
         super().__init__(service, cfg.namespace)
         self.cfg = cfg
+        #: Keys this session takes in at most so often (see :func:`zenoh_config`).
+        self.max_rate_hz = dict(max_rate_hz or {})
         self.connect_timeout_s = connect_timeout_s
         self.stop = stop
         self._session: zenoh.Session | None = None
@@ -383,7 +396,8 @@ class Bus(BaseBus):
     # ----- lifecycle ----------------------------------------------------------------------
     def __enter__(self) -> Bus:
         if self.cfg.mode != "client":
-            self._session = zenoh.open(zenoh_config(self.cfg, identity=self.service))
+            self._session = zenoh.open(zenoh_config(self.cfg, identity=self.service,
+                                                    max_rate_hz=self.max_rate_hz))
             return self
         if self.connect_timeout_s is not None and not self.connect_timeout_s > 0:
             raise MazebotError(f"connect timeout must be > 0, got {self.connect_timeout_s}")
@@ -406,7 +420,7 @@ class Bus(BaseBus):
             attempt_s = CONNECT_ATTEMPTS_S[min(n, len(CONNECT_ATTEMPTS_S) - 1)]
             if deadline is not None:
                 attempt_s = min(attempt_s, deadline - time.monotonic())
-            conf = zenoh_config(self.cfg, identity=self.service)
+            conf = zenoh_config(self.cfg, identity=self.service, max_rate_hz=self.max_rate_hz)
             conf.insert_json5("connect/timeout_ms", str(max(1, int(attempt_s * 1000))))
             conf.insert_json5("connect/exit_on_failure", "true")
             try:

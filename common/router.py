@@ -9,6 +9,7 @@ import json
 import logging
 import os
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 
 import zenoh
@@ -32,12 +33,22 @@ def _endpoints(conf: zenoh.Config, key: str) -> list[str]:
     return [str(e) for e in raw] if isinstance(raw, list) else []
 
 
+SAMPLED_PROTOCOL = "unixsock-stream"
+
+
 def router_config(config_file: Path, *, secrets: Path, name: str = "router",
                   listen: list[str] | None = None,
-                  connect: list[str] | None = None) -> zenoh.Config:
+                  connect: list[str] | None = None, sampled_socket: str = "",
+                  sample: Mapping[str, float] | None = None) -> zenoh.Config:
     """A router config from a JSON5 file, with listen/connect endpoints overridden, the
     authentication and access control of ``secrets`` (as the identity ``name`` towards other
     routers) and, when an endpoint is ``tls/``, mutual TLS with ``name``'s certificate.
+
+    ``sampled_socket``: also listen on that Unix socket, and send the clients connected
+    there each key of ``sample`` at most that many times a second (zenoh's egress
+    downsampling, which selects links by protocol: so no other endpoint may be a Unix
+    socket). A live view connects there: what it would drop anyway is never written to it,
+    and costs the lockstep pipeline nothing on a busy machine.
 
     Refused (ConfigError): an endpoint beyond loopback that is not ``tls/``."""
     try:
@@ -49,6 +60,22 @@ def router_config(config_file: Path, *, secrets: Path, name: str = "router",
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if sampled_socket:
+        taken = [ep for ep in _endpoints(conf, "listen/endpoints")
+                 if S.endpoint_host(ep)[0] == SAMPLED_PROTOCOL]
+        if taken:
+            raise ConfigError(f"{config_file}: listens on {taken[0]}: a Unix socket endpoint "
+                              "cannot be used with --sampled-socket (its clients are the "
+                              "sampled ones)")
+        free_socket_path(Path(sampled_socket))
+        conf.insert_json5("listen/endpoints", json.dumps(
+            [*_endpoints(conf, "listen/endpoints"), f"{SAMPLED_PROTOCOL}/{sampled_socket}"]))
+        rules = [{"key_expr": k, "freq": float(hz)} for k, hz in (sample or {}).items()
+                 if hz > 0]
+        if rules:
+            conf.insert_json5("downsampling", json.dumps(
+                [{"id": "sampled_clients", "link_protocols": [SAMPLED_PROTOCOL],
+                  "flows": ["egress"], "messages": ["put"], "rules": rules}]))
     listening = _endpoints(conf, "listen/endpoints")
     dialled = _endpoints(conf, "connect/endpoints")
     S.check_listen(listening, what=f"{config_file} (listen)")
@@ -66,6 +93,42 @@ def router_config(config_file: Path, *, secrets: Path, name: str = "router",
     return conf
 
 
+def free_socket_path(path: Path) -> None:
+    """Make ``path`` free for a new Unix socket: a socket file nobody accepts on (a router
+    that was killed) is removed; anything else there is a ConfigError."""
+    import socket
+    import stat
+
+    try:
+        mode = path.lstat().st_mode
+    except FileNotFoundError:
+        return
+    if not stat.S_ISSOCK(mode):
+        raise ConfigError(f"--sampled-socket {path}: exists and is not a socket")
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
+        try:
+            probe.connect(str(path))
+        except (ConnectionRefusedError, FileNotFoundError):
+            path.unlink(missing_ok=True)
+            return
+    raise ConfigError(f"--sampled-socket {path}: another router is listening there")
+
+
+def parse_sample(items: list[str] | None) -> dict[str, float]:
+    """``KEY=HZ`` flags -> {key: hz}; a malformed one is a ConfigError naming it."""
+    out: dict[str, float] = {}
+    for item in items or []:
+        key, sep, hz = item.rpartition("=")
+        try:
+            rate = float(hz)
+        except ValueError:
+            rate = -1.0
+        if not sep or not key or not rate > 0:
+            raise ConfigError(f"--sample {item}: expected KEY=HZ with HZ > 0")
+        out[key] = rate
+    return out
+
+
 def resolve_secrets(secrets: Path | None, *, namespace: str) -> Path:
     """The router's secrets folder: ``secrets`` (generated for ``namespace`` when it holds
     none yet), or $MAZEBOT_SECRETS; neither is a ConfigError: a router never runs open."""
@@ -81,9 +144,10 @@ def resolve_secrets(secrets: Path | None, *, namespace: str) -> Path:
 
 
 def main(config_file: Path, *, secrets: Path, name: str = "router",
-         listen: list[str] | None = None, connect: list[str] | None = None) -> int:
+         listen: list[str] | None = None, connect: list[str] | None = None,
+         sampled_socket: str = "", sample: Mapping[str, float] | None = None) -> int:
     conf = router_config(config_file, secrets=secrets, name=name, listen=listen,
-                         connect=connect)
+                         connect=connect, sampled_socket=sampled_socket, sample=sample)
     stop = StopFlag().install()
     with zenoh.open(conf) as session:
         log.info("router %s listening on %s", session.zid(), listen or "config endpoints")
@@ -113,13 +177,20 @@ def cli(argv: list[str] | None = None) -> int:
                         "certificate towards other routers (multi-host: the host name)")
     p.add_argument("--namespace", default="bot",
                    help="namespace of freshly generated credentials (default bot)")
+    p.add_argument("--sampled-socket", default="", metavar="PATH",
+                   help="also listen on this Unix socket; its clients get each --sample key "
+                        "at most at its rate (a live view)")
+    p.add_argument("--sample", action="append", metavar="KEY=HZ",
+                   help="with --sampled-socket: the most samples per second of KEY sent "
+                        "there (repeatable)")
     p.add_argument("--log-level", default="INFO")
     a = p.parse_args(argv)
     configure_logging(a.log_level)
     try:
         config = a.config or deploy_path("zenoh/router.json5", config_dir=a.config_dir)
         secrets = resolve_secrets(a.secrets, namespace=a.namespace)
-        return main(config, secrets=secrets, name=a.name, listen=a.listen, connect=a.connect)
+        return main(config, secrets=secrets, name=a.name, listen=a.listen, connect=a.connect,
+                    sampled_socket=a.sampled_socket, sample=parse_sample(a.sample))
     except ConfigError as e:
         print(f"mazebot router: error: {e}", file=sys.stderr)
         return 2

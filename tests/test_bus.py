@@ -4,6 +4,8 @@ decoded; malformed payloads are counted and dropped; liveliness and latched stat
 from __future__ import annotations
 
 import sys
+import threading
+import time
 from pathlib import Path
 
 import msgspec
@@ -20,7 +22,7 @@ from mazebot.common.messages import (
     VelocityCommand,
 )
 
-from tests.helpers import start_process
+from tests.helpers import free_port, mazebot_cmd, start_process
 
 
 def sample(topic: T.Topic, stamp: int) -> object:
@@ -133,3 +135,81 @@ def test_each_session_joins_as_its_own_identity(bus: Bus, bus_config: BusConfig,
             # One session's samples arrive in order: the forged odom, had it passed, first.
             assert get_from(seen, timeout_s=10, what="the controller's cmd_vel") \
                 == ("test/cmd_vel", b"allowed")
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_a_rate_limited_key_is_sampled_inside_zenoh_and_the_others_arrive_in_full(
+        bus: Bus, bus_config: BusConfig) -> None:
+    """What the live view relies on: ``max_rate_hz`` thins one key before any Python runs
+    and leaves every other key alone."""
+    odom_key, plan_key = T.ODOM.key(bus_config.namespace), T.PLANNER.key(bus_config.namespace)
+    n, hz = 200, 5.0
+    got: list[tuple[str, bytes]] = []
+    last_plan = threading.Event()
+    with Bus(bus_config, "sampled", max_rate_hz={odom_key: hz}) as sampled:
+        def on_sample(key: str, data: bytes, _ts: int | None) -> None:
+            got.append((key, data))
+            if key == plan_key and msgspec.json.decode(data)["stamp_ns"] == n:
+                last_plan.set()
+
+        sampled.subscribe_raw(T.all_topics_key(bus_config.namespace), on_sample)
+        sampled.declare_alive()  # after its subscription: seen once the router has both
+        assert not bus.wait_alive(["sampled"], timeout_s=10), "the sampled session's token"
+        odom, plan = bus.publisher(T.ODOM), bus.publisher(T.PLANNER)
+        t0 = time.monotonic()
+        for k in range(1, n + 1):
+            odom.put(sample(T.ODOM, k))
+            plan.put(sample(T.PLANNER, k))
+        elapsed = time.monotonic() - t0
+        assert last_plan.wait(10), "the last plan at the rate-limited session"
+    odoms = [k for k, _ in got if k == odom_key]
+    plans = [k for k, _ in got if k == plan_key]
+    assert len(plans) == n
+    # zenoh passes the first sample and then at most one per 1/hz seconds.
+    assert 1 <= len(odoms) <= 2 + elapsed * hz, (len(odoms), elapsed)
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_the_router_thins_keys_for_its_sampled_socket_only(tmp_path: Path) -> None:
+    """``mazebot router --sampled-socket``: a client on the socket (the live view)
+    authenticates and gets the sampled key thinned by the router; a TCP client on the same
+    router gets every sample."""
+    tcp, sock = f"tcp/127.0.0.1:{free_port()}", tmp_path / "view.sock"
+    odom_key = T.ODOM.key("test")
+    proc = start_process("router", mazebot_cmd(
+        "router", "--listen", tcp, "--sampled-socket", str(sock), "--sample", f"{odom_key}=5"),
+        log_dir=tmp_path)
+    try:
+        proc.wait_for_line("router ready", timeout_s=20)
+        n = 200
+        counts: dict[str, list[str]] = {"socket": [], "tcp": []}
+        done = {name: threading.Event() for name in counts}
+        cfgs = {"socket": BusConfig(connect=[f"unixsock-stream/{sock}"], namespace="test"),
+                "tcp": BusConfig(connect=[tcp], namespace="test")}
+        with Bus(cfgs["tcp"], "pytest") as pub, Bus(cfgs["socket"], "viewer") as viewer, \
+                Bus(cfgs["tcp"], "listener") as listener:
+            for name, b in (("socket", viewer), ("tcp", listener)):
+                def on_sample(key: str, data: bytes, _ts: int | None, name: str = name) -> None:
+                    counts[name].append(key)
+                    if key.endswith("/planner") and msgspec.json.decode(data)["stamp_ns"] == n:
+                        done[name].set()
+
+                b.subscribe_raw("test/**", on_sample)
+                b.declare_alive()
+            assert not pub.wait_alive(["viewer", "listener"], timeout_s=10), "both tokens"
+            odom, plan = pub.publisher(T.ODOM), pub.publisher(T.PLANNER)
+            t0 = time.monotonic()
+            for k in range(1, n + 1):
+                odom.put(sample(T.ODOM, k))
+                plan.put(sample(T.PLANNER, k))
+            elapsed = time.monotonic() - t0
+            for name, ev in done.items():
+                assert ev.wait(10), f"the last plan at the {name} client"
+    finally:
+        assert proc.stop() == 0, proc.log_text()[-2000:]
+    for name, keys in counts.items():
+        assert keys.count(T.PLANNER.key("test")) == n, name
+    assert counts["tcp"].count(odom_key) == n
+    assert 1 <= counts["socket"].count(odom_key) <= 2 + elapsed * 5

@@ -141,3 +141,30 @@ def test_every_derived_channel_is_served() -> None:
             client.wait_channels([f"{NS}/{c}" for c in CHANNELS], timeout_s=5)
     finally:
         view.close()
+
+
+def test_a_sampled_scene_gives_no_status_for_a_plan_whose_odometry_it_missed() -> None:
+    """Odometry reaches the live view sampled: a status computed without its tick's pose
+    would show a cross-track error of 0; it is left out instead, and the moves still count."""
+    from mazebot.common import topics as T
+    from mazebot.common.messages import Plan
+    from mazebot.services.recorder.foxglove import FoxgloveScene
+
+    def plan(stamp: int, cell: tuple[int, int]) -> Plan:
+        return Plan(stamp_ns=stamp, status="exploring", path=[cell, (cell[0] + 1, 0)],
+                    next_x_m=cell[0] + 1.5, next_y_m=0.5, planner="seed", cell=cell,
+                    arrived=cell)
+
+    def statuses(scene: FoxgloveScene, msg: Plan) -> list[dict[str, Any]]:
+        return [json.loads(d.data) for d in scene.on_message(T.PLANNER, msg)
+                if d.channel == "foxglove/status"]
+
+    full, sampled = FoxgloveScene(), FoxgloveScene(sampled=True)
+    for scene in (full, sampled):
+        scene.on_message(T.ODOM, Odometry(stamp_ns=1, x_m=0.5, y_m=0.6, yaw_rad=0.0))
+    assert statuses(full, plan(1, (0, 0))) and statuses(sampled, plan(1, (0, 0)))
+    assert statuses(full, plan(2, (1, 0)))  # the recorder's scene: every plan
+    assert statuses(sampled, plan(2, (1, 0))) == []  # tick 2's odometry was not seen
+    sampled.on_message(T.ODOM, Odometry(stamp_ns=3, x_m=1.5, y_m=0.6, yaw_rad=0.0))
+    (status,) = statuses(sampled, plan(3, (1, 0)))
+    assert status["moves"] == 1 and status["cross_track_m"] != 0.0

@@ -5,16 +5,19 @@ without reST markup, and ``mazebot run``'s progress line."""
 from __future__ import annotations
 
 import io
+import socket
 import subprocess
 from pathlib import Path
 
 import msgspec
 import pytest
 from mazebot.common.cli import main
+from mazebot.common.errors import ConfigError
 from mazebot.common.helptext import install, plain
 from mazebot.common.maze import Maze
 from mazebot.common.messages import Plan
-from mazebot.services.launch.config import load_stack_config, stack_plan
+from mazebot.common.router import free_socket_path, parse_sample, router_config
+from mazebot.services.launch.config import load_stack_config, stack_plan, view_socket
 from mazebot.services.launch.progress import LiveLine, cells_known
 
 from tests.helpers import mazebot_cmd, python_env
@@ -88,3 +91,68 @@ def test_the_progress_line_is_redrawn_in_place_with_cells_known() -> None:
     off.on_message(plan, 1)
     off.newline()
     assert quiet.getvalue() == ""
+
+
+def test_the_stack_gives_the_view_a_sampled_socket_on_its_router(tmp_path: Path) -> None:
+    on = msgspec.structs.replace(load_stack_config(None), router="auto",
+                                 services=[*load_stack_config(None).services, "view"])
+    progs = {p.name: p.command for p in stack_plan(on, tmp_path / "run").programs}
+    sock = str((tmp_path / "run").resolve() / "view.sock")
+    router, view = progs["router"], progs["view"]
+    assert router[router.index("--sampled-socket") + 1] == sock
+    samples = {router[i + 1] for i, w in enumerate(router) if w == "--sample"}
+    assert samples == {f"bot/{k}=20" for k in ("odom", "scan", "obstacles", "cmd_vel",
+                                                "recorder/ack")}
+    assert view[view.index("--connect") + 1] == f"unixsock-stream/{sock}"
+    # Every other service joins over TCP: the router thins only the socket's link.
+    assert progs["planner"][progs["planner"].index("--connect") + 1].startswith("tcp/")
+
+
+def test_a_view_taking_every_sample_joins_over_tcp(tmp_path: Path) -> None:
+    conf = tmp_path / "conf"
+    conf.mkdir()
+    (conf / "view.toml").write_text("sample_hz = 0\n")
+    cfg = msgspec.structs.replace(load_stack_config(None, config_dir=conf), router="auto")
+    cfg = msgspec.structs.replace(cfg, services=[*cfg.services, "view"])
+    progs = {p.name: p.command for p in stack_plan(cfg, tmp_path / "run").programs}
+    assert "--sampled-socket" not in progs["router"]
+    assert progs["view"][progs["view"].index("--connect") + 1].startswith("tcp/")
+
+
+def test_a_run_folder_too_deep_for_a_socket_address_gets_a_short_socket(tmp_path: Path
+                                                                        ) -> None:
+    deep = tmp_path.joinpath(*["d" * 40] * 4)
+    path = view_socket(deep)
+    assert len(str(path).encode()) <= 100 and path.name.startswith("mazebot-view-")
+    assert view_socket(deep) == path and view_socket(deep / "other") != path
+
+
+def test_sampled_socket_errors_name_the_flag(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="--sample bot/odom: expected KEY=HZ"):
+        parse_sample(["bot/odom"])
+    with pytest.raises(ConfigError, match="--sample bot/odom=0: expected KEY=HZ with HZ > 0"):
+        parse_sample(["bot/odom=0"])
+    assert parse_sample(["bot/odom=20", "bot/scan=2.5"]) == {"bot/odom": 20.0,
+                                                            "bot/scan": 2.5}
+    plain_file = tmp_path / "file"
+    plain_file.write_text("x")
+    with pytest.raises(ConfigError, match="exists and is not a socket"):
+        free_socket_path(plain_file)
+    # A socket file nobody accepts on (a router that was killed) is cleared ...
+    stale = tmp_path / "stale.sock"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.bind(str(stale))
+    free_socket_path(stale)
+    assert not stale.exists()
+    # ... one a live router listens on is not.
+    live = tmp_path / "live.sock"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.bind(str(live))
+        s.listen(1)
+        with pytest.raises(ConfigError, match="another router is listening there"):
+            free_socket_path(live)
+    cfg = tmp_path / "router.json5"
+    cfg.write_text('{ listen: { endpoints: ["unixsock-stream/' + str(tmp_path / "x.sock")
+                   + '"] } }')
+    with pytest.raises(ConfigError, match="cannot be used with --sampled-socket"):
+        router_config(cfg, secrets=tmp_path, sampled_socket=str(tmp_path / "v.sock"))

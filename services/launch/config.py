@@ -197,12 +197,25 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
     secrets = secrets_folder(cfg, run_dir)
     check_stack_security(cfg, router, secrets)
 
-    def service(name: str, *extra: str) -> list[str]:
+    def service(name: str, *extra: str, via: str = connect) -> list[str]:
         return [*py, name, "--config", str(deploy_path(SERVICE_CONFIGS[name],
                                                        config_dir=conf_dir)),
                 "--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
-                "--connect", connect, "--namespace", cfg.namespace,
+                "--connect", via, "--namespace", cfg.namespace,
                 "--credentials", str(credentials_file(secrets, identity_of(name))), *extra]
+
+    # The live view reaches a router this stack starts over a Unix socket on which the
+    # router itself thins the per-tick state topics (common.router): what the view would
+    # not show is never written to it.
+    sampled: list[str] = []
+    view_via = connect
+    if "view" in cfg.services and "router" in cfg.services:
+        rates = view_sample_rates(cfg)
+        if rates:
+            sock = str(view_socket(run_dir))
+            sampled = ["--sampled-socket", sock,
+                       *[w for k, hz in rates.items() for w in ("--sample", f"{k}={hz:g}")]]
+            view_via = f"unixsock-stream/{sock}"
 
     planner_flags = ["--diagonal"] if cfg.diagonal else []
     if cfg.task != "reach":
@@ -216,7 +229,7 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
         "router": (10, [*py, "router", "--config", str(router_conf), "--listen", router,
                         *[w for ep in cfg.listen for w in ("--listen", ep)],
                         *[w for c in cfg.connect for w in ("--connect", c)],
-                        "--secrets", str(secrets), "--name", cfg.host]),
+                        "--secrets", str(secrets), "--name", cfg.host, *sampled]),
         "recorder": (20, service(
             "recorder", "--out", str(run_dir / "run.mcap"), "--rotate",
             "--meta", f"maze={maze}", "--meta", f"planner={cfg.planner}",
@@ -231,7 +244,7 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
         "controller": (30, service("controller", "--mode", cfg.mode)),
         "sim": (40, service("sim", "--maze", maze, "--mode", cfg.mode, *sim_flags)),
         "view": (50, service("view", *(["--port", str(cfg.view_port)]
-                                       if cfg.view_port is not None else []))),
+                                       if cfg.view_port is not None else []), via=view_via)),
     }
     programs = [Program(name, cmd, prio, name in cfg.services,
                         # never restarted: a new simulator starts again at tick 0
@@ -265,6 +278,29 @@ def check_stack_security(cfg: StackConfig, router: str, secrets: Path) -> None:
                           "copied to every host")
     if any(S.endpoint_host(ep)[0] == "tls" for ep in [router, *cfg.listen, *cfg.connect]):
         S.tls_settings(secrets, cfg.host)  # the host's certificate must be there
+
+
+def view_sample_rates(cfg: StackConfig) -> dict[str, float]:
+    """The live view's sampled keys and rates, from its view.toml."""
+    from mazebot.services.view.node import ViewConfig, sampled_rates
+
+    vcfg = load_config(deploy_path(SERVICE_CONFIGS["view"], config_dir=cfg.config_folder()),
+                       ViewConfig)
+    return sampled_rates(vcfg, cfg.namespace)
+
+
+def view_socket(run_dir: Path) -> Path:
+    """The Unix socket of the live view's link to the router: in the run folder, or, when
+    that path is too long for a socket address (108 bytes on Linux), in the temporary folder
+    under a name derived from the run folder."""
+    path = run_dir.resolve() / "view.sock"
+    if len(str(path).encode()) <= 100:
+        return path
+    import hashlib
+    import tempfile
+
+    digest = hashlib.sha256(str(run_dir.resolve()).encode()).hexdigest()[:16]
+    return Path(tempfile.gettempdir()) / f"mazebot-view-{digest}.sock"
 
 
 def identity_of(program: str) -> str:

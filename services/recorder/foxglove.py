@@ -257,8 +257,11 @@ def burger_urdf() -> str:
 class FoxgloveScene:
     """Turns bus messages into Foxglove messages (see the module docstring)."""
 
-    def __init__(self, cfg: SceneConfig | None = None) -> None:
+    def __init__(self, cfg: SceneConfig | None = None, *, sampled: bool = False) -> None:
         self.cfg = cfg or SceneConfig()
+        #: Odometry arrives sampled (a live view): a plan whose tick's odometry was not
+        #: seen gives no status, rather than one with a cross-track error of 0.
+        self.sampled = sampled
         self.truth: Maze | None = None
         self.mapped: Maze | None = None
         self._map_version: int | None = None
@@ -347,7 +350,8 @@ class FoxgloveScene:
         return [self._walls(msg.stamp_ns)]
 
     def _plan(self, msg: Plan) -> list[Derived]:
-        out = [self._status(msg)]
+        status = self._status(msg)
+        out = [status] if status is not None else []
         key = (msg.status, tuple(map(tuple, msg.path)), msg.next_x_m, msg.next_y_m)
         if key == self._last_plan:
             return out
@@ -374,7 +378,7 @@ class FoxgloveScene:
                            fm.SceneUpdate(entities=[entity]).encode()))
         return out
 
-    def _status(self, msg: Plan) -> Derived:
+    def _status(self, msg: Plan) -> Derived | None:
         wp = (msg.next_x_m, msg.next_y_m)
         previous, current = self._waypoints
         if current is None or math.hypot(wp[0] - current[0], wp[1] - current[1]) > 1e-6:
@@ -385,6 +389,8 @@ class FoxgloveScene:
             self.moves += 1
         self._arrived = arrived  # type: ignore[assignment]
         odom = self._odoms.get(msg.stamp_ns)
+        if odom is None and self.sampled:
+            return None
         xt = 0.0
         if odom is not None and previous is not None and msg.status == "exploring":
             xt = cross_track_m(*previous, *current, odom.x_m, odom.y_m)

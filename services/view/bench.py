@@ -14,6 +14,7 @@ or a run's traversal differs from the baseline's.
 from __future__ import annotations
 
 import argparse
+import re
 import statistics
 import tempfile
 import threading
@@ -67,11 +68,31 @@ class _Reader(threading.Thread):
             self.ready.set()
 
 
-def one_run(cfg: StackConfig, variant: str, *, bus: str) -> dict[str, Any]:
+def view_config_dir(folder: Path, settings: dict[str, float]) -> Path:
+    """A ``--config-dir`` holding a view.toml that differs from the shipped one only in
+    the top-level ``settings`` given."""
+    from mazebot.common.config import deploy_path
+
+    text = deploy_path("view.toml").read_text()
+    for name, value in settings.items():
+        line = re.compile(rf"^{name}\s*=.*$", re.MULTILINE)
+        if not line.search(text):
+            raise ValueError(f"view.toml has no {name} line to change")
+        text = line.sub(f"{name} = {value:g}", text)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "view.toml").write_text(text)
+    return folder
+
+
+def one_run(cfg: StackConfig, variant: str, *, bus: str,
+            settings: dict[str, float] | None = None) -> dict[str, Any]:
     """One run of ``variant``; its summary plus the client's message count."""
     if variant != "off":
         cfg = msgspec.structs.replace(cfg, services=[*cfg.services, "view"], view_port=0)
     with tempfile.TemporaryDirectory(prefix="mazebot-bench-view-") as d:
+        if settings and variant != "off":
+            cfg = msgspec.structs.replace(cfg, config_dir=str(view_config_dir(
+                Path(d) / "config", settings)))
         if bus == "memory":
             from mazebot.services.launch.inproc import InProcessRun
 
@@ -116,7 +137,13 @@ def cli(argv: list[str]) -> int:
     p.add_argument("--bus", choices=("memory", "zenoh"), default="memory")
     p.add_argument("--max-slowdown", type=float, default=0.10, metavar="F",
                    help="allowed drop of the median real-time factor (default 0.10)")
+    p.add_argument("--sample-hz", type=float, default=None, metavar="HZ",
+                   help="the view's sample_hz (default: view.toml's; 0 = every sample)")
+    p.add_argument("--nice", type=int, default=None, metavar="N",
+                   help="the view's nice (default: view.toml's; 0 = unchanged)")
     a = p.parse_args(argv)
+    settings = {k: v for k, v in (("sample_hz", a.sample_hz), ("nice", a.nice))
+                if v is not None}
     variants: tuple[str, ...] = VARIANTS
     try:
         import websockets  # noqa: F401
@@ -125,21 +152,26 @@ def cli(argv: list[str]) -> int:
         variants = VARIANTS[:2]
     base = msgspec.structs.replace(load_stack_config(None), maze=a.maze, timeout_s=600)
     factors: dict[str, list[float]] = {v: [] for v in variants}
+    stepping: dict[str, list[float]] = {v: [] for v in variants}
     traversal: list[Any] | None = None
     ok = True
     print(f"{'variant':<12} {'moves':>5} {'sim s':>7} {'wall s':>7} {'x real time':>11} "
-          f"{'client msgs':>11}", flush=True)
+          f"{'stepping s':>10} {'x stepping':>10} {'client msgs':>11}", flush=True)
     for _ in range(a.repeat):
         for v in variants:
-            s = one_run(base, v, bus=a.bus)
+            s = one_run(base, v, bus=a.bus, settings=settings)
             factors[v].append(s["realtime_factor"])
+            step_s = float(s.get("stepping_wall_s") or 0.0)
+            step_x = s["sim_time_s"] / step_s if step_s > 0 else 0.0
+            stepping[v].append(step_x)
             if traversal is None:
                 traversal = s["traversed"]
             elif s["traversed"] != traversal:
                 ok = False
                 print(f"{v}: traversal differs from the first run's")
             print(f"{v:<12} {s['moves']:>5} {s['sim_time_s']:>7.1f} {s['wall_time_s']:>7.2f} "
-                  f"{s['realtime_factor']:>10.1f}x {s['client_messages']:>11}"
+                  f"{s['realtime_factor']:>10.1f}x {step_s:>10.2f} {step_x:>9.1f}x "
+                  f"{s['client_messages']:>11}"
                   + (f"  client error: {s['client_error']}" if s["client_error"] else ""),
                   flush=True)
     ref = statistics.median(factors["off"])
@@ -149,6 +181,9 @@ def cli(argv: list[str]) -> int:
         verdict = "" if v == "off" else (
             "  ok" if ratio >= 1 - a.max_slowdown else "  SLOWER than allowed")
         ok = ok and ratio >= 1 - a.max_slowdown
+        step_ratio = statistics.median(stepping[v]) / max(statistics.median(stepping["off"]),
+                                                         1e-9)
         print(f"{v:<12} median {med:6.1f}x real time over {len(factors[v])} runs, "
-              f"{ratio:6.1%} of without the view{verdict}")
+              f"{ratio:6.1%} of without the view{verdict}; over the stepping "
+              f"{statistics.median(stepping[v]):.1f}x, {step_ratio:.1%}")
     return 0 if ok else 1

@@ -87,12 +87,12 @@ class LiveView:
     def __init__(self, *, namespace: str, host: str = "127.0.0.1", port: int = 8765,
                  name: str = "mazebot", queue_size: int = 2048,
                  scene: SceneConfig | None = None, tls_cert: bytes | None = None,
-                 tls_key: bytes | None = None) -> None:
+                 tls_key: bytes | None = None, sampled: bool = False) -> None:
         self.namespace = namespace
         self.host = host
         self.tls = tls_cert is not None
         self.ctx = foxglove.Context()
-        self.scene = FoxgloveScene(scene)
+        self.scene = FoxgloveScene(scene, sampled=sampled)
         self._q: queue.Queue[tuple[str, bytes] | None] = queue.Queue(maxsize=queue_size)
         # Raw channels are made per key as samples arrive (a topic may have a key per
         # publishing service).

@@ -14,9 +14,11 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import logging
+import os
 import sys
 import threading
 from pathlib import Path
+from typing import Annotated
 
 import msgspec
 from mazebot.common import topics as T
@@ -41,6 +43,17 @@ class ViewConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     tls_cert: str = ""
     tls_key: str = ""
     maze_retry_s: float = 1.0
+    #: The topics that carry a state every tick (odometry, scan, wall map, command, the
+    #: recorder's acks) are taken in at most this often per second on Zenoh; 0 = every
+    #: sample. A lockstep run going 30 times faster than real time publishes each at
+    #: 300 Hz: a display needs far fewer, and every sample the view takes costs CPU the
+    #: pipeline would use. The plan is always taken in full (the move count needs every
+    #: arrival).
+    sample_hz: Annotated[float, msgspec.Meta(ge=0.0)] = 20.0
+    #: Added to the view process's nice value at start (its threads inherit it): on a
+    #: machine the pipeline keeps busy, the scheduler gives the view what is left over
+    #: rather than an equal share. 0 = unchanged.
+    nice: Annotated[int, msgspec.Meta(ge=0, le=19)] = 10
     scene: SceneConfig = msgspec.field(default_factory=SceneConfig)
 
 
@@ -102,13 +115,14 @@ def tls_files(cfg: ViewConfig) -> tuple[bytes | None, bytes | None]:
     return _read(cfg.tls_cert, "--tls-cert"), _read(cfg.tls_key, "--tls-key")
 
 
-def start_view(cfg: ViewConfig, *, namespace: str) -> LiveView:
-    """The live view's server, started (checks the address and TLS first)."""
+def start_view(cfg: ViewConfig, *, namespace: str, sampled: bool = False) -> LiveView:
+    """The live view's server, started (checks the address and TLS first). ``sampled``:
+    its bus takes the state topics in at ``cfg.sample_hz`` (see :func:`sampled_rates`)."""
     cert, key = tls_files(cfg)
     try:
         return LiveView(namespace=namespace, host=cfg.host, port=cfg.port, name=cfg.name,
                         queue_size=cfg.queue_size, scene=cfg.scene, tls_cert=cert,
-                        tls_key=key)
+                        tls_key=key, sampled=sampled)
     except Exception as e:  # the SDK raises its own error types for bind failures
         raise ConfigError(f"view: cannot serve on {cfg.host}:{cfg.port}: {e}") from None
 
@@ -150,11 +164,26 @@ def serve(bus: BaseBus, view: LiveView, stop: StopFlag, *, maze_retry_s: float =
     return 0
 
 
+#: Topics a view samples (``ViewConfig.sample_hz``): each sample is a whole state.
+SAMPLED = (T.ODOM, T.SCAN, T.OBSTACLES, T.CMD_VEL, T.RECORDER_ACK)
+
+
+def sampled_rates(cfg: ViewConfig, namespace: str) -> dict[str, float]:
+    """Key -> the most samples per second the view takes in (none when ``sample_hz`` is 0)."""
+    if cfg.sample_hz <= 0:
+        return {}
+    return {t.key(namespace): cfg.sample_hz for t in SAMPLED}
+
+
 def main(cfg: ViewConfig, bus_cfg: BusConfig) -> int:
+    if cfg.nice:
+        # Before the server and the zenoh session start their threads, which inherit it.
+        os.nice(cfg.nice)
     stop = StopFlag().install()
-    view = start_view(cfg, namespace=bus_cfg.namespace)
+    rates = sampled_rates(cfg, bus_cfg.namespace)
+    view = start_view(cfg, namespace=bus_cfg.namespace, sampled=bool(rates))
     try:
-        bus = Bus(bus_cfg, "view").__enter__()
+        bus = Bus(bus_cfg, "view", max_rate_hz=rates).__enter__()
     except BaseException:
         view.close()
         raise
