@@ -162,6 +162,10 @@ def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: 
         assert stack.supervisor is not None
         stack.supervisor.wait_running(["recorder"], timeout_s=10)  # past startsecs
         pid = stack.supervisor.process("recorder")["pid"]
+        # Off the tick's path, the recorder runs niced; the simulator as started.
+        own = os.getpriority(os.PRIO_PROCESS, 0)
+        assert os.getpriority(os.PRIO_PROCESS, pid) == min(own + 10, 19)
+        assert os.getpriority(os.PRIO_PROCESS, stack.supervisor.process("sim")["pid"]) == own
         os.kill(pid, signal.SIGKILL)
         sup = stack.supervisor
 

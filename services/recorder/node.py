@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import queue
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Literal, cast
+from typing import Annotated, Literal, cast
 
 import msgspec
 from mazebot.common import topics as T
@@ -46,6 +47,11 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     scene: SceneConfig = msgspec.field(default_factory=SceneConfig)
     #: Record the ROS 2 form instead: a rosbag2 bag folder at ``--out`` (docs/ros2.md).
     ros2: bool = False
+    #: Added to the recorder process's nice value at start (its threads inherit it). It is
+    #: off the tick's path, so on a machine the pipeline keeps busy it should take the CPU
+    #: the services on that path leave over; it still keeps up, since the simulator waits
+    #: once it lags ``recorder_lag_s`` behind. 0 = unchanged.
+    nice: Annotated[int, msgspec.Meta(ge=0, le=19)] = 10
 
 
 _MAZE = object()
@@ -162,6 +168,8 @@ def main(cfg: RecorderConfig, bus_cfg: BusConfig, out: Path, *,
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
     writer = open_writer(cfg, out, namespace=bus_cfg.namespace, metadata=metadata)
+    if cfg.nice:
+        os.nice(cfg.nice)  # before the zenoh session starts its threads, which inherit it
     stop = StopFlag().install()  # before connecting: a signal during connect stops cleanly
     with Bus(bus_cfg, "recorder") as bus:
         return record(bus, cfg, out, metadata=metadata, stop=stop, writer=writer)
