@@ -137,6 +137,16 @@ def test_each_session_joins_as_its_own_identity(bus: Bus, bus_config: BusConfig,
                 == ("test/cmd_vel", b"allowed")
 
 
+def publish_odom_and_plans(bus: Bus, n: int) -> float:
+    """Odometry and a plan stamped 1..n, as fast as they go; the seconds it took."""
+    odom, plan = bus.publisher(T.ODOM), bus.publisher(T.PLANNER)
+    t0 = time.monotonic()
+    for k in range(1, n + 1):
+        odom.put(sample(T.ODOM, k))
+        plan.put(sample(T.PLANNER, k))
+    return time.monotonic() - t0
+
+
 @pytest.mark.system
 @pytest.mark.timeout(60)
 def test_a_rate_limited_key_is_sampled_inside_zenoh_and_the_others_arrive_in_full(
@@ -156,12 +166,7 @@ def test_a_rate_limited_key_is_sampled_inside_zenoh_and_the_others_arrive_in_ful
         sampled.subscribe_raw(T.all_topics_key(bus_config.namespace), on_sample)
         sampled.declare_alive()  # after its subscription: seen once the router has both
         assert not bus.wait_alive(["sampled"], timeout_s=10), "the sampled session's token"
-        odom, plan = bus.publisher(T.ODOM), bus.publisher(T.PLANNER)
-        t0 = time.monotonic()
-        for k in range(1, n + 1):
-            odom.put(sample(T.ODOM, k))
-            plan.put(sample(T.PLANNER, k))
-        elapsed = time.monotonic() - t0
+        elapsed = publish_odom_and_plans(bus, n)
         assert last_plan.wait(10), "the last plan at the rate-limited session"
     odoms = [k for k, _ in got if k == odom_key]
     plans = [k for k, _ in got if k == plan_key]
@@ -199,12 +204,7 @@ def test_the_router_thins_keys_for_its_sampled_socket_only(tmp_path: Path) -> No
                 b.subscribe_raw("test/**", on_sample)
                 b.declare_alive()
             assert not pub.wait_alive(["viewer", "listener"], timeout_s=10), "both tokens"
-            odom, plan = pub.publisher(T.ODOM), pub.publisher(T.PLANNER)
-            t0 = time.monotonic()
-            for k in range(1, n + 1):
-                odom.put(sample(T.ODOM, k))
-                plan.put(sample(T.PLANNER, k))
-            elapsed = time.monotonic() - t0
+            elapsed = publish_odom_and_plans(pub, n)
             for name, ev in done.items():
                 assert ev.wait(10), f"the last plan at the {name} client"
     finally:
