@@ -105,8 +105,11 @@ def cli(argv: list[str]) -> int:
     p.add_argument("--profile", action="store_true",
                    help="print where each tick's time goes (segments of the tick's path, "
                         "each service's phases, CPU per process)")
+    p.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
+                   help="config folder whose files override the shipped deploy/ files (to "
+                        "compare a setting, e.g. a recorder.toml with nice = 0)")
     a = p.parse_args(argv)
-    base = load_stack_config(None)
+    base = load_stack_config(None, config_dir=a.config_dir)
     tick_ns = load_config(deploy_path("sim.toml"), SimConfig).tick_ns
     print(f"{'planner':<10} {'sensing':<7} {'moves':>5} {'sim s':>7} {'stepping s':>10} "
           f"{'x stepping':>10} {'command s':>9} {'x command':>9}  recording")
