@@ -295,6 +295,14 @@ class StackRun:
             print(text, flush=True)
 
     # ----- results -------------------------------------------------------------------------
+    def _tick_ns(self) -> int:
+        """The simulator's tick, from the sim.toml this run's programs read."""
+        from mazebot.common.config import deploy_path, load_config
+        from mazebot.sim.config import SimConfig
+
+        path = deploy_path("sim.toml", config_dir=self.cfg.config_folder())
+        return load_config(path, SimConfig).tick_ns
+
     def finish(self, *, figures: bool = True) -> dict[str, Any]:
         """Summarise from the recording; writes summary.json and, with ``figures``, run.png
         and pid.png."""
@@ -306,7 +314,7 @@ class StackRun:
         summary["message"] = self.progress.message
         summary["ignored_events"] = self.progress.ignored_events
         summary["error_events"] = self.progress.errors
-        summary["recording_gaps"] = recording_gaps(rec.odoms)
+        summary["recording_gaps"] = recording_gaps(rec.odoms, tick_ns=self._tick_ns())
         summary["wall_time_total_s"] = round(time.monotonic() - self.t0, 3)
         summary["stepping_wall_s"] = round(self.last_tick_t - (self.first_tick_t or
                                                                self.last_tick_t), 3)
