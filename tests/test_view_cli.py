@@ -156,3 +156,15 @@ def test_sampled_socket_errors_name_the_flag(tmp_path: Path) -> None:
                    + '"] } }')
     with pytest.raises(ConfigError, match="cannot be used with --sampled-socket"):
         router_config(cfg, secrets=tmp_path, sampled_socket=str(tmp_path / "v.sock"))
+
+
+def test_the_run_finds_the_view_s_url_in_its_log(tmp_path: Path) -> None:
+    from mazebot.services.launch.run import view_url_in_log
+
+    log = tmp_path / "view.log"
+    assert view_url_in_log(log) == ""  # not started yet
+    log.write_text("2026-01-01 INFO mazebot.view: starting\n")
+    assert view_url_in_log(log) == ""
+    with log.open("a") as f:
+        f.write("view ready: bot/* on ws://127.0.0.1:40123\n")
+    assert view_url_in_log(log) == "ws://127.0.0.1:40123"

@@ -173,6 +173,7 @@ class InProcessRun(StackRun):
         self._spawn("view", lambda: view_node.serve(
             vbus, view, self.recorder_stop, maze_retry_s=vcfg.maze_retry_s, announce=False))
         self._say(f"  live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)")
+        self._view_announced = True  # its port is known here, no log to read
 
     def _spawn(self, name: str, target: Callable[[], int]) -> None:
         w = _Worker(name, target)

@@ -85,6 +85,7 @@ class StackRun:
         #: Wall instants of the first and the last odometry seen: the stepping's span.
         self.first_tick_t: float | None = None
         self.last_tick_t = 0.0
+        self._view_announced = False
 
     # ----- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -182,6 +183,7 @@ class StackRun:
                 failed = self._failed_program(now)
                 if failed:
                     return self._end("failed", failed)
+                self._announce_view()
             try:
                 topic, msg = self.bus.inbox.get(timeout=0.2)
             except queue.Empty:
@@ -242,6 +244,16 @@ class StackRun:
                     if self.cfg.stop_on_collision:
                         return self._end("collision", msg.message)
         return self._end("interrupted", "stopped by signal")
+
+    def _announce_view(self) -> None:
+        """Say where the live view serves, once its program has said so in its log (its
+        port may be chosen by the system: --view-port 0)."""
+        if self._view_announced or "view" not in self.cfg.services:
+            return
+        url = view_url_in_log(self.out / "logs" / "view.log")
+        if url:
+            self._view_announced = True
+            self._say(f"  live view: {url} (Foxglove: Open connection, Foxglove WebSocket)")
 
     def _robot_at_goal(self, odom: Odometry, claim: Event) -> bool:
         cell = self.maze.cell_at(odom.x_m, odom.y_m)
@@ -403,6 +415,20 @@ def gaps_line(summary: dict[str, Any]) -> str:
     return ("mazebot run: the recording has " + ", ".join(f"a gap {a:.1f}-{b:.1f} s"
                                                           for a, b in gaps)
             + f" of simulated time ({lost:.1f} s in all): its recorder was restarted")
+
+
+#: The line ``mazebot view`` prints once it serves (services.view.node.serve).
+_VIEW_READY = re.compile(r"view ready: \S+ on (wss?://\S+)")
+
+
+def view_url_in_log(path: Path) -> str:
+    """The URL a view program's log says it serves on, or "" (no such line yet)."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return ""
+    m = _VIEW_READY.search(text)
+    return m.group(1) if m else ""
 
 
 def recording_gaps(odoms: list[Odometry], *, tick_ns: int = 100_000_000
