@@ -59,8 +59,18 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
             assert before["statename"] == "RUNNING"
             os.kill(before["pid"], signal.SIGKILL)
             pids[victim] = before["pid"]
+        sup = stack.supervisor
+
+        def restarted() -> bool:
+            infos = {v: sup.process(v) for v in pids}
+            return all(i["pid"] not in (0, pids[v]) and i["statename"] == "RUNNING"
+                       for v, i in infos.items())
+
+        # Read once right after the kill, the old pid may still be listed: wait for new ones.
+        wait_until(restarted, timeout_s=30, interval_s=0.1,
+                   what="the crash guard to restart the killed services")
+        after = {v: sup.process(v)["pid"] for v in pids}
         outcome = stack.watch()
-        after = {v: stack.supervisor.process(v)["pid"] for v in pids}
     finally:
         stack.stop()
     s = stack.finish(figures=False)

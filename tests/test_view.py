@@ -168,3 +168,51 @@ def test_a_sampled_scene_gives_no_status_for_a_plan_whose_odometry_it_missed() -
     sampled.on_message(T.ODOM, Odometry(stamp_ns=3, x_m=1.5, y_m=0.6, yaw_rad=0.0))
     (status,) = statuses(sampled, plan(3, (1, 0)))
     assert status["moves"] == 1 and status["cross_track_m"] != 0.0
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
+def test_the_view_program_joins_a_zenoh_stack_over_its_sampled_socket(tmp_path: Path
+                                                                      ) -> None:
+    """``mazebot run --view`` through real processes: the view joins the run's router over
+    the Unix socket as ``observer`` and serves Foxglove; the router sends it every plan but
+    the odometry thinned, while the recording has every tick; the run is unchanged."""
+    import re
+
+    from mazebot.services.launch.run import StackRun, view_url_in_log
+
+    from tests.helpers import free_port
+    from tests.stackcheck import cells
+
+    maze = tmp_path / "corridor.txt"
+    edge = "o" + "---o" * 6
+    maze.write_text(f"{edge}\n| S{' ' * 19}G |\n{edge}\n")
+    base = load_stack_config(None)
+    cfg = msgspec.structs.replace(
+        base, router="auto", timeout_s=90, maze=str(maze), planner="astar",
+        view_port=free_port(), services=[*base.services, "view"],
+        await_services=[*base.await_services, "view"])  # the view sees the run from tick 1
+    out = tmp_path / "run"
+    stack = StackRun(cfg, out, quiet=True)
+    try:
+        stack.start()
+        log = out / "logs" / "view.log"
+        wait_until(lambda: view_url_in_log(log) != "", timeout_s=30,
+                   what="the view program to say it serves")
+        with FoxgloveClient(view_url_in_log(log)) as client:
+            client.wait_channels(SCENE, timeout_s=10)
+        outcome = stack.watch()
+    finally:
+        stack.stop()
+    s = stack.finish(figures=False)
+    assert outcome == "reached", stack.progress.message
+    assert cells(s["traversed"]) == [(i, 0) for i in range(6)]
+    text = log.read_text()
+    assert "unixsock-stream/" in (out / "supervisord.conf").read_text()
+    m = re.search(r"samples per key: (.*)", text)
+    assert m, text[-2000:]
+    counts = {k: int(n) for k, n in (kv.split("=") for kv in m.group(1).split())}
+    rec = read_run(recordings(out), NS)
+    ticks = len({o.stamp_ns for o in rec.odoms})
+    assert counts[f"{NS}/planner"] == len(rec.plans), (counts, len(rec.plans))
+    assert 0 < counts[f"{NS}/odom"] < ticks / 2, (counts, ticks)

@@ -159,8 +159,9 @@ def serve(bus: BaseBus, view: LiveView, stop: StopFlag, *, maze_retry_s: float =
         bus.close()
         s = view.stats()
         view.close()
-    log.info("view stopped: %d samples, %d dropped, %d malformed, %d Foxglove messages sent",
-             s.received, s.dropped, s.malformed, s.sent)
+    log.info("view stopped: %d samples, %d dropped, %d malformed, %d Foxglove messages sent; "
+             "samples per key: %s", s.received, s.dropped, s.malformed, s.sent,
+             " ".join(f"{k}={n}" for k, n in sorted(view.counts.items())))
     return 0
 
 
