@@ -112,15 +112,18 @@ def test_down_stops_the_orphans_of_a_killed_supervisord(tmp_path: Path,
                                                          ) -> None:
     run_dir = tmp_path / "stack"
     stack = tmp_path / "stack.toml"
-    stack.write_text(f'router = "tcp/127.0.0.1:{free_port()}"\n'
-                     'services = ["router", "recorder", "controller"]\n')
+    view_port = free_port()
+    stack.write_text(f'router = "tcp/127.0.0.1:{free_port()}"\nview_port = {view_port}\n'
+                     'services = ["router", "recorder", "controller", "view"]\n')
+    capsys.readouterr()
     assert main(["up", "--config", str(stack), "--run-dir", str(run_dir)]) == 0
+    assert f"live view: ws://127.0.0.1:{view_port} " in capsys.readouterr().out
     sup = Supervisor(run_dir)
     pids: dict[str, int] = {}
     try:
         pids = {p["name"]: p["pid"] for p in sup.processes()
                 if p["pid"] > 0 and p["name"] != "crashguard"}  # pid 0: not started
-        assert sorted(pids) == ["controller", "recorder", "router"]
+        assert sorted(pids) == ["controller", "recorder", "router", "view"]
         supervisord = int((run_dir / "supervisord.pid").read_text())
         os.kill(supervisord, signal.SIGKILL)
         assert _gone([supervisord], 5.0) == []

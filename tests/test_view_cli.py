@@ -159,7 +159,7 @@ def test_sampled_socket_errors_name_the_flag(tmp_path: Path) -> None:
 
 
 def test_the_run_finds_the_view_s_url_in_its_log(tmp_path: Path) -> None:
-    from mazebot.services.launch.run import view_url_in_log
+    from mazebot.services.launch.supervise import view_url_in_log
 
     log = tmp_path / "view.log"
     assert view_url_in_log(log) == ""  # not started yet

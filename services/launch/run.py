@@ -37,7 +37,7 @@ from .figures import plot_run
 from .preflight import check_listen_free, check_maze, check_seconds
 from .progress import LiveLine
 from .summary import competition_lines, read_run, recordings, summarize, traversal
-from .supervise import LaunchError, Supervisor
+from .supervise import LaunchError, Supervisor, view_url_in_log
 
 log = logging.getLogger("mazebot.run")
 
@@ -415,20 +415,6 @@ def gaps_line(summary: dict[str, Any]) -> str:
     return ("mazebot run: the recording has " + ", ".join(f"a gap {a:.1f}-{b:.1f} s"
                                                           for a, b in gaps)
             + f" of simulated time ({lost:.1f} s in all): its recorder was restarted")
-
-
-#: The line ``mazebot view`` prints once it serves (services.view.node.serve).
-_VIEW_READY = re.compile(r"view ready: \S+ on (wss?://\S+)")
-
-
-def view_url_in_log(path: Path) -> str:
-    """The URL a view program's log says it serves on, or "" (no such line yet)."""
-    try:
-        text = path.read_text(errors="replace")
-    except OSError:
-        return ""
-    m = _VIEW_READY.search(text)
-    return m.group(1) if m else ""
 
 
 def recording_gaps(odoms: list[Odometry], *, tick_ns: int = 100_000_000

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -261,10 +262,38 @@ def cli_up(argv: list[str]) -> int:
             raise
         print(f"stack up: {', '.join(cfg.services)}; logs in {run_dir / 'logs'}; "
               f"supervisorctl -c {plan.conf_path} status")
+        if "view" in cfg.services:
+            url = wait_view_url(run_dir / "logs" / "view.log", timeout_s=10)
+            print(f"live view: {url} (Foxglove: Open connection, Foxglove WebSocket)" if url
+                  else f"live view: not serving yet; see {run_dir / 'logs' / 'view.log'}")
         return 0
     except MazebotError as e:
         print(f"mazebot up: error: {e}", file=sys.stderr)
         return 2
+
+
+#: The line ``mazebot view`` prints once it serves (services.view.node.serve).
+_VIEW_READY = re.compile(r"view ready: \S+ on (wss?://\S+)")
+
+
+def view_url_in_log(path: Path) -> str:
+    """The URL a view program's log says it serves on, or "" (no such line yet)."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return ""
+    m = _VIEW_READY.search(text)
+    return m.group(1) if m else ""
+
+
+def wait_view_url(path: Path, *, timeout_s: float) -> str:
+    """The view program's URL once its log has it, or "" after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:  # bounded by the deadline
+        url = view_url_in_log(path)
+        if url or time.monotonic() >= deadline:
+            return url
+        time.sleep(0.1)  # a file written by another process: nothing to wait on
 
 
 def print_graph(plan: StackPlan) -> None:
