@@ -17,7 +17,7 @@ from mazebot.common.messages import Event, LaserScan, Odometry
 from .config import SimConfig
 from .lidar import Lidar
 from .robot import Pose2D, Robot, WheelOdometry
-from .world import World, build_world
+from .world import World, build_ray_world, build_world
 
 #: Collision groups: the LIDAR's rays test WALL_GROUP only.
 WALL_GROUP = 1
@@ -60,6 +60,8 @@ class Simulation:
         self.maze = maze
         self.cfg = cfg
         self.client = pb.connect(pb.DIRECT)
+        #: The LIDAR's own client: the walls alone (sim.world.build_ray_world).
+        self.ray_client = pb.connect(pb.DIRECT)
         self.counters = Counters()
         self.tick = 0
         self.reset()
@@ -81,7 +83,13 @@ class Simulation:
         x, y = self.maze.cell_center(self.maze.start)
         self.robot = Robot(c, x, y, 0.0, wheel_torque_nm=cfg.wheel_torque_nm,
                            group=ROBOT_GROUP)
-        self.lidar = Lidar(c, rays=cfg.lidar_rays, range_min_m=cfg.lidar_range_min_m,
+        pb.resetSimulation(physicsClientId=self.ray_client)
+        self.ray_walls_id = build_ray_world(self.ray_client, self.maze,
+                                            thickness_m=cfg.wall_thickness_m,
+                                            height_m=cfg.wall_height_m,
+                                            wall_group=WALL_GROUP)
+        self.lidar = Lidar(self.ray_client, rays=cfg.lidar_rays,
+                           range_min_m=cfg.lidar_range_min_m,
                            range_max_m=cfg.lidar_range_max_m,
                            noise_sigma_m=cfg.lidar_noise_sigma_m, height_m=cfg.lidar_height_m,
                            seed=cfg.seed, hit_mask=WALL_GROUP)
@@ -99,6 +107,9 @@ class Simulation:
         if self.client >= 0:
             pb.disconnect(physicsClientId=self.client)
             self.client = -1
+        if self.ray_client >= 0:
+            pb.disconnect(physicsClientId=self.ray_client)
+            self.ray_client = -1
 
     def __enter__(self) -> Simulation:
         return self

@@ -1,7 +1,8 @@
 """A planar 360-ray LIDAR like the LDS-01, cast with one ``rayTestBatch`` per scan.
 
 Rays start at ``range_min_m`` from the sensor (outside the robot's 0.105 m radius) and only
-test collision group ``hit_mask`` (the world), so they never hit the robot itself. A ray with
+test collision group ``hit_mask``. The simulator casts them in a client of their own that
+holds the walls alone (:func:`sim.world.build_ray_world`), so they never hit the robot. A ray with
 no return within [range_min, range_max] reads ``range_max + 1`` (JSON has no NaN/inf).
 Noise is Gaussian with a seeded generator; noisy returns are kept within the valid range.
 """

@@ -61,6 +61,17 @@ def build_world(client: int, maze: Maze, *, thickness_m: float, height_m: float,
                                   physicsClientId=client)
     pb.changeDynamics(floor_id, -1, lateralFriction=1.0, physicsClientId=client)
     boxes = wall_boxes(maze, thickness_m)
+    walls_id = walls_body(client, maze, boxes, height_m)
+    pb.changeDynamics(walls_id, -1, lateralFriction=0.5, physicsClientId=client)
+    # The LIDAR's rays test only ``wall_group``; the floor (an infinite plane every ray
+    # would otherwise test) is in a group of its own. Both still collide with the robot.
+    pb.setCollisionFilterGroupMask(walls_id, -1, wall_group, 0xFFFF, physicsClientId=client)
+    pb.setCollisionFilterGroupMask(floor_id, -1, floor_group, 0xFFFF, physicsClientId=client)
+    return World(floor_id, walls_id, tuple(boxes))
+
+
+def walls_body(client: int, maze: Maze, boxes: list[Box], height_m: float) -> int:
+    """The static body of all walls, one concave triangle mesh, in ``client``."""
     if not boxes:
         raise ValueError(f"maze {maze.name!r} has no walls")
     vertices, indices = wall_mesh(boxes, height_m)
@@ -69,11 +80,18 @@ def build_world(client: int, maze: Maze, *, thickness_m: float, height_m: float,
                                          physicsClientId=client)
     if wall_shape < 0:
         raise RuntimeError(f"pybullet refused the wall mesh ({len(vertices)} vertices)")
-    walls_id = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=wall_shape,
-                                  physicsClientId=client)
-    pb.changeDynamics(walls_id, -1, lateralFriction=0.5, physicsClientId=client)
-    # The LIDAR's rays test only ``wall_group``; the floor (an infinite plane every ray
-    # would otherwise test) is in a group of its own. Both still collide with the robot.
+    return int(pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=wall_shape,
+                                  physicsClientId=client))
+
+
+def build_ray_world(client: int, maze: Maze, *, thickness_m: float, height_m: float,
+                    wall_group: int = 1) -> int:
+    """The same walls, alone in a second client the LIDAR casts in: every ray would
+    otherwise also be tested against the robot it starts inside (pybullet applies the
+    collision mask only after that test), which took a third of a 360-ray scan. What a ray
+    can hit is the walls, static: nothing in the physics world moves them. Returns their
+    body id there (in ``wall_group``: a static body's default group is one no ray tests)."""
+    walls_id = walls_body(client, maze, wall_boxes(maze, thickness_m), height_m)
     pb.setCollisionFilterGroupMask(walls_id, -1, wall_group, 0xFFFF, physicsClientId=client)
-    pb.setCollisionFilterGroupMask(floor_id, -1, floor_group, 0xFFFF, physicsClientId=client)
-    return World(floor_id, walls_id, tuple(boxes))
+    return walls_id
+

@@ -256,7 +256,9 @@ def test_noise_free_scan_matches_geometry_exactly(seed_maze: Maze) -> None:
         drive(s, 0.1, 0.7, 8)
         scan = s.scan()
         assert np.allclose(scan.ranges_m, expected_scan(s, scan), atol=1e-6)
-        assert s.robot.body_id not in s.lidar.last_hit_ids, "a ray hit the robot itself"
+        # Cast among the walls alone: a ray hits them or nothing, never the robot.
+        assert set(s.lidar.last_hit_ids) <= {s.ray_walls_id, -1}, set(s.lidar.last_hit_ids)
+        assert s.ray_walls_id in s.lidar.last_hit_ids
 
 
 def test_noisy_scan_within_three_sigma(sim: Simulation) -> None:
