@@ -147,15 +147,17 @@ class Supervisor:
         return line if len(line) <= 400 else line[:397] + "..."
 
     def stop_stages(self, *, timeout_s: float = 30.0) -> None:
-        """Stop the programs in stages, each stage's programs at once: the pipeline, then the
-        recorder (so it records their last messages), then the router.
+        """Stop the programs in stages, each stage's programs at once: the simulator (the
+        clock: once it is gone nothing is published into a pipeline that is stopping, and it
+        cannot re-send a tick that a stopped controller never answered), the rest of the
+        pipeline, then the recorder (so it records their last messages), then the router.
 
         supervisord alone stops one program after the other and notices each exit only at
         its next wake-up (once a second): about a second per program."""
         rpc = self.rpc().supervisor
         procs = {p["name"]: p for p in rpc.getAllProcessInfo()}
-        last = {"recorder", "router"}
-        stages = [[n for n in procs if n not in last],
+        last = {"sim", "recorder", "router"}
+        stages = [[n for n in procs if n == "sim"], [n for n in procs if n not in last],
                   [n for n in procs if n == "recorder"], [n for n in procs if n == "router"]]
         for stage in stages:
             # BACKOFF too: supervisord would wait for one to start again before it shuts down.
