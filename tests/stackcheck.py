@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 from pathlib import Path
+from typing import Any
 
 from mazebot.common.maze import Maze, edge_index
 from mazebot.common.mazeio import load_maze
@@ -67,3 +68,25 @@ def known_edges(out: Path) -> int:
 
 def cell_edges(c: tuple[int, int]) -> list[tuple[str, int, int]]:
     return [edge_index(c, d) for d in "ENWS"]
+
+
+#: The cells of :func:`corridor`'s maze, start to goal.
+CORRIDOR = [(i, 0) for i in range(6)]
+
+
+def corridor(folder: Path) -> Path:
+    """A 6 x 1 corridor, start at one end and goal at the other: a short run that is still
+    long enough for something to happen mid-run even when the test reads the bus late."""
+    path = folder / "corridor.txt"
+    edge = "o" + "---o" * len(CORRIDOR)
+    path.write_text(f"{edge}\n| S{' ' * (4 * len(CORRIDOR) - 5)}G |\n{edge}\n")
+    return path
+
+
+def finish_along_the_corridor(stack: Any, outcome: str) -> dict[str, Any]:
+    """The summary of a corridor run (figures off), checked: reached, along the corridor."""
+    s: dict[str, Any] = stack.finish(figures=False)
+    assert outcome == "reached", stack.progress.message
+    assert cells(s["traversed"]) == CORRIDOR
+    return s
+

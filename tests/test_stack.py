@@ -17,7 +17,7 @@ from mazebot.services.launch.run import StackRun, gaps_line
 from mazebot.services.recorder.reader import read_bag
 
 from tests.helpers import mazebot_cmd, python_env, start_process, wait_until
-from tests.stackcheck import assert_clean_stop, cells
+from tests.stackcheck import assert_clean_stop, cells, corridor, finish_along_the_corridor
 
 SERPENTINE = """\
 o---o---o---o
@@ -158,12 +158,8 @@ def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: 
     """The simulator runs at most 1 s of simulated time ahead of what the recorder has
     written: a recorder killed mid-run and restarted leaves a gap of at most that, and the
     run reports it."""
-    maze = tmp_path / "corridor.txt"
-    edge = "o" + "---o" * 6
-    # Long enough that the kill lands mid-run even when this process reads the bus late.
-    maze.write_text(f"{edge}\n| S{' ' * 19}G |\n{edge}\n")
     cfg = msgspec.structs.replace(load_stack_config(None), router="auto", timeout_s=120,
-                                  maze=str(maze), planner="astar")
+                                  maze=str(corridor(tmp_path)), planner="astar")
     out = tmp_path / "reckill"
     stack = StackRun(cfg, out, quiet=True)
     try:
@@ -190,9 +186,7 @@ def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: 
         outcome = stack.watch()
     finally:
         stack.stop()
-    s = stack.finish(figures=False)
-    assert outcome == "reached", stack.progress.message
-    assert cells(s["traversed"]) == [(i, 0) for i in range(6)]
+    s = finish_along_the_corridor(stack, outcome)
     assert (out / "run.1.mcap").exists(), "the restarted recorder writes run.1.mcap"
     lost = sum(b - a for a, b in s["recording_gaps"])
     assert lost <= 1.0 + 0.1, s["recording_gaps"]

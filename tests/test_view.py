@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 import threading
 from pathlib import Path
 from typing import Any
@@ -19,14 +20,15 @@ from mazebot.common.errors import ConfigError
 from mazebot.common.messages import Odometry, encode
 from mazebot.services.launch.config import load_stack_config
 from mazebot.services.launch.inproc import InProcessRun
+from mazebot.services.launch.run import StackRun, view_url_in_log
 from mazebot.services.launch.summary import read_run, recordings, traversal
 from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
 from mazebot.services.view.live import LiveView
 from mazebot.services.view.node import ViewConfig, cli, parse_listen, tls_files
 from mazebot.services.view.wsclient import FoxgloveClient
 
-from tests.helpers import wait_until
-from tests.stackcheck import REPORT_TRAVERSAL
+from tests.helpers import free_port, wait_until
+from tests.stackcheck import REPORT_TRAVERSAL, corridor, finish_along_the_corridor
 from tests.test_foxglove_channels import layout_topics
 from tests.test_foxglove_schemas import check_message
 
@@ -177,19 +179,9 @@ def test_the_view_program_joins_a_zenoh_stack_over_its_sampled_socket(tmp_path: 
     """``mazebot run --view`` through real processes: the view joins the run's router over
     the Unix socket as ``observer`` and serves Foxglove; the router sends it every plan but
     the odometry thinned, while the recording has every tick; the run is unchanged."""
-    import re
-
-    from mazebot.services.launch.run import StackRun, view_url_in_log
-
-    from tests.helpers import free_port
-    from tests.stackcheck import cells
-
-    maze = tmp_path / "corridor.txt"
-    edge = "o" + "---o" * 6
-    maze.write_text(f"{edge}\n| S{' ' * 19}G |\n{edge}\n")
     base = load_stack_config(None)
     cfg = msgspec.structs.replace(
-        base, router="auto", timeout_s=90, maze=str(maze), planner="astar",
+        base, router="auto", timeout_s=90, maze=str(corridor(tmp_path)), planner="astar",
         view_port=free_port(), services=[*base.services, "view"],
         await_services=[*base.await_services, "view"])  # the view sees the run from tick 1
     out = tmp_path / "run"
@@ -204,9 +196,7 @@ def test_the_view_program_joins_a_zenoh_stack_over_its_sampled_socket(tmp_path: 
         outcome = stack.watch()
     finally:
         stack.stop()
-    s = stack.finish(figures=False)
-    assert outcome == "reached", stack.progress.message
-    assert cells(s["traversed"]) == [(i, 0) for i in range(6)]
+    finish_along_the_corridor(stack, outcome)
     text = log.read_text()
     assert "unixsock-stream/" in (out / "supervisord.conf").read_text()
     m = re.search(r"samples per key: (.*)", text)
