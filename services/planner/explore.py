@@ -23,7 +23,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import msgspec
 from mazebot.common import grid
@@ -135,15 +135,8 @@ def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
         cell = nxt
         traversed.append(cell)
         sense(true, known, cell, sensing)
-    shortest = shortest_in(known, true.start, goals, diagonal=planner.diagonal) or []
-    optimal = shortest_in(true, true.start, goals, diagonal=planner.diagonal)
-    return ExploreResult(
-        planner=planner.name, sensing=sensing, diagonal=planner.diagonal,
-        reached=status == "reached", status=status, traversed=traversed,
-        moves=len(traversed) - 1, distance_cells=round(path_cost(traversed), 6),
-        shortest=shortest, shortest_moves=max(len(shortest) - 1, 0),
-        optimal_moves=len(optimal) - 1 if optimal else -1,
-        first_plan=plans[0] if plans else [], plans=plans, known_edges=known.known_count())
+    return _result(true, known, planner, sensing, status, traversed, plans,
+                   diagonal=planner.diagonal)
 
 
 def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
@@ -184,9 +177,23 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
         cell = nxt
         traversed.append(cell)
         sense(true, known, cell, sensing)
-    shortest = shortest_in(known, true.start, goals) or []
-    optimal = shortest_in(true, true.start, goals)
     sp = comp.speed_path
+    # The proof and the optimum are on 4-moves whatever the planner's moves.
+    return _result(true, known, planner, sensing, status, traversed, plans, diagonal=False,
+                   task="competition", proven=prove_state(known, true.start, goals).proven,
+                   speed_path=sp, speed_moves=max(len(sp) - 1, 0),
+                   speed_distance_cells=round(path_cost(sp), 6) if sp else 0.0,
+                   phases={p: {"moves": n} for p, n in moves.items()})
+
+
+def _result(true: Maze, known: Maze, planner: Planner, sensing: Sensing, status: str,
+            traversed: list[Cell], plans: list[list[Cell]], *, diagonal: bool,
+            **task_fields: Any) -> ExploreResult:
+    """What a run did: its traversal and plans, the shortest path in the map it ended with
+    and the true optimum (both with ``diagonal`` moves or not), and the task's own fields."""
+    goals = tuple(true.goals)
+    shortest = shortest_in(known, true.start, goals, diagonal=diagonal) or []
+    optimal = shortest_in(true, true.start, goals, diagonal=diagonal)
     return ExploreResult(
         planner=planner.name, sensing=sensing, diagonal=planner.diagonal,
         reached=status == "reached", status=status, traversed=traversed,
@@ -194,10 +201,7 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
         shortest=shortest, shortest_moves=max(len(shortest) - 1, 0),
         optimal_moves=len(optimal) - 1 if optimal else -1,
         first_plan=plans[0] if plans else [], plans=plans, known_edges=known.known_count(),
-        task="competition", proven=prove_state(known, true.start, goals).proven,
-        speed_path=sp, speed_moves=max(len(sp) - 1, 0),
-        speed_distance_cells=round(path_cost(sp), 6) if sp else 0.0,
-        phases={p: {"moves": n} for p, n in moves.items()})
+        **task_fields)
 
 
 def _cells(cells: Sequence[Cell]) -> str:
