@@ -14,6 +14,7 @@ import pytest
 from mazebot.services.launch.config import load_stack_config
 from mazebot.services.launch.inproc import InProcessRun
 from mazebot.services.launch.run import StackRun, gaps_line
+from mazebot.services.launch.supervise import Supervisor
 from mazebot.services.recorder.reader import read_bag
 
 from tests.helpers import mazebot_cmd, python_env, start_process, wait_until
@@ -28,6 +29,20 @@ o---o---o   o
 | S         |
 o---o---o---o
 """
+
+
+def wait_restarted(sup: Supervisor, killed: dict[str, int]) -> dict[str, int]:
+    """Wait until every killed program runs again under a new pid; the new pids.
+    supervisord notices a death on its next loop and the crash guard waits its delay, so
+    right after the kill the old pid may still be listed."""
+    def restarted() -> bool:
+        infos = {name: sup.process(name) for name in killed}
+        return all(i["pid"] not in (0, killed[n]) and i["statename"] == "RUNNING"
+                   for n, i in infos.items())
+
+    wait_until(restarted, timeout_s=30, interval_s=0.1,
+               what=f"the crash guard to restart {', '.join(sorted(killed))}")
+    return {name: sup.process(name)["pid"] for name in killed}
 
 
 @pytest.mark.system
@@ -59,17 +74,7 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
             assert before["statename"] == "RUNNING"
             os.kill(before["pid"], signal.SIGKILL)
             pids[victim] = before["pid"]
-        sup = stack.supervisor
-
-        def restarted() -> bool:
-            infos = {v: sup.process(v) for v in pids}
-            return all(i["pid"] not in (0, pids[v]) and i["statename"] == "RUNNING"
-                       for v, i in infos.items())
-
-        # Read once right after the kill, the old pid may still be listed: wait for new ones.
-        wait_until(restarted, timeout_s=30, interval_s=0.1,
-                   what="the crash guard to restart the killed services")
-        after = {v: sup.process(v)["pid"] for v in pids}
+        after = wait_restarted(stack.supervisor, pids)
         outcome = stack.watch()
     finally:
         stack.stop()
@@ -173,16 +178,7 @@ def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: 
         assert os.getpriority(os.PRIO_PROCESS, pid) == min(own + 10, 19)
         assert os.getpriority(os.PRIO_PROCESS, stack.supervisor.process("sim")["pid"]) == own
         os.kill(pid, signal.SIGKILL)
-        sup = stack.supervisor
-
-        def restarted() -> bool:
-            info = sup.process("recorder")
-            return info["pid"] not in (0, pid) and info["statename"] == "RUNNING"
-
-        # supervisord notices the death on its next loop and the guard waits its delay, so
-        # the old pid may still be listed for a moment: wait for a new one.
-        wait_until(restarted, timeout_s=30, interval_s=0.1,
-                   what="the crash guard to restart the killed recorder")
+        wait_restarted(stack.supervisor, {"recorder": pid})
         outcome = stack.watch()
     finally:
         stack.stop()
