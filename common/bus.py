@@ -83,12 +83,25 @@ def zenoh_config(cfg: BusConfig, *, identity: str = "",
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("scouting/delay", "0")
     conf.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
-    rules = [{"key_expr": k, "freq": float(hz)} for k, hz in (max_rate_hz or {}).items()
-             if hz > 0]
-    if rules:
+    if max_rate_hz:
         conf.insert_json5("downsampling", json.dumps(
-            [{"id": "max_rate", "flows": ["ingress"], "messages": ["put"], "rules": rules}]))
+            downsampling("max_rate", max_rate_hz, flow="ingress")))
     return conf
+
+
+def downsampling(name: str, max_rate_hz: Mapping[str, float], *, flow: str,
+                 link_protocols: Iterable[str] = ()) -> list[dict[str, object]]:
+    """zenoh's ``downsampling`` config: the puts on each key at most ``max_rate_hz[key]``
+    times a second, on ``flow`` (``ingress`` or ``egress``), on every link or on those of
+    ``link_protocols``; [] when no rate is set."""
+    rules = [{"key_expr": k, "freq": float(hz)} for k, hz in max_rate_hz.items() if hz > 0]
+    if not rules:
+        return []
+    item: dict[str, object] = {"id": name, "flows": [flow], "messages": ["put"],
+                               "rules": rules}
+    if link_protocols:
+        item["link_protocols"] = list(link_protocols)
+    return [item]
 
 
 class StopFlag:

@@ -15,7 +15,7 @@ from pathlib import Path
 import zenoh
 
 from . import security as S
-from .bus import StopFlag, configure_logging
+from .bus import StopFlag, configure_logging, downsampling
 from .config import deploy_path
 from .errors import ConfigError
 
@@ -70,12 +70,10 @@ def router_config(config_file: Path, *, secrets: Path, name: str = "router",
         free_socket_path(Path(sampled_socket))
         conf.insert_json5("listen/endpoints", json.dumps(
             [*_endpoints(conf, "listen/endpoints"), f"{SAMPLED_PROTOCOL}/{sampled_socket}"]))
-        rules = [{"key_expr": k, "freq": float(hz)} for k, hz in (sample or {}).items()
-                 if hz > 0]
+        rules = downsampling("sampled_clients", sample or {}, flow="egress",
+                             link_protocols=[SAMPLED_PROTOCOL])
         if rules:
-            conf.insert_json5("downsampling", json.dumps(
-                [{"id": "sampled_clients", "link_protocols": [SAMPLED_PROTOCOL],
-                  "flows": ["egress"], "messages": ["put"], "rules": rules}]))
+            conf.insert_json5("downsampling", json.dumps(rules))
     listening = _endpoints(conf, "listen/endpoints")
     dialled = _endpoints(conf, "connect/endpoints")
     S.check_listen(listening, what=f"{config_file} (listen)")
