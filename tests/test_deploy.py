@@ -202,13 +202,13 @@ def test_up_print_shows_the_process_graph_without_starting_anything(tmp_path: Pa
 def test_recording_gaps_are_counted_in_the_ticks_of_the_run_s_own_sim_toml(tmp_path: Path
                                                                             ) -> None:
     from mazebot.common.messages import Odometry
-    from mazebot.services.launch.run import StackRun, recording_gaps
+    from mazebot.services.launch.config import sim_tick_ns
+    from mazebot.services.launch.run import recording_gaps
 
     conf = tmp_path / "conf"
     conf.mkdir()
     (conf / "sim.toml").write_text("tick_s = 0.05\nscan_hz = 10.0\n")
-    run = StackRun(load_stack_config(None, config_dir=conf), tmp_path / "run", quiet=True)
-    tick_ns = run._tick_ns()
+    tick_ns = sim_tick_ns(load_stack_config(None, config_dir=conf))
     assert tick_ns == 50_000_000
     odoms = [Odometry(stamp_ns=k * tick_ns, x_m=0.5, y_m=0.5, yaw_rad=0.0)
              for k in (*range(10), *range(11, 20))]

@@ -18,11 +18,9 @@ from typing import Any
 import msgspec
 from mazebot.common import timing
 from mazebot.common import topics as T
-from mazebot.common.config import deploy_path, load_config
-from mazebot.sim.config import SimConfig
 
 from . import tickprofile
-from .config import StackConfig, load_stack_config
+from .config import StackConfig, load_stack_config, sim_tick_ns
 from .run import StackRun
 
 
@@ -110,7 +108,7 @@ def cli(argv: list[str]) -> int:
                         "compare a setting, e.g. a recorder.toml with nice = 0)")
     a = p.parse_args(argv)
     base = load_stack_config(None, config_dir=a.config_dir)
-    tick_ns = load_config(deploy_path("sim.toml"), SimConfig).tick_ns
+    tick_ns = sim_tick_ns(base)
     print(f"{'planner':<10} {'sensing':<7} {'moves':>5} {'sim s':>7} {'stepping s':>10} "
           f"{'x stepping':>10} {'command s':>9} {'x command':>9}  recording")
     worst = float("inf")

@@ -280,6 +280,14 @@ def check_stack_security(cfg: StackConfig, router: str, secrets: Path) -> None:
         S.tls_settings(secrets, cfg.host)  # the host's certificate must be there
 
 
+def sim_tick_ns(cfg: StackConfig) -> int:
+    """The simulator's tick, from the sim.toml the stack's programs read."""
+    from mazebot.sim.config import SimConfig
+
+    return load_config(deploy_path(SERVICE_CONFIGS["sim"], config_dir=cfg.config_folder()),
+                       SimConfig).tick_ns
+
+
 def view_sample_rates(cfg: StackConfig) -> dict[str, float]:
     """The live view's sampled keys and rates, from its view.toml."""
     from mazebot.services.view.node import ViewConfig, sampled_rates

@@ -32,7 +32,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import Event, Odometry, Plan
 
-from .config import NEVER_RESTARTED, StackConfig, load_stack_config, stack_plan
+from .config import NEVER_RESTARTED, StackConfig, load_stack_config, sim_tick_ns, stack_plan
 from .figures import plot_run
 from .preflight import check_listen_free, check_maze, check_seconds
 from .progress import LiveLine
@@ -307,14 +307,6 @@ class StackRun:
             print(text, flush=True)
 
     # ----- results -------------------------------------------------------------------------
-    def _tick_ns(self) -> int:
-        """The simulator's tick, from the sim.toml this run's programs read."""
-        from mazebot.common.config import deploy_path, load_config
-        from mazebot.sim.config import SimConfig
-
-        path = deploy_path("sim.toml", config_dir=self.cfg.config_folder())
-        return load_config(path, SimConfig).tick_ns
-
     def finish(self, *, figures: bool = True) -> dict[str, Any]:
         """Summarise from the recording; writes summary.json and, with ``figures``, run.png
         and pid.png."""
@@ -326,7 +318,7 @@ class StackRun:
         summary["message"] = self.progress.message
         summary["ignored_events"] = self.progress.ignored_events
         summary["error_events"] = self.progress.errors
-        summary["recording_gaps"] = recording_gaps(rec.odoms, tick_ns=self._tick_ns())
+        summary["recording_gaps"] = recording_gaps(rec.odoms, tick_ns=sim_tick_ns(self.cfg))
         summary["wall_time_total_s"] = round(time.monotonic() - self.t0, 3)
         summary["stepping_wall_s"] = round(self.last_tick_t - (self.first_tick_t or
                                                                self.last_tick_t), 3)
