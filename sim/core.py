@@ -84,8 +84,7 @@ class Simulation:
         self.robot = Robot(c, x, y, 0.0, wheel_torque_nm=cfg.wheel_torque_nm,
                            group=ROBOT_GROUP)
         pb.resetSimulation(physicsClientId=self.ray_client)
-        self.ray_walls_id = build_ray_world(self.ray_client, self.maze,
-                                            thickness_m=cfg.wall_thickness_m,
+        self.ray_walls_id = build_ray_world(self.ray_client, self.world, self.maze,
                                             height_m=cfg.wall_height_m,
                                             wall_group=WALL_GROUP)
         self.lidar = Lidar(self.ray_client, rays=cfg.lidar_rays,

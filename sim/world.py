@@ -84,14 +84,15 @@ def walls_body(client: int, maze: Maze, boxes: list[Box], height_m: float) -> in
                                   physicsClientId=client))
 
 
-def build_ray_world(client: int, maze: Maze, *, thickness_m: float, height_m: float,
+def build_ray_world(client: int, world: World, maze: Maze, *, height_m: float,
                     wall_group: int = 1) -> int:
     """The same walls, alone in a second client the LIDAR casts in: every ray would
     otherwise also be tested against the robot it starts inside (pybullet applies the
     collision mask only after that test), which took a third of a 360-ray scan. What a ray
     can hit is the walls, static: nothing in the physics world moves them. Returns their
-    body id there (in ``wall_group``: a static body's default group is one no ray tests)."""
-    walls_id = walls_body(client, maze, wall_boxes(maze, thickness_m), height_m)
+    body id there (in ``wall_group``: a static body's default group is one no ray tests).
+    The boxes are ``world``'s, the physics world's."""
+    walls_id = walls_body(client, maze, list(world.boxes), height_m)
     pb.setCollisionFilterGroupMask(walls_id, -1, wall_group, 0xFFFF, physicsClientId=client)
     return walls_id
 
