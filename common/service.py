@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -79,3 +80,12 @@ def run_cli(prog: str, main: Callable[[argparse.Namespace], int],
     except MazebotError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
+
+
+def lower_priority(increment: int) -> None:
+    """Add ``increment`` to this process's nice value (0: nothing), for a program off the
+    tick's path. Call it before any thread starts: on Linux the nice value is a thread's,
+    and threads created afterwards (zenoh's, a server's) inherit it."""
+    if increment:
+        os.nice(increment)
+

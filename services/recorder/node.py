@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import queue
 import threading
 import time
@@ -24,7 +23,13 @@ from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.messages import Event, MazeInfo, RecorderAck
-from mazebot.common.service import add_bus_args, bus_config, run_cli, service_config
+from mazebot.common.service import (
+    add_bus_args,
+    bus_config,
+    lower_priority,
+    run_cli,
+    service_config,
+)
 from mazebot.common.timing import Timing
 
 from .foxglove import SceneConfig
@@ -168,8 +173,7 @@ def main(cfg: RecorderConfig, bus_cfg: BusConfig, out: Path, *,
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
     writer = open_writer(cfg, out, namespace=bus_cfg.namespace, metadata=metadata)
-    if cfg.nice:
-        os.nice(cfg.nice)  # before the zenoh session starts its threads, which inherit it
+    lower_priority(cfg.nice)
     stop = StopFlag().install()  # before connecting: a signal during connect stops cleanly
     with Bus(bus_cfg, "recorder") as bus:
         return record(bus, cfg, out, metadata=metadata, stop=stop, writer=writer)

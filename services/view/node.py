@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import logging
-import os
 import sys
 import threading
 from pathlib import Path
@@ -25,7 +24,13 @@ from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.errors import ConfigError
-from mazebot.common.service import add_bus_args, bus_config, run_cli, service_config
+from mazebot.common.service import (
+    add_bus_args,
+    bus_config,
+    lower_priority,
+    run_cli,
+    service_config,
+)
 from mazebot.services.recorder.foxglove import SceneConfig
 
 from .live import LiveView
@@ -177,9 +182,7 @@ def sampled_rates(cfg: ViewConfig, namespace: str) -> dict[str, float]:
 
 
 def main(cfg: ViewConfig, bus_cfg: BusConfig) -> int:
-    if cfg.nice:
-        # Before the server and the zenoh session start their threads, which inherit it.
-        os.nice(cfg.nice)
+    lower_priority(cfg.nice)
     stop = StopFlag().install()
     rates = sampled_rates(cfg, bus_cfg.namespace)
     view = start_view(cfg, namespace=bus_cfg.namespace, sampled=bool(rates))
