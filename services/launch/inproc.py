@@ -32,6 +32,7 @@ from mazebot.sim.config import SimConfig
 
 from .config import StackConfig, recorder_lag_s
 from .run import StackRun
+from .supervise import view_line
 
 log = logging.getLogger("mazebot.inproc")
 
@@ -172,7 +173,7 @@ class InProcessRun(StackRun):
         vbus, view = self._bus("view"), self.view
         self._spawn("view", lambda: view_node.serve(
             vbus, view, self.recorder_stop, maze_retry_s=vcfg.maze_retry_s, announce=False))
-        self._say(f"  live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)")
+        self._say(f"  {view_line(view.url)}")
         self._view_announced = True  # its port is known here, no log to read
 
     def _spawn(self, name: str, target: Callable[[], int]) -> None:

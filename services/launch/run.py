@@ -37,7 +37,7 @@ from .figures import plot_run
 from .preflight import check_listen_free, check_maze, check_seconds
 from .progress import LiveLine
 from .summary import competition_lines, read_run, recordings, summarize, traversal
-from .supervise import LaunchError, Supervisor, view_url_in_log
+from .supervise import LaunchError, Supervisor, view_line, view_url_in_log
 
 log = logging.getLogger("mazebot.run")
 
@@ -253,7 +253,7 @@ class StackRun:
         url = view_url_in_log(self.out / "logs" / "view.log")
         if url:
             self._view_announced = True
-            self._say(f"  live view: {url} (Foxglove: Open connection, Foxglove WebSocket)")
+            self._say(f"  {view_line(url)}")
 
     def _robot_at_goal(self, odom: Odometry, claim: Event) -> bool:
         cell = self.maze.cell_at(odom.x_m, odom.y_m)

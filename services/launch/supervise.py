@@ -266,7 +266,7 @@ def cli_up(argv: list[str]) -> int:
               f"supervisorctl -c {plan.conf_path} status")
         if "view" in cfg.services:
             url = wait_view_url(run_dir / "logs" / "view.log", timeout_s=10)
-            print(f"live view: {url} (Foxglove: Open connection, Foxglove WebSocket)" if url
+            print(view_line(url) if url
                   else f"live view: not serving yet; see {run_dir / 'logs' / 'view.log'}")
         return 0
     except MazebotError as e:
@@ -286,6 +286,11 @@ def view_url_in_log(path: Path) -> str:
         return ""
     m = _VIEW_READY.search(text)
     return m.group(1) if m else ""
+
+
+def view_line(url: str) -> str:
+    """What a run or ``up`` prints of its live view."""
+    return f"live view: {url} (Foxglove: Open connection, Foxglove WebSocket)"
 
 
 def wait_view_url(path: Path, *, timeout_s: float) -> str:
