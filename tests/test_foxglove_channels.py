@@ -207,6 +207,14 @@ _PATH = re.compile(rf'^(?:"(?P<quoted>[^"\\]*)"|(?P<plain>(?:{_ID})?(?:/{_ID})*)
                    rf"(?P<fields>(?:\.{_ID})+)$")
 
 
+def panel_ids(node: object) -> set[str]:
+    """The panel ids a layout's split tree (``layout["layout"]``) places."""
+    if isinstance(node, str):
+        return {node}
+    assert isinstance(node, dict)
+    return panel_ids(node["first"]) | panel_ids(node["second"])
+
+
 def layout_topics() -> dict[str, set[str]]:
     """Every topic the layout names -> the fields it reads of it (empty: the whole message)."""
     from mazebot.common.config import deploy_path
@@ -260,10 +268,4 @@ def test_layout_panels_are_foxglove_panels_on_recorded_channels(tmp_path: Path) 
     plotted = {f for fs in wanted.values() for f in fs}
     assert {"distance_error_m", "heading_error_rad", "cross_track_m"} <= plotted
 
-    def ids(node: object) -> set[str]:
-        if isinstance(node, str):
-            return {node}
-        assert isinstance(node, dict)
-        return ids(node["first"]) | ids(node["second"])
-
-    assert ids(layout["layout"]) == set(panels)
+    assert panel_ids(layout["layout"]) == set(panels)

@@ -193,13 +193,9 @@ def test_foxglove_layout_follows_map_and_plots_cmd_vel_and_errors() -> None:
         assert f in VelocityCommand.__struct_fields__
         assert f'"{key}".{f}' in plotted, f
 
-    def ids(node: object) -> set[str]:
-        if isinstance(node, str):
-            return {node}
-        assert isinstance(node, dict)
-        return ids(node["first"]) | ids(node["second"])
+    from tests.test_foxglove_channels import panel_ids
 
-    assert ids(layout["layout"]) == set(panels)
+    assert panel_ids(layout["layout"]) == set(panels)
 
 
 def test_recorder_never_clobbers_a_recording_by_default(tmp_path: Path) -> None:
