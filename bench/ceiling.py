@@ -52,7 +52,7 @@ sys.path.insert(0, str(ROOT))  # run as a script from a checkout
 
 import msgspec  # noqa: E402
 from mazebot.common import topics as T  # noqa: E402
-from mazebot.common.bus import Bus, BusConfig, StopFlag  # noqa: E402
+from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag  # noqa: E402
 from mazebot.common.errors import MazebotError  # noqa: E402
 from mazebot.common.messages import (  # noqa: E402
     LaserScan,
@@ -103,33 +103,38 @@ INPUTS = {"range_detect": (T.ODOM, T.SCAN), "planner": (T.ODOM, T.OBSTACLES),
 
 
 def run_stub(name: str, bus_cfg: BusConfig, *, realtime: bool = False) -> int:
-    """One service's stub: publish its output for each tick whose inputs are all in (in
-    realtime, as the services do there, for each odometry: the other inputs are whatever
-    came last, so the stub does not wait for them)."""
+    """One service's stub process (see :func:`stub`)."""
     stop = StopFlag().install()
     with Bus(bus_cfg, name) as bus:
-        topic, make = OUTPUTS[name]
-        pub = bus.publisher(topic)
-        keys = [t.key(bus.ns) for t in INPUTS[name][:1 if realtime else None]]
-        seen: dict[int, set[str]] = {}
-        lock = threading.Lock()
-
-        def on_input(key: str, data: bytes, _ts: int | None) -> None:
-            stamp = _stamp.decode(data).stamp_ns
-            with lock:
-                got = seen.setdefault(stamp, set())
-                got.add(key)
-                if len(got) < len(keys):
-                    return
-                del seen[stamp]
-            pub.put(make(stamp))
-
-        for k in keys:
-            bus.subscribe_raw(k, on_input)
-        bus.declare_alive()
+        stub(name, bus, realtime=realtime)
         print(f"{name} stub ready", flush=True)
         stop.wait()
     return 0
+
+
+def stub(name: str, bus: BaseBus, *, realtime: bool = False) -> None:
+    """Make ``bus`` answer as service ``name`` would, at once: its output for each tick
+    whose inputs are all in (in realtime, as the services do there, for each odometry: the
+    other inputs are whatever came last, so the stub does not wait for them)."""
+    topic, make = OUTPUTS[name]
+    pub = bus.publisher(topic)
+    keys = [t.key(bus.ns) for t in INPUTS[name][:1 if realtime else None]]
+    seen: dict[int, set[str]] = {}
+    lock = threading.Lock()
+
+    def on_input(key: str, data: bytes, _ts: int | None) -> None:
+        stamp = _stamp.decode(data).stamp_ns
+        with lock:
+            got = seen.setdefault(stamp, set())
+            got.add(key)
+            if len(got) < len(keys):
+                return
+            del seen[stamp]
+        pub.put(make(stamp))
+
+    for k in keys:
+        bus.subscribe_raw(k, on_input)
+    bus.declare_alive()
 
 
 def run_stub_sim(bus_cfg: BusConfig, sim_s: float, awaited: list[str], *,
@@ -194,7 +199,7 @@ def run_stub_sim(bus_cfg: BusConfig, sim_s: float, awaited: list[str], *,
 class Monitor:
     """The run's monitor: wall time from the first odometry to the one stamped ``end_ns``."""
 
-    def __init__(self, bus: Bus, end_ns: int) -> None:
+    def __init__(self, bus: BaseBus, end_ns: int) -> None:
         self.first: float | None = None
         self.last: float | None = None
         self.end_ns = end_ns
@@ -215,6 +220,37 @@ class Monitor:
     def factor(self) -> float:
         assert self.first is not None and self.last is not None
         return (self.last_ns - self.first_ns) / 1e9 / (self.last - self.first)
+
+
+def memory_run(variant: str, sim_s: float, tmp: Path) -> str:
+    """One run of ``variant`` on the in-memory bus (``mazebot run --bus memory``'s threads,
+    with stub threads in place of the three services)."""
+    from mazebot.common.membus import MemoryBus
+    from mazebot.services.launch.inproc import InProcessRun
+
+    stubbed = STUBBED[variant]
+    if "sim" in stubbed:
+        raise MazebotError("the in-memory bus has no stub simulator")
+    services = ["range_detect", "planner", "controller", "sim"]
+    if variant in ("services", "stub services"):
+        services.insert(0, "recorder")
+    cfg = StackConfig(services=[s for s in services if s not in stubbed],
+                      max_sim_s=sim_s + 5,
+                      await_services=[s for s in ("range_detect", "planner", "controller",
+                                                  "recorder") if s in services])
+    run = InProcessRun(cfg, Path(tempfile.mkdtemp(prefix="run-", dir=tmp)), quiet=True)
+    mon = Monitor(MemoryBus(run.router, "monitor", namespace=NS), round(sim_s * 1e9))
+    for name in stubbed:
+        stub(name, MemoryBus(run.router, name, namespace=NS))
+    run.start()
+    try:
+        if not mon.done.wait(timeout=sim_s * 2 + 60):
+            raise MazebotError(f"{variant} (memory): no odometry stamped {sim_s} s within "
+                               f"{sim_s * 2 + 60:.0f} s")
+    finally:
+        run.stop()
+    x = mon.factor()
+    return f"{x:6.1f}x real time over the stepping ({1e3 * TICK_NS / 1e9 / x:.2f} ms per tick)"
 
 
 #: Realtime: the simulator is a stub (a tick every 0.1 s of wall time) with the recorder;
@@ -271,16 +307,17 @@ def one_run(variant: str, sim_s: float, tmp: Path, *, realtime: bool = False) ->
             child.stop(timeout_s=10)
 
 
-def bench(repeat: int, sim_s: float, *, realtime: bool) -> int:
-    variants = RT_VARIANTS if realtime else VARIANTS
+def bench(repeat: int, sim_s: float, *, realtime: bool, memory: bool = False) -> int:
+    variants = RT_VARIANTS if realtime else VARIANTS[:-1] if memory else VARIANTS
     results: dict[str, list[str]] = {v: [] for v in variants}
     with tempfile.TemporaryDirectory(prefix="mazebot-ceiling-") as tmp:
         for r in range(repeat):
             for v in variants:
-                line = one_run(v, sim_s, Path(tmp), realtime=realtime)
+                line = (memory_run(v, sim_s, Path(tmp)) if memory
+                        else one_run(v, sim_s, Path(tmp), realtime=realtime))
                 results[v].append(line)
                 print(f"round {r + 1}: {v:14s} {line}", flush=True)
-    mode = "realtime" if realtime else "lockstep"
+    mode = "realtime" if realtime else "lockstep" + (", in-memory bus" if memory else "")
     print(f"\n{mode}, {sim_s:g} simulated seconds per run, {repeat} runs per variant, "
           "alternating")
     for v in variants:
@@ -303,6 +340,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sim-s", type=float, default=None,
                    help="simulated seconds per run (default 100 lockstep, 30 realtime)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--bus", choices=("zenoh", "memory"), default="zenoh",
+                   help="memory: the threads of mazebot run --bus memory (lockstep; no stub "
+                        "simulator)")
     s = sub.add_parser("stub", help="(internal) run one stub program")
     s.add_argument("name", choices=(*OUTPUTS, "sim"))
     s.add_argument("--connect", required=True)
@@ -320,7 +360,9 @@ def main(argv: list[str] | None = None) -> int:
     sim_s = args.sim_s if args.sim_s is not None else (30.0 if realtime else 100.0)
     if not (1 <= args.repeat <= 20 and 1 <= sim_s <= 3600):
         p.error("--repeat 1..20, --sim-s 1..3600")
-    return bench(args.repeat, sim_s, realtime=realtime)
+    if realtime and args.bus == "memory":
+        p.error("--bus memory is lockstep only")
+    return bench(args.repeat, sim_s, realtime=realtime, memory=args.bus == "memory")
 
 
 if __name__ == "__main__":

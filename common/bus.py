@@ -259,7 +259,7 @@ class BaseBus:
     def subscribe(self, topic: T.Topic, callback: Callable[[T.Topic, Any], None] | None = None
                   ) -> None:
         """Subscribe to a topic; decoded messages go to ``callback`` (called in the bus's
-        thread: it must not block nor call the bus) or, by default, to :attr:`inbox`.
+        thread: it must not block; it may publish) or, by default, to :attr:`inbox`.
 
         Each subscriber has its own delivery thread: messages of *different* topics
         subscribed this way may reach the inbox out of publication order. Use
@@ -268,9 +268,11 @@ class BaseBus:
         self.subscribe_raw(topic.key(self.ns),
                            lambda key, data, _ts: self._deliver(topic, key, data, deliver))
 
-    def subscribe_many(self, wanted: Iterable[T.Topic], *, ordered: bool = True) -> None:
-        """Subscribe to several topics so they reach :attr:`inbox` in publication order
-        (``ordered``, the default; else each in its own order, for inputs joined by stamp).
+    def subscribe_many(self, wanted: Iterable[T.Topic], *, ordered: bool = True,
+                       callback: Callable[[T.Topic, Any], None] | None = None) -> None:
+        """Subscribe to several topics so they reach :attr:`inbox` (or ``callback``, as in
+        :meth:`subscribe`) in publication order (``ordered``, the default; else each in its
+        own order, for inputs joined by stamp).
 
         One wildcard subscriber on the namespace keeps the order of one publisher's
         messages across keys (with one Zenoh subscriber per topic, 299 of 300 scan/odom
@@ -281,15 +283,16 @@ class BaseBus:
             # No order across keys wanted: one subscriber per key, so only these keys'
             # samples are routed here (a wildcard gets every key of the namespace).
             for topic in by_key.values():
-                self.subscribe(topic)
+                self.subscribe(topic, callback)
             return
 
         wanted_topics = set(by_key.values())
+        deliver = callback or self._to_inbox
 
         def on_sample(key: str, data: bytes, _ts: int | None) -> None:
             topic = by_key.get(key) or T.topic_for_key(key, self.ns)
             if topic is not None and topic in wanted_topics:
-                self._deliver(topic, key, data, self._to_inbox)
+                self._deliver(topic, key, data, deliver)
 
         self.subscribe_raw(T.all_topics_key(self.ns), on_sample)
 

@@ -7,7 +7,8 @@ Semantics kept from Zenoh:
 
 - a subscriber sees one publisher's samples in publication order (delivery is synchronous,
   in the publisher's thread, so a wildcard subscriber keeps the order across keys);
-- callbacks must not block (they only decode and queue, as on Zenoh);
+- callbacks must not block; a callback may publish (a running node answers in the thread
+  that delivered its input), and that put delivers in turn, nested in the same thread;
 - a queryable answers a ``get`` with the supplier's current state; nobody serving means no
   reply, at once;
 - liveliness tokens appear on ``declare_alive`` and vanish when the bus closes.

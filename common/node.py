@@ -18,10 +18,11 @@ from __future__ import annotations
 
 import logging
 import queue
+import threading
 import time
 import traceback
 from collections import Counter, OrderedDict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -255,6 +256,10 @@ class _Runtime:
     def _extra_inputs(self) -> tuple[T.Topic, ...]:
         return ()
 
+    def _input_callback(self) -> Callable[[T.Topic, Any], None] | None:
+        """Where the bus delivers decoded input (None: the inbox)."""
+        return None
+
     def start(self) -> None:
         """Subscribe, declare publishers, fetch and serve latched state, declare the
         liveliness token."""
@@ -264,7 +269,7 @@ class _Runtime:
         # Inputs are matched by stamp, in any order (odometry announces its scan), so each
         # key gets its own subscriber: only these keys are routed here, and a router's access
         # control can grant exactly them.
-        bus.subscribe_many(spec.inputs, ordered=False)
+        bus.subscribe_many(spec.inputs, ordered=False, callback=self._input_callback())
         bus.lockstep = self.lockstep
         for t in (*spec.outputs, T.EVENTS):
             if t.type not in self._pubs:
@@ -343,13 +348,41 @@ class _Runtime:
 
 
 class Node(_Runtime):
-    """Runs a service that answers the simulator's ticks."""
+    """Runs a service that answers the simulator's ticks.
+
+    :meth:`run` handles each input in the bus's thread that delivered it, one at a time
+    (``inline``, the default): the step starts as soon as its tick's last input is decoded,
+    with no hand-off to another thread, and on the in-memory bus a whole tick runs in the
+    simulator's thread. Until :meth:`start` has fetched the latched state, input waits in the
+    inbox. ``inline=False``: one thread takes input from the inbox and steps."""
 
     def __init__(self, service: ServiceCore, bus: BaseBus, *, lockstep: bool,
-                 keep: int = 16, fetch_timeout_s: float = 2.0, announce: bool = True) -> None:
+                 keep: int = 16, fetch_timeout_s: float = 2.0, announce: bool = True,
+                 inline: bool = True) -> None:
         super().__init__(service, bus, fetch_timeout_s=fetch_timeout_s, announce=announce)
         self.lockstep = lockstep
         self.joiner = Joiner(service.spec, lockstep=lockstep, keep=keep)
+        self.inline = inline
+        self._running_inline = False  # run() with inline: the bus calls _on_input
+        self._live = False  # start() is done: _on_input handles instead of queueing
+        self._lock = threading.Lock()
+        self._failure: BaseException | None = None
+
+    def _input_callback(self) -> Callable[[T.Topic, Any], None] | None:
+        return self._on_input if self._running_inline else None
+
+    def _on_input(self, topic: T.Topic, msg: Any) -> None:
+        """One decoded input, in the bus's thread: handled at once, or queued until the
+        node is started."""
+        with self._lock:
+            if not self._live:
+                self.bus.inbox.put((topic, msg))
+                return
+            try:
+                self.handle(topic, msg)
+            except BaseException as e:  # noqa: BLE001 - ends run(), as in the thread loop
+                self._failure = e
+                self._live = False
 
     def handle(self, topic: T.Topic, msg: Any) -> None:
         """One received message: check it, join it and, when a tick is ready, answer it."""
@@ -399,12 +432,24 @@ class Node(_Runtime):
             n += 1
 
     def run(self, stop: StopFlag) -> int:
-        """Answer ticks until ``stop``; exit code 0."""
+        """Answer ticks until ``stop``; exit code 0. What a step's handling raises outside
+        the step (a bug of the runtime's) ends it."""
+        self._running_inline = self.inline
         self.start()
         try:
-            for topic, msg in self.bus.messages(stop):
-                self.handle(topic, msg)
+            if not self.inline:
+                for topic, msg in self.bus.messages(stop):
+                    self.handle(topic, msg)
+                return 0
+            with self._lock:
+                self.drain()  # what came while starting
+                self._live = True
+            while not stop.wait(0.1):
+                if self._failure is not None:
+                    raise self._failure
         finally:
+            with self._lock:
+                self._live = False  # from here on input waits in the inbox, unhandled
             self._finish()
         return 0
 

@@ -256,6 +256,82 @@ def test_node_run_stops_on_the_stop_flag() -> None:
     assert not t.is_alive(), "the node did not stop within 5 s of the stop flag"
 
 
+class Threaded(Echo):
+    """Echo that notes the thread each step runs in."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.threads: list[int] = []
+
+    def step(self, tick: Tick) -> Sequence[msgspec.Struct]:
+        self.threads.append(threading.get_ident())
+        return super().step(tick)
+
+
+@pytest.mark.parametrize("inline", [True, False])
+def test_a_running_node_steps_in_the_thread_that_delivered_the_tick_unless_told_not_to(
+        inline: bool) -> None:
+    """Inline, the in-memory bus delivers in the publisher's thread, so the whole answer is
+    there when the put that completed the tick returns; otherwise the node's thread steps."""
+    router = MemoryRouter()
+    svc = Threaded()
+    node = Node(svc, MemoryBus(router, "echo", namespace=NS), lockstep=True, announce=False,
+                inline=inline)
+    probe = MemoryBus(router, "pytest", namespace=NS)
+    probe.subscribe_many((T.CMD_VEL,))
+    stop = StopFlag()
+    t = threading.Thread(target=node.run, args=(stop,))
+    t.start()
+    try:
+        assert probe.wait_alive(["echo"], timeout_s=10) == set(), "echo's liveliness token"
+        for k in range(3):
+            probe.publisher(T.ODOM).put(odom(k))
+            probe.publisher(T.PLANNER).put(plan(k))
+            _, cmd = get_from(probe.inbox, timeout_s=10, what=f"the answer of tick {k}")
+            assert cmd.stamp_ns == k * TICK_NS
+    finally:
+        stop.set()
+        t.join(5)
+    here = threading.get_ident()
+    assert svc.threads == ([here] * 3 if inline else [t.ident] * 3), (svc.threads, here)
+
+
+def test_input_that_comes_while_a_node_starts_waits_until_its_state_is_restored() -> None:
+    """The tick's inputs arrive while the node is still fetching its latched state (the
+    server publishes them before it answers): the step runs once start is done, with the
+    state restored."""
+    class Restoring(Echo):
+        def step(self, tick: Tick) -> Sequence[msgspec.Struct]:
+            restored_at_step.append(len(self.restored))
+            return super().step(tick)
+
+    router = MemoryRouter()
+    restored_at_step: list[int] = []
+    svc = Restoring()
+    node = Node(svc, MemoryBus(router, "echo", namespace=NS), lockstep=True, announce=False)
+    probe = MemoryBus(router, "pytest", namespace=NS)
+    probe.subscribe_many((T.CMD_VEL,))
+    wall_map = WallMap(stamp_ns=0, width=1, height=1, cell_size_m=1.0, version=3,
+                       h_walls=[1, 1], v_walls=[1, 1])
+
+    def serve_map() -> WallMap:
+        probe.publisher(T.ODOM).put(odom(0))
+        probe.publisher(T.PLANNER).put(plan(0))
+        return wall_map
+
+    probe.serve(T.MAP, serve_map)
+    stop = StopFlag()
+    t = threading.Thread(target=node.run, args=(stop,))
+    t.start()
+    try:
+        _, cmd = get_from(probe.inbox, timeout_s=10, what="the answer of tick 0")
+    finally:
+        stop.set()
+        t.join(5)
+    assert cmd.stamp_ns == 0
+    assert restored_at_step == [1], "the step ran before the latched state was restored"
+
+
 def test_a_controller_step_that_raises_stops_the_robot_and_blames_itself() -> None:
     """A waypoint 1e308 m away overflows the distance error to infinity: the controller's
     step raises. The runtime reports an error event naming the controller (never a watchdog

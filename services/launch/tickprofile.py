@@ -6,8 +6,9 @@ detection has its last input of tick k (``recv``), begins its step (``ready``) a
 ``obstacles`` k (``sent``), then the planner, the controller, and the simulator receives
 ``cmd_vel`` k and publishes ``odom`` k+1. Each stretch is one segment: a hop (put to the
 receiving callback: encoding is in the sender's segment, the router and the wire in the
-hop), a hand-off (the callback to the step: decoding, the inbox, the thread switch, the
-checks and the join) or a service's step and publishing. The segments add up to the tick.
+hop), a hand-off (the callback to the step: decoding, the checks and the join; with a node
+run with ``inline=False``, the inbox and the thread switch too) or a service's step and
+publishing. The segments add up to the tick.
 """
 
 from __future__ import annotations
