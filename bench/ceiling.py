@@ -54,6 +54,7 @@ import msgspec  # noqa: E402
 from mazebot.common import topics as T  # noqa: E402
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag  # noqa: E402
 from mazebot.common.errors import MazebotError  # noqa: E402
+from mazebot.common.mazeio import load_maze, seed_maze_path  # noqa: E402
 from mazebot.common.messages import (  # noqa: E402
     LaserScan,
     Odometry,
@@ -81,15 +82,15 @@ class _Stamped(msgspec.Struct):
 _stamp = msgspec.json.Decoder(_Stamped)
 
 
-def _unknown_walls(n: int) -> list[int]:
-    return [-1] * n
+SEED = load_maze(seed_maze_path())
+W, H = SEED.width, SEED.height
 
-
-#: What each stub publishes, given the tick's stamp (sizes as on the seed maze).
+#: What each stub publishes, given the tick's stamp (a map of the seed maze's size, every
+#: wall unknown; the recorder draws it against the true maze).
 OUTPUTS: dict[str, tuple[T.Topic, Callable[[int], msgspec.Struct]]] = {
     "range_detect": (T.OBSTACLES, lambda s: WallMap(
-        stamp_ns=s, width=5, height=5, cell_size_m=1.0, version=1,
-        h_walls=_unknown_walls(30), v_walls=_unknown_walls(30), sensing="cell")),
+        stamp_ns=s, width=W, height=H, cell_size_m=SEED.cell_size_m, version=1,
+        h_walls=[-1] * ((H + 1) * W), v_walls=[-1] * (H * (W + 1)), sensing="cell")),
     "planner": (T.PLANNER, lambda s: Plan(
         stamp_ns=s, status="exploring",
         path=[(0, 0), (1, 0), (2, 0), (3, 0), (4, 0), (4, 1), (4, 2), (4, 3), (4, 4)],

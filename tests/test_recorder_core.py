@@ -246,3 +246,22 @@ def test_a_stamp_beyond_mcaps_log_time_is_recorded_raw_and_the_file_stays_readab
     bag = read_bag(tmp_path / "r.mcap")
     assert bag.complete and [m.log_time_ns for m in bag.messages] == [5, 5, 5]
     assert w.rejected["bot/odom"] == 1
+
+
+def test_the_writer_is_woken_once_per_tick_and_gets_everything_in_order() -> None:
+    """The subscriber's items wait for the tick's last message (or a full batch) to wake the
+    writer thread; nothing is lost or reordered in between."""
+    from mazebot.services.recorder.node import Pending
+
+    q = Pending(wake_every=4)
+    for i in range(3):
+        q.put((f"k{i}", b"x"))
+    assert not q.woken, "messages before the tick's end woke the writer"
+    q.put(("cmd", b"x"), wake=True)
+    assert q.woken
+    assert [k for k, _ in q.take(10.0)] == ["k0", "k1", "k2", "cmd"]
+    assert not q.woken and q.take(0.0) == []
+    for i in range(4):
+        q.put((i, b""))
+    assert q.woken, "a full batch wakes the writer"
+    assert [k for k, _ in q.take(10.0)] == [0, 1, 2, 3]

@@ -2,7 +2,9 @@
 
 The Zenoh callback only queues ``(key, bytes)``; a writer thread writes them in arrival order
 (:class:`~services.recorder.writer.BagWriter`) and flushes at least every ``flush_interval_s``
-of wall time. Another thread asks the simulator for the true maze until it answers. SIGINT or
+of wall time. The callback wakes the writer once per tick (on the tick's command), not per
+message: each wake-up is a thread switch that, in one process, takes the interpreter from
+the pipeline. Another thread asks the simulator for the true maze until it answers. SIGINT or
 SIGTERM: the session closes, the queue is drained, the file gets its summary and index.
 """
 
@@ -10,9 +12,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Literal, cast
@@ -64,10 +66,40 @@ _END = object()
 Item = tuple[object, object]
 
 
+class Pending:
+    """Items on their way to the writer thread, in arrival order. A put wakes the writer
+    only when asked (the last message of a tick, the end) or when ``wake_every`` items are
+    waiting; otherwise they wait for the next wake-up or the writer's timeout."""
+
+    def __init__(self, *, wake_every: int = 64) -> None:
+        self._items: deque[Item] = deque()
+        self._ready = threading.Event()
+        self.wake_every = wake_every
+
+    def put(self, item: Item, *, wake: bool = False) -> None:
+        self._items.append(item)
+        if wake or len(self._items) >= self.wake_every:
+            self._ready.set()
+
+    @property
+    def woken(self) -> bool:
+        """A wake-up is pending: the next :meth:`take` returns at once."""
+        return self._ready.is_set()
+
+    def take(self, timeout_s: float) -> list[Item]:
+        """Everything waiting, once woken or after ``timeout_s`` (maybe nothing)."""
+        self._ready.wait(timeout_s)
+        self._ready.clear()  # before draining: a wake-up after this is not lost
+        out = []
+        while self._items:
+            out.append(self._items.popleft())
+        return out
+
+
 class WriterThread(threading.Thread):
     """Drains the queue into the writer; stops on the end marker after writing the rest."""
 
-    def __init__(self, writer: BagWriter, q: queue.Queue[Item], *,
+    def __init__(self, writer: BagWriter, q: Pending, *,
                  ack: Callable[[int], None] | None = None, tick_end_key: str = "",
                  ack_every_ns: int = 500_000_000) -> None:
         super().__init__(name="mcap-writer", daemon=True)
@@ -93,32 +125,32 @@ class WriterThread(threading.Thread):
         if ack is not None:
             ack(stamp)
 
+    def _write(self, key: object, payload: object) -> None:
+        w = self.writer
+        if key is _MAZE:
+            assert isinstance(payload, MazeInfo)
+            w.record_maze(payload)
+            return
+        assert isinstance(key, str) and isinstance(payload, bytes)
+        t0 = time.perf_counter()
+        w.record(key, payload)
+        if self.timing is not None:
+            self.timing.add("record", time.perf_counter() - t0)
+        if key == self.tick_end_key:
+            t0 = time.perf_counter()
+            self._tick_written()
+            if self.timing is not None:
+                self.timing.add("flush and ack", time.perf_counter() - t0)
+
     def run(self) -> None:
         w = self.writer
         tick = min(max(w.flush_interval_s / 4, 0.01), 0.25)
         try:
             while True:
-                try:
-                    key, payload = self.q.get(timeout=tick)
-                except queue.Empty:
-                    w.maybe_flush()
-                    continue
-                if key is _END:
-                    return
-                if key is _MAZE:
-                    assert isinstance(payload, MazeInfo)
-                    w.record_maze(payload)
-                else:
-                    assert isinstance(key, str) and isinstance(payload, bytes)
-                    t0 = time.perf_counter()
-                    w.record(key, payload)
-                    if self.timing is not None:
-                        self.timing.add("record", time.perf_counter() - t0)
-                    if key == self.tick_end_key:
-                        t0 = time.perf_counter()
-                        self._tick_written()
-                        if self.timing is not None:
-                            self.timing.add("flush and ack", time.perf_counter() - t0)
+                for key, payload in self.q.take(tick):
+                    if key is _END:
+                        return
+                    self._write(key, payload)
                 w.maybe_flush()
         except Exception as e:  # noqa: BLE001 - disk full, closed file, a bug: report it
             self.error = e
@@ -136,14 +168,14 @@ def parse_meta(pairs: list[str]) -> dict[str, str]:
     return out
 
 
-def _fetch_maze(bus: BaseBus, q: queue.Queue[Item], stop: threading.Event, retry_s: float) -> None:
+def _fetch_maze(bus: BaseBus, q: Pending, stop: threading.Event, retry_s: float) -> None:
     """Ask the simulator's queryable for the true maze until it answers (or stop)."""
     while not stop.is_set():
         info = bus.fetch(T.MAZE, timeout_s=retry_s)
         if info is not None:
             log.info("recorder: true maze %r (%dx%d) received", info.name, info.width,
                      info.height)
-            q.put((_MAZE, info))
+            q.put((_MAZE, info), wake=True)
             return
         stop.wait(retry_s)
 
@@ -207,19 +239,21 @@ def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
     """Record everything under ``bus``'s namespace to ``out`` until ``stop``; closes the
     bus, then writes what is queued and the file's summary. Exit code 0, or 1 when writing
     failed (the file is finished up to the error)."""
-    q: queue.Queue[Item] = queue.Queue()
+    q = Pending()
     if writer is None:
         writer = open_writer(cfg, out, namespace=bus.ns, metadata=metadata)
     ack_pub = bus.publisher(T.RECORDER_ACK)
     events = bus.publisher(T.EVENTS)
+    tick_end = T.CMD_VEL.key(bus.ns)
     thread = WriterThread(writer, q, ack=lambda stamp: ack_pub.put(RecorderAck(stamp_ns=stamp)),
-                          tick_end_key=T.CMD_VEL.key(bus.ns),
+                          tick_end_key=tick_end,
                           ack_every_ns=round(cfg.ack_every_s * 1e9))
     thread.timing = ack_pub.timing = bus.timing
     thread.start()
     fetch_stop = threading.Event()
     try:
-        bus.subscribe_raw(T.all_topics_key(bus.ns), lambda k, d, ts: q.put((k, d)))
+        bus.subscribe_raw(T.all_topics_key(bus.ns),
+                          lambda k, d, ts: q.put((k, d), wake=k == tick_end))
         fetcher = threading.Thread(target=_fetch_maze, name="maze-fetch", daemon=True,
                                    args=(bus, q, fetch_stop, cfg.maze_retry_s))
         fetcher.start()
@@ -241,7 +275,7 @@ def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
         # No acknowledgement from here on: nobody could receive it, nor record it.
         thread.ack = None
         bus.close()
-        q.put((_END, None))
+        q.put((_END, None), wake=True)
         thread.join()
     if thread.error is not None:
         print(f"recorder: error: {thread.error!r}", flush=True)
