@@ -29,7 +29,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "explore": ("mazebot.services.planner.explore", "cli",
                 "grid-level exploration without physics"),
     "bag": ("mazebot.services.recorder.baginfo", "cli",
-            "inspect a recorded MCAP (bag info); bag export --ros2: a rosbag2 bag"),
+            "inspect a recorded MCAP (bag info); bag export --ros2: a rosbag2 bag; bag "
+            "reindex: complete a killed recorder's rosbag2 bag"),
     "replay": ("mazebot.services.recorder.replay", "cli", "replay a recording onto the bus"),
     "plot": ("mazebot.services.controller.plot", "cli", "plots from a recorded run (plot pid)"),
     "bench": ("mazebot.common.benchcli", "cli", "benchmarks: sim, range, planner, stack, view"),
@@ -43,6 +44,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 #: ``mazebot <command> <sub> ...`` handled by another module than the command's.
 SUBCOMMANDS: dict[tuple[str, str], tuple[str, str]] = {
     ("bag", "export"): ("mazebot.services.ros2.bag", "cli"),
+    ("bag", "reindex"): ("mazebot.services.ros2.bag", "reindex_cli"),
 }
 
 

@@ -257,6 +257,45 @@ def test_recorder_ros2_writes_the_same_bag_as_the_export(run_dir: Path, exported
     assert count["/bot/odom"] > 100 and sent > 500
 
 
+def test_a_killed_ros2_recording_keeps_what_was_flushed_and_reindexes_to_a_complete_bag(
+        run_dir: Path, exported: Path, tmp_path: Path) -> None:
+    """The recorder flushes before each acknowledgement. The bag folder as it is on disk
+    right after a flush (what a SIGKILL then leaves: no metadata.yaml, no index) holds every
+    message written so far; ``mazebot bag reindex`` makes a complete bag of it."""
+    import shutil
+
+    from mazebot.common.cli import main
+    from mazebot.services.ros2.bag import Ros2BagWriter
+
+    w = Ros2BagWriter(tmp_path / "live", namespace="bot")
+    msgs = [m for m in read_bag(run_dir / "run.mcap").messages
+            if T.topic_for_key(m.topic, "bot") is not None]
+    half = len(msgs) // 2
+    for m in msgs[:half]:
+        w.record(m.topic, m.data)
+    w.flush()
+    written = dict(w.counts)
+    shutil.copytree(tmp_path / "live", tmp_path / "killed")  # the disk at a SIGKILL
+    for m in msgs[half:]:
+        w.record(m.topic, m.data)
+    w.finish()
+    assert not (tmp_path / "killed" / "metadata.yaml").exists()
+    with pytest.raises(Exception):  # noqa: B017 - whatever rosbags raises: it is unreadable
+        read_ros_bag(tmp_path / "killed")
+
+    assert main(["bag", "reindex", str(tmp_path / "killed"), "--out",
+                 str(tmp_path / "fixed")]) == 0
+    types, fixed = read_ros_bag(tmp_path / "fixed")
+    counts = {k: len(v) for k, v in fixed.items() if "@" not in k}
+    assert counts == written, "every message written before the flush, and only those"
+    export = read_ros_bag(exported)[1]
+    n = counts["/bot/odom"]
+    assert n > 100 and fixed["/bot/odom@t"] == export["/bot/odom@t"][:n]
+    assert types == {t: ty for t, ty in read_ros_bag(exported)[0].items() if t in types}
+    assert main(["bag", "reindex", str(tmp_path / "killed"), "--out",
+                 str(tmp_path / "fixed")]) == 2, "an existing --out is refused"
+
+
 # ----- the bridge ------------------------------------------------------------------------
 OFFSET_NS = 1_765_000_000 * 1_000_000_000  # a robot's clock: ROS time, not t = 0
 MAZE_IN_ODOM = (-0.5, -0.5, 0.3)  # booted at the start cell's centre, heading 0.3 rad

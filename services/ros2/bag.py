@@ -9,8 +9,12 @@ a recorded run and the live bus into ROS 2 messages, so an exported run and one 
 
 :class:`Ros2BagWriter` takes what the MCAP recorder's writer takes (``record(key, payload)``
 in arrival order, ``record_maze``, ``finish``), so the recorder's thread drives either.
-Unlike the MCAP recorder's file, a bag is complete only once finished: rosbags writes the
-chunk index, the summary and ``metadata.yaml`` on close.
+A bag is complete only once finished: rosbags writes the chunk index, the summary and
+``metadata.yaml`` on close. Until then :meth:`Ros2BagWriter.flush` closes the chunk in
+progress and writes it out, as the MCAP recorder's writer does, so the recorder's
+acknowledgements hold for a bag too. A bag whose recorder was killed has its chunks up to
+the last flush and no ``metadata.yaml``: ``mazebot bag reindex BAG`` writes a complete bag
+from them (:func:`reindex`).
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import msgspec
 from mazebot.common import topics as T
@@ -40,6 +44,7 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.storage_mcap import McapWriter
 
 from .mapping import IDENTITY, Converter, Pose2D, RosMessage, Topics
 
@@ -75,6 +80,14 @@ class Ros2BagWriter:
             self._w.open()
         except WriterError as e:
             raise MazebotError(f"{self.out}: cannot write the bag: {e}") from e
+        # Flushing closes rosbags' chunk in progress (McapWriter.close_chunk, as it does
+        # itself every MiB); another storage would have no such chunk.
+        if not isinstance(self._w.storage, McapWriter):
+            raise MazebotError(f"{self.out}: rosbags' storage is "
+                               f"{type(self._w.storage).__name__}, not its MCAP writer")
+        self._storage = cast(McapWriter, self._w.storage)
+        self._unflushed = 0
+        self._last_flush = time.monotonic()
         meta = {"namespace": namespace, "clock": "simulation time (stamp_ns)",
                 "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         self.set_metadata({**meta, **(metadata or {})})
@@ -106,6 +119,7 @@ class Ros2BagWriter:
     def write(self, m: RosMessage) -> None:
         self._w.write(self._connection(m.topic, m.typename), m.stamp_ns, m.cdr())
         self.counts[m.topic] += 1
+        self._unflushed += 1
 
     def record_message(self, msg: msgspec.Struct) -> None:
         """One decoded mazebot message: its ROS 2 messages written."""
@@ -137,11 +151,20 @@ class Ros2BagWriter:
         self.record_message(info)
 
     def maybe_flush(self) -> bool:
-        """Nothing to do: rosbags closes a chunk every MiB and indexes on :meth:`finish`."""
+        """:meth:`flush` if ``flush_interval_s`` has passed since the last."""
+        if self._unflushed and time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+            return True
         return False
 
     def flush(self) -> None:
-        """See :meth:`maybe_flush`."""
+        """Close the chunk in progress and write it out: everything recorded so far is in
+        the file. The index, the summary and ``metadata.yaml`` come on :meth:`finish`."""
+        if self._storage.chunk.bio.tell():
+            self._storage.close_chunk()
+        self._storage.bio.flush()
+        self._unflushed = 0
+        self._last_flush = time.monotonic()
 
     def finish(self) -> None:
         if self.finished:
@@ -187,6 +210,67 @@ def export(src: str | Path, out: str | Path, *, namespace: str | None = None,
     return w
 
 
+def bag_file(folder: Path) -> Path:
+    """The MCAP file of a bag folder (``<folder>/<folder name>.mcap``, as rosbags names it,
+    or the folder's only ``.mcap``)."""
+    named = folder / f"{folder.name}.mcap"
+    if named.is_file():
+        return named
+    found = sorted(folder.glob("*.mcap"))
+    if len(found) != 1:
+        raise MazebotError(f"{folder}: expected one .mcap file in the bag folder, found "
+                           f"{len(found)}")
+    return found[0]
+
+
+def reindex(src: str | Path, out: str | Path) -> tuple[int, bool]:
+    """A complete bag ``out`` (a new folder) from the bag folder ``src``, whose recorder may
+    have been killed: every message in its complete chunks, each topic with its recorded
+    type, the index, the summary and ``metadata.yaml``. ``src`` is left as it is. Returns the
+    messages written and whether ``src`` was complete already."""
+    from mazebot.services.recorder.reader import iter_records, open_bag
+
+    from .types import typestore
+
+    src, out = Path(src), Path(out)
+    if not src.is_dir():
+        raise MazebotError(f"{src}: not a bag folder")
+    if out.exists():
+        raise MazebotError(f"{out} exists; the reindexed bag is written into a new folder")
+    bag = open_bag(bag_file(src))
+    w = Writer(out, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+    try:
+        w.open()
+    except WriterError as e:
+        raise MazebotError(f"{out}: cannot write the bag: {e}") from e
+    conns: dict[str, Connection] = {}
+    n = 0
+    store = typestore()
+    try:
+        for m in iter_records(bag):
+            conn = conns.get(m.topic)
+            if conn is None:
+                info = next(c for c in bag.channels.values() if c.topic == m.topic)
+                try:
+                    conn = conns[m.topic] = w.add_connection(
+                        m.topic, info.schema_name, typestore=store,
+                        offered_qos_profiles=[qos(latched=m.topic == Topics.tf_static)])
+                except KeyError as e:
+                    raise MazebotError(f"{bag.path}: topic {m.topic} has the type "
+                                       f"{info.schema_name!r}, which mazebot does not know "
+                                       "(not a bag of mazebot's)") from e
+            w.write(conn, m.log_time_ns, m.data)
+            n += 1
+        w.set_custom_data("mazebot.reindexed_from", src.name)
+        w.set_custom_data("mazebot.source_complete", str(bag.complete).lower())
+    except BaseException:
+        w.close()
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    w.close()
+    return n, bag.complete
+
+
 def describe(w: Ros2BagWriter) -> str:
     lines = [f"wrote {w.out} (rosbag2, mcap, {sum(w.counts.values())} messages)"]
     width = max([len(t) for t in w.counts] + [5])
@@ -223,6 +307,33 @@ def _export(args: argparse.Namespace) -> int:
 
 def cli(argv: list[str] | None = None) -> int:
     return run_cli("mazebot bag export", _export, build_parser(), argv)
+
+
+def build_reindex_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mazebot bag reindex",
+        description="write a complete rosbag2 bag (index, summary, metadata.yaml) from one "
+                    "whose recorder was killed (mazebot recorder --ros2); the bag itself is "
+                    "left as it is")
+    p.add_argument("bag", type=Path, help="the bag folder")
+    p.add_argument("--out", type=Path, default=None,
+                   help="the new bag folder (default: <bag>-reindexed next to it)")
+    p.add_argument("--log-level", default="WARNING")
+    return p
+
+
+def _reindex(args: argparse.Namespace) -> int:
+    src: Path = args.bag
+    out: Path = args.out or src.with_name(f"{src.name}-reindexed")
+    n, complete = reindex(src, out)
+    how = "was complete already" if complete else "ended in an incomplete record: kept " \
+        "every complete chunk"
+    print(f"wrote {out} (rosbag2, mcap, {n} messages); {src} {how}", flush=True)
+    return 0
+
+
+def reindex_cli(argv: list[str] | None = None) -> int:
+    return run_cli("mazebot bag reindex", _reindex, build_reindex_parser(), argv)
 
 
 def summary_counts(path: str | Path) -> dict[str, Any]:
