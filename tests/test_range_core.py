@@ -327,3 +327,32 @@ def test_simulator_lidar_scans_are_read_without_errors(name: str) -> None:
     cell, lidar_det = run(maze, pairs, "cell"), run(maze, pairs, "lidar")
     assert wrong_edges(cell, maze) == [] and wrong_edges(lidar_det, maze) == []
     assert lidar_det.known() > cell.known()
+
+
+def test_pass_counts_equal_a_ray_by_ray_count_over_every_grid_line() -> None:
+    """The vectorised pass counts (which leave out the lines no free part can reach and the
+    rays parallel to the lines) equal a plain count, ray by ray and line by line, on random
+    rays, axis-parallel ones included."""
+    from mazebot.services.range_detect.lidar import _passes
+
+    rng = np.random.default_rng(7)
+    along_n, line_n, lo, hi, start = 7, 6, 0.1, 0.9, 0.12
+    for _ in range(40):
+        a0, c0 = rng.uniform(0, along_n), rng.uniform(0, line_n - 1)
+        ang = np.concatenate([rng.uniform(-math.pi, math.pi, 60),
+                              [0.0, math.pi / 2, math.pi, -math.pi / 2]])
+        da, dc = np.cos(ang), np.sin(ang)
+        free = rng.uniform(0, 4.5, ang.size)
+        want = np.zeros((line_n, along_n), dtype=int)
+        for r in range(ang.size):
+            if abs(dc[r]) <= 1e-9:
+                continue
+            for k in range(line_n):
+                d = (k - c0) / dc[r]
+                a = a0 + d * da[r]
+                i = math.floor(a)
+                if start < d < free[r] and 0 <= i < along_n and lo <= a - i <= hi:
+                    want[k, i] += 1
+        got = _passes(a0, c0, da, dc, start, free, along_n=along_n, line_n=line_n,
+                      lo=lo, hi=hi)
+        assert np.array_equal(got, want), (a0, c0)

@@ -64,8 +64,9 @@ class RangeDetector:
         self._wallmap: WallMap | None = None
 
     # ----- input checks ----------------------------------------------------------------------
-    def check(self, scan: LaserScan, odom: Odometry) -> None:
-        """Raise :class:`RejectedInput` unless the scan and pose can be used."""
+    def check(self, scan: LaserScan, odom: Odometry) -> np.ndarray:
+        """Raise :class:`RejectedInput` unless the scan and pose can be used; returns the
+        ranges as an array."""
         n = len(scan.ranges_m)
         if n != self.params.n_rays:
             raise RejectedInput("scan_length",
@@ -87,12 +88,13 @@ class RangeDetector:
             raise RejectedInput("pose_outside",
                                 f"pose ({odom.x_m:.3f}, {odom.y_m:.3f}) m is outside the "
                                 f"{self.map.width * s:g} x {self.map.height * s:g} m maze")
+        return ranges
 
     # ----- update ----------------------------------------------------------------------------
     def update(self, scan: LaserScan, odom: Odometry) -> bool:
         """Integrate one scan taken at pose ``odom`` (map frame); True when the map changed.
         Raises :class:`RejectedInput` (map unchanged) on a bad scan or pose."""
-        self.check(scan, odom)
+        ranges = self.check(scan, odom)
         p = self.params
         x, y = odom.x_m, odom.y_m
         cell = self.map.cell_at(x, y)
@@ -109,7 +111,7 @@ class RangeDetector:
 
         n = len(scan.ranges_m)
         angles = odom.yaw_rad + scan.angle_min_rad + scan.angle_increment_rad * np.arange(n)
-        rays = lidar_mode.Rays.build(x, y, angles, np.asarray(scan.ranges_m, dtype=float),
+        rays = lidar_mode.Rays.build(x, y, angles, ranges,
                                      range_min_m=scan.range_min_m,
                                      range_max_m=scan.range_max_m, free_tol_m=p.free_tol_m)
         w, h, s = self.map.width, self.map.height, self.map.cell_size_m

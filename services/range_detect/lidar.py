@@ -18,6 +18,7 @@ observation of an edge is WALL (+1) when enough rays hit it and (almost) none pa
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,18 +105,29 @@ def _passes(a0: float, c0: float, da: np.ndarray, dc: np.ndarray, start: float,
             along_n: int, line_n: int, lo: float, hi: float) -> np.ndarray:
     """Counts (line_n, along_n) of rays whose free part (``start`` to ``free``) crosses the
     line ``c = k`` at an along-coordinate inside an edge's shrunk span (all in cell units)."""
-    lines = np.arange(line_n, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = (lines[None, :] - c0) / dc[:, None]
-    d = np.where(np.abs(dc)[:, None] > 1e-9, d, np.inf)
-    a = a0 + d * da[:, None]
-    idx = np.floor(np.where(np.isfinite(a), a, -1.0))
+    out = np.zeros((line_n, along_n), dtype=np.intp)
+    # A ray's free part reaches at most its length across the lines: lines farther from the
+    # sensor than the longest free part are never crossed, so they are left out of the
+    # (rays x lines) arrays (in a 16 x 16 maze, half of them at the LDS-01's 3.5 m).
+    reach = float(free.max(initial=0.0))
+    k0 = max(0, math.floor(c0 - reach))
+    k1 = min(line_n - 1, math.ceil(c0 + reach))
+    if k1 < k0:
+        return out
+    lines = np.arange(k0, k1 + 1, dtype=float)
+    # Rays (almost) parallel to the lines never cross one.
+    crossing = np.abs(dc) > 1e-9
+    d = (lines[None, :] - c0) / dc[crossing, None]
+    a = a0 + d * da[crossing, None]
+    idx = np.floor(a)
     frac = a - idx
-    ok = ((d > start) & (d < free[:, None]) & (idx >= 0) & (idx < along_n)
+    ok = ((d > start) & (d < free[crossing, None]) & (idx >= 0) & (idx < along_n)
           & (frac >= lo) & (frac <= hi))
-    k = np.broadcast_to(np.arange(line_n), d.shape)
-    flat = k[ok] * along_n + idx[ok].astype(np.intp)
-    return np.bincount(flat, minlength=line_n * along_n).reshape(line_n, along_n)
+    k = np.nonzero(ok)[1]
+    flat = k * along_n + idx[ok].astype(np.intp)
+    out[k0:k1 + 1] = np.bincount(flat, minlength=(k1 - k0 + 1) * along_n).reshape(
+        k1 - k0 + 1, along_n)
+    return out
 
 
 def classify(hits: np.ndarray, passes: np.ndarray, p: DetectorParams) -> np.ndarray:
