@@ -162,10 +162,9 @@ def run_stub_sim(bus_cfg: BusConfig, sim_s: float, awaited: list[str], *,
             got.set()
 
         bus.subscribe_raw(T.CMD_VEL.key(bus.ns), on_cmd)
-        deadline = time.monotonic() + 30
-        while set(awaited) - bus.alive_services(timeout_s=1.0):  # bounded by the deadline
-            if time.monotonic() > deadline or stop.is_set():
-                raise MazebotError(f"stub sim: {awaited} not all alive within 30 s")
+        missing = bus.wait_alive(awaited, timeout_s=30, stop=stop)
+        if missing:
+            raise MazebotError(f"stub sim: {sorted(missing)} not alive within 30 s")
         print("sim stub ready", flush=True)
         ranges = [round(1.0 + 0.5 * math.sin(i / 7.0), 6) for i in range(360)]
         ticks = round(sim_s * 1e9 / TICK_NS) + 1
@@ -222,6 +221,27 @@ class Monitor:
         assert self.first is not None and self.last is not None
         return (self.last_ns - self.first_ns) / 1e9 / (self.last - self.first)
 
+    def figure(self, sim_s: float, what: str) -> str:
+        """Wait for the odometry stamped ``end_ns``; the run's figure as printed."""
+        timeout_s = sim_s * 2 + 60
+        if not self.done.wait(timeout=timeout_s):
+            raise MazebotError(f"{what}: no odometry stamped {sim_s} s within "
+                               f"{timeout_s:.0f} s")
+        x = self.factor()
+        return f"{x:6.1f}x real time over the stepping ({ms_per_tick(x):.2f} ms per tick)"
+
+
+def ms_per_tick(x: float) -> float:
+    """Wall milliseconds per tick at ``x`` times real time."""
+    return 1e3 * TICK_NS / 1e9 / x
+
+
+def awaited_by_sim(services: list[str]) -> list[str]:
+    """What the simulator waits for before tick 0: the answering services and the
+    recorder, those of ``services`` (real or stubs: a stub declares the same token)."""
+    return [s for s in ("range_detect", "planner", "controller", "recorder")
+            if s in services]
+
 
 def memory_run(variant: str, sim_s: float, tmp: Path) -> str:
     """One run of ``variant`` on the in-memory bus (``mazebot run --bus memory``'s threads,
@@ -236,22 +256,16 @@ def memory_run(variant: str, sim_s: float, tmp: Path) -> str:
     if variant in ("services", "stub services"):
         services.insert(0, "recorder")
     cfg = StackConfig(services=[s for s in services if s not in stubbed],
-                      max_sim_s=sim_s + 5,
-                      await_services=[s for s in ("range_detect", "planner", "controller",
-                                                  "recorder") if s in services])
+                      max_sim_s=sim_s + 5, await_services=awaited_by_sim(services))
     run = InProcessRun(cfg, Path(tempfile.mkdtemp(prefix="run-", dir=tmp)), quiet=True)
     mon = Monitor(MemoryBus(run.router, "monitor", namespace=NS), round(sim_s * 1e9))
     for name in stubbed:
         stub(name, MemoryBus(run.router, name, namespace=NS))
     run.start()
     try:
-        if not mon.done.wait(timeout=sim_s * 2 + 60):
-            raise MazebotError(f"{variant} (memory): no odometry stamped {sim_s} s within "
-                               f"{sim_s * 2 + 60:.0f} s")
+        return mon.figure(sim_s, f"{variant} (memory)")
     finally:
         run.stop()
-    x = mon.factor()
-    return f"{x:6.1f}x real time over the stepping ({1e3 * TICK_NS / 1e9 / x:.2f} ms per tick)"
 
 
 #: Realtime: the simulator is a stub (a tick every 0.1 s of wall time) with the recorder;
@@ -269,8 +283,7 @@ def one_run(variant: str, sim_s: float, tmp: Path, *, realtime: bool = False) ->
         services.insert(1, "recorder")
     cfg = StackConfig(router="auto", services=services, max_sim_s=sim_s + 5,
                       mode="realtime" if realtime else "lockstep",
-                      await_services=[s for s in ("range_detect", "planner", "controller",
-                                                  "recorder") if s in services])
+                      await_services=awaited_by_sim(services))
     run_dir = Path(tempfile.mkdtemp(prefix="run-", dir=tmp))
     plan = stack_plan(cfg, run_dir)
     plan.write()
@@ -296,13 +309,8 @@ def one_run(variant: str, sim_s: float, tmp: Path, *, realtime: bool = False) ->
         with Bus(BusConfig(connect=[plan.connect], namespace=NS,
                            credentials=str(plan.credentials("run"))), "run",
                  connect_timeout_s=10) as bus:
-            mon = Monitor(bus, round(sim_s * 1e9))
-            if not mon.done.wait(timeout=sim_s * 2 + 60):
-                raise MazebotError(f"{variant}: no odometry stamped {sim_s} s within "
-                                   f"{sim_s * 2 + 60:.0f} s (logs in {run_dir / 'logs'})")
-            x = mon.factor()
-            return (f"{x:6.1f}x real time over the stepping "
-                    f"({1e3 * TICK_NS / 1e9 / x:.2f} ms per tick)")
+            return Monitor(bus, round(sim_s * 1e9)).figure(
+                sim_s, f"{variant} (logs in {run_dir / 'logs'})")
     finally:
         for child in reversed(children.values()):
             child.stop(timeout_s=10)
@@ -328,8 +336,8 @@ def bench(repeat: int, sim_s: float, *, realtime: bool, memory: bool = False) ->
         else:
             xs = [float(line.split("x")[0]) for line in results[v]]
             med = statistics.median(xs)
-            print(f"{v:14s} median {med:5.1f}x ({1e3 * TICK_NS / 1e9 / med:.2f} ms per "
-                  f"tick); runs " + ", ".join(f"{x:.1f}x" for x in xs))
+            print(f"{v:14s} median {med:5.1f}x ({ms_per_tick(med):.2f} ms per tick); runs "
+                  + ", ".join(f"{x:.1f}x" for x in xs))
     return 0
 
 
