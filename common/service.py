@@ -88,4 +88,3 @@ def lower_priority(increment: int) -> None:
     and threads created afterwards (zenoh's, a server's) inherit it."""
     if increment:
         os.nice(increment)
-
