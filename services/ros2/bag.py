@@ -61,6 +61,25 @@ def qos(*, latched: bool = False) -> Qos:
                _NEVER, _NEVER, QosLiveliness.AUTOMATIC, _NEVER, False)
 
 
+def open_bag_writer(out: Path) -> Writer:
+    """rosbags' rosbag2 writer (format version 9, MCAP storage) of a new bag folder, open."""
+    w = Writer(out, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+    try:
+        w.open()
+    except WriterError as e:
+        raise MazebotError(f"{out}: cannot write the bag: {e}") from e
+    return w
+
+
+def add_connection(w: Writer, topic: str, typename: str) -> Connection:
+    """A topic of ``typename`` (a standard type or mazebot_msgs'), with the QoS it is
+    offered with (:func:`qos`); a type the type store does not know is a KeyError."""
+    from .types import typestore
+
+    return w.add_connection(topic, typename, typestore=typestore(),
+                            offered_qos_profiles=[qos(latched=topic == Topics.tf_static)])
+
+
 class Ros2BagWriter:
     """Writes one rosbag2 bag from mazebot bus samples (see the module docstring)."""
 
@@ -74,12 +93,7 @@ class Ros2BagWriter:
         if self.out.exists():
             raise MazebotError(f"{self.out} exists: a rosbag2 bag is written into a new "
                                "folder (another --out, or --rotate)")
-        self._w = Writer(self.out, version=Writer.VERSION_LATEST,
-                         storage_plugin=StoragePlugin.MCAP)
-        try:
-            self._w.open()
-        except WriterError as e:
-            raise MazebotError(f"{self.out}: cannot write the bag: {e}") from e
+        self._w = open_bag_writer(self.out)
         # Flushing closes rosbags' chunk in progress (McapWriter.close_chunk, as it does
         # itself every MiB); another storage would have no such chunk.
         if not isinstance(self._w.storage, McapWriter):
@@ -109,11 +123,7 @@ class Ros2BagWriter:
     def _connection(self, topic: str, typename: str) -> Connection:
         conn = self._conns.get(topic)
         if conn is None:
-            from .types import typestore
-
-            conn = self._conns[topic] = self._w.add_connection(
-                topic, typename, typestore=typestore(),
-                offered_qos_profiles=[qos(latched=topic == Topics.tf_static)])
+            conn = self._conns[topic] = add_connection(self._w, topic, typename)
         return conn
 
     def write(self, m: RosMessage) -> None:
@@ -230,31 +240,22 @@ def reindex(src: str | Path, out: str | Path) -> tuple[int, bool]:
     messages written and whether ``src`` was complete already."""
     from mazebot.services.recorder.reader import iter_records, open_bag
 
-    from .types import typestore
-
     src, out = Path(src), Path(out)
     if not src.is_dir():
         raise MazebotError(f"{src}: not a bag folder")
     if out.exists():
         raise MazebotError(f"{out} exists; the reindexed bag is written into a new folder")
     bag = open_bag(bag_file(src))
-    w = Writer(out, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
-    try:
-        w.open()
-    except WriterError as e:
-        raise MazebotError(f"{out}: cannot write the bag: {e}") from e
+    w = open_bag_writer(out)
     conns: dict[str, Connection] = {}
     n = 0
-    store = typestore()
     try:
         for m in iter_records(bag):
             conn = conns.get(m.topic)
             if conn is None:
                 info = next(c for c in bag.channels.values() if c.topic == m.topic)
                 try:
-                    conn = conns[m.topic] = w.add_connection(
-                        m.topic, info.schema_name, typestore=store,
-                        offered_qos_profiles=[qos(latched=m.topic == Topics.tf_static)])
+                    conn = conns[m.topic] = add_connection(w, m.topic, info.schema_name)
                 except KeyError as e:
                     raise MazebotError(f"{bag.path}: topic {m.topic} has the type "
                                        f"{info.schema_name!r}, which mazebot does not know "
