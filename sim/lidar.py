@@ -22,7 +22,7 @@ class Lidar:
 
     def __init__(self, client: int, *, rays: int = 360, range_min_m: float = 0.12,
                  range_max_m: float = 3.5, noise_sigma_m: float = 0.01, height_m: float = 0.17,
-                 seed: int = 0, hit_mask: int = 1, threads: int = 1) -> None:
+                 seed: int = 0, hit_mask: int = 1) -> None:
         self.client = client
         self.rays = rays
         self.range_min_m = range_min_m
@@ -30,11 +30,6 @@ class Lidar:
         self.noise_sigma_m = noise_sigma_m
         self.height_m = height_m
         self.hit_mask = hit_mask
-        #: Bullet casts the batch on this many threads. Each ray is independent, so the
-        #: result is the same whatever the count; two threads cast 360 rays in 0.35 ms
-        #: instead of 0.5 ms on an idle machine, but in the stack the second core is the
-        #: other services', and the simulator then took more CPU per tick, not less.
-        self.threads = threads
         self.angle_increment_rad = 2.0 * math.pi / rays
         angles = np.arange(rays) * self.angle_increment_rad
         self._cos = np.cos(angles)
@@ -55,8 +50,11 @@ class Lidar:
                                  self._z)).tolist()
         end = np.column_stack((x_m + dx * self.range_max_m, y_m + dy * self.range_max_m,
                                self._z)).tolist()
+        # One thread: two cast 360 rays in 0.35 ms instead of 0.5 ms on an idle machine, but
+        # in the stack the second core is the other services', and the simulator then took
+        # more CPU per tick, not less (in the walls-only client, 0.44 ms against 0.38 ms).
         hits = pb.rayTestBatch(start, end, collisionFilterMask=self.hit_mask,
-                               numThreads=self.threads, physicsClientId=self.client)
+                               numThreads=1, physicsClientId=self.client)
         self.last_hit_ids = [h[0] for h in hits]
         ids = np.array(self.last_hit_ids, dtype=np.int64)
         fractions = np.array([h[2] for h in hits], dtype=float)
