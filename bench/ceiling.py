@@ -64,6 +64,7 @@ from mazebot.common.messages import (  # noqa: E402
 )
 from mazebot.common.procwait import Child  # noqa: E402
 from mazebot.services.launch.config import StackConfig, stack_plan  # noqa: E402
+from mazebot.services.launch.tickprofile import p50_p99  # noqa: E402
 
 NS = "bot"
 TICK_NS = 100_000_000
@@ -187,10 +188,8 @@ def run_stub_sim(bus_cfg: BusConfig, sim_s: float, awaited: list[str], *,
                 got.clear()
         if realtime:
             stop.wait(0.5)  # the last command's time to arrive; it is not waited on
-            lat = sorted(latency_ms)
-            p50 = statistics.median(lat) if lat else math.nan
-            p99 = lat[int(0.99 * (len(lat) - 1))] if lat else math.nan
-            print(f"scan to cmd_vel over {len(lat)} of {ticks} ticks: p50 {p50:.3f} ms "
+            p50, p99 = p50_p99(latency_ms) if latency_ms else (math.nan, math.nan)
+            print(f"scan to cmd_vel over {len(latency_ms)} of {ticks} ticks: p50 {p50:.3f} ms "
                   f"p99 {p99:.3f} ms", flush=True)
         stop.wait()
     return 0

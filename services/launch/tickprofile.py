@@ -125,6 +125,12 @@ def scan_to_cmd_ms(timings: dict[str, ServiceTiming]) -> list[float]:
     return out
 
 
+def p50_p99(values: list[float]) -> tuple[float, float]:
+    """The median and the 99th percentile (nearest rank) of non-empty ``values``."""
+    q = sorted(values)
+    return q[len(q) // 2], q[min(len(q) - 1, int(len(q) * .99))]
+
+
 def report(timings: dict[str, ServiceTiming], *, tick_ns: int,
            cpu_by_program: dict[str, float] | None = None,
            stepping_wall_s: float = 0.0, lockstep: bool = True) -> list[str]:
@@ -143,18 +149,18 @@ def report(timings: dict[str, ServiceTiming], *, tick_ns: int,
         for name, vals in seg.items():
             if name == "tick":
                 continue
-            q = sorted(vals)
-            lines.append(f"  {name:<32} {statistics.fmean(vals):>8.3f} "
-                         f"{q[len(q) // 2]:>7.3f} {q[min(len(q) - 1, int(len(q) * .99))]:>7.3f} "
-                         f"{statistics.fmean(vals) / mean_tick:>6.1%}")
+            mean = statistics.fmean(vals)
+            p50, p99 = p50_p99(vals)
+            lines.append(f"  {name:<32} {mean:>8.3f} {p50:>7.3f} {p99:>7.3f} "
+                         f"{mean / mean_tick:>6.1%}")
     else:
         lines.append("tick critical path: none (realtime, or no tick followed end to end)")
     lat = scan_to_cmd_ms(timings)
     if lat:
-        q = sorted(lat)
+        p50, p99 = p50_p99(lat)
         lines.append(f"scan to cmd_vel (the simulator's scan put to its command of the same "
-                     f"stamp arriving) over {len(q)} scans: p50 {q[len(q) // 2]:.3f} ms, "
-                     f"p99 {q[min(len(q) - 1, int(len(q) * .99))]:.3f} ms")
+                     f"stamp arriving) over {len(lat)} scans: p50 {p50:.3f} ms, "
+                     f"p99 {p99:.3f} ms")
     n_ticks = max(ticks or (timings["sim"].sent["odom"] if "sim" in timings else 0), 1)
     lines.append(f"phases per tick (ms, summed over the run / {n_ticks} ticks; count per tick)")
     for svc in sorted(timings):
