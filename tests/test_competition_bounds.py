@@ -1,0 +1,71 @@
+"""bench/competition_bounds.py measures the benchmark's own runs, and its rollout oracle is
+a policy improvement: never worse than the run it rolls out."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+from mazebot.common.mazegen import generate
+from mazebot.services.planner.explore import explore
+from mazebot.services.planner.registry import make_planner
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _bounds() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("competition_bounds",
+                                                  ROOT / "bench" / "competition_bounds.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses resolve their module's annotations
+    spec.loader.exec_module(mod)
+    return mod
+
+
+B = _bounds()
+MAZES = [generate(8, 8, seed=s, braid=0.5) for s in range(4)]
+
+
+def _optimal(maze) -> int:  # type: ignore[no-untyped-def]
+    return explore(maze, make_planner("astar"), sensing="lidar", task="competition").optimal_moves
+
+
+@pytest.mark.parametrize("planner,strategy", [("astar", "home"), ("floodfill", "line")])
+def test_a_run_counts_the_moves_the_explorer_counts(planner: str, strategy: str) -> None:
+    for maze in MAZES:
+        r = explore(maze, make_planner(planner), sensing="lidar", task="competition",
+                    strategy=strategy)
+        want = sum(int(r.phases[p]["moves"]) for p in ("search", "prove", "return"))
+        assert B.drive(B.Run.begin(maze, planner, strategy)) == want, maze.name
+
+
+def test_a_rollout_leaves_the_run_it_forks_unchanged() -> None:
+    maze = MAZES[0]
+    run = B.Run.begin(maze)
+    B.rollout_totals(run, B.known_moves(run.known, run.cell))
+    assert run.moves == 0 and run.cell == maze.start
+    assert B.drive(run) == B.drive(B.Run.begin(maze))
+
+
+@pytest.mark.parametrize("phase,ties_only", [("search", True), ("search", False),
+                                             ("prove", False)])
+def test_the_oracle_is_never_worse_than_the_run_it_rolls_out(phase: str,
+                                                             ties_only: bool) -> None:
+    better = 0
+    for maze in MAZES if ties_only else MAZES[2:]:
+        base = B.checked(B.Run.begin(maze), _optimal(maze))
+        best = B.checked(B.Run.begin(maze), _optimal(maze), B.oracle(phase, ties_only=ties_only))
+        assert best <= base, (maze.name, best, base)
+        better += best < base
+    if phase == "search" and not ties_only:
+        assert better > 0, "reading the true maze never found a shorter run"
+
+
+def test_every_tie_rule_runs_to_a_proven_optimum() -> None:
+    for name, pick in B.RULES.items():
+        for maze in MAZES[:2]:
+            assert B.checked(B.Run.begin(maze), _optimal(maze), B.tie_rule(pick)) > 0, name
