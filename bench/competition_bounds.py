@@ -16,6 +16,10 @@ other row is astar with the default proof (``home``).
   picks among those moves by what the robot knows: the order, its heading, the number of
   shortest free-space paths through each, the unknown edges on them, or the mean distance to
   the goal over 64 completions of the unknown walls drawn open with probability 0.9.
+- **Scan.** The robot senses, at each cell's centre, every edge the range detector's lidar
+  mode decides from one noiseless 360-ray scan there (a 3.5 m LDS-01 sees past corners and
+  through side openings, not only 3 cells straight on), instead of the explorer's 3-cell
+  line of sight.
 - **Oracles.** At each step of one phase (``ties``: only at the search's ties; ``search``,
   ``prove``: every allowed move of that phase), try each move, finish the run from there as
   the default run would on the *true* maze, and keep the move that needs the fewest moves in
@@ -49,7 +53,7 @@ from mazebot.common import grid as G  # noqa: E402
 from mazebot.common.grid import Grid  # noqa: E402
 from mazebot.common.maze import Maze  # noqa: E402
 from mazebot.common.mazegen import generate  # noqa: E402
-from mazebot.common.messages import OPEN, UNKNOWN, Cell  # noqa: E402
+from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell  # noqa: E402
 from mazebot.services.planner.competition import (  # noqa: E402
     Competition,
     Strategy,
@@ -58,6 +62,9 @@ from mazebot.services.planner.competition import (  # noqa: E402
 )
 from mazebot.services.planner.explore import LIDAR_CELLS, sense  # noqa: E402
 from mazebot.services.planner.registry import make_planner  # noqa: E402
+from mazebot.services.range_detect.lidar import Rays, observe  # noqa: E402
+from mazebot.services.range_detect.params import DetectorParams  # noqa: E402
+from mazebot.services.range_detect.synth import ScanSpec, ScanSynth  # noqa: E402
 from scipy.sparse import coo_matrix  # noqa: E402
 from scipy.sparse.csgraph import shortest_path as csgraph_shortest  # noqa: E402
 
@@ -83,25 +90,41 @@ class Run:
     prev: Cell | None = None
     #: The hindsight rule's uniform draws per unknown edge, fixed for the run.
     draws: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros(0),) * 2)
+    #: What the range detector sees from each cell's centre (None: the explorer's lidar).
+    scans: dict[Cell, tuple[np.ndarray, np.ndarray]] | None = None
 
     @classmethod
-    def begin(cls, true: Maze, planner: str = "astar", strategy: Strategy = "home") -> Run:
+    def begin(cls, true: Maze, planner: str = "astar", strategy: Strategy = "home", *,
+              scans: dict[Cell, tuple[np.ndarray, np.ndarray]] | None = None) -> Run:
         known = true.unknown_copy()
+        # The explorer's targets for the lidar's 3-cell sight; scans see otherwise.
+        sight = LIDAR_CELLS if strategy == "home" and scans is None else 0
         comp = Competition(make_planner(planner), start=true.start, goals=tuple(true.goals),
-                           strategy=strategy, sight=LIDAR_CELLS if strategy == "home" else 0)
-        sense(true, known, true.start, "lidar")
+                           strategy=strategy, sight=sight)
         rng = np.random.default_rng(0)
         w, h = true.width, true.height
         draws = (rng.random((SAMPLES, h - 1, w)), rng.random((SAMPLES, h, w - 1)))
-        return cls(true=true, known=known, comp=comp, cell=true.start, draws=draws)
+        run = cls(true=true, known=known, comp=comp, cell=true.start, draws=draws, scans=scans)
+        run.sense()
+        return run
+
+    def sense(self) -> None:
+        if self.scans is None:
+            sense(self.true, self.known, self.cell, "lidar")
+            return
+        sense(self.true, self.known, self.cell, "cell")
+        for seen, known, true in zip(self.scans[self.cell], (self.known.h, self.known.v),
+                                     (self.true.h, self.true.v), strict=True):
+            known[seen] = true[seen]
 
     def fork(self) -> Run:
-        true, self.true = self.true, None  # type: ignore[assignment]
+        true, scans = self.true, self.scans
+        self.true, self.scans = None, None  # type: ignore[assignment]
         try:
             out = copy.deepcopy(self)
         finally:
-            self.true = true
-        out.true = true
+            self.true, self.scans = true, scans
+        out.true, out.scans = true, scans
         return out
 
     def phase(self) -> str:
@@ -113,10 +136,33 @@ class Run:
             raise RuntimeError(f"{self.true.name}: move {self.cell} -> {nxt} is not known open")
         self.prev, self.cell = self.cell, nxt
         self.moves += 1
-        sense(self.true, self.known, nxt, "lidar")
+        self.sense()
 
 
 Chooser = Callable[[Run, Cell], Cell]
+
+
+def scan_table(true: Maze) -> dict[Cell, tuple[np.ndarray, np.ndarray]]:
+    """Per cell, the edges (h, v masks) one noiseless 360-ray scan from its centre lets the
+    range detector's lidar mode decide (services/range_detect/lidar.py), checked against
+    the maze: a wrong one raises."""
+    params = DetectorParams()
+    synth = ScanSynth(true, ScanSpec(noise_sigma_m=0.0))
+    angles = synth.spec.angle_min_rad + synth.spec.angle_increment_rad * np.arange(
+        synth.spec.n_rays)
+    out = {}
+    for y in range(true.height):
+        for x in range(true.width):
+            cx, cy = true.cell_center((x, y))
+            rays = Rays.build(cx, cy, angles, synth.ranges(cx, cy, 0.0),
+                              range_min_m=synth.spec.range_min_m,
+                              range_max_m=synth.spec.range_max_m, free_tol_m=params.free_tol_m)
+            obs = observe(rays, true.width, true.height, true.cell_size_m, params)
+            for o, t in zip(obs, (true.h, true.v), strict=True):
+                if np.any((o == 1) & (t != WALL)) or np.any((o == -1) & (t != OPEN)):
+                    raise RuntimeError(f"{true.name}: a scan from {(x, y)} decided a wrong edge")
+            out[(x, y)] = (obs[0] != 0, obs[1] != 0)
+    return out
 
 
 def drive(run: Run, choose: Chooser | None = None) -> int:
@@ -281,6 +327,8 @@ def measure(args: tuple[int, int, float, tuple[str, ...]]) -> MazeFigures:
                                                      optimal)}
     for name, pick in RULES.items():
         ratios[f"tie rule: {name}"] = checked(Run.begin(true), optimal, tie_rule(pick))
+    ratios["scan: the range detector's view per centre"] = checked(
+        Run.begin(true, scans=scan_table(true)), optimal)
     for o in oracles:
         ratios[ORACLES[o]] = checked(Run.begin(true), optimal, oracle(
             "prove" if o == "prove" else "search", ties_only=o == "ties"))

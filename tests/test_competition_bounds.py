@@ -69,3 +69,11 @@ def test_every_tie_rule_runs_to_a_proven_optimum() -> None:
     for name, pick in B.RULES.items():
         for maze in MAZES[:2]:
             assert B.checked(B.Run.begin(maze), _optimal(maze), B.tie_rule(pick)) > 0, name
+
+
+def test_a_run_sensing_scans_sees_beyond_its_cell_and_ends_proven() -> None:
+    maze = MAZES[1]
+    scans = B.scan_table(maze)  # raises if a scan decided an edge wrongly
+    run = B.Run.begin(maze, scans=scans)
+    assert run.known.known_count() > 4, "a scan from the start saw only its own cell"
+    assert B.checked(run, _optimal(maze)) > 0
