@@ -315,6 +315,8 @@ class MazeFigures:
     ratios: dict[str, float]
     #: per tie of the default run's search: (does the choice matter, extra moves per rule)
     ties: list[tuple[bool, dict[str, int]]]
+    #: edges sensed from a cell centre, mean over the cells: line of sight, scan
+    seen: tuple[float, float]
 
 
 def measure(args: tuple[int, int, float, tuple[str, ...]]) -> MazeFigures:
@@ -327,12 +329,27 @@ def measure(args: tuple[int, int, float, tuple[str, ...]]) -> MazeFigures:
                                                      optimal)}
     for name, pick in RULES.items():
         ratios[f"tie rule: {name}"] = checked(Run.begin(true), optimal, tie_rule(pick))
+    scans = scan_table(true)
     ratios["scan: the range detector's view per centre"] = checked(
-        Run.begin(true, scans=scan_table(true)), optimal)
+        Run.begin(true, scans=scans), optimal)
     for o in oracles:
         ratios[ORACLES[o]] = checked(Run.begin(true), optimal, oracle(
             "prove" if o == "prove" else "search", ties_only=o == "ties"))
-    return MazeFigures(seed=seed, ratios=ratios, ties=_tie_decisions(true))
+    return MazeFigures(seed=seed, ratios=ratios, ties=_tie_decisions(true),
+                       seen=_edges_seen(true, scans))
+
+
+def _edges_seen(true: Maze, scans: dict[Cell, tuple[np.ndarray, np.ndarray]]
+                ) -> tuple[float, float]:
+    line: list[int] = []
+    scan: list[int] = []
+    for cell in scans:
+        for view, out in ((None, line), (scans, scan)):
+            run = Run(true=true, known=true.unknown_copy(), comp=None,  # type: ignore[arg-type]
+                      cell=cell, scans=view)
+            run.sense()
+            out.append(run.known.known_count())
+    return statistics.mean(line), statistics.mean(scan)
 
 
 def _tie_decisions(true: Maze) -> list[tuple[bool, dict[str, int]]]:
@@ -379,6 +396,9 @@ def report(figs: list[MazeFigures], *, size: int, braid: float, seconds: float) 
                      / statistics.median(col[ref_label][i] for i in b) for b in blocks]
             line += f"  {100 * min(gains):5.1f} to {100 * max(gains):5.1f} %"
         print(line)
+    print(f"\nedges sensed from a cell centre, mean over every cell: line of sight "
+          f"{statistics.mean(f.seen[0] for f in figs):.1f}, scan "
+          f"{statistics.mean(f.seen[1] for f in figs):.1f}")
     ties = [t for f in figs for t in f.ties]
     matter = [extra for m, extra in ties if m]
     print(f"\nthe search's ties in the default runs: {len(ties)} ({len(ties) / n:.1f} per "
