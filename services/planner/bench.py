@@ -277,6 +277,8 @@ def cli(argv: list[str] | None = None) -> int:
                       f"gain {100 * c['gain']:+5.1f} %  (median moves: search {mm['search']:g}, "
                       f"prove {mm['prove']:g}, return {mm['return']:g}; optimal "
                       f"{c['median_optimal']:g})")
+            print("  (the search's ties move a median over 50 mazes by several % either way: "
+                  "docs/planners.md, \"What the choices are worth\")")
         if physics:
             from mazebot.services.launch.competition_bench import print_figures
 
