@@ -109,13 +109,7 @@ class Run:
         return run
 
     def sense(self) -> None:
-        if self.scans is None:
-            sense(self.true, self.known, self.cell, "lidar")
-            return
-        sense(self.true, self.known, self.cell, "cell")
-        for seen, known, true in zip(self.scans[self.cell], (self.known.h, self.known.v),
-                                     (self.true.h, self.true.v), strict=True):
-            known[seen] = true[seen]
+        sense_at(self.true, self.known, self.cell, self.scans)
 
     def fork(self) -> Run:
         true, scans = self.true, self.scans
@@ -140,6 +134,24 @@ class Run:
 
 
 Chooser = Callable[[Run, Cell], Cell]
+
+
+def sense_at(true: Maze, known: Maze, cell: Cell,
+             scans: dict[Cell, tuple[np.ndarray, np.ndarray]] | None) -> None:
+    """Sense from ``cell``'s centre into ``known``: the explorer's lidar, or with ``scans``
+    the cell's own walls and what its scan decides."""
+    if scans is None:
+        sense(true, known, cell, "lidar")
+        return
+    sense(true, known, cell, "cell")
+    for seen, k, t in zip(scans[cell], (known.h, known.v), (true.h, true.v), strict=True):
+        k[seen] = t[seen]
+
+
+def optimal_moves(true: Maze) -> int:
+    path = G.shortest_path(true, true.start, tuple(true.goals), unknown_open=False)
+    assert path is not None, f"{true.name}: goal unreachable"
+    return len(path) - 1
 
 
 def scan_table(true: Maze) -> dict[Cell, tuple[np.ndarray, np.ndarray]]:
@@ -322,9 +334,7 @@ class MazeFigures:
 def measure(args: tuple[int, int, float, tuple[str, ...]]) -> MazeFigures:
     seed, size, braid, oracles = args
     true = generate(size, size, seed=seed, braid=braid)
-    path = G.shortest_path(true, true.start, tuple(true.goals), unknown_open=False)
-    assert path is not None, f"{true.name}: goal unreachable"
-    optimal = len(path) - 1
+    optimal = optimal_moves(true)
     ratios = {"reference (floodfill, line)": checked(Run.begin(true, "floodfill", "line"),
                                                      optimal)}
     for name, pick in RULES.items():
@@ -341,33 +351,30 @@ def measure(args: tuple[int, int, float, tuple[str, ...]]) -> MazeFigures:
 
 def _edges_seen(true: Maze, scans: dict[Cell, tuple[np.ndarray, np.ndarray]]
                 ) -> tuple[float, float]:
-    line: list[int] = []
-    scan: list[int] = []
-    for cell in scans:
-        for view, out in ((None, line), (scans, scan)):
-            run = Run(true=true, known=true.unknown_copy(), comp=None,  # type: ignore[arg-type]
-                      cell=cell, scans=view)
-            run.sense()
-            out.append(run.known.known_count())
-    return statistics.mean(line), statistics.mean(scan)
+    def seen(cell: Cell, view: dict[Cell, tuple[np.ndarray, np.ndarray]] | None) -> int:
+        known = true.unknown_copy()
+        sense_at(true, known, cell, view)
+        return known.known_count()
+    return (statistics.mean(seen(c, None) for c in scans),
+            statistics.mean(seen(c, scans) for c in scans))
 
 
 def _tie_decisions(true: Maze) -> list[tuple[bool, dict[str, int]]]:
-    run = Run.begin(true)
+    """The default run, each search tie on its way scored by rollouts."""
     out: list[tuple[bool, dict[str, int]]] = []
-    for _ in range(16 * true.width * true.height):
-        if run.phase() != "search":
-            return out
-        planned = run.comp.plan(run.known, run.cell)[1]  # type: ignore[index]
-        opts = tie_options(run)
+
+    def record(run: Run, planned: Cell) -> Cell:
+        opts = tie_options(run) if run.comp.phase == "search" else []
         if len(opts) > 1:
             totals = rollout_totals(run, opts)
             best = min(totals.values())
             out.append((len(set(totals.values())) > 1,
                         {name: totals[pick(run, opts, planned)] - best
                          for name, pick in RULES.items()}))
-        run.move(planned)
-    raise RuntimeError(f"{true.name}: search not over")
+        return planned
+
+    drive(Run.begin(true), record)
+    return out
 
 
 # ----- report -----------------------------------------------------------------------------

@@ -30,10 +30,6 @@ B = _bounds()
 MAZES = [generate(8, 8, seed=s, braid=0.5) for s in range(4)]
 
 
-def _optimal(maze) -> int:  # type: ignore[no-untyped-def]
-    return explore(maze, make_planner("astar"), sensing="lidar", task="competition").optimal_moves
-
-
 @pytest.mark.parametrize("planner,strategy", [("astar", "home"), ("floodfill", "line")])
 def test_a_run_counts_the_moves_the_explorer_counts(planner: str, strategy: str) -> None:
     for maze in MAZES:
@@ -57,8 +53,9 @@ def test_the_oracle_is_never_worse_than_the_run_it_rolls_out(phase: str,
                                                              ties_only: bool) -> None:
     better = 0
     for maze in MAZES if ties_only else MAZES[2:]:
-        base = B.checked(B.Run.begin(maze), _optimal(maze))
-        best = B.checked(B.Run.begin(maze), _optimal(maze), B.oracle(phase, ties_only=ties_only))
+        optimal = B.optimal_moves(maze)
+        base = B.checked(B.Run.begin(maze), optimal)
+        best = B.checked(B.Run.begin(maze), optimal, B.oracle(phase, ties_only=ties_only))
         assert best <= base, (maze.name, best, base)
         better += best < base
     if phase == "search" and not ties_only:
@@ -68,7 +65,7 @@ def test_the_oracle_is_never_worse_than_the_run_it_rolls_out(phase: str,
 def test_every_tie_rule_runs_to_a_proven_optimum() -> None:
     for name, pick in B.RULES.items():
         for maze in MAZES[:2]:
-            assert B.checked(B.Run.begin(maze), _optimal(maze), B.tie_rule(pick)) > 0, name
+            assert B.checked(B.Run.begin(maze), B.optimal_moves(maze), B.tie_rule(pick)) > 0, name
 
 
 def test_a_run_sensing_scans_sees_beyond_its_cell_and_ends_proven() -> None:
@@ -76,4 +73,4 @@ def test_a_run_sensing_scans_sees_beyond_its_cell_and_ends_proven() -> None:
     scans = B.scan_table(maze)  # raises if a scan decided an edge wrongly
     run = B.Run.begin(maze, scans=scans)
     assert run.known.known_count() > 4, "a scan from the start saw only its own cell"
-    assert B.checked(run, _optimal(maze)) > 0
+    assert B.checked(run, B.optimal_moves(maze)) > 0
