@@ -51,6 +51,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # run as a script from a checkout
 
 import msgspec  # noqa: E402
+
 from mazebot.common import topics as T  # noqa: E402
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag  # noqa: E402
 from mazebot.common.errors import MazebotError  # noqa: E402

@@ -49,6 +49,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # run as a script from a checkout
 
 import numpy as np  # noqa: E402
+from scipy.sparse import coo_matrix  # noqa: E402
+from scipy.sparse.csgraph import shortest_path as csgraph_shortest  # noqa: E402
+
 from mazebot.common import grid as G  # noqa: E402
 from mazebot.common.grid import Grid  # noqa: E402
 from mazebot.common.maze import Maze  # noqa: E402
@@ -65,8 +68,6 @@ from mazebot.services.planner.registry import make_planner  # noqa: E402
 from mazebot.services.range_detect.lidar import Rays, observe  # noqa: E402
 from mazebot.services.range_detect.params import DetectorParams  # noqa: E402
 from mazebot.services.range_detect.synth import ScanSpec, ScanSynth  # noqa: E402
-from scipy.sparse import coo_matrix  # noqa: E402
-from scipy.sparse.csgraph import shortest_path as csgraph_shortest  # noqa: E402
 
 #: The phases a run's ratio counts; it is over once the speed run starts.
 OVER = ("speed_run", "done")

@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # run as a script from a checkout
 
 import msgspec  # noqa: E402
+
 from mazebot.common import topics as T  # noqa: E402
 from mazebot.common.bus import Bus, BusConfig  # noqa: E402
 from mazebot.common.mazeio import load_maze  # noqa: E402

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, StopFlag
 from mazebot.common.errors import ConfigError
@@ -73,8 +74,8 @@ def list_topics(bus: BaseBus, *, window_s: float, include_all: bool = False,
     alive = bus.alive_services(timeout_s=1.0)
     counts = dict(seen)
     if include_all:
-        for t in T.TOPICS:
-            counts.setdefault(t.key(bus.ns), 0)
+        for each in T.TOPICS:
+            counts.setdefault(each.key(bus.ns), 0)
     out = []
     for key in sorted(counts):
         t = T.topic_for_key(key, bus.ns)

@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass
 
 import msgspec
+
 from mazebot.common.config import override
 from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate

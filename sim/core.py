@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 import pybullet as pb
+
 from mazebot.common.maze import Maze
 from mazebot.common.messages import Event, LaserScan, Odometry
 

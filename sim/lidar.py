@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pybullet as pb
+
 from mazebot.common.messages import LaserScan
 
 

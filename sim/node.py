@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import pybullet as pb
+
 from mazebot.common.maze import Maze
 from mazebot.common.walls import Box, wall_boxes
 

@@ -15,9 +15,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
 from mazebot.common import security as S
 from mazebot.common.bus import Bus, BusConfig
-
 from tests.helpers import Proc, free_port, mazebot_cmd, start_process
 
 

@@ -5,6 +5,7 @@ the node published is already in the probe's inbox: nothing needs waiting for.""
 from __future__ import annotations
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.membus import MemoryBus, MemoryRouter
 from mazebot.common.node import Node, ServiceCore

@@ -11,6 +11,7 @@ from typing import Any
 
 import jsonschema
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze

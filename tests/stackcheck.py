@@ -12,7 +12,6 @@ from mazebot.common.maze import Maze, edge_index
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import UNKNOWN
 from mazebot.services.launch.summary import read_run
-
 from tests.helpers import mazebot_cmd, python_env
 
 REPORT_TRAVERSAL = [(0, 0), (1, 0), (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (4, 1), (3, 1),

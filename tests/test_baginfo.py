@@ -9,10 +9,10 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+
 from mazebot.common.messages import encode
 from mazebot.services.recorder.baginfo import EXIT_TRUNCATED, bag_info, cli
 from mazebot.services.recorder.writer import BagWriter
-
 from tests.recorder_samples import lockstep_run, seed_maze
 
 

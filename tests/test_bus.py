@@ -10,6 +10,7 @@ from pathlib import Path
 
 import msgspec
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.maze import Maze
@@ -21,7 +22,6 @@ from mazebot.common.messages import (
     RecorderAck,
     VelocityCommand,
 )
-
 from tests.helpers import free_port, mazebot_cmd, start_process
 
 

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from mazebot.common.cli import main
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze, save_maze, seed_maze_path

@@ -16,6 +16,7 @@ import msgspec
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.mazeio import parse_ascii
@@ -27,7 +28,6 @@ from mazebot.services.planner.base import Planner
 from mazebot.services.planner.competition import prove_state, segments
 from mazebot.services.planner.explore import explore
 from mazebot.services.planner.registry import BUILTIN, make_planner
-
 from tests.helpers import mazebot_cmd, python_env
 from tests.unicycle import Unicycle
 

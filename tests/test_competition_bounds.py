@@ -9,6 +9,7 @@ from pathlib import Path
 from types import ModuleType
 
 import pytest
+
 from mazebot.common.mazegen import generate
 from mazebot.services.planner.explore import explore
 from mazebot.services.planner.registry import make_planner

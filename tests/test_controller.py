@@ -9,6 +9,7 @@ import msgspec
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from mazebot.common.config import load_config
 from mazebot.common.errors import ConfigError
 from mazebot.common.messages import Odometry, Plan, PlanStatus
@@ -22,7 +23,6 @@ from mazebot.services.controller.core import (
 )
 from mazebot.services.controller.metrics import cross_track, time_per_cell_s
 from mazebot.services.controller.pid import PID, PIDGains, wrap_angle
-
 from tests.unicycle import Unicycle
 
 TICK_NS = 100_000_000

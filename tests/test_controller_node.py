@@ -7,10 +7,10 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus
 from mazebot.common.messages import Event, Odometry, Plan, VelocityCommand
-
 from tests.helpers import Proc, get_from, wait_until
 from tests.unicycle import Unicycle
 

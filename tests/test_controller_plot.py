@@ -7,13 +7,13 @@ import math
 from pathlib import Path
 
 import pytest
+from mcap.writer import Writer
+
 from mazebot.common import topics as T
 from mazebot.common.errors import BagError
 from mazebot.common.messages import Odometry, Plan, encode, json_schema
 from mazebot.services.controller.core import ControlInputs, Controller
 from mazebot.services.controller.plot import cli, plot_pid, read_run
-from mcap.writer import Writer
-
 from tests.unicycle import Unicycle
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

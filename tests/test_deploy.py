@@ -13,6 +13,7 @@ from typing import Any
 
 import msgspec
 import pytest
+
 from mazebot.common.config import deploy_path, load_config
 from mazebot.common.errors import ConfigError
 from mazebot.common.mazeio import seed_maze_path
@@ -26,7 +27,6 @@ from mazebot.services.launch.config import (
 from mazebot.services.planner.node import PlannerConfig
 from mazebot.services.range_detect.node import RangeConfig
 from mazebot.sim.config import SimConfig
-
 from tests.helpers import mazebot_cmd, python_env
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.messages import Event, LaserScan, Plan, encode
 from mazebot.services.recorder.foxglove import (
@@ -28,7 +29,6 @@ from mazebot.services.recorder.foxglove import (
 )
 from mazebot.services.recorder.reader import read_bag
 from mazebot.services.recorder.writer import BagWriter
-
 from tests.recorder_samples import lockstep_run, seed_maze, validate
 from tests.test_foxglove_schemas import check_message, official
 

@@ -25,6 +25,7 @@ import pytest
 from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import Descriptor
 from google.protobuf.message import DecodeError, Message
+
 from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
 
 

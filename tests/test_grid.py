@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from mazebot.common import grid
 from mazebot.common.grid import (
     DIRECTION_ORDER,

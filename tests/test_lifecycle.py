@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 import pytest
+
 from mazebot.common.cli import main
 from mazebot.services.launch.orphans import session_processes
 from mazebot.services.launch.run import out_dir
 from mazebot.services.launch.supervise import Supervisor
-
 from tests.helpers import free_port, mazebot_cmd, start_process
 
 #: Every service, with the arguments it needs besides the bus, and the signal it gets.

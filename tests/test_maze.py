@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from mazebot.common.errors import MazeFormatError
 from mazebot.common.maze import Maze, default_goals
 from mazebot.common.mazegen import generate
@@ -23,7 +24,6 @@ from mazebot.common.mazeio import (
     write_num,
 )
 from mazebot.common.messages import OPEN, UNKNOWN, WALL
-
 from tests.helpers import mazebot_cmd, python_env
 
 SEED_PATH_18 = [(0, 0), (1, 0), (1, 1), (2, 1), (2, 2), (1, 2), (1, 3), (0, 3), (0, 4), (1, 4),

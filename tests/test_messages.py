@@ -9,6 +9,7 @@ import msgspec
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from mazebot.common import topics as T
 from mazebot.common.maze import Maze
 from mazebot.common.messages import (

@@ -13,9 +13,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
 from mazebot.common.security import SECRETS_ENV
 from mazebot.services.recorder.reader import read_bag
-
 from tests.helpers import free_port, python_env
 
 pytestmark = pytest.mark.system

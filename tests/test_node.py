@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import msgspec
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.bus import StopFlag
 from mazebot.common.membus import MemoryBus, MemoryRouter, key_matches
@@ -25,7 +26,6 @@ from mazebot.common.messages import (
     encode,
 )
 from mazebot.common.node import Joiner, Node, NodeSpec, ServiceCore, Tick
-
 from tests.harness import NS, Harness
 from tests.helpers import get_from
 

@@ -11,7 +11,6 @@ from importlib import resources
 from pathlib import Path
 
 from mazebot.common.config import deploy_path
-
 from tests.helpers import ROOT, mazebot_cmd, python_env
 
 

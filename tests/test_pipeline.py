@@ -14,12 +14,12 @@ from typing import Any
 
 import msgspec
 import pytest
+
 from mazebot.common.messages import Plan
 from mazebot.services.launch.config import StackConfig, load_stack_config
 from mazebot.services.launch.inproc import InProcessRun
 from mazebot.services.launch.summary import read_run
 from mazebot.services.recorder.reader import read_bag
-
 from tests.helpers import mazebot_cmd, python_env
 from tests.stackcheck import (
     REPORT_SHORTEST,

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from mazebot.common.errors import ConfigError
 from mazebot.common.grid import DIRECTIONS, SQRT2, Grid, direction_of, path_cost
 from mazebot.common.maze import Maze

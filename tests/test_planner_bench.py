@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from mazebot.common.mazegen import generate
 from mazebot.services.planner.bench import check_floors, cli, csgraph_bfs, scenario
 from mazebot.services.planner.registry import make_planner

@@ -4,6 +4,7 @@ detection (obstacles, the latched map) and checks every Plan against the pure tr
 from __future__ import annotations
 
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus
 from mazebot.common.maze import DIRECTION_ORDER, Maze
@@ -11,7 +12,6 @@ from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import Event, Odometry, Plan
 from mazebot.services.planner.registry import make_planner
 from mazebot.services.planner.tracker import Tracker
-
 from tests.helpers import get_from, wait_until
 
 TICK_NS = 100_000_000

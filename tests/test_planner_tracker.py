@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from mazebot.common.maze import DIRECTION_ORDER, Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.mazeio import load_maze

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.localrouter import local_router
 from mazebot.common.procwait import Child, ChildExited, WaitTimeout

@@ -9,6 +9,7 @@ from types import SimpleNamespace
 import msgspec
 import numpy as np
 import pytest
+
 from mazebot.common.config import deploy_path, load_config
 from mazebot.common.errors import ConfigError
 from mazebot.common.maze import DIRECTION_ORDER, Maze, edge_index

@@ -6,6 +6,7 @@ from __future__ import annotations
 import msgspec
 import numpy as np
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus
 from mazebot.common.mazeio import load_maze
@@ -13,7 +14,6 @@ from mazebot.common.messages import UNKNOWN, LaserScan, Odometry, WallMap
 from mazebot.services.range_detect.core import RangeDetector
 from mazebot.services.range_detect.node import RangeService
 from mazebot.services.range_detect.synth import ScanSynth, drive, path_poses
-
 from tests.harness import Harness
 from tests.helpers import get_from, wait_until
 

@@ -10,13 +10,13 @@ from pathlib import Path
 
 import msgspec
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.errors import BagError
 from mazebot.common.messages import MazeInfo, Odometry, Plan, encode
 from mazebot.services.launch.summary import read_run, recordings
 from mazebot.services.recorder.reader import iter_decoded, open_bag, read_bag
 from mazebot.services.recorder.writer import BagWriter
-
 from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze, write_chunked_and_cut
 
 BAD_ODOM = b'{"stamp_ns": 1, "x_m": "east"}'

@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from mcap.reader import make_reader
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus
 from mazebot.common.messages import encode
 from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
 from mazebot.services.recorder.reader import read_bag
-from mcap.reader import make_reader
-
 from tests.helpers import mazebot_cmd, python_env, wait_until
 from tests.recorder_samples import lockstep_run, seed_maze, validate
 from tests.test_foxglove_schemas import check_message

@@ -13,6 +13,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.messages import Plan, encode
@@ -21,7 +22,6 @@ from mazebot.services.recorder.playback import Progress
 from mazebot.services.recorder.reader import Bag, BagMessage, read_bag
 from mazebot.services.recorder.replay import bus_messages, expected_answers, pace, tick_groups
 from mazebot.services.recorder.writer import BagWriter
-
 from tests.helpers import free_port, mazebot_cmd, python_env, start_process, wait_until
 from tests.recorder_samples import (
     TICK_NS,

@@ -21,6 +21,7 @@ from typing import Any
 
 import msgspec
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.maze import Maze
@@ -30,7 +31,6 @@ from mazebot.services.recorder.baginfo import EXIT_TRUNCATED
 from mazebot.services.recorder.reader import read_bag
 from mazebot.services.recorder.replay_planner import Comparison, plan_differences, planner_ticks
 from mazebot.services.recorder.writer import BagWriter
-
 from tests.helpers import (
     Proc,
     free_port,

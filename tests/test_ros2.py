@@ -16,6 +16,11 @@ from typing import Any
 import msgspec
 import numpy as np
 import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
 from mazebot.common import topics as T
 from mazebot.common.bus import StopFlag
 from mazebot.common.membus import MemoryBus, MemoryRouter
@@ -31,11 +36,6 @@ from mazebot.common.messages import (
     decode,
 )
 from mazebot.services.recorder.reader import read_bag
-from mcap.reader import make_reader
-from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-from rosbags.typesys.store import Typestore
-
 from tests.helpers import mazebot_cmd, start_process
 from tests.test_pipeline import memory_run
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import msgspec
 import pytest
+
 from mazebot.common import security as S
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
@@ -25,7 +26,6 @@ from mazebot.common.maze import Maze
 from mazebot.common.messages import decode
 from mazebot.common.router import router_config
 from mazebot.services.launch.config import load_stack_config, stack_plan
-
 from tests.helpers import (
     Proc,
     free_port,

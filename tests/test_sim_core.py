@@ -8,6 +8,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+
 from mazebot.common.config import ConfigError, convert, load_config
 from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus
 from mazebot.common.config import deploy_path, load_config
@@ -21,7 +22,6 @@ from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import Event, LaserScan, Odometry, VelocityCommand
 from mazebot.common.walls import cast_rays, wall_boxes
 from mazebot.sim.config import SimConfig
-
 from tests.helpers import get_from
 
 pytestmark = pytest.mark.system

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+
 from mazebot.common import timing
 from mazebot.common import topics as T
 from mazebot.common.membus import MemoryBus, MemoryRouter

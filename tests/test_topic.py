@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
 from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.messages import Odometry, decode
 from mazebot.services.introspect import (
@@ -25,7 +26,6 @@ from mazebot.services.introspect import (
     rate_of,
     resolve_key,
 )
-
 from tests.helpers import mazebot_cmd, python_env
 
 NS = "test"

@@ -14,6 +14,7 @@ import msgspec
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from mazebot.common import topics as T
 from mazebot.common.bus import StopFlag
 from mazebot.common.config import deploy_path, load_config
@@ -31,7 +32,6 @@ from mazebot.services.range_detect.node import build as build_range
 from mazebot.sim.config import SimConfig
 from mazebot.sim.core import Simulation
 from mazebot.sim.node import clock_node
-
 from tests.harness import NS
 from tests.helpers import get_from
 from tests.stackcheck import cells

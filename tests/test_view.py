@@ -15,6 +15,7 @@ from typing import Any
 import msgspec
 import pytest
 from google.protobuf import descriptor_pb2
+
 from mazebot.common.bus import StopFlag
 from mazebot.common.errors import ConfigError
 from mazebot.common.messages import Odometry, encode
@@ -26,7 +27,6 @@ from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
 from mazebot.services.view.live import LiveView
 from mazebot.services.view.node import ViewConfig, cli, parse_listen, tls_files
 from mazebot.services.view.wsclient import FoxgloveClient
-
 from tests.helpers import free_port, wait_until
 from tests.stackcheck import REPORT_TRAVERSAL, corridor, finish_along_the_corridor
 from tests.test_foxglove_channels import layout_topics

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import msgspec
 import pytest
+
 from mazebot.common.cli import main
 from mazebot.common.errors import ConfigError
 from mazebot.common.helptext import install, plain
@@ -19,7 +20,6 @@ from mazebot.common.messages import Plan
 from mazebot.common.router import free_socket_path, parse_sample, router_config
 from mazebot.services.launch.config import load_stack_config, stack_plan, view_socket
 from mazebot.services.launch.progress import LiveLine, cells_known
-
 from tests.helpers import mazebot_cmd, python_env
 
 

@@ -41,6 +41,7 @@ import math
 from typing import Literal
 
 import msgspec
+
 from mazebot.common.messages import Odometry, Plan, PlanStatus, VelocityCommand
 
 from .pid import PID, PIDGains, saturate, wrap_angle

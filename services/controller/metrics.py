@@ -12,6 +12,7 @@ import math
 from collections.abc import Iterable, Sequence
 
 import msgspec
+
 from mazebot.common.messages import Odometry, Plan
 
 from .core import NS_PER_S, cross_track_m

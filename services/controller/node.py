@@ -13,8 +13,10 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.config import override
@@ -89,7 +91,7 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def load(path: Path | None = None, **changes: object) -> ControllerConfig:
+def load(path: Path | None = None, **changes: Any) -> ControllerConfig:
     """The controller's config from ``path`` (default the shipped one), with overrides."""
     return override(service_config(path, "controller.toml", ControllerConfig), **changes)
 

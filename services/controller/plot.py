@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.errors import BagError
 from mazebot.common.messages import Odometry, Plan, VelocityCommand

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mazebot.common import timing
 from mazebot.common import topics as T
 

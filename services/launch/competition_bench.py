@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mazebot.common.bus import StopFlag
 
 from .config import load_stack_config

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
+
 from mazebot.common.config import deploy_path, load_config
 from mazebot.common.errors import ConfigError
 from mazebot.common.mazeio import seed_maze_path

@@ -10,6 +10,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
 from mazebot.common.maze import Maze  # noqa: E402
 from mazebot.common.messages import UNKNOWN, WALL  # noqa: E402
 

@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import IO, Any
 
 import numpy as np
+
 from mazebot.common.messages import UNKNOWN, Plan, WallMap
 
 

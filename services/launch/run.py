@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import (
     BaseBus,

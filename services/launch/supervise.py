@@ -16,9 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from supervisor.xmlrpc import SupervisorTransport
+
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.errors import MazebotError
-from supervisor.xmlrpc import SupervisorTransport
 
 from .config import (
     CONF_NAME,

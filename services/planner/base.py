@@ -15,6 +15,7 @@ from collections.abc import Iterable, Sequence
 from typing import ClassVar
 
 import numpy as np
+
 from mazebot.common.grid import Edge, Grid
 from mazebot.common.maze import Maze
 from mazebot.common.messages import Cell

@@ -37,6 +37,7 @@ from functools import partial
 from typing import Any
 
 import numpy as np
+
 from mazebot.common.grid import Edge, direction_of, edge_index
 from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
@@ -162,7 +163,7 @@ def explore_means(count: int, *, size: int = 16, braid: float = 0.5) -> list[dic
     out = []
     for sensing in ("cell", "lidar"):
         for name in PLANNERS:
-            rs = [explore(m, make_planner(name), sensing=sensing) for m in mazes]  # type: ignore[arg-type]
+            rs = [explore(m, make_planner(name), sensing=sensing) for m in mazes]
             out.append({"planner": name, "sensing": sensing, "mazes": count,
                         "reached": sum(r.reached for r in rs),
                         "mean_moves": statistics.mean(r.moves for r in rs),

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import msgspec
+
 from mazebot.common import grid
 from mazebot.common.errors import MazebotError
 from mazebot.common.grid import DIRECTION_ORDER, Grid, path_cost

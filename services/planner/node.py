@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mazebot.common import topics
 from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.checks import Bounds
@@ -148,7 +149,7 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def load(path: Path | None = None, **changes: object) -> PlannerConfig:
+def load(path: Path | None = None, **changes: Any) -> PlannerConfig:
     """The planner's config from ``path`` (default the shipped one), with overrides."""
     return override(service_config(path, "planner.toml", PlannerConfig), **changes)
 

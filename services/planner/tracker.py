@@ -140,7 +140,7 @@ class Tracker:
         plan = Plan(stamp_ns=stamp, status=status, path=list(path or []),
                     next_x_m=waypoint[0], next_y_m=waypoint[1], planner=self.planner.name,
                     cell=cell, map_version=self.map_version, replans=self.replans,
-                    diagonal=self.planner.diagonal, arrived=self.arrived)
+                    diagonal=self.planner.diagonal, arrived=self.arrived or cell)
         return TickOutput(plan, events)
 
     def _adopt(self, cell: Cell, path: list[Cell] | None) -> None:
@@ -201,7 +201,7 @@ class Tracker:
         plan = Plan(stamp_ns=stamp, status=status, path=list(path or []),
                     next_x_m=waypoint[0], next_y_m=waypoint[1], planner=self.planner.name,
                     cell=cell, map_version=self.map_version, replans=self.replans,
-                    diagonal=self.planner.diagonal, arrived=self.arrived, phase=m.phase,
+                    diagonal=self.planner.diagonal, arrived=self.arrived or cell, phase=m.phase,
                     from_x_m=cx, from_y_m=cy)
         return TickOutput(plan, events)
 

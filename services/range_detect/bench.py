@@ -14,6 +14,7 @@ import sys
 import time
 
 import numpy as np
+
 from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.messages import LaserScan, Odometry

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from mazebot.common.grid import DIRECTION_ORDER, DIRECTIONS
 from mazebot.common.messages import Cell
 

@@ -21,6 +21,7 @@ from typing import Literal
 
 import msgspec
 import numpy as np
+
 from mazebot.common.errors import MazebotError
 from mazebot.common.maze import Maze, edge_index
 from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell, LaserScan, Odometry, WallMap

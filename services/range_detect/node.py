@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.checks import Bounds
@@ -138,7 +139,7 @@ def main(cfg: RangeConfig, bus_cfg: BusConfig, *, maze_path: Path | None = None,
                     fetch_timeout_s=cfg.fetch_map_timeout_s).run(stop)
 
 
-def load(path: Path | None = None, **changes: object) -> RangeConfig:
+def load(path: Path | None = None, **changes: Any) -> RangeConfig:
     """The service's config from ``path`` (default the shipped one), with overrides."""
     return override(service_config(path, "range_detect.toml", RangeConfig), **changes)
 

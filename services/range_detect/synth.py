@@ -19,6 +19,7 @@ from collections.abc import Iterator, Sequence
 
 import msgspec
 import numpy as np
+
 from mazebot.common.maze import Maze
 from mazebot.common.messages import Cell, LaserScan, Odometry
 from mazebot.common.walls import cast_rays, wall_boxes

@@ -41,6 +41,7 @@ from typing import Any
 import msgspec
 import numpy as np
 from foxglove import messages as fm
+
 from mazebot.common import topics as T
 from mazebot.common.maze import Maze
 from mazebot.common.messages import (

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Annotated, Literal, cast
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
@@ -245,7 +246,10 @@ def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
     ack_pub = bus.publisher(T.RECORDER_ACK)
     events = bus.publisher(T.EVENTS)
     tick_end = T.CMD_VEL.key(bus.ns)
-    thread = WriterThread(writer, q, ack=lambda stamp: ack_pub.put(RecorderAck(stamp_ns=stamp)),
+    def ack(stamp: int) -> None:
+        ack_pub.put(RecorderAck(stamp_ns=stamp))
+
+    thread = WriterThread(writer, q, ack=ack,
                           tick_end_key=tick_end,
                           ack_every_ns=round(cfg.ack_every_s * 1e9))
     thread.timing = ack_pub.timing = bus.timing

@@ -25,12 +25,13 @@ from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
 
 import msgspec
 import zstandard
-from mazebot.common import topics as T
-from mazebot.common.errors import BagError
-from mazebot.common.messages import decode
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader, breakup_chunk
+
+from mazebot.common import topics as T
+from mazebot.common.errors import BagError
+from mazebot.common.messages import decode
 
 MAGIC = b"\x89MCAP0\r\n"
 

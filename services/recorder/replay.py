@@ -28,6 +28,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig, StopFlag, TypedPublisher
 from mazebot.common.errors import MazebotError

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.errors import MazebotError

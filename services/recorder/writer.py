@@ -28,9 +28,10 @@ from pathlib import Path
 from typing import IO, Any, Literal
 
 import msgspec
+from mcap.writer import CompressionType, Writer
+
 from mazebot.common import topics as T
 from mazebot.common.messages import MazeInfo, decode, encode, json_schema
-from mcap.writer import CompressionType, Writer
 
 from .foxglove import Derived, FoxgloveScene, SceneConfig, channel_schema
 

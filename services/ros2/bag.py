@@ -30,10 +30,6 @@ from pathlib import Path
 from typing import Any, cast
 
 import msgspec
-from mazebot.common import topics as T
-from mazebot.common.errors import MazebotError
-from mazebot.common.messages import MazeInfo, decode
-from mazebot.common.service import run_cli
 from rosbags.interfaces import (
     Connection,
     Qos,
@@ -45,6 +41,11 @@ from rosbags.interfaces import (
 )
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.storage_mcap import McapWriter
+
+from mazebot.common import topics as T
+from mazebot.common.errors import MazebotError
+from mazebot.common.messages import MazeInfo, decode
+from mazebot.common.service import run_cli
 
 from .mapping import IDENTITY, Converter, Pose2D, RosMessage, Topics
 

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, StopFlag, TypedPublisher
 from mazebot.common.config import deploy_path, load_config, override
@@ -128,14 +129,19 @@ class Bridge:
             self._scan_pub = self.robot_bus.publisher(T.SCAN)
             self.bus.subscribe(T.CMD_VEL, lambda t, m: self.inbox.put((t.name, m)))
             for what, ros_topic in (("ros_odom", rc.odom_topic), ("ros_scan", rc.scan_topic)):
-                self.bus.subscribe_raw(self.key(ros_topic),
-                                       lambda _k, data, _ts, what=what: self.inbox.put(
-                                           (what, data)))
+                self.bus.subscribe_raw(self.key(ros_topic), self._raw_to_inbox(what))
             # Declared now, so a ROS 2 subscriber behind the bridge finds it at once.
             self._putter(self._cmd_topic())
         else:
             self._fetch_maze()
         self.bus.declare_alive()
+
+    def _raw_to_inbox(self, what: str) -> Callable[[str, bytes, int | None], None]:
+        """A raw subscriber's callback queueing ``(what, payload)`` for the bridge's loop."""
+        def queue_it(_key: str, data: bytes, _ts: int | None) -> None:
+            self.inbox.put((what, data))
+
+        return queue_it
 
     def _cmd_topic(self) -> str:
         return self.cfg.robot.cmd_vel_topic

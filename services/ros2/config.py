@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Literal
 
 import msgspec
+
 from mazebot.common.messages import Cell
 
 from .mapping import Pose2D

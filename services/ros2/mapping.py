@@ -25,6 +25,7 @@ from typing import Any
 
 import msgspec
 import numpy as np
+
 from mazebot.common.messages import (
     WALL,
     Event,

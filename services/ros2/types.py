@@ -12,9 +12,10 @@ import functools
 from pathlib import Path
 from typing import Any
 
-from mazebot.common.config import deploy_dir
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
+
+from mazebot.common.config import deploy_dir
 
 #: The ROS 2 distribution whose message definitions are used (and checked against).
 DISTRIBUTION = Stores.ROS2_JAZZY

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mazebot.common.bus import StopFlag
 from mazebot.services.launch.config import StackConfig, load_stack_config
 

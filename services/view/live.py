@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import foxglove
 import msgspec
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
+
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus
 from mazebot.common.messages import MazeInfo, decode, encode, json_schema

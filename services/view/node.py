@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Annotated
 
 import msgspec
+
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
