@@ -1,7 +1,7 @@
 """The stack's ceiling on this machine: how fast it could step, and how soon it could answer
 a scan, if range detection, the planner and the controller took no time at all.
 
-    .venv/bin/python bench/ceiling.py [--mode lockstep|realtime] [--repeat 2] [--sim-s S]
+    mazebot bench ceiling [--mode lockstep|realtime] [--repeat 2] [--sim-s S]
 
 Every variant runs the processes ``mazebot run`` starts, from the same stack plan (the
 router authenticating every client and enforcing the ACL, each program with its own
@@ -47,25 +47,22 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # run as a script from a checkout
+import msgspec
 
-import msgspec  # noqa: E402
-
-from mazebot.common import topics as T  # noqa: E402
-from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag  # noqa: E402
-from mazebot.common.errors import MazebotError  # noqa: E402
-from mazebot.common.mazeio import load_maze, seed_maze_path  # noqa: E402
-from mazebot.common.messages import (  # noqa: E402
+from mazebot.common import topics as T
+from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
+from mazebot.common.errors import MazebotError
+from mazebot.common.mazeio import load_maze, seed_maze_path
+from mazebot.common.messages import (
     LaserScan,
     Odometry,
     Plan,
     VelocityCommand,
     WallMap,
 )
-from mazebot.common.procwait import Child  # noqa: E402
-from mazebot.services.launch.config import StackConfig, stack_plan  # noqa: E402
-from mazebot.services.launch.tickprofile import p50_p99  # noqa: E402
+from mazebot.common.procwait import Child
+from mazebot.services.launch.config import StackConfig, stack_plan
+from mazebot.services.launch.tickprofile import p50_p99
 
 NS = "bot"
 TICK_NS = 100_000_000
@@ -294,7 +291,7 @@ def one_run(variant: str, sim_s: float, tmp: Path, *, realtime: bool = False) ->
                 continue
             cmd = prog.command
             if prog.name in stubbed:
-                cmd = [sys.executable, str(Path(__file__).resolve()), "stub", prog.name,
+                cmd = [sys.executable, "-m", "mazebot.bench.ceiling", "stub", prog.name,
                        "--connect", plan.connect, "--credentials",
                        str(plan.credentials(prog.name)), "--sim-s", f"{sim_s:g}",
                        *(["--realtime"] if realtime else []),
@@ -342,7 +339,7 @@ def bench(repeat: int, sim_s: float, *, realtime: bool, memory: bool = False) ->
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="mazebot bench ceiling", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd")
     p.add_argument("--repeat", type=int, default=2)

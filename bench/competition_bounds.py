@@ -2,8 +2,8 @@
 mouse has) against the reference mouse, and how much of a 50-maze median is the luck of the
 search's tie-breaking.
 
-    .venv/bin/python bench/competition_bounds.py [--mazes 200] [--oracles ties,search,prove]
-                                                 [--jobs 2] [--size 16] [--braid 0.5]
+    mazebot bench competition_bounds [--count 200] [--oracles ties,search,prove]
+                                     [--jobs 2] [--size 16] [--braid 0.5]
 
 Every run is the grid explorer's competition run with lidar sensing, scored as ``mazebot
 bench planner`` scores it: (search + prove + return moves) / optimal moves, per maze; the
@@ -38,36 +38,31 @@ import argparse
 import copy
 import math
 import statistics
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing import Pool
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # run as a script from a checkout
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import shortest_path as csgraph_shortest
 
-import numpy as np  # noqa: E402
-from scipy.sparse import coo_matrix  # noqa: E402
-from scipy.sparse.csgraph import shortest_path as csgraph_shortest  # noqa: E402
-
-from mazebot.common import grid as G  # noqa: E402
-from mazebot.common.grid import Grid  # noqa: E402
-from mazebot.common.maze import Maze  # noqa: E402
-from mazebot.common.mazegen import generate  # noqa: E402
-from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell  # noqa: E402
-from mazebot.services.planner.competition import (  # noqa: E402
+from mazebot.common import grid as G
+from mazebot.common.grid import Grid
+from mazebot.common.maze import Maze
+from mazebot.common.mazegen import generate
+from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell
+from mazebot.services.planner.competition import (
     Competition,
     Strategy,
     closed_copy,
     prove_state,
 )
-from mazebot.services.planner.explore import LIDAR_CELLS, sense  # noqa: E402
-from mazebot.services.planner.registry import make_planner  # noqa: E402
-from mazebot.services.range_detect.lidar import Rays, observe  # noqa: E402
-from mazebot.services.range_detect.params import DetectorParams  # noqa: E402
-from mazebot.services.range_detect.synth import ScanSpec, ScanSynth  # noqa: E402
+from mazebot.services.planner.explore import LIDAR_CELLS, sense
+from mazebot.services.planner.registry import make_planner
+from mazebot.services.range_detect.lidar import Rays, observe
+from mazebot.services.range_detect.params import DetectorParams
+from mazebot.services.range_detect.synth import ScanSpec, ScanSynth
 
 #: The phases a run's ratio counts; it is over once the speed run starts.
 OVER = ("speed_run", "done")
@@ -420,8 +415,10 @@ def report(figs: list[MazeFigures], *, size: int, braid: float, seconds: float) 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--mazes", type=int, default=200, help="mazes, seeds 0.. (default 200)")
+    ap = argparse.ArgumentParser(prog="mazebot bench competition_bounds",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--count", type=int, default=200,
+                    help="mazes, seeds 0.. (default 200)")
     ap.add_argument("--size", type=int, default=16)
     ap.add_argument("--braid", type=float, default=0.5)
     ap.add_argument("--oracles", default="ties",
@@ -431,11 +428,11 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     oracles = tuple(o for o in a.oracles.split(",") if o)
     bad = [o for o in oracles if o not in ORACLES]
-    if bad or a.mazes < 1 or a.jobs < 1 or a.size < 2:
+    if bad or a.count < 1 or a.jobs < 1 or a.size < 2:
         ap.error(f"--oracles takes ties, search, prove (got {', '.join(bad)})" if bad else
-                 "--mazes and --jobs must be at least 1, --size at least 2")
+                 "--count and --jobs must be at least 1, --size at least 2")
     t0 = time.perf_counter()
-    work = [(s, a.size, a.braid, oracles) for s in range(a.mazes)]
+    work = [(s, a.size, a.braid, oracles) for s in range(a.count)]
     with Pool(a.jobs) as pool:
         figs = list(pool.imap_unordered(measure, work))
     report(figs, size=a.size, braid=a.braid, seconds=time.perf_counter() - t0)

@@ -1,7 +1,7 @@
 """Lifecycle timings: how fast processes answer a signal while connecting, how fast a run
 with a router that cannot start fails, how fast ``mazebot down`` stops orphans.
 
-    .venv/bin/python bench/lifecycle.py [--trials 3]
+    mazebot bench lifecycle [--trials 3]
 
 1. Each service started against a port where no router listens, signalled (SIGINT, then
    SIGTERM on the next trial) once it has said it is retrying: seconds from the signal to
@@ -24,9 +24,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # run as a script from a checkout
 
 CLI = [sys.executable, "-m", "mazebot.common.cli"]
 SERVICES = {"controller": [], "planner": [], "range_detect": [], "sim": [],
@@ -65,10 +62,11 @@ def timed(argv: list[str], *, cwd: Path) -> tuple[float, int, str]:
     return time.monotonic() - t0, r.returncode, (r.stderr.strip().splitlines() or [""])[-1]
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="mazebot bench lifecycle",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=3)
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="mazebot-bench-") as d:
         tmp = Path(d)
         print("1. signal -> exit while connecting (s)")

@@ -1,6 +1,6 @@
 """Recorder throughput: messages per second recorded without loss, MB per simulated minute.
 
-    /opt/mzv/bin/python bench/recorder_throughput.py [--ticks 3000] [--rays 360]
+    mazebot bench recorder_throughput [--ticks 3000] [--rays 360] [--skip-e2e]
 
 1. In process: :class:`BagWriter` fed a lockstep run like the real stack's (odom, obstacles,
    planner, cmd_vel and a 360-ray scan every 0.1 s tick, as the sim publishes them; the seed
@@ -26,23 +26,20 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # run as a script from a checkout
+import msgspec
 
-import msgspec  # noqa: E402
-
-from mazebot.common import topics as T  # noqa: E402
-from mazebot.common.bus import Bus, BusConfig  # noqa: E402
-from mazebot.common.mazeio import load_maze  # noqa: E402
-from mazebot.common.messages import (  # noqa: E402
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import (
     LaserScan,
     Odometry,
     Plan,
     VelocityCommand,
     encode,
 )
-from mazebot.services.recorder.reader import read_bag  # noqa: E402
-from mazebot.services.recorder.writer import BagWriter  # noqa: E402
+from mazebot.common.recording import read_bag
+from mazebot.services.recorder.writer import BagWriter
 
 TICK_NS = 100_000_000
 
@@ -102,15 +99,15 @@ def end_to_end(ticks: int, rays: int, tmp: Path) -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     ep = f"tcp/127.0.0.1:{port}"
-    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1", RUST_LOG="error")
+    env = dict(os.environ, PYTHONUNBUFFERED="1", RUST_LOG="error")
     py = [sys.executable, "-m", "mazebot.common.cli"]
     logs = open(tmp / "procs.log", "wb")  # noqa: SIM115
     router = subprocess.Popen(py + ["router", "--listen", ep], stdout=logs, stderr=logs,
-                              env=env, cwd=ROOT)
+                              env=env, cwd=tmp)
     out = tmp / "e2e.mcap"
     rec = subprocess.Popen(py + ["recorder", "--out", str(out), "--connect", ep,
                                  "--namespace", "bench", "--flush-interval", "0.1"],
-                           stdout=logs, stderr=logs, env=env, cwd=ROOT)
+                           stdout=logs, stderr=logs, env=env, cwd=tmp)
     try:
         data = [(t, encode(m)) for t, m in run(ticks, rays)]
         with Bus(BusConfig(connect=[ep], namespace="bench"), "bench") as bus:
@@ -153,12 +150,13 @@ def end_to_end(ticks: int, rays: int, tmp: Path) -> None:
         logs.close()
 
 
-def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="mazebot bench recorder_throughput",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--ticks", type=int, default=3000, help="lockstep ticks (0.1 s each)")
     p.add_argument("--rays", type=int, default=360)
     p.add_argument("--skip-e2e", action="store_true")
-    a = p.parse_args()
+    a = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as d:
         in_process(a.ticks, a.rays, Path(d) / "inproc.mcap")
         if not a.skip_e2e:

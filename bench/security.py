@@ -1,6 +1,6 @@
 """Security figures: what the access-control list costs, and a hijacked run.
 
-    .venv/bin/python bench/security.py [--round-trips 2000] [--no-run]
+    mazebot bench security [--round-trips 2000] [--no-run]
 
 1. Round trips between two sessions through a real router (``mazebot router``), one put
    each way per trip: median and 99th percentile in microseconds, with the default-deny ACL
@@ -26,14 +26,11 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # run as a script from a checkout
-
-from mazebot.common import security as S  # noqa: E402
-from mazebot.common.bus import Bus, BusConfig  # noqa: E402
-from mazebot.common.errors import MazebotError  # noqa: E402
-from mazebot.common.localrouter import free_loopback_port, local_router  # noqa: E402
-from mazebot.common.messages import Event, Odometry, VelocityCommand, decode, encode  # noqa: E402
+from mazebot.common import security as S
+from mazebot.common.bus import Bus, BusConfig
+from mazebot.common.errors import MazebotError
+from mazebot.common.localrouter import free_loopback_port, local_router
+from mazebot.common.messages import Event, Odometry, VelocityCommand, decode, encode
 
 CLI = [sys.executable, "-m", "mazebot.common.cli"]
 NS = "bench"
@@ -124,11 +121,12 @@ def hijacked_run(tmp: Path) -> dict[str, object]:
     return outcome
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="mazebot bench security",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--round-trips", type=int, default=2000)
     ap.add_argument("--no-run", action="store_true", help="skip the hijacked run")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="mazebot-bench-") as d:
         tmp = Path(d)
         on = S.write_secrets(tmp / "acl-on", namespace=NS)

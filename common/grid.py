@@ -3,7 +3,8 @@
 One module holds what every part of the stack needs to walk the grid (the maze model, the
 file formats, the generator, the planners, the explorer, range detection), so the move order
 is the same everywhere. That order matters: the seed planner expands +x, +y, -x, -y (then the
-diagonals) and the report's traversal, move for move, depends on it.
+diagonals) and the seed's traversal, move for move, depends on it
+(docs/seed.md#free-space-planner).
 
 Cells are ``(x, y)``: x east, y north, (0, 0) the south-west cell. An edge is
 ``("h", j, i)``, the horizontal edge on the south side of cell (i, j), or ``("v", j, i)``, the
@@ -211,10 +212,11 @@ def _walk_back(parent: dict[Cell, Cell], start: Cell, end: Cell) -> list[Cell]:
 
 
 def fifo_search(start: Cell, goals: Collection[Cell], moves: Moves) -> list[Cell] | None:
-    """The seed report's search: a FIFO queue, a cell re-queued whenever a strictly cheaper
-    cost to it is found, the goal test when a cell is *taken* from the queue. With unit costs
-    this is breadth-first search and gives a shortest path; the path follows the order of
-    ``moves`` among equal ones. None when the queue runs empty (no goal reachable)."""
+    """The seed's search (docs/seed.md#free-space-planner): a FIFO queue, a cell re-queued
+    whenever a strictly cheaper cost to it is found, the goal test when a cell is *taken*
+    from the queue. With unit costs this is breadth-first search and gives a shortest path;
+    the path follows the order of ``moves`` among equal ones. None when the queue runs empty
+    (no goal reachable)."""
     goal_set = set(goals)
     cost: dict[Cell, float] = {start: 0.0}
     parent: dict[Cell, Cell] = {}
@@ -313,9 +315,9 @@ def shortest_path(walls: WallArrays, start: Cell, goals: Iterable[Cell], *,
                   diagonal: bool = False, unknown_open: bool = True) -> list[Cell] | None:
     """A shortest path from ``start`` to the nearest of ``goals`` in a wall map, both ends
     included, or None when no goal is reachable. 4-moves: the seed's breadth-first search
-    (the report's definition of the shortest path found, ties in the order +x, +y, -x, -y);
-    with diagonal moves A* (the seed's FIFO search is not exact with sqrt(2) costs). Raises
-    ValueError for a cell outside the map."""
+    (the seed's definition of the shortest path found, docs/seed.md#figures-reproduced, ties
+    in the order +x, +y, -x, -y); with diagonal moves A* (the seed's FIFO search is not
+    exact with sqrt(2) costs). Raises ValueError for a cell outside the map."""
     s = (int(start[0]), int(start[1]))
     goal_set = {(int(g[0]), int(g[1])) for g in goals}
     grid = Grid.from_maze(walls, diagonal=diagonal, unknown_open=unknown_open)

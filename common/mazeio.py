@@ -28,7 +28,7 @@ _NUM_LINE = re.compile(r"^\s*(\d+)\s+(\d+)\s+([01])\s+([01])\s+([01])\s+([01])\s
 
 
 def seed_maze_path() -> Path:
-    """Path of the shipped seed maze (the report's scenario)."""
+    """Path of the shipped seed maze (docs/seed.md#maze-and-coordinates)."""
     return Path(str(resources.files("mazebot.common") / "mazes" / "seed.txt"))
 
 

@@ -1,3 +1,73 @@
-"""mazebot: a ROS-free maze-robot stack, as a library (docs/api.md)."""
+"""mazebot: a ROS-free maze-robot stack, as a library.
+
+Run the whole stack on a maze (:func:`run`), explore it on the grid (:func:`explore`), load
+or generate mazes, write a planner (:class:`Planner`), read a recording
+(:func:`read_recording`). Every result is a typed struct, every error a
+:class:`MazebotError`. docs/api.md has the whole surface, with examples.
+
+The names are imported on first use, so ``import mazebot`` is cheap (each service process
+imports the package).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
+
+if TYPE_CHECKING:
+    from mazebot.api import (
+        Message,
+        explore,
+        generate_maze,
+        load_maze,
+        planners,
+        read_recording,
+        run,
+        shipped_mazes,
+    )
+    from mazebot.common.errors import BagError, ConfigError, MazebotError, MazeFormatError
+    from mazebot.common.maze import Maze
+    from mazebot.common.sensing import SENSING_MODES, Sensing
+    from mazebot.services.launch.config import StackConfig
+    from mazebot.services.launch.result import RunFailed, RunResult, read_summary
+    from mazebot.services.planner.base import Planner
+    from mazebot.services.planner.explore import ExploreResult
+
+#: public name -> the module that defines it
+_WHERE = {
+    **dict.fromkeys(("run", "explore", "load_maze", "generate_maze", "planners",
+                     "shipped_mazes", "read_recording", "Message"), "mazebot.api"),
+    **dict.fromkeys(("MazebotError", "MazeFormatError", "ConfigError", "BagError"),
+                    "mazebot.common.errors"),
+    "Maze": "mazebot.common.maze",
+    "Sensing": "mazebot.common.sensing",
+    "SENSING_MODES": "mazebot.common.sensing",
+    "StackConfig": "mazebot.services.launch.config",
+    **dict.fromkeys(("RunResult", "RunFailed", "read_summary"),
+                    "mazebot.services.launch.result"),
+    "Planner": "mazebot.services.planner.base",
+    "ExploreResult": "mazebot.services.planner.explore",
+}
+
+__all__ = [
+    "SENSING_MODES", "BagError", "ConfigError", "ExploreResult", "Maze", "MazeFormatError",
+    "MazebotError", "Message", "Planner", "RunFailed", "RunResult", "Sensing", "StackConfig",
+    "__version__", "explore", "generate_maze", "load_maze", "planners", "read_recording",
+    "read_summary", "run", "shipped_mazes",
+]
+assert set(__all__) == {"__version__", *_WHERE}, "every public name has its module"
+
+
+def __getattr__(name: str) -> Any:
+    where = _WHERE.get(name)
+    if where is None:
+        raise AttributeError(f"module 'mazebot' has no attribute {name!r}")
+    value = getattr(importlib.import_module(where), name)
+    globals()[name] = value  # once imported, a plain attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -1,5 +1,5 @@
-"""What the stack tests check on a finished run, on either bus: the report's traversal, the
-recording, the map built, a clean stop."""
+"""What the stack tests check on a finished run, on either bus: the seed's traversal
+(docs/seed.md#figures-reproduced), the recording, the map built, a clean stop."""
 
 from __future__ import annotations
 

@@ -1,33 +1,15 @@
-"""bench/competition_bounds.py measures the benchmark's own runs, and its rollout oracle is
-a policy improvement: never worse than the run it rolls out."""
+"""``mazebot bench competition_bounds`` measures the benchmark's own runs, and its rollout
+oracle is a policy improvement: never worse than the run it rolls out."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-from types import ModuleType
-
 import pytest
 
+from mazebot.bench import competition_bounds as B
 from mazebot.common.mazegen import generate
 from mazebot.services.planner.explore import explore
 from mazebot.services.planner.registry import make_planner
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _bounds() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("competition_bounds",
-                                                  ROOT / "bench" / "competition_bounds.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses resolve their module's annotations
-    spec.loader.exec_module(mod)
-    return mod
-
-
-B = _bounds()
 MAZES = [generate(8, 8, seed=s, braid=0.5) for s in range(4)]
 
 

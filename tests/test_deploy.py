@@ -44,7 +44,7 @@ def test_every_service_config_decodes() -> None:
     # The controller's hold zone sits inside the planner's arrival tolerance, or the robot
     # would stop short of arriving.
     assert ctl.reached_tolerance_m < planner.arrive_tol_m
-    # The report's gains are the defaults.
+    # The seed's gains (docs/seed.md#gains) are the shipped values.
     assert (ctl.distance.kp, ctl.distance.ki, ctl.distance.kd) == (1.5, 0.5, 0.5)
     assert (ctl.heading.kp, ctl.heading.ki, ctl.heading.kd) == (1.5, 0.0, 0.5)
 

@@ -1,5 +1,5 @@
-"""``mazebot explore``: the report's numbers through the command, JSON output, exit codes;
-the sensing rules of the explorer."""
+"""``mazebot explore``: the seed's numbers (docs/seed.md#figures-reproduced) through the
+command, JSON output, exit codes; the sensing rules of the explorer."""
 
 from __future__ import annotations
 

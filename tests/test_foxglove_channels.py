@@ -20,6 +20,7 @@ import pytest
 
 from mazebot.common import topics as T
 from mazebot.common.messages import Event, LaserScan, Plan, encode
+from mazebot.common.recording import read_bag
 from mazebot.services.recorder.foxglove import (
     CHANNELS,
     Derived,
@@ -27,7 +28,6 @@ from mazebot.services.recorder.foxglove import (
     RunStatus,
     channel_schema,
 )
-from mazebot.services.recorder.reader import read_bag
 from mazebot.services.recorder.writer import BagWriter
 from tests.recorder_samples import lockstep_run, seed_maze, validate
 from tests.test_foxglove_schemas import check_message, official

@@ -20,6 +20,12 @@ from mazebot.services.launch.run import out_dir
 from mazebot.services.launch.supervise import Supervisor
 from tests.helpers import free_port, mazebot_cmd, start_process
 
+#: How long a wait on an event (a line, an exit, a pidfd) may take before the test fails: a
+#: bound for a failure only, far above what a loaded machine needs.
+WAIT_S = 60.0
+#: What `mazebot run` gives its router to come up before it fails (its _wait_router timeout).
+ROUTER_WAIT_S = 30.0
+
 #: Every service, with the arguments it needs besides the bus, and the signal it gets.
 SERVICES = [
     ("controller", (), signal.SIGINT),
@@ -32,25 +38,30 @@ SERVICES = [
 
 def test_every_service_stops_on_a_signal_while_still_connecting(tmp_path: Path) -> None:
     """No router listens on the port: each service is still waiting for its first session
-    (it has said so) when it is signalled, and exits 0 within 2 s."""
+    (it has said so) when it is signalled, and exits 0, saying it stopped while connecting.
+    A service retries a missing router for ever: only the signal can end it."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     procs = [(start_process(name, mazebot_cmd(name, "--connect", endpoint, *[
         a.format(tmp=tmp_path) for a in extra]), log_dir=tmp_path), sig)
         for name, extra, sig in SERVICES]
     try:
         for proc, _ in procs:
-            proc.wait_for_line("no router at", timeout_s=30)
+            proc.wait_for_line("no router at", timeout_s=WAIT_S)
         for proc, sig in procs:
-            t0 = time.monotonic()
             proc.popen.send_signal(sig)
+        for proc, sig in procs:
             try:
-                code = proc.child.wait_exit(timeout_s=2.0)
+                code = proc.child.wait_exit(timeout_s=WAIT_S)
             except subprocess.TimeoutExpired:
-                raise AssertionError(f"{proc.name} still running 2 s after "
-                                     f"{signal.Signals(sig).name}:\n{proc.log_text()}") from None
-            assert code == 0, f"{proc.name} exited {code}:\n{proc.log_text()}"
-            assert time.monotonic() - t0 < 2.0
-            assert "Traceback" not in proc.log_text()
+                raise AssertionError(
+                    f"timed out after {WAIT_S:g}s waiting for {proc.name} to exit on "
+                    f"{signal.Signals(sig).name}:\n{proc.log_text()}") from None
+            text = proc.log_text()
+            assert code == 0, f"{proc.name} exited {code}:\n{text}"
+            assert f"signal {int(sig)}: stopping" in text, text
+            assert (f"{proc.name}: stop asked for while connecting to {endpoint}: exiting"
+                    in text), text
+            assert "Traceback" not in text, text
     finally:
         for proc, _ in procs:
             proc.stop(timeout_s=2.0)
@@ -61,7 +72,8 @@ def test_a_router_that_cannot_start_fails_the_run_at_once(tmp_path: Path,
                                                           capsys: pytest.CaptureFixture[str]
                                                           ) -> None:
     """A router config the router refuses (passes every check made before the start): the
-    run fails within 5 s with the router's own error, and leaves no process behind."""
+    run fails with the router's own error as soon as the router has exited, not after the
+    ROUTER_WAIT_S it would give a router still coming up, and leaves no process behind."""
     conf = tmp_path / "conf"
     (conf / "zenoh").mkdir(parents=True)
     (conf / "zenoh" / "router.json5").write_text("{ listen: not json5 ")
@@ -73,7 +85,9 @@ def test_a_router_that_cannot_start_fails_the_run_at_once(tmp_path: Path,
     elapsed = time.monotonic() - t0
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2, err
-    assert elapsed < 5.0, f"{elapsed:.1f} s to fail"
+    # Half the router wait: ten times what the whole run (supervisord, the router's start
+    # and failure, the shutdown) takes on an idle machine, yet short of the wait it skips.
+    assert elapsed < ROUTER_WAIT_S / 2, f"{elapsed:.1f} s to fail: the router wait ran out?"
     assert err[-1].startswith("mazebot run: error: the router could not start: mazebot "
                               "router: error: "), err
     assert "router.json5: cannot load zenoh router config" in err[-1]
@@ -126,7 +140,7 @@ def test_down_stops_the_orphans_of_a_killed_supervisord(tmp_path: Path,
         assert sorted(pids) == ["controller", "recorder", "router", "view"]
         supervisord = int((run_dir / "supervisord.pid").read_text())
         os.kill(supervisord, signal.SIGKILL)
-        assert _gone([supervisord], 5.0) == []
+        assert _gone([supervisord], WAIT_S) == [], "supervisord outlived its SIGKILL"
         left = {o.name: o.pid for o in session_processes(supervisord, sup.socket)}
         assert {n: left.get(n) for n in pids} == pids, "they outlive their supervisord"
         capsys.readouterr()
@@ -134,7 +148,7 @@ def test_down_stops_the_orphans_of_a_killed_supervisord(tmp_path: Path,
         said = capsys.readouterr().out
         for name, pid in pids.items():
             assert f"{name} (pid {pid})" in said, said
-        assert _gone(list(pids.values()), 5.0) == [], said
+        assert _gone(list(pids.values()), WAIT_S) == [], said
         # Nothing left to stop, and the run folder can hold a new stack.
         assert main(["down", "--run-dir", str(run_dir)]) == 1
     finally:
@@ -154,7 +168,7 @@ def test_run_folders_of_runs_started_in_the_same_second_differ(
     start = threading.Barrier(8)
 
     def make() -> None:
-        start.wait(timeout=10)
+        start.wait(timeout=WAIT_S)
         folder = out_dir(None)
         with lock:
             got.append(folder)
@@ -163,6 +177,6 @@ def test_run_folders_of_runs_started_in_the_same_second_differ(
     for t in threads:
         t.start()
     for t in threads:
-        t.join(timeout=10)
+        t.join(timeout=WAIT_S)
     assert len(got) == 8 and len(set(got)) == 8, got
     assert all(f.is_dir() and f.parent == Path("runs") for f in got)

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from mazebot.common.recording import read_bag
 from mazebot.common.security import SECRETS_ENV
-from mazebot.services.recorder.reader import read_bag
 from tests.helpers import free_port, python_env
 
 pytestmark = pytest.mark.system

@@ -16,10 +16,10 @@ import msgspec
 import pytest
 
 from mazebot.common.messages import Plan
+from mazebot.common.recording import read_bag
 from mazebot.services.launch.config import StackConfig, load_stack_config
 from mazebot.services.launch.inproc import InProcessRun
 from mazebot.services.launch.summary import read_run
-from mazebot.services.recorder.reader import read_bag
 from tests.helpers import mazebot_cmd, python_env
 from tests.stackcheck import (
     REPORT_SHORTEST,
@@ -127,8 +127,8 @@ def test_default_run_reproduces_the_report(runs: Callable[[str, str], Run]) -> N
     assert cells(s["traversed"]) == REPORT_TRAVERSAL and s["moves"] == 30
     assert cells(s["shortest"]) == REPORT_SHORTEST and len(s["shortest"]) - 1 == 18
     assert s["sim_time_s"] > 0 and s["wall_time_s"] > 0
-    # The controller on the report's traversal: close to the straight segments between
-    # cell centres.
+    # The controller on the seed's traversal (docs/seed.md#figures-reproduced): close to the
+    # straight segments between cell centres.
     assert s["cross_track_mean_m"] <= 0.05 and s["cross_track_max_m"] <= 0.15, s
     assert 0 < s["time_per_cell_mean_s"] <= s["time_per_cell_max_s"] < 15, s
     for figure in ("run.png", "pid.png"):

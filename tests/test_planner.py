@@ -23,7 +23,8 @@ from mazebot.services.planner.explore import explore, sense
 from mazebot.services.planner.registry import PLANNERS, make_planner
 
 SEED_FIRST_PLAN = [(0, 0), (1, 0), (2, 0), (3, 0), (4, 0), (4, 1), (4, 2), (4, 3), (4, 4)]
-SEED_SECOND_PLAN = [(2, 1), (3, 1), (4, 1), (4, 2), (4, 3), (4, 4)]  # the report's (2), reversed
+# The seed's second tentative plan, start first (docs/seed.md#figures-reproduced).
+SEED_SECOND_PLAN = [(2, 1), (3, 1), (4, 1), (4, 2), (4, 3), (4, 4)]
 SEED_TRAVERSAL = [(0, 0), (1, 0), (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (4, 1), (3, 1), (2, 1),
                   (2, 2), (2, 3), (2, 2), (1, 2), (1, 3), (0, 3), (0, 4), (1, 4), (2, 4), (2, 5),
                   (2, 6), (2, 7), (3, 7), (4, 7), (4, 6), (4, 7), (3, 7), (3, 6), (3, 5), (4, 5),
@@ -32,7 +33,7 @@ SEED_SHORTEST = [(0, 0), (1, 0), (1, 1), (2, 1), (2, 2), (1, 2), (1, 3), (0, 3),
                  (2, 4), (2, 5), (2, 6), (2, 7), (3, 7), (3, 6), (3, 5), (4, 5), (4, 4)]
 
 
-# ----- the seed report, move for move -------------------------------------------------------
+# ----- the seed, move for move (docs/seed.md#figures-reproduced) ----------------------------
 def test_seed_planner_reproduces_the_report() -> None:
     r = explore(load_maze(), make_planner("seed"), sensing="cell")
     assert r.first_plan == SEED_FIRST_PLAN
@@ -41,7 +42,7 @@ def test_seed_planner_reproduces_the_report() -> None:
     assert r.shortest == SEED_SHORTEST
     assert r.shortest_moves == 18
     assert r.reached and r.status == "reached"
-    # The report's second tentative plan is the one made on first reaching (2, 1).
+    # The seed's second tentative plan is the one made on first reaching (2, 1).
     assert r.plans[r.traversed.index((2, 1))] == SEED_SECOND_PLAN
 
 

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
+from mazebot.bench.planner import check_floors, cli, csgraph_bfs, scenario
 from mazebot.common.mazegen import generate
-from mazebot.services.planner.bench import check_floors, cli, csgraph_bfs, scenario
 from mazebot.services.planner.registry import make_planner
 
 

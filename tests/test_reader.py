@@ -14,8 +14,8 @@ import pytest
 from mazebot.common import topics as T
 from mazebot.common.errors import BagError
 from mazebot.common.messages import MazeInfo, Odometry, Plan, encode
+from mazebot.common.recording import iter_decoded, open_bag, read_bag
 from mazebot.services.launch.summary import read_run, recordings
-from mazebot.services.recorder.reader import iter_decoded, open_bag, read_bag
 from mazebot.services.recorder.writer import BagWriter
 from tests.recorder_samples import TICK_NS, lockstep_run, seed_maze, write_chunked_and_cut
 
@@ -79,13 +79,13 @@ def test_a_payload_that_does_not_decode_is_skipped_counted_and_logged_once(
            7: [(T.ODOM, BAD_ODOM)]}
     written = write_bag(tmp_path / "r.mcap", bad_after=bad)
     rec = iter_decoded(tmp_path / "r.mcap", namespace="bot", topics=[T.ODOM, T.PLANNER])
-    with caplog.at_level(logging.WARNING, logger="mazebot.recorder.reader"):
+    with caplog.at_level(logging.WARNING, logger="mazebot.recording"):
         got = [(t, msg) for t, _, msg in rec]
     assert got == [(t, m) for t, m in written if t in (T.ODOM, T.PLANNER)]
     assert dict(rec.skipped) == {"bot/odom": 3, "bot/planner": 1}
     assert rec.skipped_total == 4
     assert rec.counts["bot/odom"] == 13  # recorded, the bad ones included
-    warnings = [r.getMessage() for r in caplog.records if r.name == "mazebot.recorder.reader"]
+    warnings = [r.getMessage() for r in caplog.records if r.name == "mazebot.recording"]
     assert len(warnings) == 2, warnings
     assert any("bot/odom that does not decode as Odometry" in w for w in warnings)
     assert any("bot/planner that does not decode as Plan" in w for w in warnings)

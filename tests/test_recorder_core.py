@@ -15,8 +15,8 @@ from mcap.reader import make_reader
 
 from mazebot.common import topics as T
 from mazebot.common.messages import Event, MazeInfo, Odometry, Plan, encode
+from mazebot.common.recording import read_bag
 from mazebot.services.recorder.foxglove import CHANNELS, FoxgloveScene, wall_categories
-from mazebot.services.recorder.reader import read_bag
 from mazebot.services.recorder.writer import BagWriter, stamp_of
 from tests.recorder_samples import (
     TICK_NS,

@@ -17,8 +17,8 @@ from mcap.reader import make_reader
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus
 from mazebot.common.messages import encode
+from mazebot.common.recording import read_bag
 from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
-from mazebot.services.recorder.reader import read_bag
 from tests.helpers import mazebot_cmd, python_env, wait_until
 from tests.recorder_samples import lockstep_run, seed_maze, validate
 from tests.test_foxglove_schemas import check_message

@@ -17,9 +17,9 @@ import pytest
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.messages import Plan, encode
+from mazebot.common.recording import Bag, BagMessage, read_bag
 from mazebot.services.recorder.baginfo import EXIT_TRUNCATED
 from mazebot.services.recorder.playback import Progress
-from mazebot.services.recorder.reader import Bag, BagMessage, read_bag
 from mazebot.services.recorder.replay import bus_messages, expected_answers, pace, tick_groups
 from mazebot.services.recorder.writer import BagWriter
 from tests.helpers import free_port, mazebot_cmd, python_env, start_process, wait_until

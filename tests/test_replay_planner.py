@@ -27,8 +27,8 @@ from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import seed_maze_path
 from mazebot.common.messages import Odometry, Plan, encode
+from mazebot.common.recording import read_bag
 from mazebot.services.recorder.baginfo import EXIT_TRUNCATED
-from mazebot.services.recorder.reader import read_bag
 from mazebot.services.recorder.replay_planner import Comparison, plan_differences, planner_ticks
 from mazebot.services.recorder.writer import BagWriter
 from tests.helpers import (

@@ -35,7 +35,7 @@ from mazebot.common.messages import (
     WallMap,
     decode,
 )
-from mazebot.services.recorder.reader import read_bag
+from mazebot.common.recording import read_bag
 from tests.helpers import mazebot_cmd, start_process
 from tests.test_pipeline import memory_run
 

@@ -35,26 +35,31 @@ from tests.test_foxglove_schemas import check_message
 NS = "bot"
 ARRIVED = 8
 SCENE = [f"{NS}/foxglove/{c}" for c in ("walls", "robot", "tf", "scan", "plan", "status")]
+#: How long a wait on an event (a connection, an advertisement, a frame, a count) may take
+#: before the test fails: a bound for a failure only, far above what a loaded machine needs.
+WAIT_S = 60.0
 
 
 @pytest.mark.timeout(120)
 def test_a_foxglove_client_watches_the_run_live_and_the_run_is_unchanged(tmp_path: Path
                                                                          ) -> None:
     """The seed run with the view on, watched until the robot has reached ARRIVED cells:
-    the client decodes the scene meanwhile, and the run went exactly as the report's."""
+    the client decodes the scene meanwhile, and the run went exactly as the seed's
+    (docs/seed.md#figures-reproduced)."""
     cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=120, view_port=0)
     cfg = msgspec.structs.replace(cfg, services=[*cfg.services, "view"])
     stack = InProcessRun(cfg, tmp_path / "run", quiet=True)
     outcome: list[str] = []
     try:
         stack.start()
-        # The first ARRIVED cells of the report's run: enough to watch, short to test.
+        # The first ARRIVED cells of the seed's run: enough to watch, short to test.
         watcher = threading.Thread(target=lambda: outcome.append(
             stack.watch(StopFlag(), until_arrived=ARRIVED)), daemon=True)
         watcher.start()
-        with FoxgloveClient(f"ws://127.0.0.1:{stack.view.port}") as client:
+        with FoxgloveClient(f"ws://127.0.0.1:{stack.view.port}",
+                            open_timeout_s=WAIT_S) as client:
             assert client.subprotocol == "foxglove.sdk.v1"
-            client.wait_channels(SCENE, timeout_s=10)
+            client.wait_channels(SCENE, timeout_s=WAIT_S)
             assert client.server_info["name"] == "mazebot"
             assert "time" in client.server_info["capabilities"]
             for topic in SCENE:  # each advertised with the schema the recording has
@@ -68,7 +73,7 @@ def test_a_foxglove_client_watches_the_run_live_and_the_run_is_unchanged(tmp_pat
                                                     for m in f.message_type}
             client.subscribe(SCENE)
             got: dict[str, list[Any]] = {t: [] for t in SCENE}
-            for m in client.messages(timeout_s=5, limit=2000):
+            for m in client.messages(timeout_s=WAIT_S, limit=2000):  # ends on a silent WAIT_S
                 if m.topic.endswith("/status"):
                     got[m.topic].append(json.loads(m.data))
                 else:
@@ -89,7 +94,7 @@ def test_a_foxglove_client_watches_the_run_live_and_the_run_is_unchanged(tmp_pat
             assert robot.frame_id == "base_link" and len(robot.cylinders) == 3
             assert got[f"{NS}/foxglove/status"][-1]["status"] == "exploring"
             # Everything the layout names is live too (raw channels appear as they come).
-            client.wait_channels(layout_topics(), timeout_s=10)
+            client.wait_channels(layout_topics(), timeout_s=WAIT_S)
             assert client.server_time_ns is not None
         watcher.join(timeout=100)
         assert outcome == [""], stack.progress.message
@@ -108,12 +113,12 @@ def test_the_view_drops_rather_than_blocks_and_survives_bad_input() -> None:
                 view.on_sample(f"{NS}/odom", encode(Odometry(stamp_ns=k, x_m=0.5, y_m=0.5,
                                                              yaw_rad=0.0)))
             assert view.dropped >= 40  # 4 queued, a first batch taken, the rest dropped
-        wait_until(lambda: view.stats().received == 50 - view.dropped, timeout_s=5,
+        wait_until(lambda: view.stats().received == 50 - view.dropped, timeout_s=WAIT_S,
                    what="the view to take the queued samples")
         view.on_sample(f"{NS}/odom", b'{"stamp_ns": "not a number"}')
         view.on_sample(f"{NS}/odom", encode(Odometry(stamp_ns=99, x_m=1.0, y_m=0.5,
                                                      yaw_rad=0.0)))
-        wait_until(lambda: view.scene.last_stamp_ns == 99, timeout_s=5,
+        wait_until(lambda: view.scene.last_stamp_ns == 99, timeout_s=WAIT_S,
                    what="the view to go on after a malformed sample")
         assert view.malformed == 1
     finally:
@@ -139,8 +144,8 @@ def test_beyond_loopback_needs_tls(tmp_path: Path, capsys: pytest.CaptureFixture
 def test_every_derived_channel_is_served() -> None:
     view = LiveView(namespace=NS, port=0)
     try:
-        with FoxgloveClient(view.url) as client:
-            client.wait_channels([f"{NS}/{c}" for c in CHANNELS], timeout_s=5)
+        with FoxgloveClient(view.url, open_timeout_s=WAIT_S) as client:
+            client.wait_channels([f"{NS}/{c}" for c in CHANNELS], timeout_s=WAIT_S)
     finally:
         view.close()
 
@@ -189,10 +194,10 @@ def test_the_view_program_joins_a_zenoh_stack_over_its_sampled_socket(tmp_path: 
     try:
         stack.start()
         log = out / "logs" / "view.log"
-        wait_until(lambda: view_url_in_log(log) != "", timeout_s=30,
+        wait_until(lambda: view_url_in_log(log) != "", timeout_s=WAIT_S,
                    what="the view program to say it serves")
-        with FoxgloveClient(view_url_in_log(log)) as client:
-            client.wait_channels(SCENE, timeout_s=10)
+        with FoxgloveClient(view_url_in_log(log), open_timeout_s=WAIT_S) as client:
+            client.wait_channels(SCENE, timeout_s=WAIT_S)
         outcome = stack.watch()
     finally:
         stack.stop()

@@ -4,26 +4,27 @@ One :meth:`Controller.step` per tick turns the robot's pose and the planner's wa
 a body-frame velocity command. Time is the stamps on the inputs (simulation time), never the
 wall clock. Frames: REP-103 map frame, yaw counter-clockwise from +x.
 
-What is the seed's (report Figures IV-VI) and what differs, on purpose:
+What is the seed's (docs/seed.md#pid-control, docs/seed.md#heading-priority,
+docs/seed.md#gains) and what differs, on purpose (docs/seed.md#what-we-do-differently):
 
-- **Two PID loops, the report's gains** (distance 1.5/0.5/0.5, heading 1.5/0/0.5), trapezoidal
+- **Two PID loops, the seed's gains** (distance 1.5/0.5/0.5, heading 1.5/0/0.5), trapezoidal
   integral, integration only while the P term is inside the limit, saturation to 0.22 m/s and
-  2.84 rad/s. The heading D term is the derivative of the heading error (the report used
+  2.84 rad/s. The heading D term is the derivative of the heading error (the seed used
   ``D_linear``: a bug). ``dt`` is the stamp difference, not a constant 0.1 s.
-- **Heading priority** as the report: linear velocity / 4 while |heading error| > 30 deg.
+- **Heading priority** as the seed: linear velocity / 4 while |heading error| > 30 deg.
   Added: while the waypoint is behind (|heading error| > 90 deg) the linear command is 0, so
   the robot turns on the spot first and never reverses.
-- **Projected distance** (not in the report): the distance loop acts on the distance to the
+- **Projected distance** (not in the seed): the distance loop acts on the distance to the
   waypoint projected on the robot's heading, ``d * cos(heading error to the waypoint)``, so the
   robot does not drive away from the waypoint while it turns, and a pass beyond the waypoint
   gives a negative error that unwinds the integral instead of pushing on. The Euclidean
   distance is what the command reports (``distance_error_m``) and what "reached" tests.
-- **Segment tracking** (not in the report): the heading loop steers to a point ``lookahead_m``
+- **Segment tracking** (not in the seed): the heading loop steers to a point ``lookahead_m``
   ahead on the straight segment from the previous waypoint (a cell centre) to the current one,
   so the robot drives along the segments between cell centres instead of cutting corners
   (the planner hands over the next waypoint as soon as the robot is within its arrival
   tolerance, 0.1 m short of the centre). ``lookahead_m = 0`` aims straight at the waypoint, as
-  the report.
+  the seed.
 - **Reached / reset**: within ``reached_tolerance_m`` of the waypoint the command is zero (the
   bearing of a point under the robot is meaningless); keep it below the planner's arrival
   tolerance or the robot stops short of arriving. Both loops reset on a new waypoint, on any
@@ -56,7 +57,8 @@ STOP_MODES: frozenset[str] = frozenset({"hold", "reached", "no_path", "no_plan",
 
 
 class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Gains and limits (``deploy/controller.toml``). Defaults are the seed report's."""
+    """Gains and limits (``deploy/controller.toml``). Defaults are the seed's
+    (docs/seed.md#gains)."""
 
     distance: PIDGains = PIDGains(kp=1.5, ki=0.5, kd=0.5)
     heading: PIDGains = PIDGains(kp=1.5, ki=0.0, kd=0.5)
@@ -77,7 +79,7 @@ class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     #: the segment starts at the previous waypoint only if the robot is within this distance
     #: (m) of it when the waypoint changes; else at the robot.
     segment_join_m: float = 0.35
-    #: distance loop on d * cos(heading error) (True) or on d as the report (False).
+    #: distance loop on d * cos(heading error) (True) or on d as the seed (False).
     project_distance: bool = True
     #: zero command when odometry or plan is older than this (simulation time, s).
     watchdog_s: float = 0.5

@@ -1,9 +1,9 @@
-"""One PID loop, as in the seed report's "PID SUMS" (Figure IV), made correct.
+"""One PID loop, as in the seed's PID sums (docs/seed.md#pid-control), made correct.
 
 - P on the error, I by the trapezoidal rule ``(e + e_prev) / 2 * dt``, D on the loop's **own**
-  error ``(e - e_prev) / dt`` (the report's heading loop used the linear derivative
+  error ``(e - e_prev) / dt`` (the seed's heading loop used the linear derivative
   ``D_linear``: a bug not copied here).
-- Anti-windup as the report: the integral only grows while the P term is strictly inside the
+- Anti-windup as the seed: the integral only grows while the P term is strictly inside the
   output limit; the caller may also hold integration (``integrate=False``).
 - The output is saturated to ``[-limit, +limit]``.
 - ``wrap=True`` for angles: the difference ``e - e_prev`` is wrapped to [-pi, pi] so an error

@@ -18,8 +18,8 @@ import msgspec
 from mazebot.common import topics as T
 from mazebot.common.errors import BagError
 from mazebot.common.messages import Odometry, Plan, VelocityCommand
+from mazebot.common.recording import iter_decoded, open_bag
 from mazebot.common.service import run_cli
-from mazebot.services.recorder.reader import iter_decoded, open_bag
 
 from .core import NS_PER_S
 from .metrics import cross_track

@@ -24,6 +24,7 @@ import msgspec
 from mazebot.common.config import deploy_path, load_config
 from mazebot.common.errors import ConfigError
 from mazebot.common.mazeio import seed_maze_path
+from mazebot.common.sensing import Sensing
 
 ALL_SERVICES = ("router", "recorder", "range_detect", "planner", "controller", "sim")
 #: Known but not started unless asked for (``services``, ``mazebot run --view``): the live
@@ -48,7 +49,7 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     diagonal: bool = False
     #: "reach" (stop at the goal) or "competition" (search, prove, return, speed run).
     task: Literal["reach", "competition"] = "reach"
-    sensing: Literal["cell", "lidar"] = "cell"
+    sensing: Sensing = "cell"
     mode: Literal["lockstep", "realtime"] = "lockstep"
     namespace: str = "bot"
     router: str = "tcp/127.0.0.1:7447"

@@ -1,5 +1,6 @@
-"""``run.png``: the maze, the path traversed and the shortest path found (the report's
-Figures II and III side by side); for the competition task, the speed run's path too."""
+"""``run.png``: the maze, the path traversed and the shortest path found side by side, as the
+seed's two path figures (docs/seed.md#figures-reproduced); for the competition task, the
+speed run's path too."""
 
 from __future__ import annotations
 

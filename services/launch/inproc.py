@@ -1,4 +1,5 @@
-"""``mazebot run --bus memory``: the whole pipeline in one process.
+"""The launcher for threads (``mazebot run --bus memory``): the whole pipeline in one
+process.
 
 The simulator core, range detection, planner, controller and the MCAP recorder each run in a
 thread of their own, each on its own :class:`~mazebot.common.membus.MemoryBus` session of one
@@ -13,15 +14,14 @@ from __future__ import annotations
 import functools
 import logging
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, StopFlag
 from mazebot.common.config import deploy_path, load_config, override
+from mazebot.common.maze import Maze
 from mazebot.common.membus import MemoryBus, MemoryRouter
 from mazebot.common.node import Node
 from mazebot.services.controller import node as controller_node
@@ -31,7 +31,7 @@ from mazebot.services.recorder import node as recorder_node
 from mazebot.sim.config import SimConfig
 
 from .config import StackConfig, recorder_lag_s
-from .run import StackRun
+from .launcher import ServiceFailure
 from .supervise import view_line
 
 log = logging.getLogger("mazebot.inproc")
@@ -87,12 +87,17 @@ class _Worker(threading.Thread):
             log.exception("%s failed", self.service)
 
 
-class InProcessRun(StackRun):
-    """A :class:`StackRun` whose services are threads on an in-memory bus."""
+class ThreadLauncher:
+    """The stack's services as threads of this process, each on its own session of one
+    in-memory router."""
 
-    def __init__(self, cfg: StackConfig, out_dir: Path, *, quiet: bool = False,
+    bus_name = "memory"
+
+    def __init__(self, cfg: StackConfig, out: Path, maze: Maze, *,
                  config_dir: Path | None = None) -> None:
-        super().__init__(cfg, out_dir, quiet=quiet)
+        self.cfg = cfg
+        self.out = out
+        self.maze = maze
         self.configs = pipeline_configs(cfg, config_dir=config_dir)
         self.config_dir = config_dir
         self.view: Any = None  # the live view (services.view.live.LiveView), when asked
@@ -105,19 +110,19 @@ class InProcessRun(StackRun):
     def _bus(self, name: str) -> MemoryBus:
         return MemoryBus(self.router, name, namespace=self.cfg.namespace)
 
-    def start(self) -> None:
+    def start(self, say: Callable[[str], None],
+              on_bus: Callable[[BaseBus], None]) -> BaseBus:
         from mazebot.sim.core import Simulation
         from mazebot.sim.node import clock_node, summary
 
-        self.t0 = time.monotonic()
         self.out.mkdir(parents=True, exist_ok=True)
         c = self.configs
         wanted = set(self.cfg.services)
-        self.bus = self._bus("run")
-        self.bus.subscribe_many((T.EVENTS, T.PLANNER, T.ODOM), ordered=False)
-        self.bus.subscribe(T.OBSTACLES)  # cells known, for the progress line
+        # The monitor subscribes before any service speaks, so it misses nothing.
+        bus = self._bus("run")
+        on_bus(bus)
         if "view" in wanted:
-            self._start_view(config_dir=self.config_dir)
+            self._start_view(say, config_dir=self.config_dir)
         if "recorder" in wanted:
             meta = {"maze": str(self.cfg.maze_path()), "planner": self.cfg.planner,
                     "sensing": self.cfg.sensing, "mode": self.cfg.mode,
@@ -150,17 +155,18 @@ class InProcessRun(StackRun):
             maze = self.maze
 
             def run_sim() -> int:
-                bus = self._bus("sim")
+                sim_bus = self._bus("sim")
                 with Simulation(maze, c.sim) as sim:
-                    clock = clock_node(sim, bus, announce=False)
+                    clock = clock_node(sim, sim_bus, announce=False)
                     try:
-                        return _run_closing(bus, clock.run, self.services_stop)
+                        return _run_closing(sim_bus, clock.run, self.services_stop)
                     finally:
                         self.sim_summary = summary(clock)
 
             self._spawn("sim", run_sim)
+        return bus
 
-    def _start_view(self, *, config_dir: Path | None) -> None:
+    def _start_view(self, say: Callable[[str], None], *, config_dir: Path | None) -> None:
         """The live view's server (started here, so its port is known when start returns)
         and its thread; it only subscribes, nobody waits for it."""
         from mazebot.services.view import node as view_node
@@ -173,20 +179,22 @@ class InProcessRun(StackRun):
         vbus, view = self._bus("view"), self.view
         self._spawn("view", lambda: view_node.serve(
             vbus, view, self.recorder_stop, maze_retry_s=vcfg.maze_retry_s, announce=False))
-        self._say(f"  {view_line(view.url)}")
-        self._view_announced = True  # its port is known here, no log to read
+        say(f"  {view_line(view.url)}")
 
     def _spawn(self, name: str, target: Callable[[], int]) -> None:
         w = _Worker(name, target)
         self.workers.append(w)
         w.start()
 
-    def _failed_program(self, now: float) -> str:
+    def failed(self, now: float) -> ServiceFailure | None:
         for w in self.workers:
             if not w.is_alive() and not self.services_stop.is_set():
                 why = f"{type(w.error).__name__}: {w.error}" if w.error else f"exit {w.code}"
-                return f"{w.service} stopped: {why}"
-        return ""
+                return ServiceFailure(w.service, f"stopped: {why}")
+        return None
+
+    def poll(self, say: Callable[[str], None]) -> None:
+        """Nothing to announce late: the view's port is known when it starts."""
 
     def stop(self) -> None:
         # The clock and the services first, then the recorder, so it records their last
@@ -198,9 +206,6 @@ class InProcessRun(StackRun):
         self.recorder_stop.set()
         for w in self.workers:
             w.join(timeout=60)
-        if self.bus is not None:
-            self.bus.close()
-            self.bus = None
         stuck = [w.service for w in self.workers if w.is_alive()]
         if stuck:
             log.error("still running after stop: %s", ", ".join(stuck))

@@ -10,10 +10,10 @@ from typing import Any
 from mazebot.common import topics as T
 from mazebot.common.maze import Maze
 from mazebot.common.messages import Cell, Event, Odometry, Plan, WallMap
+from mazebot.common.recording import iter_decoded
 from mazebot.services.controller.metrics import cross_track, time_per_cell_s
 from mazebot.services.planner.competition import PHASES, prove_state, segments
 from mazebot.services.planner.explore import shortest_in
-from mazebot.services.recorder.reader import iter_decoded
 
 
 @dataclass
@@ -156,8 +156,8 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
     known = maze.unknown_copy()
     if rec.last_map is not None:
         known.update_from_wallmap(rec.last_map)
-    # The report's "shortest path found" (BFS in the final map, unknown walls open; with
-    # diagonal moves A*), the same helper as `mazebot explore`.
+    # The seed's "shortest path found" (docs/seed.md#figures-reproduced: BFS in the final
+    # map, unknown walls open; with diagonal moves A*), the same helper as `mazebot explore`.
     shortest = shortest_in(known, maze.start, maze.goals, diagonal=diagonal) or []
     optimal = shortest_in(maze, maze.start, maze.goals, diagonal=diagonal) or []
     collisions = sum(1 for e in rec.events if e.kind == "collision")

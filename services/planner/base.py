@@ -3,9 +3,10 @@
 The graph (:class:`common.grid.Grid`) is the tri-state wall map under the **free-space
 assumption**: a 4-move is allowed unless the edge between the cells is a known wall (unknown
 counts as open); a diagonal move (optional) only when the four edges meeting at the corner it
-passes are known open (the report's rule: the robot moves diagonally only through space it has
-already seen). A 4-move costs 1, a diagonal sqrt(2) (the report truncated 0.707 into an int;
-we do not). Cells are ``(x, y)``; x east, y north (REP-103), as in :mod:`common.maze`.
+passes are known open (the seed's rule, docs/seed.md#diagonal-extension: the robot moves
+diagonally only through space it has already seen). A 4-move costs 1, a diagonal sqrt(2) (the
+seed truncated 0.707 into an int; we do not). Cells are ``(x, y)``; x east, y north
+(REP-103), as in :mod:`common.maze`.
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 The robot starts knowing nothing (every edge unknown), senses, plans from its cell to the goal
 under the free-space assumption, moves one cell along the plan, senses again, replans, ...
-until it stands on a goal cell or no path is left (the report's "queue empty").
+until it stands on a goal cell or no path is left (the seed's "queue empty":
+docs/seed.md#replanning-and-end-conditions).
 
 Sensing:
 - ``cell``: the four walls of each cell the robot enters (the start cell too), as the seed's
@@ -23,7 +24,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import msgspec
 
@@ -33,12 +34,12 @@ from mazebot.common.grid import DIRECTION_ORDER, Grid, path_cost
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import OPEN, Cell
+from mazebot.common.sensing import SENSING_MODES, Sensing
 
 from .base import Planner
 from .competition import PHASES, TASKS, Competition, Strategy, Task, prove_state
 from .registry import make_planner, planner_names
 
-Sensing = Literal["cell", "lidar"]
 LIDAR_CELLS = 3
 
 
@@ -82,7 +83,7 @@ def sense(true: Maze, known: Maze, cell: Cell, sensing: Sensing) -> int:
                 c = grid.step(c, d)
                 changed += _sense_cell(true, known, c)
     elif sensing != "cell":
-        raise ValueError(f"unknown sensing {sensing!r}: expected 'cell' or 'lidar'")
+        raise ValueError(f"unknown sensing {sensing!r}: expected one of {SENSING_MODES}")
     return changed
 
 
@@ -92,9 +93,10 @@ def _sense_cell(true: Maze, known: Maze, cell: Cell) -> int:
 
 def shortest_in(known: Maze, start: Cell, goals: Sequence[Cell], *,
                 diagonal: bool = False) -> list[Cell] | None:
-    """The shortest path "found" in a map, unknown walls open: the seed's BFS (the report's
-    definition), or with diagonal moves A* with sqrt(2) diagonals (the seed's FIFO search is
-    not exact with those costs). ``mazebot explore`` and ``mazebot run`` both use this."""
+    """The shortest path "found" in a map, unknown walls open: the seed's BFS (the seed's
+    definition, docs/seed.md#figures-reproduced), or with diagonal moves A* with sqrt(2)
+    diagonals (the seed's FIFO search is not exact with those costs). ``mazebot explore`` and
+    ``mazebot run`` both use this."""
     return grid.shortest_path(known, start, goals, diagonal=diagonal)
 
 
@@ -277,7 +279,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=TASKS, default="reach",
                    help="reach: stop at the goal (default); competition: search, prove the "
                         "shortest path, return to the start, speed run")
-    p.add_argument("--sensing", choices=("cell", "lidar"), default="cell")
+    p.add_argument("--sensing", choices=SENSING_MODES, default="cell")
     p.add_argument("--diagonal", action="store_true", help="allow diagonal moves")
     p.add_argument("--max-moves", type=int, default=None,
                    help="give up after this many moves (default 4 * cells + 16)")

@@ -1,13 +1,14 @@
-"""The seed report's planner, exactly: breadth-first search with a FIFO queue.
+"""The seed's planner, exactly: breadth-first search with a FIFO queue.
 
-Read next to the report's "Poll the queue / Find the path if the goal is found / Search
-neighbours and queue them if cheaper": the start gets cost 0 and is queued; a cell is taken
-from the front of the queue and tested against the goals (the goal test happens when a cell
-is *taken*, not when it is queued); each neighbour, in the order +x, +y, -x, -y (the report's
-north, west, south, east in its own frame, which is why its tentative paths run along x
-first), is queued whenever a strictly cheaper cost to it is found, with the current cell as
-its parent. With diagonal moves the four diagonal neighbours follow, at cost sqrt(2) (a float:
-the report's ``int`` truncated its 0.707). The queue running empty is the report's "no path".
+The rules are in docs/seed.md#free-space-planner (take a cell from the queue, stop if it is
+the goal, queue each neighbour reached more cheaply): the start gets cost 0 and is queued; a
+cell is taken from the front of the queue and tested against the goals (the goal test happens
+when a cell is *taken*, not when it is queued); each neighbour, in the order +x, +y, -x, -y
+(the seed's north, west, south, east in its own frame, which is why its tentative paths run
+along x first), is queued whenever a strictly cheaper cost to it is found, with the current
+cell as its parent. With diagonal moves the four diagonal neighbours follow, at cost sqrt(2)
+(a float: the seed's ``int`` truncated its 0.707; docs/seed.md#diagonal-extension). The
+queue running empty is the seed's "no path" (docs/seed.md#replanning-and-end-conditions).
 
 The search is :func:`common.grid.fifo_search`, the same one the maze model and the explorer
 use for "the shortest path found", so all of them agree on which of equal paths it is.

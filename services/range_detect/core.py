@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Literal
 
 import msgspec
 import numpy as np
@@ -25,13 +24,14 @@ import numpy as np
 from mazebot.common.errors import MazebotError
 from mazebot.common.maze import Maze, edge_index
 from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell, LaserScan, Odometry, WallMap
+from mazebot.common.sensing import SENSING_MODES, Sensing
 
 from . import cell as cell_mode
 from . import lidar as lidar_mode
 from .params import DetectorParams
 
-Mode = Literal["cell", "lidar"]
-MODES: tuple[str, ...] = ("cell", "lidar")
+Mode = Sensing
+MODES: tuple[str, ...] = SENSING_MODES
 
 
 class RejectedInput(MazebotError):

@@ -17,7 +17,7 @@ import logging
 from collections import Counter, OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import msgspec
 
@@ -29,6 +29,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import LaserScan, Odometry, WallMap
 from mazebot.common.node import Node, NodeSpec, ServiceCore, Tick
+from mazebot.common.sensing import Sensing
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -51,7 +52,7 @@ SPEC = NodeSpec(name=SERVICE, trigger=T.ODOM, companions=(T.SCAN,), outputs=(T.O
 class RangeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """``deploy/range_detect.toml``."""
 
-    sensing: Literal["cell", "lidar"] = "cell"
+    sensing: Sensing = "cell"
     #: Lockstep answers each tick once (cached repeats); false: realtime, answer every odom.
     lockstep: bool = True
     fetch_map_timeout_s: float = 2.0

@@ -14,9 +14,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mazebot.common.recording import Bag, iter_records, open_bag
 from mazebot.common.service import run_cli
-
-from .reader import Bag, iter_records, open_bag
 
 EXIT_TRUNCATED = 3
 

@@ -32,11 +32,11 @@ import msgspec
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig, StopFlag, TypedPublisher
 from mazebot.common.errors import MazebotError
+from mazebot.common.recording import Bag, BagMessage, Recording, read_bag
 from mazebot.common.service import add_bus_args, bus_config, run_cli
 
 from .baginfo import EXIT_TRUNCATED
 from .playback import DEFAULT_CONNECT_TIMEOUT_S, Progress, wait_matching
-from .reader import Bag, BagMessage, Recording, read_bag
 from .replay_planner import replay_into_planner
 
 log = logging.getLogger("mazebot.replay")

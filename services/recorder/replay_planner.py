@@ -43,10 +43,10 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import save_maze
 from mazebot.common.messages import Plan
 from mazebot.common.procwait import Child, ProcessWaitError
+from mazebot.common.recording import Bag, iter_decoded
 from mazebot.services.planner.registry import PLANNERS
 
 from .playback import DEFAULT_CONNECT_TIMEOUT_S, Progress, wait_matching
-from .reader import Bag, iter_decoded
 
 log = logging.getLogger("mazebot.replay")
 

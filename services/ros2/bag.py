@@ -194,7 +194,7 @@ def export(src: str | Path, out: str | Path, *, namespace: str | None = None,
     """Export a mazebot recording (MCAP) to a rosbag2 bag folder ``out`` (must not exist).
     Messages in file order; the Foxglove channels are left out (the bag has its own
     standard types for the same views)."""
-    from mazebot.services.recorder.reader import read_bag
+    from mazebot.common.recording import read_bag
 
     bag = read_bag(src)  # whole: the namespace is in the metadata record
     ns = namespace or bag.namespace or T.DEFAULT_NAMESPACE
@@ -239,7 +239,7 @@ def reindex(src: str | Path, out: str | Path) -> tuple[int, bool]:
     have been killed: every message in its complete chunks, each topic with its recorded
     type, the index, the summary and ``metadata.yaml``. ``src`` is left as it is. Returns the
     messages written and whether ``src`` was complete already."""
-    from mazebot.services.recorder.reader import iter_records, open_bag
+    from mazebot.common.recording import iter_records, open_bag
 
     src, out = Path(src), Path(out)
     if not src.is_dir():

@@ -8,6 +8,7 @@ from typing import Literal
 import msgspec
 
 from mazebot.common.messages import Cell
+from mazebot.common.sensing import Sensing
 
 from .mapping import Pose2D
 
@@ -36,7 +37,7 @@ class RobotConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     maze_y_m: float = -0.5
     maze_yaw_rad: float = 0.0
     #: range_detect's sensing mode for the real LIDAR.
-    sensing: Literal["cell", "lidar"] = "lidar"
+    sensing: Sensing = "lidar"
     planner: str = "astar"
 
     def maze_in_odom(self) -> Pose2D:

@@ -18,9 +18,8 @@ from typing import Any
 import msgspec
 
 from mazebot.common.bus import StopFlag
-
-from .config import load_stack_config
-from .inproc import InProcessRun
+from mazebot.services.launch.config import load_stack_config
+from mazebot.services.launch.inproc import InProcessRun
 
 #: The speed run may take at most this many times its bound at the robot's limits.
 SPEED_FLOOR = 1.2

@@ -15,14 +15,14 @@ time / baseline time (< 1: faster than the baseline).
 Also (``--explore N``): mean moves to the goal over N generated braided 16x16 mazes, per
 planner and sensing, with the grid-level explorer.
 
-And (``--competition N``): the competition run (:mod:`.competition`) on N generated braided
-16x16 mazes, lidar sensing: the median over the mazes of (search + prove + return moves) /
-optimal moves, for the **reference mouse** (flood fill, proving on the unknown edges of one
-shortest free-space path, nearest first: ``strategy="line"``) and for each planner with the
-default proof strategy; "gain" is 1 - planner / reference (> 0: fewer moves). Every run must
-end proven with a speed-run path as long as the true shortest path (a floor). ``--physics``:
-the same task in the physics stack, the speed run against the robot's limits
-(:mod:`mazebot.services.launch.competition_bench`).
+And (``--competition N``): the competition run (:mod:`mazebot.services.planner.competition`)
+on N generated braided 16x16 mazes, lidar sensing: the median over the mazes of (search +
+prove + return moves) / optimal moves, for the **reference mouse** (flood fill, proving on the
+unknown edges of one shortest free-space path, nearest first: ``strategy="line"``) and for
+each planner with the default proof strategy; "gain" is 1 - planner / reference (> 0: fewer
+moves). Every run must end proven with a speed-run path as long as the true shortest path (a
+floor). ``--physics``: the same task in the physics stack, the speed run against the robot's
+limits (:mod:`.competition_physics`).
 """
 
 from __future__ import annotations
@@ -42,11 +42,11 @@ from mazebot.common.grid import Edge, direction_of, edge_index
 from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.messages import WALL, Cell
-
-from .base import Planner
-from .competition import Strategy
-from .explore import ExploreResult, explore
-from .registry import PLANNERS, make_planner
+from mazebot.common.sensing import SENSING_MODES
+from mazebot.services.planner.base import Planner
+from mazebot.services.planner.competition import Strategy
+from mazebot.services.planner.explore import ExploreResult, explore
+from mazebot.services.planner.registry import PLANNERS, make_planner
 
 State = tuple[Cell, Edge | None]
 
@@ -161,7 +161,7 @@ def bench_size(n: int, *, discoveries: int, planners: Sequence[str], seed: int =
 def explore_means(count: int, *, size: int = 16, braid: float = 0.5) -> list[dict[str, Any]]:
     mazes = [generate(size, size, seed=s, braid=braid) for s in range(count)]
     out = []
-    for sensing in ("cell", "lidar"):
+    for sensing in SENSING_MODES:
         for name in PLANNERS:
             rs = [explore(m, make_planner(name), sensing=sensing) for m in mazes]
             out.append({"planner": name, "sensing": sensing, "mazes": count,
@@ -249,7 +249,7 @@ def cli(argv: list[str] | None = None) -> int:
               for c in comp if c["not_proven_or_not_optimal"]]
     physics: list[dict[str, Any]] = []
     if args.physics:
-        from mazebot.services.launch.competition_bench import physics_figures
+        from mazebot.bench.competition_physics import physics_figures
 
         physics, physics_fails = physics_figures()
         fails += physics_fails
@@ -281,9 +281,13 @@ def cli(argv: list[str] | None = None) -> int:
             print("  (the search's ties move a median over 50 mazes by several % either way: "
                   "docs/planners.md, \"What the choices are worth\")")
         if physics:
-            from mazebot.services.launch.competition_bench import print_figures
+            from mazebot.bench.competition_physics import print_figures
 
             print_figures(physics)
         for f in fails:
             print(f"FLOOR FAILED: {f}", file=sys.stderr)
     return 1 if fails else 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli(sys.argv[1:]))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import tempfile
 import time
 from collections import Counter
@@ -19,17 +20,15 @@ import msgspec
 
 from mazebot.common import timing
 from mazebot.common import topics as T
-
-from . import tickprofile
-from .config import StackConfig, load_stack_config, sim_tick_ns
-from .run import StackRun
+from mazebot.services.launch import tickprofile
+from mazebot.services.launch.config import StackConfig, load_stack_config, sim_tick_ns
+from mazebot.services.launch.run import StackRun
 
 
 def recorded_counts(run_dir: Path, namespace: str) -> Counter[str]:
     """Messages per topic in the run's recordings."""
-    from mazebot.services.recorder.reader import iter_decoded
-
-    from .summary import recordings
+    from mazebot.common.recording import iter_decoded
+    from mazebot.services.launch.summary import recordings
 
     it = iter_decoded(recordings(run_dir), namespace=namespace, topics=list(T.TOPICS))
     for _ in it:
@@ -51,7 +50,7 @@ def one_run(cfg: StackConfig, *, bus: str, profile: bool, tick_ns: int) -> dict[
             t_start = time.monotonic()
             stack: StackRun
             if bus == "memory":
-                from .inproc import InProcessRun
+                from mazebot.services.launch.inproc import InProcessRun
 
                 stack = InProcessRun(cfg, Path(d) / "run", quiet=True)
             else:
@@ -140,3 +139,7 @@ def cli(argv: list[str]) -> int:
     print(f"slowest run: {worst:.1f}x real time over the stepping; runs with messages not "
           f"recorded: {lost}")
     return 1 if lost else 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli(sys.argv[1:]))

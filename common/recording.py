@@ -1,4 +1,6 @@
-"""Reading a recording in file order, truncated ones included.
+"""Reading a recording in file order, truncated ones included: the recorder's MCAP files
+(:mod:`mazebot.services.recorder.writer` writes them), read by every package that reads a
+run back (plots, summaries, replay, bag export, benchmarks), so it sits here, below them.
 
 :func:`read_bag` walks the MCAP records in file order (``NonSeekingReader``-style, so equal
 stamps keep their file order and an unfinished file, e.g. a recorder killed with SIGKILL, is
@@ -35,7 +37,7 @@ from mazebot.common.messages import decode
 
 MAGIC = b"\x89MCAP0\r\n"
 
-log = logging.getLogger("mazebot.recorder.reader")
+log = logging.getLogger("mazebot.recording")
 
 
 @dataclass(frozen=True)

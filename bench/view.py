@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import re
 import statistics
+import sys
 import tempfile
 import threading
 from pathlib import Path
@@ -44,7 +45,7 @@ class _Reader(threading.Thread):
         try:
             import time
 
-            from .wsclient import FoxgloveClient
+            from mazebot.services.view.wsclient import FoxgloveClient
 
             # Under supervisord the view process may not listen yet: retry, bounded.
             deadline = time.monotonic() + 20.0
@@ -188,3 +189,7 @@ def cli(argv: list[str]) -> int:
               f"{ratio:6.1%} of without the view{verdict}; over the stepping "
               f"{statistics.median(stepping[v]):.1f}x, {step_ratio:.1%}")
     return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(cli(sys.argv[1:]))

@@ -1,0 +1,48 @@
+"""``mazebot bench NAME``: benchmarks that print figures (docs/performance.md).
+
+Each benchmark is imported only when it runs, so ``mazebot bench --help`` imports none.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+#: name -> (module, function, summary). Functions take argv (list[str]) and return an exit
+#: code.
+BENCHES: dict[str, tuple[str, str, str]] = {
+    "sim": ("mazebot.sim.bench", "cli", "simulator steps and LIDAR casts per second"),
+    "range": ("mazebot.services.range_detect.bench", "cli", "range detection per scan"),
+    "planner": ("mazebot.bench.planner", "cli", "planners on generated mazes"),
+    "stack": ("mazebot.bench.stack", "cli",
+              "the whole stack through the real processes: real-time factor"),
+    "view": ("mazebot.bench.view", "cli",
+             "the live Foxglove view's cost: real-time factor with and without it"),
+    "ceiling": ("mazebot.bench.ceiling", "main",
+                "the stack's ceiling: real-time factor and latency with stub services"),
+    "competition_bounds": ("mazebot.bench.competition_bounds", "main",
+                           "what a competition run's choices are worth: true-maze rollouts"),
+    "lifecycle": ("mazebot.bench.lifecycle", "main",
+                  "signal to exit while connecting, failing starts, mazebot down"),
+    "recorder_throughput": ("mazebot.bench.recorder_throughput", "main",
+                            "messages per second recorded without loss, MB per minute"),
+    "security": ("mazebot.bench.security", "main",
+                 "what the access-control list costs, and a hijacked run"),
+}
+
+USAGE = "usage: mazebot bench NAME [ARGS...]"
+WIDTH = max(map(len, BENCHES))
+HELP = "\n".join([USAGE, "", "Benchmarks that print figures:",
+                  *(f"  {name:<{WIDTH}}  {summary}" for name, (_, _, summary) in BENCHES.items()),
+                  "", "mazebot bench NAME --help shows the options of one."])
+
+
+def cli(argv: list[str]) -> int:
+    if argv[:1] in (["-h"], ["--help"]):
+        print(HELP)
+        return 0
+    if not argv or argv[0] not in BENCHES:
+        print(f"{USAGE}\nNAME: {', '.join(BENCHES)}", file=sys.stderr)
+        return 2
+    module, func, _ = BENCHES[argv[0]]
+    return int(getattr(importlib.import_module(module), func)(argv[1:]) or 0)

@@ -1,0 +1,197 @@
+"""The public functions of :mod:`mazebot` (docs/api.md). The CLI's ``run`` and ``explore``
+commands go through the same functions underneath (:func:`~mazebot.services.launch.run.
+run_stack`, :func:`~mazebot.services.planner.explore.explore`).
+
+Heavy modules (pybullet, matplotlib, zenoh) are imported when a function needs them, so
+``import mazebot`` stays cheap for every service process that imports the package.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal, NamedTuple
+
+import msgspec
+
+from mazebot.common.errors import ConfigError, MazeFormatError
+from mazebot.common.maze import Maze
+from mazebot.common.sensing import Sensing
+
+if TYPE_CHECKING:
+    from mazebot.common.topics import Topic
+    from mazebot.services.launch.config import StackConfig
+    from mazebot.services.launch.result import RunResult
+    from mazebot.services.planner.base import Planner
+    from mazebot.services.planner.explore import ExploreResult
+
+MazeLike = Maze | str | Path
+Task = Literal["reach", "competition"]
+BusName = Literal["memory", "zenoh"]
+Record = Literal["full", "summary", "none"]
+
+
+def shipped_mazes() -> list[str]:
+    """The names of the mazes that ship with mazebot (``"seed"``, ...)."""
+    from importlib import resources
+
+    folder = resources.files("mazebot.common") / "mazes"
+    return sorted(p.name[:-4] for p in folder.iterdir() if p.name.endswith(".txt"))
+
+
+def load_maze(maze: MazeLike | None = None, *, check_reachable: bool = False) -> Maze:
+    """A maze from a :class:`Maze` (returned as is), a file path (ASCII drawing, mms num or
+    256-byte ``.maz``, detected from the content), the name of a shipped maze (``"seed"``,
+    :func:`shipped_mazes`) or the text of a maze (any string with a line break). None is the
+    seed maze.
+
+    Raises :class:`~mazebot.common.errors.MazeFormatError` naming the file, line and column
+    of what is wrong; with ``check_reachable``, also when no goal can be reached.
+    """
+    from mazebot.common import mazeio
+
+    if isinstance(maze, Maze):
+        if check_reachable:
+            mazeio.check_goal_reachable(maze, filename=maze.source or maze.name)
+        return maze
+    if maze is None:
+        return mazeio.load_maze(None, check_reachable=check_reachable)
+    if isinstance(maze, str) and "\n" in maze:
+        parsed = mazeio.parse_maze(maze.encode(), filename="<text>")
+        if check_reachable:
+            mazeio.check_goal_reachable(parsed, filename="<text>")
+        return parsed
+    path = Path(maze)
+    if not path.exists() and isinstance(maze, str) and maze in shipped_mazes():
+        path = mazeio.seed_maze_path().with_name(f"{maze}.txt")
+    if not path.exists():
+        raise MazeFormatError(f"no such maze file, and not a shipped maze "
+                              f"({', '.join(shipped_mazes())})", file=str(maze))
+    return mazeio.load_maze(path, check_reachable=check_reachable)
+
+
+def generate_maze(width: int, height: int, *, seed: int, braid: float = 0.0) -> Maze:
+    """A random maze reproducible from ``seed``: a perfect maze (``braid`` 0, one path
+    between any two cells) or, with ``braid`` in (0, 1], that fraction of its dead ends
+    removed. Start (0, 0), goals the centre cells, 1 m cells."""
+    from mazebot.common.mazegen import generate
+
+    try:
+        return generate(width, height, seed=seed, braid=braid)
+    except ValueError as e:
+        raise ConfigError(f"generate_maze: {e}") from e
+
+
+def planners() -> list[str]:
+    """The planner names :func:`run` and :func:`explore` accept: the built-in ones and those
+    installed packages register (the ``mazebot.planners`` entry point)."""
+    from mazebot.services.planner.registry import planner_names
+
+    return planner_names()
+
+
+def explore(maze: MazeLike | None = None, *, planner: str | Planner = "seed",
+            sensing: Sensing = "cell", task: Task = "reach", diagonal: bool = False,
+            max_moves: int | None = None) -> ExploreResult:
+    """Explore ``maze`` on the grid, without physics: sense, plan, move one cell, replan, as
+    ``mazebot explore``. ``planner`` is a name (:func:`planners`) or a
+    :class:`~mazebot.services.planner.base.Planner` instance (then ``diagonal`` is its own).
+    The result is what ``mazebot explore --json`` prints."""
+    from mazebot.common.sensing import SENSING_MODES
+    from mazebot.services.planner.base import Planner
+    from mazebot.services.planner.explore import explore as explore_grid
+    from mazebot.services.planner.registry import make_planner
+
+    if sensing not in SENSING_MODES:
+        raise ConfigError(f"sensing: unknown mode {sensing!r}; known: "
+                          f"{', '.join(SENSING_MODES)}")
+    if task not in ("reach", "competition"):
+        raise ConfigError(f"task: {task!r} is not 'reach' or 'competition'")
+    true = load_maze(maze)
+    p = planner if isinstance(planner, Planner) else make_planner(planner, diagonal=diagonal)
+    return explore_grid(true, p, sensing=sensing, max_moves=max_moves, task=task)
+
+
+def run(maze: MazeLike | None = None, *, planner: str | None = None,
+        sensing: Sensing | None = None, task: Task | None = None,
+        diagonal: bool | None = None, bus: BusName = "memory", out: str | Path | None = None,
+        record: Record = "full", figures: bool = True, progress: bool = False,
+        timeout_s: float | None = None, config: StackConfig | str | Path | None = None,
+        config_dir: str | Path | None = None) -> RunResult:
+    """Run the whole stack on ``maze`` (a :class:`Maze`, a file, a shipped maze's name; None:
+    the seed maze) in physics, as ``mazebot run``: the simulator, range detection, planner,
+    controller (and recorder) on ``bus`` "memory" (threads of this process) or "zenoh"
+    (processes under supervisord, through an authenticated router).
+
+    ``planner``, ``sensing``, ``task`` and ``diagonal`` None take the stack config's values
+    (``config``: a :class:`StackConfig` or a ``stack.toml``; default the shipped one: seed,
+    cell, reach, no diagonals). ``record``: "full" writes ``run.mcap``, ``summary.json``
+    and (``figures``) ``run.png`` and ``pid.png`` to ``out`` (default a new ``runs/<time>``
+    folder); "summary" runs no recorder and writes ``summary.json`` and ``run.png``; "none"
+    writes nothing. ``progress`` prints a line per cell, as the CLI.
+
+    Returns the :class:`~mazebot.services.launch.result.RunResult` whatever the outcome
+    (``reached``, ``outcome``); raises :class:`~mazebot.services.launch.result.RunFailed`
+    when a service failed, and :class:`~mazebot.common.errors.MazebotError` subclasses for
+    bad arguments or files.
+    """
+    from mazebot.common import mazeio
+    from mazebot.services.launch.config import StackConfig, load_stack_config
+    from mazebot.services.launch.run import out_dir, run_stack, stack_config
+
+    folder = Path(config_dir) if config_dir is not None else None
+    if isinstance(config, StackConfig):
+        base = config
+    else:
+        base = load_stack_config(Path(config) if config is not None else None,
+                                 config_dir=folder)
+    true = load_maze(maze) if maze is not None else None
+    with tempfile.TemporaryDirectory(prefix="mazebot-maze-") as scratch:
+        run_dir = out_dir(Path(out) if out is not None else None) if record != "none" else \
+            (Path(out) if out is not None else None)
+        maze_path: str | None = None
+        if true is not None:
+            # The services read the maze from a file: a given one as it is, else a copy
+            # beside the run (a generated or edited maze has no file of its own).
+            source = Path(true.source) if true.source else None
+            if isinstance(maze, (str, Path)) and source is not None and source.is_file():
+                maze_path = str(source)
+            else:
+                where = run_dir if run_dir is not None else Path(scratch)
+                where.mkdir(parents=True, exist_ok=True)
+                copy = where / f"{true.name or 'maze'}.txt"
+                mazeio.save_maze(true, copy)
+                maze_path = str(copy)
+        cfg = stack_config(base, config_dir=folder, maze=maze_path, planner=planner,
+                           sensing=sensing, task=task, diagonal=diagonal,
+                           timeout_s=timeout_s, router="auto")
+        return run_stack(cfg, run_dir, bus=bus, config_dir=folder, record=record,
+                         figures=figures, progress=progress)
+
+
+class Message(NamedTuple):
+    """One recorded message: its key, its log time (simulation ns) and the decoded struct
+    (:mod:`mazebot.common.messages`)."""
+
+    key: str
+    log_time_ns: int
+    message: msgspec.Struct
+
+
+def read_recording(path: str | Path | Iterable[str | Path], *,
+                   topics: Iterable[Topic] | None = None,
+                   namespace: str | None = None) -> Iterator[Message]:
+    """The messages of a recording (one MCAP file, or a run's several in order), decoded to
+    their typed structs, in file order. ``topics``: the registry's topics to read
+    (:mod:`mazebot.common.topics`; default every bus topic); ``namespace``: the robot's
+    (default any). A payload that does not decode is logged, counted and skipped; a
+    truncated file yields what it holds. Raises
+    :class:`~mazebot.common.errors.BagError` for a file that is not a recording."""
+    from mazebot.common import topics as T
+    from mazebot.common.recording import iter_decoded
+
+    sources = [path] if isinstance(path, (str, Path)) else list(path)
+    for _topic, record, msg in iter_decoded(sources, namespace=namespace,
+                                            topics=tuple(topics or T.TOPICS)):
+        yield Message(record.topic, record.log_time_ns, msg)

@@ -1,0 +1,355 @@
+"""The run monitor: start a stack through a launcher, follow the run on the bus (progress,
+goal reached / no path / collision / timeout / a failed service), stop everything, and
+collect the result (:class:`~.result.RunResult`) from the recording, or from what the
+monitor saw when nothing was recorded.
+
+The same monitor serves both launchers (processes under supervisord, threads on the
+in-memory bus): the outcome rules live here once.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
+
+import msgspec
+
+from mazebot.common import topics as T
+from mazebot.common.bus import BaseBus, StopFlag
+from mazebot.common.maze import Maze
+from mazebot.common.mazeio import load_maze
+from mazebot.common.messages import Event, Odometry, Plan, WallMap
+
+from .config import StackConfig, sim_tick_ns
+from .figures import plot_run
+from .launcher import Launcher, ServiceFailure
+from .progress import LiveLine
+from .result import RunResult, encode_summary
+from .summary import RunRecord, read_run, recordings, summarize
+
+if TYPE_CHECKING:
+    from .supervise import Supervisor
+
+log = logging.getLogger("mazebot.run")
+
+Record = Literal["full", "summary", "none"]
+RECORD_MODES: tuple[Record, ...] = ("full", "summary", "none")
+
+
+@dataclass
+class Progress:
+    """What the monitor has seen on the bus."""
+
+    arrived: list[tuple[int, int]] = field(default_factory=list)
+    status: str = "starting"
+    sim_s: float = 0.0
+    collisions: int = 0
+    outcome: str = ""
+    message: str = ""
+    #: Run-ending events not believed (not from their owner, or the robot not at the goal).
+    ignored_events: int = 0
+    errors: int = 0
+    goal_wall_s: float = 0.0
+    #: The service that failed the run (outcome "failed"), when one is to blame.
+    failure: ServiceFailure | None = None
+
+
+def make_launcher(cfg: StackConfig, out: Path, maze: Maze, *, bus: str,
+                  config_dir: Path | None = None) -> Launcher:
+    """The launcher for ``bus``: "zenoh" (processes under supervisord) or "memory"
+    (threads of this process)."""
+    if bus == "memory":
+        from .inproc import ThreadLauncher
+
+        return ThreadLauncher(cfg, out, maze, config_dir=config_dir)
+    if bus == "zenoh":
+        from .supervised import SupervisedLauncher
+
+        return SupervisedLauncher(cfg, out)
+    raise ValueError(f"bus must be 'zenoh' or 'memory', not {bus!r}")
+
+
+class StackRun:
+    """One run of the stack; usable from tests (start, watch, inspect, stop, finish)."""
+
+    def __init__(self, cfg: StackConfig, out_dir: Path, *, quiet: bool = False,
+                 bus: str = "zenoh", config_dir: Path | None = None,
+                 record: Record = "full") -> None:
+        self.cfg = cfg
+        self.out = out_dir.resolve()
+        self.record = record
+        # An unsolvable maze is a legitimate run: it ends with no_path, as the seed's queue.
+        self.maze: Maze = load_maze(cfg.maze_path(), check_reachable=False)
+        self.launcher = make_launcher(cfg, self.out, self.maze, bus=bus,
+                                      config_dir=config_dir)
+        self.quiet = quiet
+        self.progress = Progress()
+        self.bus: BaseBus | None = None
+        self.t0 = 0.0
+        # On a terminal, one progress line redrawn in place; else a line per cell.
+        self.live = LiveLine(enabled=not quiet and sys.stdout.isatty(),
+                             cells=self.maze.width * self.maze.height, t0=lambda: self.t0)
+        self._odom: Odometry | None = None
+        self._goal_claim: Event | None = None
+        #: Wall instants of the first and the last odometry seen: the stepping's span.
+        self.first_tick_t: float | None = None
+        self.last_tick_t = 0.0
+        #: What the monitor saw, summarised when nothing was recorded.
+        self.seen: RunRecord | None = None if record == "full" else RunRecord()
+
+    @property
+    def bus_name(self) -> str:
+        return self.launcher.bus_name
+
+    @property
+    def supervisor(self) -> Supervisor | None:
+        """The run's supervisor (processes; None on the in-memory bus or once stopped)."""
+        from .supervised import SupervisedLauncher
+
+        return self.launcher.supervisor if isinstance(self.launcher, SupervisedLauncher) \
+            else None
+
+    # ----- lifecycle -----------------------------------------------------------------------
+    def start(self) -> None:
+        self.t0 = time.monotonic()
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.bus = self.launcher.start(self._say, self._subscribe)
+
+    def _subscribe(self, bus: BaseBus) -> None:
+        bus.subscribe_many((T.EVENTS, T.PLANNER, T.ODOM), ordered=False)
+        bus.subscribe(T.OBSTACLES)  # cells known, for the progress line
+        bus.declare_alive()  # subscribed: a simulator awaiting the monitor may start
+
+    def execute(self, stop: StopFlag | None = None) -> str:
+        """Start, follow the run to its end and stop everything, whatever happens: the
+        outcome (tests and embedders; ``mazebot run`` adds its messages around it)."""
+        try:
+            self.start()
+            return self.watch(stop)
+        finally:
+            self.stop()
+
+    def watch(self, stop: StopFlag | None = None, *, until_arrived: int | None = None) -> str:
+        """Follow the run until it ends (returns the outcome) or, with ``until_arrived``, until
+        the robot has reached that many cell centres (returns "")."""
+        assert self.bus is not None
+        p = self.progress
+        stop = stop or StopFlag()
+        deadline = self.t0 + self.cfg.timeout_s
+        next_health = time.monotonic() + 1.0
+        while not stop.is_set():
+            now = time.monotonic()
+            if now > deadline:
+                return self._end("timeout", f"wall-clock timeout after {self.cfg.timeout_s:g}s")
+            if now > next_health:
+                next_health = now + 1.0
+                failed = self.launcher.failed(now)
+                if failed is not None:
+                    p.failure = failed
+                    return self._end("failed", failed.message())
+                self.launcher.poll(self._say)
+            try:
+                _topic, msg = self.bus.inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self.live.on_message(msg, max(len(p.arrived) - 1, 0))
+            self._keep(msg)
+            if isinstance(msg, Plan):
+                p.sim_s = msg.stamp_ns / 1e9
+                p.status = msg.status
+                cell = (int(msg.arrived[0]), int(msg.arrived[1]))
+                if not p.arrived or p.arrived[-1] != cell:
+                    p.arrived.append(cell)
+                    if not self.live.enabled:
+                        self._say(f"  t_sim={p.sim_s:7.1f}s  cell {cell}  moves "
+                                  f"{len(p.arrived) - 1}  plan "
+                                  f"{len(msg.path) - 1 if msg.path else '-'} to go")
+                    if until_arrived is not None and len(p.arrived) >= until_arrived:
+                        return ""
+                if p.sim_s >= self.cfg.max_sim_s:
+                    return self._end("timeout", f"simulated-time limit {self.cfg.max_sim_s:g}s")
+            elif isinstance(msg, Odometry):
+                self._odom = msg
+                self.last_tick_t = time.monotonic()
+                if self.first_tick_t is None:
+                    self.first_tick_t = self.last_tick_t
+                if self._goal_claim is not None and msg.stamp_ns >= self._goal_claim.stamp_ns:
+                    claim, self._goal_claim = self._goal_claim, None
+                    if self._robot_at_goal(msg, claim):
+                        p.goal_wall_s = time.monotonic() - self.t0
+                        self._drain_plans(claim.stamp_ns)
+                        return self._end("reached", claim.message)
+            elif isinstance(msg, Event):
+                owner = T.EVENT_OWNERS.get(msg.kind)
+                if owner is not None and msg.source != owner:
+                    p.ignored_events += 1
+                    log.warning("ignored a %s event from %s: only %s's are believed",
+                                msg.kind, msg.source, owner)
+                    continue
+                if msg.kind == "error":
+                    p.errors += 1
+                    self._say(f"  error: {msg.message}")
+                    if msg.source == "recorder":  # nothing would be recorded from here on
+                        p.failure = ServiceFailure("recorder", msg.message)
+                        return self._end("failed", f"{msg.message} (run folder {self.out})")
+                if msg.kind == "goal_reached":
+                    # Believed once the simulator's own pose is in a goal cell at that tick.
+                    odom = self._odom
+                    if odom is not None and odom.stamp_ns >= msg.stamp_ns:
+                        if self._robot_at_goal(odom, msg):
+                            p.goal_wall_s = time.monotonic() - self.t0
+                            self._drain_plans(msg.stamp_ns)
+                            return self._end("reached", msg.message)
+                    else:
+                        self._goal_claim = msg
+                if msg.kind == "phase":
+                    self._say(f"  {msg.message}")
+                if msg.kind == "no_path":
+                    return self._end("no_path", msg.message)
+                if msg.kind == "collision":
+                    p.collisions += 1
+                    self._say(f"  collision: {msg.message}")
+                    if self.cfg.stop_on_collision:
+                        return self._end("collision", msg.message)
+        return self._end("interrupted", "stopped by signal")
+
+    def _drain_plans(self, stamp_ns: int, *, timeout_s: float = 5.0) -> None:
+        """With nothing recorded: keep what is still on its way until the plan of the goal's
+        tick is in (each key has its own subscriber through a router, so the goal event
+        can come before that tick's plan); at most ``timeout_s``."""
+        if self.seen is None or self.bus is None:
+            return
+        deadline = time.monotonic() + timeout_s
+        while not (self.seen.plans and self.seen.plans[-1].stamp_ns >= stamp_ns):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                log.warning("the plan of the goal's tick (stamp %d) did not arrive within "
+                            "%.0f s; the summary ends at the last plan seen", stamp_ns,
+                            timeout_s)
+                return
+            try:
+                _topic, msg = self.bus.inbox.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                continue
+            self._keep(msg)
+
+    def _keep(self, msg: object) -> None:
+        """Keep what the summary needs when nothing is recorded (the recording is the
+        source of truth otherwise)."""
+        seen = self.seen
+        if seen is None:
+            return
+        if isinstance(msg, Plan):
+            seen.plans.append(msg)
+        elif isinstance(msg, Odometry):
+            seen.odoms.append(msg)
+        elif isinstance(msg, WallMap):
+            seen.last_map = msg
+        elif isinstance(msg, Event) and msg.source == T.EVENT_OWNERS.get(msg.kind, msg.source):
+            seen.events.append(msg)
+
+    def _robot_at_goal(self, odom: Odometry, claim: Event) -> bool:
+        cell = self.maze.cell_at(odom.x_m, odom.y_m)
+        if cell in self.maze.goals:
+            return True
+        self.progress.ignored_events += 1
+        log.warning("ignored goal_reached stamped %d: the simulator has the robot in cell %s "
+                    "at %d, not in a goal cell", claim.stamp_ns, cell, odom.stamp_ns)
+        return False
+
+    def _end(self, outcome: str, message: str) -> str:
+        self.live.newline()
+        self.progress.outcome, self.progress.message = outcome, message
+        if not self.progress.goal_wall_s:
+            self.progress.goal_wall_s = time.monotonic() - self.t0
+        return outcome
+
+    def stop(self) -> None:
+        """Stop every service and close the monitor's session; idempotent."""
+        try:
+            self.launcher.stop()
+        finally:
+            if self.bus is not None:
+                self.bus.close()
+                self.bus = None
+
+    def _say(self, text: str) -> None:
+        if not self.quiet:
+            self.live.newline()
+            print(text, flush=True)
+
+    # ----- results -------------------------------------------------------------------------
+    def finish(self, *, figures: bool = True) -> RunResult:
+        """The run's result, from the recording (or, when nothing was recorded, from what the
+        monitor saw); writes summary.json unless ``record`` is "none", and with ``figures``
+        run.png (and pid.png from a recording)."""
+        rec = self.seen if self.seen is not None else read_run(recordings(self.out),
+                                                               self.cfg.namespace)
+        summary = summarize(rec, self.maze, planner=self.cfg.planner + (
+            "+diagonal" if self.cfg.diagonal else ""), sensing=self.cfg.sensing,
+            wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome,
+            diagonal=self.cfg.diagonal, task=self.cfg.task)
+        result = msgspec.convert(summary, RunResult)
+        result = msgspec.structs.replace(
+            result, message=self.progress.message,
+            ignored_events=self.progress.ignored_events, error_events=self.progress.errors,
+            recording_gaps=recording_gaps(rec.odoms, tick_ns=sim_tick_ns(self.cfg))
+            if self.seen is None else [],
+            wall_time_total_s=round(time.monotonic() - self.t0, 3),
+            stepping_wall_s=round(self.last_tick_t - (self.first_tick_t or self.last_tick_t),
+                                  3),
+            maze_path=str(self.cfg.maze_path()), bus=self.bus_name, record=self.record,
+            out=str(self.out) if self.record != "none" else "")
+        if self.record == "none":
+            return result
+        (self.out / "summary.json").write_text(encode_summary(result))
+        if figures:
+            self._figures(result, rec)
+        return result
+
+    def _figures(self, result: RunResult, rec: RunRecord) -> None:
+        known = self.maze.unknown_copy()
+        if rec.last_map is not None:
+            known.update_from_wallmap(rec.last_map)
+        plot_run(self.maze, known, [list(c) for c in result.traversed],
+                 [list(c) for c in result.shortest], self.out / "run.png",
+                 trail=[(o.x_m, o.y_m) for o in rec.odoms[::5]],
+                 speed_path=[list(c) for c in result.speed_path] or None,
+                 title=f"{self.maze.name}: {result.planner}, {self.cfg.sensing} sensing, "
+                       f"{result.moves} moves, {result.collisions} collisions")
+        if self.seen is not None:
+            return  # the controller's plot reads its errors from the recording
+        from mazebot.common.errors import BagError
+        from mazebot.services.controller.plot import plot_pid
+        from mazebot.services.controller.plot import read_run as read_pid_run
+
+        try:
+            plot_pid(read_pid_run(self.out / "run.mcap", namespace=self.cfg.namespace),
+                     self.out / "pid.png", title=f"{self.maze.name}: controller")
+        except BagError as e:  # e.g. a run that failed before the controller spoke
+            log.warning("no pid.png: %s", e)
+
+
+def gaps_line(result: RunResult) -> str:
+    """The line that ends a run whose recording has gaps ("" when it has none)."""
+    gaps = result.recording_gaps
+    if not gaps:
+        return ""
+    lost = sum(b - a for a, b in gaps)
+    return ("mazebot run: the recording has " + ", ".join(f"a gap {a:.1f}-{b:.1f} s"
+                                                          for a, b in gaps)
+            + f" of simulated time ({lost:.1f} s in all): its recorder was restarted")
+
+
+def recording_gaps(odoms: list[Odometry], *, tick_ns: int = 100_000_000
+                   ) -> list[list[float]]:
+    """``[start_s, end_s]`` of simulated time missing from the recording: between two
+    recorded ticks more than a tick apart (a recorder that died and was restarted)."""
+    stamps = sorted({o.stamp_ns for o in odoms})
+    pairs = zip(stamps, stamps[1:], strict=False)
+    return [[round(a / 1e9, 3), round(b / 1e9, 3)] for a, b in pairs if b - a > tick_ns]

@@ -1,0 +1,120 @@
+"""What a run of the stack did, as one typed struct: :class:`RunResult`.
+
+``summary.json`` in a run folder is its JSON encoding (:func:`encode_summary`), so the file
+and the Python result have one schema; :func:`read_summary` reads a folder's back.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import msgspec
+
+from mazebot.common.errors import ConfigError, MazebotError
+from mazebot.common.messages import Cell
+
+
+class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One run: how it ended, what the robot drove, what it found, how long it took.
+
+    Cells are (x, y) in the maze's grid; times are simulated seconds unless named ``wall``.
+    """
+
+    #: The goal was reached with no collision (the simulator's pose in a goal cell).
+    reached: bool
+    #: "reached", "no_path", "collision", "timeout", "failed" or "interrupted".
+    outcome: str
+    #: Cells whose centres the robot reached, in order, and their count less one.
+    traversed: list[Cell]
+    moves: int
+    #: The shortest path in the map the run ended with (unknown walls open), its moves, and
+    #: the optimum with the whole maze known.
+    shortest: list[Cell]
+    shortest_moves: int
+    optimal_moves: int
+    sim_time_s: float
+    #: Wall time from start to the run's end (start-up included), and its ratio.
+    wall_time_s: float
+    realtime_factor: float
+    collisions: int
+    cross_track_mean_m: float
+    cross_track_max_m: float
+    time_per_cell_mean_s: float
+    time_per_cell_max_s: float
+    planner: str
+    sensing: str
+    #: The maze's name (its file stem).
+    maze: str
+    ticks: int
+    #: The recording was closed properly (False: a truncated file was read; True without one).
+    recording_complete: bool
+    #: Messages recorded per key ({} when nothing was recorded).
+    messages: dict[str, int]
+    task: str
+    # --- the competition task's figures (defaults for "reach") -------------------------
+    proven: bool = False
+    speed_path: list[Cell] = msgspec.field(default_factory=list)
+    speed_moves: int = 0
+    speed_run_s: float = 0.0
+    #: Per phase (search, prove, return, speed_run): moves and simulated seconds.
+    phases: dict[str, dict[str, float]] = msgspec.field(default_factory=dict)
+    speed_path_m: float = 0.0
+    speed_turn_rad: float = 0.0
+    speed_bound_s: float = 0.0
+    speed_ratio: float = 0.0
+    # --- how the run went ------------------------------------------------------------------
+    #: Why it ended, in words.
+    message: str = ""
+    #: Run-ending events not believed (not from their owner, or the robot not at the goal).
+    ignored_events: int = 0
+    error_events: int = 0
+    #: ``[start_s, end_s]`` of simulated time missing from the recording (a restarted
+    #: recorder).
+    recording_gaps: list[list[float]] = msgspec.field(default_factory=list)
+    wall_time_total_s: float = 0.0
+    stepping_wall_s: float = 0.0
+    #: The maze file run, the bus ("zenoh" or "memory"), what was recorded ("full",
+    #: "summary" or "none") and the run folder ("" when nothing was kept).
+    maze_path: str = ""
+    bus: str = ""
+    record: str = ""
+    out: str = ""
+
+
+def encode_summary(result: RunResult) -> str:
+    """``summary.json``'s text: the result, indented, one line per cell."""
+    text = msgspec.json.format(msgspec.json.encode(result).decode(), indent=2)
+    return re.sub(r"\[\s+(-?\d+),\s+(-?\d+)\s+\]", r"[\1, \2]", text) + "\n"
+
+
+def read_summary(path: str | Path) -> RunResult:
+    """A run folder's ``summary.json`` (or that file) as a :class:`RunResult`."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "summary.json"
+    try:
+        return msgspec.json.decode(p.read_bytes(), type=RunResult)
+    except OSError as e:
+        raise MazebotError(f"{p}: cannot read: {e.strerror}") from e
+    except msgspec.ValidationError as e:
+        raise ConfigError(f"{p}: not a mazebot summary: {e}") from e
+    except msgspec.DecodeError as e:
+        raise ConfigError(f"{p}: not JSON: {e}") from e
+
+
+class RunFailed(MazebotError):
+    """A run that could not go on: a service failed (or the stack could not start).
+
+    ``service`` names it ("" when no one service is to blame), ``reason`` is its last error
+    line, ``log`` the path of its log ("" when it has none), and ``result`` what the run
+    did up to the failure (None when it failed before it started).
+    """
+
+    def __init__(self, message: str, *, service: str = "", reason: str = "", log: str = "",
+                 result: RunResult | None = None) -> None:
+        super().__init__(message)
+        self.service = service
+        self.reason = reason
+        self.log = log
+        self.result = result
