@@ -84,7 +84,7 @@ def corridor(folder: Path) -> Path:
 
 def finish_along_the_corridor(stack: Any, outcome: str) -> dict[str, Any]:
     """The summary of a corridor run (figures off), checked: reached, along the corridor."""
-    s: dict[str, Any] = stack.finish(figures=False)
+    s: dict[str, Any] = stack.finish(figures=False).as_dict()
     assert outcome == "reached", stack.progress.message
     assert cells(s["traversed"]) == CORRIDOR
     return s

@@ -23,7 +23,7 @@ from mazebot.common.mazeio import parse_ascii
 from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell
 from mazebot.services.controller.profile import ProfileConfig, SegmentFollower
 from mazebot.services.launch.config import load_stack_config
-from mazebot.services.launch.inproc import InProcessRun
+from mazebot.services.launch.monitor import StackRun
 from mazebot.services.planner.base import Planner
 from mazebot.services.planner.competition import prove_state, segments
 from mazebot.services.planner.explore import explore
@@ -178,9 +178,9 @@ def test_physics_competition_run_is_proven_without_contact_and_speed_runs_the_op
     cfg = msgspec.structs.replace(load_stack_config(None), task="competition",
                                   planner="dstar", sensing="lidar", maze=str(maze_file),
                                   router="auto", timeout_s=120)
-    stack = InProcessRun(cfg, tmp_path / "run", quiet=True)
+    stack = StackRun(cfg, tmp_path / "run", quiet=True, bus="memory")
     outcome = stack.execute()
-    s = stack.finish(figures=False)
+    s = stack.finish(figures=False).as_dict()
     assert outcome == "reached", stack.progress.message
     assert s["proven"] and s["collisions"] == 0 and s["task"] == "competition"
     true = parse_ascii(SMALL)

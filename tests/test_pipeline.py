@@ -18,7 +18,7 @@ import pytest
 from mazebot.common.messages import Plan
 from mazebot.common.recording import read_bag
 from mazebot.services.launch.config import StackConfig, load_stack_config
-from mazebot.services.launch.inproc import InProcessRun
+from mazebot.services.launch.monitor import StackRun
 from mazebot.services.launch.summary import read_run
 from tests.helpers import mazebot_cmd, python_env
 from tests.stackcheck import (
@@ -62,14 +62,14 @@ class Run:
 
 
 def memory_run(out: Path, *, quiet: bool = True, **changes: Any
-               ) -> tuple[str, InProcessRun, dict[str, Any]]:
+               ) -> tuple[str, StackRun, dict[str, Any]]:
     """One in-memory run in this process (no signal handlers installed): its outcome, the
     run and its summary (summary.json and the figures written)."""
     cfg: StackConfig = msgspec.structs.replace(load_stack_config(None), timeout_s=120,
                                                **changes)
-    stack = InProcessRun(cfg, out, quiet=quiet)
+    stack = StackRun(cfg, out, quiet=quiet, bus="memory")
     outcome = stack.execute()
-    return outcome, stack, stack.finish(figures=False)
+    return outcome, stack, stack.finish(figures=False).as_dict()
 
 
 _FLAGS = {"--planner": "planner", "--sensing": "sensing"}
@@ -212,11 +212,11 @@ def test_a_maze_without_a_path_ends_with_no_path_and_a_clear_message(tmp_path: P
 @pytest.mark.timeout(120)
 def test_a_run_past_its_timeout_stops_cleanly_and_fails(tmp_path: Path) -> None:
     cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=0.5)
-    stack = InProcessRun(cfg, tmp_path / "short", quiet=True)
+    stack = StackRun(cfg, tmp_path / "short", quiet=True, bus="memory")
     outcome = stack.execute()
-    s = stack.finish(figures=False)
+    s = stack.finish(figures=False).as_dict()
     assert outcome == "timeout" and s["outcome"] == "timeout" and s["reached"] is False, s
-    assert not [w.service for w in stack.workers if w.is_alive()], "a service kept running"
+    assert not [w.service for w in stack.launcher.workers if w.is_alive()], "a service kept running"
     assert read_bag(tmp_path / "short" / "run.mcap").complete, "the recording was finished"
 
 

@@ -14,7 +14,7 @@ import pytest
 
 from mazebot.common.recording import read_bag
 from mazebot.services.launch.config import load_stack_config
-from mazebot.services.launch.inproc import InProcessRun
+from mazebot.services.launch.result import read_summary
 from mazebot.services.launch.run import StackRun, gaps_line
 from mazebot.services.launch.supervise import Supervisor
 from tests.helpers import mazebot_cmd, python_env, start_process, wait_until
@@ -56,9 +56,9 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
     maze.write_text(SERPENTINE)
     cfg = msgspec.structs.replace(load_stack_config(None), router="auto", timeout_s=240,
                                   maze=str(maze))
-    reference = InProcessRun(cfg, tmp_path / "reference", quiet=True)
+    reference = StackRun(cfg, tmp_path / "reference", quiet=True, bus="memory")
     assert reference.execute() == "reached", reference.progress.message
-    expected = cells(reference.finish(figures=False)["traversed"])
+    expected = cells(reference.finish(figures=False).as_dict()["traversed"])
     assert len(expected) > 7, expected
     out = tmp_path / "kill"
     stack = StackRun(cfg, out, quiet=True)
@@ -78,7 +78,7 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
         outcome = stack.watch()
     finally:
         stack.stop()
-    s = stack.finish(figures=False)
+    s = stack.finish(figures=False).as_dict()
     assert outcome == "reached", stack.progress.message
     assert s["collisions"] == 0
     assert cells(s["traversed"]) == expected, "a restarted service lost its place"
@@ -145,7 +145,7 @@ def test_a_killed_simulator_fails_the_run_naming_it(tmp_path: Path) -> None:
     assert stack.progress.message.startswith("sim exited and was not restarted"), \
         stack.progress.message
     assert "sim exited unexpectedly" in guard.read_text()
-    s = stack.finish(figures=False)
+    s = stack.finish(figures=False).as_dict()
     assert s["reached"] is False and s["outcome"] == "failed"
 
 
@@ -187,7 +187,7 @@ def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: 
     lost = sum(b - a for a, b in s["recording_gaps"])
     assert lost <= 1.0 + 0.1, s["recording_gaps"]
     if s["recording_gaps"]:
-        assert "its recorder was restarted" in gaps_line(s)
+        assert "its recorder was restarted" in gaps_line(read_summary(out))
 
 
 @pytest.mark.system

@@ -25,7 +25,7 @@ from mazebot.common.node import Node, ServiceCore
 from mazebot.services.controller.core import ControllerConfig
 from mazebot.services.controller.node import ControllerService
 from mazebot.services.launch.config import load_stack_config
-from mazebot.services.launch.inproc import InProcessRun
+from mazebot.services.launch.monitor import StackRun
 from mazebot.services.planner.node import PlannerConfig, PlannerService
 from mazebot.services.range_detect.node import RangeConfig
 from mazebot.services.range_detect.node import build as build_range
@@ -190,13 +190,13 @@ def test_forged_run_ending_events_change_nothing(tmp_path: Path) -> None:
     maze = tmp_path / "corridor.txt"
     maze.write_text("o---o---o---o---o\n| S           G |\no---o---o---o---o\n")
     cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=120, maze=str(maze))
-    stack = InProcessRun(cfg, tmp_path / "forged", quiet=True)
-    forger = _Forger(stack.router)
-    watcher = MemoryBus(stack.router, "watcher", namespace="bot")
+    stack = StackRun(cfg, tmp_path / "forged", quiet=True, bus="memory")
+    forger = _Forger(stack.launcher.router)
+    watcher = MemoryBus(stack.launcher.router, "watcher", namespace="bot")
     watcher.subscribe_raw("bot/planner", lambda k, d, ts: forger.maybe_forge(
         json.loads(d)["stamp_ns"]))
     outcome = stack.execute()
-    s = stack.finish(figures=False)
+    s = stack.finish(figures=False).as_dict()
     assert forger.done, "the forger never sent its events"
     assert outcome == "reached" and s["collisions"] == 0, s["message"]
     assert cells(s["traversed"]) == [(0, 0), (1, 0), (2, 0), (3, 0)]
@@ -210,7 +210,7 @@ def test_the_simulator_stops_stepping_at_its_simulated_time_limit_and_says_so(
     from mazebot.services.launch.summary import read_run
 
     cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=60, max_sim_s=3.0)
-    stack = InProcessRun(cfg, tmp_path / "limit", quiet=True)
+    stack = StackRun(cfg, tmp_path / "limit", quiet=True, bus="memory")
     outcome = stack.execute()
     assert outcome == "timeout" and "simulated-time limit 3s" in stack.progress.message
     rec = read_run([tmp_path / "limit" / "run.mcap"], "bot")

@@ -20,7 +20,6 @@ from mazebot.common.bus import StopFlag
 from mazebot.common.errors import ConfigError
 from mazebot.common.messages import Odometry, encode
 from mazebot.services.launch.config import load_stack_config
-from mazebot.services.launch.inproc import InProcessRun
 from mazebot.services.launch.run import StackRun, view_url_in_log
 from mazebot.services.launch.summary import read_run, recordings, traversal
 from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
@@ -48,7 +47,7 @@ def test_a_foxglove_client_watches_the_run_live_and_the_run_is_unchanged(tmp_pat
     (docs/seed.md#figures-reproduced)."""
     cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=120, view_port=0)
     cfg = msgspec.structs.replace(cfg, services=[*cfg.services, "view"])
-    stack = InProcessRun(cfg, tmp_path / "run", quiet=True)
+    stack = StackRun(cfg, tmp_path / "run", quiet=True, bus="memory")
     outcome: list[str] = []
     try:
         stack.start()
@@ -56,7 +55,7 @@ def test_a_foxglove_client_watches_the_run_live_and_the_run_is_unchanged(tmp_pat
         watcher = threading.Thread(target=lambda: outcome.append(
             stack.watch(StopFlag(), until_arrived=ARRIVED)), daemon=True)
         watcher.start()
-        with FoxgloveClient(f"ws://127.0.0.1:{stack.view.port}",
+        with FoxgloveClient(f"ws://127.0.0.1:{stack.launcher.view.port}",
                             open_timeout_s=WAIT_S) as client:
             assert client.subprotocol == "foxglove.sdk.v1"
             client.wait_channels(SCENE, timeout_s=WAIT_S)
@@ -102,7 +101,7 @@ def test_a_foxglove_client_watches_the_run_live_and_the_run_is_unchanged(tmp_pat
         stack.stop()
     rec = read_run(recordings(stack.out), NS)  # the recording, without the figures
     assert traversal(rec.plans)[:ARRIVED] == REPORT_TRAVERSAL[:ARRIVED]
-    assert stack.view.stats().malformed == 0
+    assert stack.launcher.view.stats().malformed == 0
 
 
 def test_the_view_drops_rather_than_blocks_and_survives_bad_input() -> None:

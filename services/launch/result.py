@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 import msgspec
 
@@ -80,6 +81,11 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     bus: str = ""
     record: str = ""
     out: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        """The result as ``summary.json`` holds it: plain JSON types, cells as lists."""
+        d: dict[str, Any] = msgspec.json.decode(msgspec.json.encode(self))
+        return d
 
 
 def encode_summary(result: RunResult) -> str:

@@ -30,7 +30,7 @@ from .monitor import RECORD_MODES, Record, StackRun, gaps_line, recording_gaps
 from .preflight import check_listen_free, check_maze, check_seconds
 from .result import RunFailed, RunResult
 from .summary import competition_lines, traversal
-from .supervise import LaunchError, view_url_in_log
+from .supervise import view_url_in_log
 
 log = logging.getLogger("mazebot.run")
 
@@ -87,8 +87,9 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: str = "zenoh",
     or a temporary one removed afterwards when ``record`` is "none".
 
     Returns the result whatever the outcome (``reached`` says whether the goal was); raises
-    :class:`RunFailed` when a service failed or the stack could not start, and
-    :class:`~mazebot.common.errors.MazebotError` for a bad configuration.
+    :class:`RunFailed` when a service failed, and
+    :class:`~mazebot.common.errors.MazebotError` for a bad configuration or a stack that
+    could not start (``LaunchError``).
     """
     if record not in RECORD_MODES:
         raise ConfigError(f"record: {record!r} is not one of {', '.join(RECORD_MODES)}")
@@ -109,10 +110,7 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: str = "zenoh",
                   f"{' +diagonal' if cfg.diagonal else ''}, sensing {cfg.sensing}, "
                   f"{cfg.mode}, {bus} bus, task {cfg.task}; output {stack.out}", flush=True)
         try:
-            try:
-                stack.start()
-            except LaunchError as e:
-                raise RunFailed(f"the stack could not start: {e}", reason=str(e)) from e
+            stack.start()  # LaunchError (a MazebotError) when the stack cannot start
             outcome = stack.watch(stop)
         finally:
             stack.stop()

@@ -20,7 +20,6 @@ goal was reached, 1 when there is no path (or the move limit ran out).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -246,21 +245,8 @@ def main(args: argparse.Namespace) -> int:
     result = explore(maze, planner, sensing=args.sensing, max_moves=args.max_moves,
                      task=args.task)
     if args.json:
-        out = {"reached": result.reached, "status": result.status,
-               "traversed": [list(c) for c in result.traversed], "moves": result.moves,
-               "shortest": [list(c) for c in result.shortest],
-               "optimal_moves": result.optimal_moves,
-               "first_plan": [list(c) for c in result.first_plan],
-               "distance_cells": result.distance_cells, "planner": result.planner,
-               "sensing": result.sensing, "diagonal": result.diagonal,
-               "task": result.task}
-        if result.task == "competition":
-            out.update({"proven": result.proven,
-                        "speed_path": [list(c) for c in result.speed_path],
-                        "speed_moves": result.speed_moves,
-                        "speed_distance_cells": result.speed_distance_cells,
-                        "phases": result.phases})
-        print(json.dumps(out))
+        # The result as mazebot.explore() returns it, field for field.
+        print(msgspec.json.encode(result).decode())
     else:
         print(report(result))
     if not result.reached:

@@ -1,0 +1,100 @@
+"""The public Python API (docs/api.md): what `import mazebot` gives, that it agrees with the
+CLI, and that its examples print what the page says they print."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import re
+import subprocess
+from pathlib import Path
+
+import msgspec
+import pytest
+
+import mazebot
+from tests.helpers import ROOT, mazebot_cmd, python_env
+
+
+def test_every_public_name_resolves_and_unknown_ones_raise() -> None:
+    for name in mazebot.__all__:
+        assert getattr(mazebot, name) is not None, name
+    assert mazebot.__version__ == "0.1.0"
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = mazebot.nope  # type: ignore[attr-defined]
+
+
+def test_load_maze_takes_a_name_a_path_a_text_or_a_maze(tmp_path: Path) -> None:
+    seed = mazebot.load_maze("seed")
+    assert (seed.width, seed.height, seed.name) == (6, 8, "seed")
+    assert mazebot.load_maze(seed) is seed
+    assert mazebot.load_maze(Path(seed.source)).name == "seed"
+    text = "o---o---o\n| S   G |\no---o---o\n"
+    assert mazebot.load_maze(text).width == 2
+    with pytest.raises(mazebot.MazeFormatError, match=r"nothere\.txt:0:0: no such maze file"):
+        mazebot.load_maze(str(tmp_path / "nothere.txt"))
+    with pytest.raises(mazebot.MazeFormatError, match=r"<text>:\d+:\d+"):
+        mazebot.load_maze("o---o\n| S \n")
+    with pytest.raises(mazebot.ConfigError, match="braid must be in"):
+        mazebot.generate_maze(4, 4, seed=1, braid=2.0)
+
+
+def test_explore_agrees_with_the_cli_json_field_for_field() -> None:
+    api = mazebot.explore("seed", planner="astar", sensing="lidar", task="competition")
+    out = subprocess.run(mazebot_cmd("explore", "--planner", "astar", "--sensing", "lidar",
+                                     "--task", "competition", "--json"),
+                         capture_output=True, text=True, env=python_env(), timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == json.loads(msgspec.json.encode(api)), \
+        "mazebot explore --json differs from mazebot.explore()"
+    assert api.proven and api.speed_moves == api.optimal_moves == 18
+
+
+def test_the_first_example_of_docs_api_prints_what_it_says(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    """The page's first code block, run as it is (the physics run on the in-memory bus,
+    nothing recorded: nothing is written in the working folder)."""
+    page = (ROOT / "docs" / "api.md").read_text()
+    block = page.split("```python\n", 1)[1].split("```", 1)[0]
+    expected = re.findall(r"print\(.*\)\s+# (.+)", block)
+    assert len(expected) == 2, block
+    monkeypatch.chdir(tmp_path)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(block, "docs/api.md", "exec"), {})
+    assert printed.getvalue().split("\n")[:2] == expected
+    assert list(tmp_path.iterdir()) == [], "record='none' wrote files"
+
+
+def test_a_summary_run_writes_its_result_as_summary_json_and_no_recording(
+        tmp_path: Path) -> None:
+    maze = tmp_path / "corridor.txt"
+    maze.write_text("o---o---o---o\n| S       G |\no---o---o---o\n")
+    r = mazebot.run(maze, planner="astar", bus="memory", record="summary",
+                    out=tmp_path / "run")
+    assert r.reached and r.moves == 2 and r.traversed == [(0, 0), (1, 0), (2, 0)], r
+    assert (r.maze, r.maze_path, r.record, r.bus) == ("corridor", str(maze), "summary",
+                                                      "memory")
+    assert mazebot.read_summary(tmp_path / "run") == r
+    assert not list((tmp_path / "run").glob("*.mcap")), "record='summary' recorded"
+    assert (tmp_path / "run" / "run.png").is_file()
+
+
+def test_a_generated_maze_runs_from_its_own_copy(tmp_path: Path) -> None:
+    maze = mazebot.generate_maze(3, 3, seed=2)
+    r = mazebot.run(maze, bus="memory", record="summary", out=tmp_path / "run",
+                    figures=False)
+    assert r.maze == maze.name and Path(r.maze_path).parent == tmp_path / "run"
+    assert mazebot.load_maze(r.maze_path).name == maze.name
+    assert r.reached, r.message
+
+
+def test_bad_arguments_name_what_is_wrong(tmp_path: Path) -> None:
+    with pytest.raises(mazebot.ConfigError, match="planner: unknown planner 'nope'"):
+        mazebot.run("seed", planner="nope", record="none")
+    with pytest.raises(mazebot.ConfigError, match="record: 'all' is not one of"):
+        mazebot.run("seed", record="all", out=tmp_path / "x")  # type: ignore[arg-type]
+    with pytest.raises(mazebot.ConfigError, match="sensing: unknown mode 'sonar'"):
+        mazebot.explore("seed", sensing="sonar")  # type: ignore[arg-type]
