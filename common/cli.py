@@ -8,24 +8,20 @@ from __future__ import annotations
 import importlib
 import sys
 
+from .pipeline import PIPELINE
+
 #: subcommand -> (module, function, summary). Functions take argv (list[str]) and return an
-#: exit code.
+#: exit code. The tools are listed here; each service of the pipeline is a command of its
+#: own name (common.pipeline), added below.
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "run": ("mazebot.services.launch.run", "cli", "run the whole stack on a maze (the main job)"),
     "up": ("mazebot.services.launch.supervise", "cli_up", "start the stack under supervisord"),
     "status": ("mazebot.services.launch.supervise", "cli_status",
                "supervisor states and live services"),
     "down": ("mazebot.services.launch.supervise", "cli_down", "stop the stack"),
-    "router": ("mazebot.common.router", "cli", "run a zenoh router"),
     "certs": ("mazebot.common.security", "cli_certs",
               "a deployment's secrets: CA, host certificates, credentials, ACL"),
     "maze": ("mazebot.common.mazecli", "cli", "show or generate maze files"),
-    "sim": ("mazebot.sim.node", "cli", "the pybullet simulator service"),
-    "range_detect": ("mazebot.services.range_detect.node", "cli",
-                     "LIDAR scans to a tri-state wall map"),
-    "planner": ("mazebot.services.planner.node", "cli", "the planner service"),
-    "controller": ("mazebot.services.controller.node", "cli", "the PID controller service"),
-    "recorder": ("mazebot.services.recorder.node", "cli", "record every message to MCAP"),
     "explore": ("mazebot.services.planner.explore", "cli",
                 "grid-level exploration without physics"),
     "bag": ("mazebot.services.recorder.baginfo", "cli",
@@ -35,12 +31,13 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "plot": ("mazebot.services.controller.plot", "cli", "plots from a recorded run (plot pid)"),
     "bench": ("mazebot.bench.cli", "cli",
               "benchmarks that print figures (mazebot bench --help lists them)"),
-    "view": ("mazebot.services.view.node", "cli", "watch the running stack live in Foxglove"),
     "topic": ("mazebot.services.introspect", "cli",
               "bus introspection: topic list, echo, hz (like ros2 topic)"),
     "ros2": ("mazebot.services.ros2.bridge", "cli",
              "bridge to ROS 2: observe the run, or drive a ROS 2 robot (docs/ros2.md)"),
 }
+
+COMMANDS.update({s.name: (s.module, "cli", s.summary) for s in PIPELINE if s.command})
 
 #: ``mazebot <command> <sub> ...`` handled by another module than the command's.
 SUBCOMMANDS: dict[tuple[str, str], tuple[str, str]] = {

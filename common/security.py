@@ -34,17 +34,21 @@ import msgspec
 
 from .config import load_config
 from .errors import ConfigError
+from .pipeline import PIPELINE, Service, Table, published
 
-#: The identities of a stack: one per service, ``run`` (the ``mazebot run`` monitor),
-#: ``observer`` (read-only tools: status, watch, topic, view), ``replay`` (republishes a
-#: recording), ``ros2`` (the ROS 2 bridge) and ``router`` (the stack's own router, towards
-#: other routers).
-SERVICES = ("sim", "range_detect", "planner", "controller", "recorder")
-IDENTITIES = (*SERVICES, "run", "observer", "replay", "ros2", "router")
+#: The identities of a stack: one per service of the pipeline that joins as itself
+#: (common.pipeline), ``run`` (the ``mazebot run`` monitor), ``observer`` (read-only tools:
+#: status, watch, topic, view), ``replay`` (republishes a recording), ``ros2`` (the ROS 2
+#: bridge) and ``router`` (the stack's own router, towards other routers).
+SERVICES = tuple(s.name for s in PIPELINE if s.own_identity)
+TOOLS = ("run", "observer", "replay", "ros2", "router")
+IDENTITIES = (*SERVICES, *TOOLS)
 
-#: Bus session names that join as another identity.
+#: Bus session names that join as another identity: the read-only tools, and the services
+#: of the pipeline that join as one.
 SESSION_IDENTITY = {"status": "observer", "watch": "observer", "topic": "observer",
-                    "view": "observer"}
+                    **{s.name: s.bus_identity for s in PIPELINE
+                       if s.bus and not s.own_identity}}
 
 #: A process given no ``--credentials`` takes ``<folder>/<identity>.cred`` from the secrets
 #: folder named here (or ``default.cred`` when it has no file of its own).
@@ -84,8 +88,21 @@ class Host:
     san: tuple[str, ...] = ()
 
 
-def roles(ns: str, *, ros2_cmd_vel: bool = False) -> dict[str, Role]:
-    """The rules of each identity for namespace ``ns`` (``*`` for any one-chunk namespace).
+def service_role(ns: str, service: Service) -> Role:
+    """A pipeline service's rules, from its row of the table: put its outputs and its own
+    events, receive its inputs, serve and fetch its state, declare its own token."""
+    def k(*suffixes: str) -> tuple[str, ...]:
+        return tuple(f"{ns}/{s}" for s in suffixes)
+
+    return Role(put=k(*service.publishes, f"events/{service.name}"),
+                receive=k(*service.subscribes), serve=k(*service.serves),
+                fetch=k(*service.fetches), tokens=k(f"alive/{service.name}"))
+
+
+def roles(ns: str, *, ros2_cmd_vel: bool = False,
+          services: Table = PIPELINE) -> dict[str, Role]:
+    """The rules of each identity for namespace ``ns`` (``*`` for any one-chunk namespace):
+    each service of the pipeline ``services`` from its row, then the tools.
 
     Every identity may also watch liveliness (``<ns>/alive/**``); see :func:`acl_config`."""
     def k(*suffixes: str) -> tuple[str, ...]:
@@ -96,26 +113,15 @@ def roles(ns: str, *, ros2_cmd_vel: bool = False) -> dict[str, Role]:
     # their own top-level prefix.
     ros2_side = ("ros2/**", *k("ros2/**"))
     ros2_put = ros2_side + k("events/ros2") + (k("cmd_vel") if ros2_cmd_vel else ())
+    own = {svc.name: service_role(ns, svc) for svc in services if svc.own_identity}
     return {
-        "sim": Role(put=k("odom", "scan", "events/sim"), receive=k("cmd_vel", "recorder/ack"),
-                    serve=k("state/maze"), tokens=k("alive/sim")),
-        "range_detect": Role(put=k("obstacles", "events/range_detect"),
-                             receive=k("odom", "scan"), serve=k("state/map"),
-                             fetch=k("state/map"), tokens=k("alive/range_detect")),
-        "planner": Role(put=k("planner", "events/planner"), receive=k("odom", "obstacles"),
-                        serve=k("state/map"), fetch=k("state/map"),
-                        tokens=k("alive/planner")),
-        "controller": Role(put=k("cmd_vel", "events/controller"),
-                           receive=k("odom", "planner"), tokens=k("alive/controller")),
-        "recorder": Role(put=k("recorder/ack", "events/recorder"), receive=everything,
-                         fetch=k("state/**"), tokens=k("alive/recorder")),
+        **own,
         "run": Role(receive=everything, fetch=k("state/**"), tokens=k("alive/run")),
         "observer": Role(receive=everything, fetch=k("state/**"),
                          tokens=k("alive/watch", "alive/view", "alive/observer")),
         # A recording republished: every topic a stack publishes, and the planner's answers
         # back when replaying into it.
-        "replay": Role(put=k("odom", "scan", "obstacles", "planner", "cmd_vel", "events/**",
-                             "recorder/ack"),
+        "replay": Role(put=k(*published(services), "events/**"),
                        receive=everything, fetch=k("state/**"), tokens=k("alive/replay")),
         "ros2": Role(put=ros2_put, receive=everything + ros2_side, fetch=k("state/**"),
                      tokens=k("alive/ros2")),
@@ -225,15 +231,17 @@ def credentials_file(folder: Path, identity: str) -> Path:
 
 def write_secrets(folder: Path, *, namespace: str, hosts: Sequence[Host] = (),
                   extra: Mapping[str, Role] | None = None, ros2_cmd_vel: bool = False,
-                  default: str | None = None, keep: bool = False) -> Path:
+                  default: str | None = None, keep: bool = False,
+                  services: Table = PIPELINE) -> Path:
     """Generate a secrets folder: a random password per identity (and per host), the
     router's dictionary, the ACL for ``namespace``. ``extra`` adds identities (e.g. a test
-    driver), ``default`` names the identity whose credentials are also ``default.cred``.
+    driver), ``default`` names the identity whose credentials are also ``default.cred``;
+    ``services`` is the pipeline whose services get identities and rules.
     With ``keep``, existing credentials are kept (adding hosts to a deployment)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True, mode=0o700)
     os.chmod(folder, 0o700)
-    idents = dict(roles(namespace, ros2_cmd_vel=ros2_cmd_vel))
+    idents = dict(roles(namespace, ros2_cmd_vel=ros2_cmd_vel, services=services))
     idents.update(extra or {})
     names = [*idents, *(h.name for h in hosts if h.name not in idents)]
     lines = []

@@ -26,14 +26,13 @@ DEFAULT_NAMESPACE = "bot"
 
 @dataclass(frozen=True)
 class Topic:
-    """A published topic: its name, key suffix under the namespace and message type."""
+    """A published topic: its name, key suffix under the namespace and message type. Who
+    publishes and who subscribes is the pipeline's to say (common.pipeline)."""
 
     name: str
     suffix: str
     type: type[msgspec.Struct]
     ros_topic: str
-    publisher: str
-    subscribers: tuple[str, ...]
     #: One key per publishing service, ``<ns>/<suffix>/<service>``: the router's access
     #: control lets each service put on its own key only, so the key names the sender.
     per_source: bool = False
@@ -82,22 +81,18 @@ class Topic:
         return source
 
 
-ODOM = Topic("odom", "odom", Odometry, "/odom", "sim", ("range_detect", "planner", "controller"),
-             priority="data_high")
-SCAN = Topic("scan", "scan", LaserScan, "/scan", "sim", ("range_detect",),
-             max_bytes=128 * 1024, droppable=True)
-OBSTACLES = Topic("obstacles", "obstacles", WallMap, "/obstacles", "range_detect", ("planner",),
-                  max_bytes=8 * 1024 * 1024, priority="data_high")
-PLANNER = Topic("planner", "planner", Plan, "/planner", "planner", ("controller",),
-                max_bytes=1024 * 1024, priority="data_high")
-CMD_VEL = Topic("cmd_vel", "cmd_vel", VelocityCommand, "/cmd_vel", "controller", ("sim",),
-                priority="interactive_high")
-EVENTS = Topic("events", "events", Event, "", "every service, on its own key",
-               ("recorder", "run"), per_source=True, max_bytes=16 * 1024,
+ODOM = Topic("odom", "odom", Odometry, "/odom", priority="data_high")
+SCAN = Topic("scan", "scan", LaserScan, "/scan", max_bytes=128 * 1024, droppable=True)
+OBSTACLES = Topic("obstacles", "obstacles", WallMap, "/obstacles", max_bytes=8 * 1024 * 1024,
+                  priority="data_high")
+PLANNER = Topic("planner", "planner", Plan, "/planner", max_bytes=1024 * 1024,
+                priority="data_high")
+CMD_VEL = Topic("cmd_vel", "cmd_vel", VelocityCommand, "/cmd_vel", priority="interactive_high")
+EVENTS = Topic("events", "events", Event, "", per_source=True, max_bytes=16 * 1024,
                priority="interactive_high")
 #: The recorder's acknowledgement of each tick: in lockstep the simulator steps only once
 #: the recorder has the tick, so a recorder that dies stops the clock instead of losing it.
-RECORDER_ACK = Topic("recorder_ack", "recorder/ack", RecorderAck, "", "recorder", ("sim",),
+RECORDER_ACK = Topic("recorder_ack", "recorder/ack", RecorderAck, "",
                      priority="interactive_high")
 
 #: Who may end a run with an event of each kind (the owner's key is the only one believed).

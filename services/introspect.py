@@ -32,6 +32,7 @@ from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, StopFlag
 from mazebot.common.errors import ConfigError
 from mazebot.common.messages import decode
+from mazebot.common.pipeline import publishers_of
 from mazebot.common.pipes import quiet_broken_pipe
 from mazebot.common.service import add_bus_args, bus_config, run_cli
 
@@ -80,9 +81,8 @@ def list_topics(bus: BaseBus, *, window_s: float, include_all: bool = False,
     for key in sorted(counts):
         t = T.topic_for_key(key, bus.ns)
         source = t.source_of(key) if t is not None and hasattr(t, "source_of") else None
-        pubs = [source] if source else (
-            [p.strip() for p in t.publisher.split(",")] if t is not None else [])
-        pubs = [p for p in pubs if p and " " not in p]
+        pubs = [source] if source else (list(publishers_of(t.suffix)) if t is not None
+                                        else [])
         out.append(TopicInfo(key, type_name(key, bus.ns), counts[key],
                              [(p, p in alive) for p in pubs]))
     return out, alive

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -26,6 +26,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import VelocityCommand
 from mazebot.common.node import ClockCore, ClockNode, NodeSpec
+from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -165,6 +166,28 @@ def _main(args: argparse.Namespace) -> int:
     check_maze_size(maze.width, maze.height, source=f"--maze {maze.source}")
     stop = StopFlag().install()
     return main(cfg, maze, bus_config(args), stop=stop, max_ticks=args.max_ticks)
+
+
+def thread(ctx: ThreadContext) -> Callable[[], int]:
+    """The simulator as a thread of an in-process stack (common.pipeline); its world is
+    built in the thread (pybullet's client belongs to the thread that made it)."""
+    from mazebot.common.config import load_config
+
+    from .core import Simulation
+
+    stack = ctx.stack
+    cfg = override(load_config(ctx.config_path(), SimConfig), mode=stack.mode,
+                   scan_hz=stack.scan_hz, odom=stack.odom,
+                   await_services=stack.await_services, recorder_lag_s=ctx.recorder_lag_s,
+                   max_sim_s=stack.max_sim_s)
+    maze = ctx.maze
+
+    def run() -> int:
+        bus = ctx.bus()
+        with Simulation(maze, cfg) as sim:
+            return ctx.loop(bus, clock_node(sim, bus, announce=False).run)()
+
+    return run
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -30,8 +30,9 @@ def test_every_file_read_at_run_time_is_package_data() -> None:
     """The pyproject package-data patterns cover deploy/, the robot's URDF and the mazes, so
     a wheel (not only an editable install) has them."""
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
-    dirs = {pkg: ROOT / d for pkg, d in pyproject["package-dir"].items()}
     data = pyproject["package-data"]
+    # Each package folder as its files are found below: mazebot/deploy is deploy/.
+    dirs = {pkg: (ROOT / pkg.replace(".", "/")).resolve() for pkg in data}
 
     def covered(pkg: str, path: Path) -> bool:
         rel = path.relative_to(dirs[pkg]).as_posix()
@@ -58,3 +59,23 @@ def test_version() -> None:
     out = subprocess.run(mazebot_cmd("--version"), capture_output=True, text=True,
                          env=python_env(), timeout=60)
     assert out.returncode == 0 and out.stdout.startswith("mazebot "), out
+
+
+def test_every_folder_of_python_files_is_in_the_package() -> None:
+    """The wheel's package list is discovered under mazebot/ (pyproject.toml): a source
+    folder is in it when mazebot/ links it and every sub-folder holding Python files has an
+    ``__init__.py`` (else discovery skips it, and the wheel silently lacks it)."""
+    outside = {"tests", "examples", "docs", "build", "runs", "mazebot"}
+    linked = {p.name for p in (ROOT / "mazebot").iterdir() if p.is_symlink()}
+    for top in sorted(ROOT.iterdir()):
+        if not top.is_dir() or top.name.startswith(".") or top.name in outside:
+            continue
+        if any(top.rglob("*.py")):
+            assert top.name in linked, f"{top.name}/ holds Python files but mazebot/ does " \
+                                       "not link it"
+    for name in linked:
+        for folder in (ROOT / name).rglob("*"):
+            if folder.is_dir() and "__pycache__" not in folder.parts and \
+                    any(folder.glob("*.py")):
+                assert (folder / "__init__.py").is_file(), \
+                    f"{folder.relative_to(ROOT)} has Python files but no __init__.py"

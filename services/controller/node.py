@@ -11,7 +11,7 @@ runtime's) and this node answers it with a zero command after resetting the cont
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +22,7 @@ from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.messages import Event, Odometry, Plan, VelocityCommand
 from mazebot.common.node import Node, NodeSpec, ServiceCore, Tick
+from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -101,6 +102,13 @@ def _main(args: argparse.Namespace) -> int:
                max_linear_mps=args.max_linear_mps, max_angular_radps=args.max_angular_radps,
                watchdog_s=args.watchdog_s)
     return main(cfg, bus_config(args), stop=StopFlag().install())
+
+
+def thread(ctx: ThreadContext) -> Callable[[], int]:
+    """The controller as a thread of an in-process stack (common.pipeline)."""
+    cfg = load(ctx.config_path(), lockstep=ctx.stack.mode == "lockstep")
+    node = Node(ControllerService(cfg), ctx.bus(), lockstep=cfg.lockstep, announce=False)
+    return ctx.loop(node.bus, node.run)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -21,23 +21,22 @@ from typing import Literal
 
 import msgspec
 
+from mazebot.common import pipeline as P
 from mazebot.common.config import deploy_path, load_config
 from mazebot.common.errors import ConfigError
 from mazebot.common.mazeio import seed_maze_path
 from mazebot.common.sensing import Sensing
 
-ALL_SERVICES = ("router", "recorder", "range_detect", "planner", "controller", "sim")
-#: Known but not started unless asked for (``services``, ``mazebot run --view``): the live
-#: Foxglove view is off the critical path and nobody waits for it.
-OPTIONAL_SERVICES = ("view",)
+#: What a stack starts unless told otherwise (the pipeline's services that are not optional).
+ALL_SERVICES = tuple(P.default_services())
+#: Known but not started unless asked for (``services``, ``mazebot run --view``).
+OPTIONAL_SERVICES = tuple(s.name for s in P.PIPELINE if s.optional)
 #: Never restarted after a crash: a new simulator would start its world and clock again at
 #: tick 0.
-NEVER_RESTARTED = ("sim",)
+NEVER_RESTARTED = P.never_restarted()
 
 #: The programs' own config files in a config folder (``--config-dir``) or ``deploy/``.
-SERVICE_CONFIGS = {"recorder": "recorder.toml", "range_detect": "range_detect.toml",
-                   "planner": "planner.toml", "controller": "controller.toml",
-                   "sim": "sim.toml", "view": "view.toml"}
+SERVICE_CONFIGS = {s.name: s.config for s in P.PIPELINE if s.config}
 ROUTER_CONFIG = "zenoh/router.json5"
 BUS_CONFIG = "bus.toml"
 CONF_NAME = "supervisord.conf"
@@ -60,7 +59,8 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: A folder whose files override the shipped deploy/ files one by one (``--config-dir``);
     #: every program is given its config files from it. "" = the shipped deploy/ only.
     config_dir: str = ""
-    services: list[str] = msgspec.field(default_factory=lambda: list(ALL_SERVICES))
+    #: The services started (default: the pipeline's that are not optional).
+    services: list[str] = msgspec.field(default_factory=P.default_services)
     scan_hz: float = 10.0
     odom: Literal["truth", "wheel"] = "truth"
     timeout_s: float = 600.0
@@ -76,8 +76,7 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: The live view's WebSocket port (``--view-port``); None = view.toml's.
     view_port: int | None = None
     #: Services the simulator waits for (liveliness tokens) before its first tick.
-    await_services: list[str] = msgspec.field(
-        default_factory=lambda: ["range_detect", "planner", "controller", "recorder"])
+    await_services: list[str] = msgspec.field(default_factory=P.awaited)
     #: The deployment's secrets folder (``mazebot certs``: credentials, ACL, certificates);
     #: "" = fresh credentials per run in ``<run dir>/secrets`` (docs/security.md).
     secrets: str = ""
@@ -144,6 +143,8 @@ class StackPlan:
     router: str
     programs: list[Program] = field(default_factory=list)
     crashguard: list[str] = field(default_factory=list)
+    #: The pipeline the programs come from (its services get identities and rules).
+    table: tuple[P.Service, ...] = P.PIPELINE
 
     @property
     def connect(self) -> str:
@@ -172,17 +173,20 @@ class StackPlan:
         if not self.cfg.secrets:
             from mazebot.common.security import write_secrets
 
-            write_secrets(self.secrets, namespace=self.cfg.namespace)
+            write_secrets(self.secrets, namespace=self.cfg.namespace, services=self.table)
         self.conf_path.write_text(self.supervisord_conf())
         return self.conf_path
 
 
-def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
-    """The process graph of ``cfg`` for ``run_dir`` (nothing is started or written)."""
-    unknown = set(cfg.services) - set(ALL_SERVICES) - set(OPTIONAL_SERVICES)
+def stack_plan(cfg: StackConfig, run_dir: Path, *,
+               table: P.Table = P.PIPELINE) -> StackPlan:
+    """The process graph of ``cfg`` for ``run_dir`` (nothing is started or written): one
+    program per service of ``table`` (the pipeline) the stack knows, started when
+    ``cfg.services`` names it."""
+    known = P.names(table)
+    unknown = set(cfg.services) - set(known)
     if unknown:
-        raise ConfigError(f"services: unknown {sorted(unknown)}; known "
-                          f"{list(ALL_SERVICES + OPTIONAL_SERVICES)}")
+        raise ConfigError(f"services: unknown {sorted(unknown)}; known {list(known)}")
     run_dir = run_dir.resolve()
     conf_dir = cfg.config_folder()
     router = cfg.router
@@ -191,7 +195,6 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
 
         router = f"tcp/127.0.0.1:{free_loopback_port()}"
     connect = connectable(router)
-    py = [sys.executable, "-m", "mazebot.common.cli"]
     maze = str(cfg.maze_path())
     router_conf = (config_file(cfg.router_config, conf_dir) if cfg.router_config
                    else deploy_path(ROUTER_CONFIG, config_dir=conf_dir))
@@ -199,66 +202,73 @@ def stack_plan(cfg: StackConfig, run_dir: Path) -> StackPlan:
     secrets = secrets_folder(cfg, run_dir)
     check_stack_security(cfg, router, secrets)
 
-    def service(name: str, *extra: str, via: str = connect) -> list[str]:
-        return [*py, name, "--config", str(deploy_path(SERVICE_CONFIGS[name],
-                                                       config_dir=conf_dir)),
-                "--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
-                "--connect", via, "--namespace", cfg.namespace,
-                "--credentials", str(credentials_file(secrets, identity_of(name))), *extra]
-
-    # The live view reaches a router this stack starts over a Unix socket on which the
-    # router itself thins the per-tick state topics (common.router): what the view would
-    # not show is never written to it.
+    # A service that reaches a router this stack starts through its thinning socket (the
+    # live view) gets only what it would show, sampled by the router itself (common.router).
     sampled: list[str] = []
-    view_via = connect
-    if "view" in cfg.services and "router" in cfg.services:
+    thinned_via = connect
+    thinned = [s for s in table if s.thinned and s.name in cfg.services]
+    if thinned and "router" in cfg.services:
         rates = view_sample_rates(cfg)
         if rates:
             sock = str(view_socket(run_dir))
             sampled = ["--sampled-socket", sock,
                        *[w for k, hz in rates.items() for w in ("--sample", f"{k}={hz:g}")]]
-            view_via = f"unixsock-stream/{sock}"
+            thinned_via = f"unixsock-stream/{sock}"
 
     planner_flags = ["--diagonal"] if cfg.diagonal else []
     if cfg.task != "reach":
         planner_flags += ["--task", cfg.task]
-    sim_flags = ["--scan-hz", f"{cfg.scan_hz:g}", "--odom", cfg.odom,
-                 "--recorder-lag-s", f"{recorder_lag_s(cfg):g}", "--max-sim-s",
-                 f"{cfg.max_sim_s:g}"]
-    if cfg.await_services:
-        sim_flags += ["--await", *cfg.await_services]  # last: --await takes the rest
-    commands: dict[str, tuple[int, list[str]]] = {
-        "router": (10, [*py, "router", "--config", str(router_conf), "--listen", router,
-                        *[w for ep in cfg.listen for w in ("--listen", ep)],
-                        *[w for c in cfg.connect for w in ("--connect", c)],
-                        "--secrets", str(secrets), "--name", cfg.host, *sampled]),
-        "recorder": (20, service(
-            "recorder", "--out", str(run_dir / "run.mcap"), "--rotate",
-            "--meta", f"maze={maze}", "--meta", f"planner={cfg.planner}",
-            "--meta", f"sensing={cfg.sensing}", "--meta", f"mode={cfg.mode}",
-            # The planner's flags as one space-separated value, "" for none
-            # (services.recorder.replay_planner.recorded_planner_flags).
-            "--meta", f"planner_flags={' '.join(planner_flags)}")),
-        "range_detect": (30, service("range_detect", "--maze", maze, "--sensing",
-                                     cfg.sensing, "--mode", cfg.mode)),
-        "planner": (30, service("planner", "--maze", maze, "--planner", cfg.planner,
-                                "--mode", cfg.mode, *planner_flags)),
-        "controller": (30, service("controller", "--mode", cfg.mode)),
-        "sim": (40, service("sim", "--maze", maze, "--mode", cfg.mode, *sim_flags)),
-        "view": (50, service("view", *(["--port", str(cfg.view_port)]
-                                       if cfg.view_port is not None else []), via=view_via)),
+    values: dict[str, str | list[str]] = {
+        "maze": maze, "planner": cfg.planner, "sensing": cfg.sensing, "mode": cfg.mode,
+        "odom": cfg.odom, "scan_hz": f"{cfg.scan_hz:g}",
+        "recorder_lag_s": f"{recorder_lag_s(cfg):g}", "max_sim_s": f"{cfg.max_sim_s:g}",
+        "await": ["--await", *cfg.await_services] if cfg.await_services else [],
+        "planner_flags": planner_flags, "planner_flags_text": " ".join(planner_flags),
+        "recording": str(run_dir / "run.mcap"),
+        "view_port": ["--port", str(cfg.view_port)] if cfg.view_port is not None else [],
+        "router_config": str(router_conf), "router": router,
+        "listen": [w for ep in cfg.listen for w in ("--listen", ep)],
+        "connect": [w for c in cfg.connect for w in ("--connect", c)],
+        "secrets": str(secrets), "host": cfg.host, "sampled": sampled,
     }
-    programs = [Program(name, cmd, prio, name in cfg.services,
+
+    def command(svc: P.Service) -> list[str]:
+        argv = [sys.executable, *svc.argv]
+        if svc.bus:
+            argv += ["--config", str(deploy_path(svc.config, config_dir=conf_dir)),
+                     "--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
+                     "--connect", thinned_via if svc.thinned else connect,
+                     "--namespace", cfg.namespace,
+                     "--credentials", str(credentials_file(secrets, svc.bus_identity))]
+        return argv + fill(svc.args, values, service=svc.name)
+
+    programs = [Program(svc.name, command(svc), svc.priority, svc.name in cfg.services,
                         # never restarted: a new simulator starts again at tick 0
-                        startretries=0 if name in NEVER_RESTARTED else 5,
-                        stopwaitsecs=20 if name == "recorder" else 10)
-                for name, (prio, cmd) in commands.items()
+                        startretries=5 if svc.restart else 0, stopwaitsecs=svc.stopwaitsecs)
+                for svc in table
                 # an optional service is a program only when asked for
-                if name not in OPTIONAL_SERVICES or name in cfg.services]
+                if not svc.optional or svc.name in cfg.services]
     crashguard = [sys.executable, "-m", "mazebot.services.launch.crashguard",
                   "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
-                  "--exclude", *NEVER_RESTARTED]
-    return StackPlan(cfg, run_dir, router, programs, crashguard)
+                  "--exclude", *P.never_restarted(table)]
+    return StackPlan(cfg, run_dir, router, programs, crashguard, table=tuple(table))
+
+
+def fill(templates: tuple[str, ...], values: dict[str, str | list[str]], *,
+         service: str) -> list[str]:
+    """A service's own arguments from its templates: ``{name}`` tokens filled from
+    ``values``; a token that is one list-valued name becomes its items (none when empty)."""
+    out: list[str] = []
+    for t in templates:
+        if t.startswith("{") and t.endswith("}") and isinstance(values.get(t[1:-1]), list):
+            out += values[t[1:-1]]
+            continue
+        try:
+            out.append(t.format(**{k: v for k, v in values.items() if isinstance(v, str)}))
+        except KeyError as e:
+            raise ConfigError(f"service {service}: argument {t!r} names {e}, which the "
+                              f"stack does not provide ({', '.join(sorted(values))})") from e
+    return out
 
 
 def secrets_folder(cfg: StackConfig, run_dir: Path) -> Path:
@@ -311,13 +321,6 @@ def view_socket(run_dir: Path) -> Path:
 
     digest = hashlib.sha256(str(run_dir.resolve()).encode()).hexdigest()[:16]
     return Path(tempfile.gettempdir()) / f"mazebot-view-{digest}.sock"
-
-
-def identity_of(program: str) -> str:
-    """The identity a program joins the bus as (its credentials file)."""
-    from mazebot.common.security import SESSION_IDENTITY
-
-    return SESSION_IDENTITY.get(program, program)
 
 
 def credentials_file(secrets: Path, identity: str) -> Path:

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Literal
 
 import msgspec
 
+from mazebot.common import pipeline as P
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, StopFlag
 from mazebot.common.maze import Maze
@@ -60,17 +61,17 @@ class Progress:
 
 
 def make_launcher(cfg: StackConfig, out: Path, maze: Maze, *, bus: str,
-                  config_dir: Path | None = None) -> Launcher:
-    """The launcher for ``bus``: "zenoh" (processes under supervisord) or "memory"
-    (threads of this process)."""
+                  config_dir: Path | None = None, table: P.Table = P.PIPELINE) -> Launcher:
+    """The launcher of the pipeline ``table`` for ``bus``: "zenoh" (processes under
+    supervisord) or "memory" (threads of this process)."""
     if bus == "memory":
         from .inproc import ThreadLauncher
 
-        return ThreadLauncher(cfg, out, maze, config_dir=config_dir)
+        return ThreadLauncher(cfg, out, maze, config_dir=config_dir, table=table)
     if bus == "zenoh":
         from .supervised import SupervisedLauncher
 
-        return SupervisedLauncher(cfg, out)
+        return SupervisedLauncher(cfg, out, table=table)
     raise ValueError(f"bus must be 'zenoh' or 'memory', not {bus!r}")
 
 
@@ -79,14 +80,14 @@ class StackRun:
 
     def __init__(self, cfg: StackConfig, out_dir: Path, *, quiet: bool = False,
                  bus: str = "zenoh", config_dir: Path | None = None,
-                 record: Record = "full") -> None:
+                 record: Record = "full", table: P.Table = P.PIPELINE) -> None:
         self.cfg = cfg
         self.out = out_dir.resolve()
         self.record = record
         # An unsolvable maze is a legitimate run: it ends with no_path, as the seed's queue.
         self.maze: Maze = load_maze(cfg.maze_path(), check_reachable=False)
         self.launcher = make_launcher(cfg, self.out, self.maze, bus=bus,
-                                      config_dir=config_dir)
+                                      config_dir=config_dir, table=table)
         self.quiet = quiet
         self.progress = Progress()
         self.bus: BaseBus | None = None

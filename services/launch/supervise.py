@@ -20,6 +20,7 @@ from supervisor.xmlrpc import SupervisorTransport
 
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.errors import MazebotError
+from mazebot.services.view import view_line
 
 from .config import (
     CONF_NAME,
@@ -287,11 +288,6 @@ def view_url_in_log(path: Path) -> str:
         return ""
     m = _VIEW_READY.search(text)
     return m.group(1) if m else ""
-
-
-def view_line(url: str) -> str:
-    """What a run or ``up`` prints of its live view."""
-    return f"live view: {url} (Foxglove: Open connection, Foxglove WebSocket)"
 
 
 def wait_view_url(path: Path, *, timeout_s: float) -> str:

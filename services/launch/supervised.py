@@ -8,10 +8,11 @@ import xmlrpc.client
 from collections.abc import Callable
 from pathlib import Path
 
+from mazebot.common import pipeline as P
 from mazebot.common.bus import BaseBus, Bus, BusConfig, NoRouterError
 from mazebot.common.errors import MazebotError
 
-from .config import NEVER_RESTARTED, StackConfig, stack_plan
+from .config import StackConfig, stack_plan
 from .launcher import ServiceFailure
 from .supervise import LaunchError, Supervisor, view_line, view_url_in_log
 
@@ -25,9 +26,10 @@ class SupervisedLauncher:
 
     bus_name = "zenoh"
 
-    def __init__(self, cfg: StackConfig, out: Path) -> None:
+    def __init__(self, cfg: StackConfig, out: Path, *, table: P.Table = P.PIPELINE) -> None:
         self.cfg = cfg
         self.out = out
+        self.table = tuple(table)
         self.supervisor: Supervisor | None = None
         #: The router endpoint local clients dial (known once started).
         self.endpoint = ""
@@ -36,7 +38,7 @@ class SupervisedLauncher:
 
     def start(self, say: Callable[[str], None],
               on_bus: Callable[[BaseBus], None]) -> BaseBus:
-        plan = stack_plan(self.cfg, self.out)
+        plan = stack_plan(self.cfg, self.out, table=self.table)
         plan.write()  # <run dir>/supervisord.conf: supervisorctl -c it status
         self.endpoint = plan.connect
         self.supervisor = Supervisor(self.out)
@@ -107,7 +109,8 @@ class SupervisedLauncher:
                 # The crash guard restarts it after its delay; one never restarted has
                 # failed the run at once.
                 first = self._exited_since.setdefault(name, now)
-                if name not in NEVER_RESTARTED and now - first < self.cfg.restart_delay_s + 5.0:
+                if name not in P.never_restarted(self.table) and \
+                        now - first < self.cfg.restart_delay_s + 5.0:
                     continue
             elif state != "FATAL":
                 self._exited_since.pop(name, None)

@@ -20,9 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-#: The tick's path: who publishes what, in order; the simulator closes the loop.
-CHAIN = (("sim", "odom"), ("range_detect", "obstacles"), ("planner", "planner"),
-         ("controller", "cmd_vel"))
+from mazebot.common.pipeline import tick_chain
+
+#: The tick's path: who publishes what, in order (the pipeline's); the simulator closes the
+#: loop.
+CHAIN = tick_chain()
 
 
 @dataclass

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import WallMap
 from mazebot.common.node import Node, NodeSpec, ServiceCore, Tick
+from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -158,6 +159,16 @@ def _run(args: argparse.Namespace) -> int:
     cfg = load(args.config, maze=args.maze, planner=args.planner, diagonal=args.diagonal,
                arrive_tol_m=args.arrive_tol_m, lockstep=lockstep_flag(args), task=args.task)
     return main(cfg, bus_config(args), stop=StopFlag().install())
+
+
+def thread(ctx: ThreadContext) -> Callable[[], int]:
+    """The planner as a thread of an in-process stack (common.pipeline)."""
+    stack = ctx.stack
+    cfg = load(ctx.config_path(), maze=str(stack.maze_path()), planner=stack.planner,
+               diagonal=stack.diagonal, lockstep=stack.mode == "lockstep", task=stack.task)
+    node = Node(build(cfg), ctx.bus(), lockstep=cfg.lockstep, announce=False,
+                fetch_timeout_s=cfg.fetch_map_timeout_s)
+    return ctx.loop(node.bus, node.run)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import logging
 from collections import Counter, OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import LaserScan, Odometry, WallMap
 from mazebot.common.node import Node, NodeSpec, ServiceCore, Tick
+from mazebot.common.pipeline import ThreadContext
 from mazebot.common.sensing import Sensing
 from mazebot.common.service import (
     add_bus_args,
@@ -163,6 +164,15 @@ def parser() -> argparse.ArgumentParser:
     add_mode_args(p)
     add_bus_args(p)
     return p
+
+
+def thread(ctx: ThreadContext) -> Callable[[], int]:
+    """Range detection as a thread of an in-process stack (common.pipeline)."""
+    stack = ctx.stack
+    cfg = load(ctx.config_path(), sensing=stack.sensing, lockstep=stack.mode == "lockstep")
+    node = Node(build(cfg, ctx.maze), ctx.bus(), lockstep=cfg.lockstep, announce=False,
+                fetch_timeout_s=cfg.fetch_map_timeout_s)
+    return ctx.loop(node.bus, node.run)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -26,6 +26,7 @@ from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.messages import Event, MazeInfo, RecorderAck
+from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     bus_config,
@@ -333,6 +334,21 @@ def _run(args: argparse.Namespace) -> int:
     cfg = override(cfg, ros2=args.ros2)
     return main(cfg, bus_config(args), args.out, metadata=parse_meta(args.meta),
                 overwrite=args.overwrite, rotate=args.rotate)
+
+
+def thread(ctx: ThreadContext) -> Callable[[], int]:
+    """The recorder as a thread of an in-process stack (common.pipeline): ``run.mcap`` in
+    the run folder, with the stack's choices as its metadata."""
+    from mazebot.common.config import load_config
+
+    stack = ctx.stack
+    cfg = load_config(ctx.config_path(), RecorderConfig)
+    meta = {"maze": str(stack.maze_path()), "planner": stack.planner,
+            "sensing": stack.sensing, "mode": stack.mode,
+            "planner_flags": " ".join(ctx.planner_flags), "bus": "memory"}
+    bus = ctx.bus()
+    return lambda: record(bus, cfg, ctx.out / "run.mcap", metadata=meta, stop=ctx.stop,
+                          announce=False)
 
 
 def cli(argv: list[str] | None = None) -> int:

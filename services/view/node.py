@@ -16,6 +16,7 @@ import ipaddress
 import logging
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
@@ -25,6 +26,7 @@ from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.errors import ConfigError
+from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     bus_config,
@@ -33,6 +35,7 @@ from mazebot.common.service import (
     service_config,
 )
 from mazebot.services.recorder.foxglove import SceneConfig
+from mazebot.services.view import view_line
 
 from .live import LiveView
 
@@ -228,6 +231,22 @@ def _run(args: argparse.Namespace) -> int:
     cfg = load(args)
     args.listen = None  # the bus's --listen was replaced by the WebSocket's
     return main(cfg, bus_config(args))
+
+
+def thread(ctx: ThreadContext) -> Callable[[], int]:
+    """The live view as a thread of an in-process stack (common.pipeline). Its server
+    starts here, so its port is known (``ctx.handles["view"]``) before any thread runs;
+    nobody waits for it."""
+    from mazebot.common.config import load_config
+
+    cfg = load_config(ctx.config_path(), ViewConfig)
+    if ctx.stack.view_port is not None:
+        cfg = override(cfg, port=ctx.stack.view_port)
+    view = start_view(cfg, namespace=ctx.stack.namespace)
+    ctx.handles[ctx.service.name] = view
+    ctx.say(f"  {view_line(view.url)}")
+    bus = ctx.bus()
+    return lambda: serve(bus, view, ctx.stop, maze_retry_s=cfg.maze_retry_s, announce=False)
 
 
 def cli(argv: list[str] | None = None) -> int:
