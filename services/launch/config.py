@@ -235,8 +235,9 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
     def command(svc: P.Service) -> list[str]:
         argv = [sys.executable, *svc.argv]
         if svc.bus:
-            argv += ["--config", str(deploy_path(svc.config, config_dir=conf_dir)),
-                     "--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
+            if svc.config:
+                argv += ["--config", str(deploy_path(svc.config, config_dir=conf_dir))]
+            argv += ["--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
                      "--connect", thinned_via if svc.thinned else connect,
                      "--namespace", cfg.namespace,
                      "--credentials", str(credentials_file(secrets, svc.bus_identity))]
