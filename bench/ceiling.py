@@ -244,7 +244,8 @@ def memory_run(variant: str, sim_s: float, tmp: Path) -> str:
     """One run of ``variant`` on the in-memory bus (``mazebot run --bus memory``'s threads,
     with stub threads in place of the three services)."""
     from mazebot.common.membus import MemoryBus
-    from mazebot.services.launch.inproc import InProcessRun
+    from mazebot.services.launch.inproc import ThreadLauncher
+    from mazebot.services.launch.monitor import StackRun
 
     stubbed = STUBBED[variant]
     if "sim" in stubbed:
@@ -254,10 +255,13 @@ def memory_run(variant: str, sim_s: float, tmp: Path) -> str:
         services.insert(0, "recorder")
     cfg = StackConfig(services=[s for s in services if s not in stubbed],
                       max_sim_s=sim_s + 5, await_services=awaited_by_sim(services))
-    run = InProcessRun(cfg, Path(tempfile.mkdtemp(prefix="run-", dir=tmp)), quiet=True)
-    mon = Monitor(MemoryBus(run.router, "monitor", namespace=NS), round(sim_s * 1e9))
+    run = StackRun(cfg, Path(tempfile.mkdtemp(prefix="run-", dir=tmp)), quiet=True,
+                   bus="memory")
+    assert isinstance(run.launcher, ThreadLauncher)
+    router = run.launcher.router
+    mon = Monitor(MemoryBus(router, "monitor", namespace=NS), round(sim_s * 1e9))
     for name in stubbed:
-        stub(name, MemoryBus(run.router, name, namespace=NS))
+        stub(name, MemoryBus(router, name, namespace=NS))
     run.start()
     try:
         return mon.figure(sim_s, f"{variant} (memory)")

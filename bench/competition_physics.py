@@ -19,7 +19,7 @@ import msgspec
 
 from mazebot.common.bus import StopFlag
 from mazebot.services.launch.config import load_stack_config
-from mazebot.services.launch.inproc import InProcessRun
+from mazebot.services.launch.monitor import StackRun
 
 #: The speed run may take at most this many times its bound at the robot's limits.
 SPEED_FLOOR = 1.2
@@ -32,13 +32,13 @@ def competition_run(*, planner: str = "dstar", sensing: str = "lidar", diagonal:
                                   planner=planner, sensing=sensing, diagonal=diagonal,
                                   maze=maze, router="auto", timeout_s=300)
     with tempfile.TemporaryDirectory() as tmp:
-        stack = InProcessRun(cfg, out or Path(tmp) / "run", quiet=True)
+        stack = StackRun(cfg, out or Path(tmp) / "run", quiet=True, bus="memory")
         try:
             stack.start()
             stack.watch(StopFlag())
         finally:
             stack.stop()
-        return stack.finish()
+        return stack.finish().as_dict()
 
 
 def physics_figures(*, planner: str = "dstar", maze: str = "") -> tuple[list[dict[str, Any]],

@@ -22,7 +22,7 @@ from mazebot.common import timing
 from mazebot.common import topics as T
 from mazebot.services.launch import tickprofile
 from mazebot.services.launch.config import StackConfig, load_stack_config, sim_tick_ns
-from mazebot.services.launch.run import StackRun
+from mazebot.services.launch.monitor import StackRun
 
 
 def recorded_counts(run_dir: Path, namespace: str) -> Counter[str]:
@@ -48,13 +48,7 @@ def one_run(cfg: StackConfig, *, bus: str, profile: bool, tick_ns: int) -> dict[
         os.environ[timing.ENV] = str(folder)  # inherited by supervisord and its programs
         try:
             t_start = time.monotonic()
-            stack: StackRun
-            if bus == "memory":
-                from mazebot.services.launch.inproc import InProcessRun
-
-                stack = InProcessRun(cfg, Path(d) / "run", quiet=True)
-            else:
-                stack = StackRun(cfg, Path(d) / "run", quiet=True)
+            stack = StackRun(cfg, Path(d) / "run", quiet=True, bus=bus)
             cpu: dict[str, float] = {}
             try:
                 stack.start()
@@ -66,7 +60,7 @@ def one_run(cfg: StackConfig, *, bus: str, profile: bool, tick_ns: int) -> dict[
             finally:
                 stack.stop()
             timing.dump_all()  # the in-process run's services (the processes dumped on exit)
-            s = stack.finish()
+            s = stack.finish().as_dict()
             s["command_wall_s"] = time.monotonic() - t_start
             timings = tickprofile.load(folder)
             s["published"] = tickprofile.published(timings)

@@ -26,6 +26,8 @@ import msgspec
 
 from mazebot.common.bus import StopFlag
 from mazebot.services.launch.config import StackConfig, load_stack_config
+from mazebot.services.launch.inproc import ThreadLauncher
+from mazebot.services.launch.monitor import StackRun
 
 VARIANTS = ("off", "view", "view+client")
 
@@ -95,22 +97,18 @@ def one_run(cfg: StackConfig, variant: str, *, bus: str,
         if settings and variant != "off":
             cfg = msgspec.structs.replace(cfg, config_dir=str(view_config_dir(
                 Path(d) / "config", settings)))
-        if bus == "memory":
-            from mazebot.services.launch.inproc import InProcessRun
-
-            stack: Any = InProcessRun(cfg, Path(d) / "run", quiet=True)
-        else:
-            from mazebot.services.launch.run import StackRun
-
+        if bus != "memory":
             cfg = msgspec.structs.replace(cfg, router="auto",
                                           view_port=cfg.view_port if variant == "off"
                                           else _free_port())
-            stack = StackRun(cfg, Path(d) / "run", quiet=True)
+        stack = StackRun(cfg, Path(d) / "run", quiet=True, bus=bus)
         reader: _Reader | None = None
         try:
             stack.start()
             if variant == "view+client":
-                port = stack.view.port if bus == "memory" else cfg.view_port
+                # In memory the view's server is the launcher's (its port picked at start).
+                port = stack.launcher.view.port if isinstance(stack.launcher, ThreadLauncher) \
+                    else cfg.view_port
                 reader = _Reader(f"ws://127.0.0.1:{port}")
                 reader.start()
             stack.watch(StopFlag())
@@ -119,7 +117,7 @@ def one_run(cfg: StackConfig, variant: str, *, bus: str,
                 reader.done.set()
                 reader.join(timeout=10)
             stack.stop()
-        s: dict[str, Any] = stack.finish()
+        s = stack.finish().as_dict()
     s["client_messages"] = reader.count if reader is not None else 0
     s["client_error"] = repr(reader.error) if reader is not None and reader.error else ""
     return s

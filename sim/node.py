@@ -26,7 +26,6 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import VelocityCommand
 from mazebot.common.node import ClockCore, ClockNode, NodeSpec
-from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -34,6 +33,7 @@ from mazebot.common.service import (
     run_cli,
     service_config,
 )
+from mazebot.common.threadctx import ThreadContext
 
 from .config import SimConfig, check_maze_size
 

@@ -98,3 +98,17 @@ def test_bad_arguments_name_what_is_wrong(tmp_path: Path) -> None:
         mazebot.run("seed", record="all", out=tmp_path / "x")  # type: ignore[arg-type]
     with pytest.raises(mazebot.ConfigError, match="sensing: unknown mode 'sonar'"):
         mazebot.explore("seed", sensing="sonar")  # type: ignore[arg-type]
+
+
+def test_the_readme_python_example_prints_what_it_says(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    text = (ROOT / "README.md").read_text()
+    block = text.split("```python\n", 1)[1].split("```", 1)[0]
+    expected = re.findall(r"print\(.*\)\s+# (.+)", block)
+    monkeypatch.chdir(tmp_path)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(block, "README.md", "exec"), {})
+    lines = printed.getvalue().splitlines()
+    assert lines[:1] == expected, lines
+    assert len(lines) == 4 and all(ln.startswith("gen-8x8-s") for ln in lines[1:]), lines

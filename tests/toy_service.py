@@ -13,8 +13,9 @@ import msgspec
 
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, StopFlag
-from mazebot.common.pipeline import PIPELINE, Service, ThreadContext
+from mazebot.common.pipeline import PIPELINE, Service
 from mazebot.common.service import add_bus_args, bus_config, run_cli
+from mazebot.common.threadctx import ThreadContext
 
 TOY = Service("toy", "tests.toy_service", "a toy service (tests only)", publishes=("toy",),
               subscribes=("odom",), process=("-m", "tests.toy_service"), command=False)

@@ -22,7 +22,6 @@ from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.messages import Event, Odometry, Plan, VelocityCommand
 from mazebot.common.node import Node, NodeSpec, ServiceCore, Tick
-from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -31,6 +30,7 @@ from mazebot.common.service import (
     run_cli,
     service_config,
 )
+from mazebot.common.threadctx import ThreadContext
 
 from .core import ControlInputs, Controller, ControllerConfig
 

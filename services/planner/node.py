@@ -27,7 +27,6 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import WallMap
 from mazebot.common.node import Node, NodeSpec, ServiceCore, Tick
-from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     add_mode_args,
@@ -36,6 +35,7 @@ from mazebot.common.service import (
     run_cli,
     service_config,
 )
+from mazebot.common.threadctx import ThreadContext
 
 from .competition import TASKS, Competition, Task
 from .registry import PLANNERS, make_planner

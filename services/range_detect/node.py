@@ -29,7 +29,6 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import LaserScan, Odometry, WallMap
 from mazebot.common.node import Node, NodeSpec, ServiceCore, Tick
-from mazebot.common.pipeline import ThreadContext
 from mazebot.common.sensing import Sensing
 from mazebot.common.service import (
     add_bus_args,
@@ -39,6 +38,7 @@ from mazebot.common.service import (
     run_cli,
     service_config,
 )
+from mazebot.common.threadctx import ThreadContext
 
 from .core import MODES, RangeDetector, RejectedInput
 from .params import DetectorParams

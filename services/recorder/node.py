@@ -26,7 +26,6 @@ from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.messages import Event, MazeInfo, RecorderAck
-from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     bus_config,
@@ -34,6 +33,7 @@ from mazebot.common.service import (
     run_cli,
     service_config,
 )
+from mazebot.common.threadctx import ThreadContext
 from mazebot.common.timing import Timing
 
 from .foxglove import SceneConfig

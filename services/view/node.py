@@ -26,7 +26,6 @@ from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.config import override
 from mazebot.common.errors import ConfigError
-from mazebot.common.pipeline import ThreadContext
 from mazebot.common.service import (
     add_bus_args,
     bus_config,
@@ -34,6 +33,7 @@ from mazebot.common.service import (
     run_cli,
     service_config,
 )
+from mazebot.common.threadctx import ThreadContext
 from mazebot.services.recorder.foxglove import SceneConfig
 from mazebot.services.view import view_line
 
