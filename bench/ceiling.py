@@ -49,6 +49,7 @@ from pathlib import Path
 
 import msgspec
 
+from mazebot.common import pipeline as P
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, BusConfig, StopFlag
 from mazebot.common.errors import MazebotError
@@ -67,9 +68,11 @@ from mazebot.services.launch.tickprofile import p50_p99
 NS = "bot"
 TICK_NS = 100_000_000
 VARIANTS = ("services", "stub services", "no recorder", "stub sim")
-STUBBED = {"services": (), "stub services": ("range_detect", "planner", "controller"),
-           "no recorder": ("range_detect", "planner", "controller"),
-           "stub sim": ("range_detect", "planner", "controller", "sim")}
+#: The tick's path (the pipeline's): the clock, then the services that answer each tick.
+CLOCK = P.tick_chain()[0][0]
+ANSWERING = tuple(name for name, _ in P.tick_chain()[1:])
+STUBBED = {"services": (), "stub services": ANSWERING, "no recorder": ANSWERING,
+           "stub sim": (*ANSWERING, CLOCK)}
 
 
 class _Stamped(msgspec.Struct):
@@ -84,22 +87,29 @@ _stamp = msgspec.json.Decoder(_Stamped)
 SEED = load_maze(seed_maze_path())
 W, H = SEED.width, SEED.height
 
-#: What each stub publishes, given the tick's stamp (a map of the seed maze's size, every
-#: wall unknown; the recorder draws it against the true maze).
-OUTPUTS: dict[str, tuple[T.Topic, Callable[[int], msgspec.Struct]]] = {
-    "range_detect": (T.OBSTACLES, lambda s: WallMap(
+#: What a stub publishes on each answering key, given the tick's stamp (a map of the seed
+#: maze's size, every wall unknown; the recorder draws it against the true maze).
+MESSAGES: dict[T.Topic, Callable[[int], msgspec.Struct]] = {
+    T.OBSTACLES: (lambda s: WallMap(
         stamp_ns=s, width=W, height=H, cell_size_m=SEED.cell_size_m, version=1,
         h_walls=[-1] * ((H + 1) * W), v_walls=[-1] * (H * (W + 1)), sensing="cell")),
-    "planner": (T.PLANNER, lambda s: Plan(
+    T.PLANNER: (lambda s: Plan(
         stamp_ns=s, status="exploring",
         path=[(0, 0), (1, 0), (2, 0), (3, 0), (4, 0), (4, 1), (4, 2), (4, 3), (4, 4)],
         next_x_m=1.5, next_y_m=0.5, planner="stub", cell=(0, 0))),
-    "controller": (T.CMD_VEL, lambda s: VelocityCommand(stamp_ns=s, linear_mps=0.0,
-                                                        angular_radps=0.0)),
+    T.CMD_VEL: (lambda s: VelocityCommand(stamp_ns=s, linear_mps=0.0, angular_radps=0.0)),
 }
-#: The inputs a stub joins per tick (as the real service's trigger and joined inputs).
-INPUTS = {"range_detect": (T.ODOM, T.SCAN), "planner": (T.ODOM, T.OBSTACLES),
-          "controller": (T.ODOM, T.PLANNER)}
+
+
+def _topic(suffix: str) -> T.Topic:
+    return next(t for t in T.TOPICS if t.suffix == suffix)
+
+
+#: Each answering service's output and the inputs a stub of it joins per tick (its
+#: subscriptions, trigger first, as the real service's), from the pipeline's rows.
+OUTPUTS = {name: (_topic(suffix), MESSAGES[_topic(suffix)]) for name, suffix in
+           P.tick_chain()[1:]}
+INPUTS = {name: tuple(_topic(k) for k in P.find(name).subscribes) for name in ANSWERING}
 
 
 def run_stub(name: str, bus_cfg: BusConfig, *, realtime: bool = False) -> int:
@@ -236,8 +246,7 @@ def ms_per_tick(x: float) -> float:
 def awaited_by_sim(services: list[str]) -> list[str]:
     """What the simulator waits for before tick 0: the answering services and the
     recorder, those of ``services`` (real or stubs: a stub declares the same token)."""
-    return [s for s in ("range_detect", "planner", "controller", "recorder")
-            if s in services]
+    return [s for s in P.awaited() if s in services]
 
 
 def memory_run(variant: str, sim_s: float, tmp: Path) -> str:
@@ -250,7 +259,7 @@ def memory_run(variant: str, sim_s: float, tmp: Path) -> str:
     stubbed = STUBBED[variant]
     if "sim" in stubbed:
         raise MazebotError("the in-memory bus has no stub simulator")
-    services = ["range_detect", "planner", "controller", "sim"]
+    services = [*ANSWERING, CLOCK]
     if variant in ("services", "stub services"):
         services.insert(0, "recorder")
     cfg = StackConfig(services=[s for s in services if s not in stubbed],
@@ -272,14 +281,13 @@ def memory_run(variant: str, sim_s: float, tmp: Path) -> str:
 #: Realtime: the simulator is a stub (a tick every 0.1 s of wall time) with the recorder;
 #: the services real or stubs. The figure is the scan-to-command latency.
 RT_VARIANTS = ("services", "stub services")
-RT_STUBBED = {"services": ("sim",),
-              "stub services": ("range_detect", "planner", "controller", "sim")}
+RT_STUBBED = {"services": (CLOCK,), "stub services": (*ANSWERING, CLOCK)}
 
 
 def one_run(variant: str, sim_s: float, tmp: Path, *, realtime: bool = False) -> str:
     """One run of ``variant``; returns its figure as printed."""
     stubbed = (RT_STUBBED if realtime else STUBBED)[variant]
-    services = ["router", "range_detect", "planner", "controller", "sim"]
+    services = ["router", *ANSWERING, CLOCK]
     if realtime or variant in ("services", "stub services"):
         services.insert(1, "recorder")
     cfg = StackConfig(router="auto", services=services, max_sim_s=sim_s + 5,
@@ -354,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="memory: the threads of mazebot run --bus memory (lockstep; no stub "
                         "simulator)")
     s = sub.add_parser("stub", help="(internal) run one stub program")
-    s.add_argument("name", choices=(*OUTPUTS, "sim"))
+    s.add_argument("name", choices=(*OUTPUTS, CLOCK))
     s.add_argument("--connect", required=True)
     s.add_argument("--credentials", required=True)
     s.add_argument("--sim-s", type=float, required=True)

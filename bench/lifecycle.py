@@ -25,9 +25,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from mazebot.common.pipeline import PIPELINE
+
 CLI = [sys.executable, "-m", "mazebot.common.cli"]
-SERVICES = {"controller": [], "planner": [], "range_detect": [], "sim": [],
-            "recorder": ["--out", "{tmp}/run{k}.mcap"]}
+#: The pipeline's services with a bus session, each with what it needs on its command line
+#: beyond the bus flags (the recorder: a file of its own per run).
+SERVICES = {s.name: (["--out", "{tmp}/run{k}.mcap"] if "{recording}" in s.args else [])
+            for s in PIPELINE if s.bus and not s.optional}
 
 
 def free_port() -> int:

@@ -30,6 +30,7 @@ import msgspec
 
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
+from mazebot.common.localrouter import PrivateRouter, local_router
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import (
     LaserScan,
@@ -93,24 +94,26 @@ def in_process(ticks: int, rays: int, out: Path) -> None:
 
 
 def end_to_end(ticks: int, rays: int, tmp: Path) -> None:
-    import socket
+    # A private router that authenticates and enforces the ACL, as every router mazebot
+    # starts; this script publishes as the replay identity (it may put every topic).
+    with local_router(namespace="bench") as router:
+        _end_to_end(ticks, rays, tmp, router)
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    ep = f"tcp/127.0.0.1:{port}"
+
+def _end_to_end(ticks: int, rays: int, tmp: Path, router: PrivateRouter) -> None:
+    ep = router.endpoint
     env = dict(os.environ, PYTHONUNBUFFERED="1", RUST_LOG="error")
     py = [sys.executable, "-m", "mazebot.common.cli"]
     logs = open(tmp / "procs.log", "wb")  # noqa: SIM115
-    router = subprocess.Popen(py + ["router", "--listen", ep], stdout=logs, stderr=logs,
-                              env=env, cwd=tmp)
     out = tmp / "e2e.mcap"
     rec = subprocess.Popen(py + ["recorder", "--out", str(out), "--connect", ep,
-                                 "--namespace", "bench", "--flush-interval", "0.1"],
+                                 "--namespace", "bench", "--flush-interval", "0.1",
+                                 "--credentials", router.credentials("recorder")],
                            stdout=logs, stderr=logs, env=env, cwd=tmp)
     try:
         data = [(t, encode(m)) for t, m in run(ticks, rays)]
-        with Bus(BusConfig(connect=[ep], namespace="bench"), "bench") as bus:
+        with Bus(BusConfig(connect=[ep], namespace="bench",
+                           credentials=router.credentials("replay")), "replay") as bus:
             if bus.wait_alive(["recorder"], timeout_s=30):
                 raise SystemExit("recorder did not come up")
             pubs = {t.name: bus.publisher(t) for t in T.TOPICS}
@@ -124,7 +127,8 @@ def end_to_end(ticks: int, rays: int, tmp: Path) -> None:
             t_pub = time.monotonic() - t0
             # Wait until the file stops growing (the recorder has written everything).
             last, stable_since = -1, time.monotonic()
-            while time.monotonic() - stable_since < 1.0:
+            give_up = time.monotonic() + 300
+            while time.monotonic() - stable_since < 1.0 and time.monotonic() < give_up:
                 size = out.stat().st_size if out.exists() else 0
                 if size != last:
                     last, stable_since = size, time.monotonic()
@@ -140,7 +144,7 @@ def end_to_end(ticks: int, rays: int, tmp: Path) -> None:
               f"{t_done:.2f} s = {len(data) / t_done:,.0f} msgs/s recorded "
               f"({ticks / t_done:,.0f} lockstep ticks/s); lost {lost}")
     finally:
-        for p in (rec, router):
+        for p in (rec,):
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
                 try:
