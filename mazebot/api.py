@@ -146,6 +146,8 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
     else:
         base = load_stack_config(Path(config) if config is not None else None,
                                  config_dir=folder)
+    if folder is not None:  # the programs take their files from it (--config-dir)
+        base = msgspec.structs.replace(base, config_dir=str(folder.resolve()))
     true = load_maze(maze) if maze is not None else None
     with tempfile.TemporaryDirectory(prefix="mazebot-maze-") as scratch:
         run_dir = out_dir(Path(out) if out is not None else None) if record != "none" else \

@@ -7,6 +7,7 @@ import contextlib
 import io
 import json
 import re
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -112,3 +113,26 @@ def test_the_readme_python_example_prints_what_it_says(tmp_path: Path,
     lines = printed.getvalue().splitlines()
     assert lines[:1] == expected, lines
     assert len(lines) == 4 and all(ln.startswith("gen-8x8-s") for ln in lines[1:]), lines
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
+def test_a_service_that_dies_for_good_raises_run_failed_naming_it(tmp_path: Path) -> None:
+    """The planner's config is refused, it exits and is not restarted (limit 0): the run
+    raises RunFailed naming it, with its log and what the run did until then."""
+    from mazebot.services.launch.config import load_stack_config
+
+    conf = tmp_path / "conf"
+    conf.mkdir()
+    (conf / "planner.toml").write_text("no_such_option = 1\n")
+    cfg = msgspec.structs.replace(load_stack_config(None), restart_limit=0, restart_delay_s=0)
+    with pytest.raises(mazebot.RunFailed) as caught:
+        mazebot.run("seed", bus="zenoh", record="none", config=cfg, config_dir=conf,
+                    timeout_s=90)
+    e = caught.value
+    assert e.service == "planner" and e.log.endswith("logs/planner.log"), (e, e.log)
+    assert "no_such_option" in e.reason and "planner exited" in str(e), e.reason
+    assert e.result is not None and not e.result.reached and e.result.outcome == "failed"
+    log = Path(e.log)
+    assert "no_such_option" in log.read_text(), "the log named is kept, with the error"
+    shutil.rmtree(log.parents[2], ignore_errors=True)  # the run's scratch folder

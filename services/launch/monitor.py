@@ -84,7 +84,8 @@ class StackRun:
         self.cfg = cfg
         self.out = out_dir.resolve()
         self.record = record
-        # An unsolvable maze is a legitimate run: it ends with no_path, as the seed's queue.
+        # An unsolvable maze is a legitimate run: it ends with no_path when the queue runs
+        # empty (docs/seed.md#replanning-and-end-conditions).
         self.maze: Maze = load_maze(cfg.maze_path(), check_reachable=False)
         self.launcher = make_launcher(cfg, self.out, self.maze, bus=bus,
                                       config_dir=config_dir, table=table)

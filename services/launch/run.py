@@ -84,7 +84,8 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: str = "zenoh",
     ``record``: "full" (``run.mcap``, ``summary.json`` and, with ``figures``, ``run.png`` and
     ``pid.png`` in ``out``), "summary" (no recorder; ``summary.json`` and ``run.png``) or
     "none" (nothing written; the result only). ``out`` None: a new ``runs/<time>`` folder,
-    or a temporary one removed afterwards when ``record`` is "none".
+    or, when ``record`` is "none", a temporary one removed afterwards (kept when a service
+    failed: :attr:`RunFailed.log` is in it).
 
     Returns the result whatever the outcome (``reached`` says whether the goal was); raises
     :class:`RunFailed` when a service failed, and
@@ -101,6 +102,7 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: str = "zenoh",
     if out is None and record == "none":
         scratch = Path(tempfile.mkdtemp(prefix="mazebot-run-"))
         out = scratch / "run"
+    keep = False  # a failed run's scratch folder stays: its logs say why
     try:
         stack = StackRun(cfg, out_dir(out), bus=bus, config_dir=config_dir, record=record,
                          quiet=not progress)
@@ -117,13 +119,14 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: str = "zenoh",
         result = stack.finish(figures=figures)
         failure = stack.progress.failure
         if outcome == "failed":
+            keep = True
             raise RunFailed(f"a service failed: {stack.progress.message}",
                             service=failure.service if failure else "",
                             reason=failure.reason if failure else stack.progress.message,
                             log=failure.log if failure else "", result=result)
         return result
     finally:
-        if scratch is not None:
+        if scratch is not None and not keep:
             shutil.rmtree(scratch, ignore_errors=True)
 
 
@@ -154,7 +157,7 @@ def report(result: RunResult) -> str:
 
 def run(cfg: StackConfig, out: Path | None, *, bus: str = "zenoh",
         config_dir: Path | None = None, record: Record = "full") -> int:
-    """``mazebot run``'s job: :func:`run_stack` with progress lines and the report; the exit
+    """``mazebot run``'s job: :func:`run_stack` with progress lines and the end-of-run lines; the exit
     code."""
     stop = StopFlag().install()
     try:
