@@ -157,8 +157,8 @@ def report(result: RunResult) -> str:
 
 def run(cfg: StackConfig, out: Path | None, *, bus: str = "zenoh",
         config_dir: Path | None = None, record: Record = "full") -> int:
-    """``mazebot run``'s job: :func:`run_stack` with progress lines and the end-of-run lines; the exit
-    code."""
+    """``mazebot run``'s job: :func:`run_stack` with progress lines and the end-of-run
+    lines; the exit code."""
     stop = StopFlag().install()
     try:
         result = run_stack(cfg, out, bus=bus, config_dir=config_dir, record=record,
