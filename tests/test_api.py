@@ -136,3 +136,55 @@ def test_a_service_that_dies_for_good_raises_run_failed_naming_it(tmp_path: Path
     log = Path(e.log)
     assert "no_such_option" in log.read_text(), "the log named is kept, with the error"
     shutil.rmtree(log.parents[2], ignore_errors=True)  # the run's scratch folder
+
+
+class _BrokenPlanner(mazebot.Planner):
+    """A planner plugin with a bug: every plan raises."""
+
+    name = "broken"
+
+    def plan(self, known, start, goals):  # type: ignore[no-untyped-def]
+        raise ZeroDivisionError("the broken planner divides by zero")
+
+
+def _install_broken_plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``broken`` installed as a planner plugin: a distribution on PYTHONPATH for the
+    service processes, and in this process's registry (read once, at its first import)."""
+    from mazebot.services.planner import registry
+
+    site = tmp_path / "site"
+    (site / "broken_planner-0.1.dist-info").mkdir(parents=True)
+    (site / "broken_planner-0.1.dist-info" / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: broken-planner\nVersion: 0.1\n")
+    (site / "broken_planner-0.1.dist-info" / "entry_points.txt").write_text(
+        "[mazebot.planners]\nbroken = broken_planner:BrokenPlanner\n")
+    (site / "broken_planner.py").write_text(
+        "from mazebot.services.planner.base import Planner\n\n"
+        "class BrokenPlanner(Planner):\n    name = 'broken'\n\n"
+        "    def plan(self, known, start, goals):\n"
+        "        raise ZeroDivisionError('the broken planner divides by zero')\n")
+    monkeypatch.setenv("PYTHONPATH", str(site))
+    monkeypatch.setitem(registry.PLANNERS, "broken", _BrokenPlanner)
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("bus", ["memory", "zenoh"])
+def test_a_planner_that_raises_every_time_ends_the_run_at_once_naming_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, bus: str) -> None:
+    """Not retried until the timeout: the second identical failure ends the run (the
+    timeout here is far beyond that; a run that retried would end as "timeout")."""
+    _install_broken_plugin(tmp_path, monkeypatch)
+    with pytest.raises(mazebot.RunFailed) as caught:
+        mazebot.run("seed", planner="broken", bus=bus, record="none", timeout_s=60)  # type: ignore[arg-type]
+    e = caught.value
+    assert e.service == "planner", e
+    assert "ZeroDivisionError: the broken planner divides by zero" in e.reason, e.reason
+    assert "failed twice on the same error" in str(e)
+    assert e.result is not None and e.result.outcome == "failed", e.result
+    if bus == "zenoh":
+        log = Path(e.log)
+        assert "Traceback" in log.read_text(), "the log named holds the traceback"
+        shutil.rmtree(log.parents[2], ignore_errors=True)
+    else:
+        assert e.log == ""

@@ -156,6 +156,9 @@ class ThreadLauncher:
     def poll(self, say: Callable[[str], None]) -> None:
         """Nothing to announce late: the view's port is known when it starts."""
 
+    def log_of(self, service: str) -> str:
+        return ""  # a thread's traceback is in this process's log
+
     def stop(self) -> None:
         # The clock and the services first, then those that hear everything, so they keep
         # the others' last messages (the recorder finishes the file).

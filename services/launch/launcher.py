@@ -50,3 +50,7 @@ class Launcher(Protocol):
     def stop(self) -> None:
         """Stop every service (the recorder last, so the recording is complete); idempotent."""
         ...
+
+    def log_of(self, service: str) -> str:
+        """The path of ``service``'s log ("" when its output is this process's own log)."""
+        ...

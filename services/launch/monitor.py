@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -39,6 +40,8 @@ if TYPE_CHECKING:
 log = logging.getLogger("mazebot.run")
 
 Record = Literal["full", "summary", "none"]
+#: The tick's time in a step error's text ("planner: step failed at t=3.1s: ValueError: x").
+_STEP_FAILED = re.compile(r"^\S+: step failed at t=[-\d.e+]+s: ")
 RECORD_MODES: tuple[Record, ...] = ("full", "summary", "none")
 
 
@@ -103,6 +106,8 @@ class StackRun:
         self.last_tick_t = 0.0
         #: What the monitor saw, summarised when nothing was recorded.
         self.seen: RunRecord | None = None if record == "full" else RunRecord()
+        #: Each service's last step error (its text without the tick's time).
+        self._last_error: dict[str, str] = {}
 
     @property
     def bus_name(self) -> str:
@@ -199,6 +204,10 @@ class StackRun:
                     if msg.source == "recorder":  # nothing would be recorded from here on
                         p.failure = ServiceFailure("recorder", msg.message)
                         return self._end("failed", f"{msg.message} (run folder {self.out})")
+                    repeated = self._repeated_error(msg)
+                    if repeated is not None:
+                        p.failure = repeated
+                        return self._end("failed", repeated.message())
                 if msg.kind == "goal_reached":
                     # Believed once the simulator's own pose is in a goal cell at that tick.
                     odom = self._odom
@@ -219,6 +228,18 @@ class StackRun:
                     if self.cfg.stop_on_collision:
                         return self._end("collision", msg.message)
         return self._end("interrupted", "stopped by signal")
+
+    def _repeated_error(self, event: Event) -> ServiceFailure | None:
+        """A service whose step failed with the same error as its last one: a fault that
+        repeats on the same input is a bug, and retrying it (a re-sent tick, the next tick)
+        would only repeat it until the timeout. None for a first or a different error."""
+        what = _STEP_FAILED.sub("", event.message)
+        last = self._last_error.get(event.source)
+        self._last_error[event.source] = what
+        if last != what:
+            return None
+        return ServiceFailure(event.source, f"failed twice on the same error, a bug (not "
+                              f"retried): {what}", self.launcher.log_of(event.source))
 
     def _drain_plans(self, stamp_ns: int, *, timeout_s: float = 5.0) -> None:
         """With nothing recorded: keep what is still on its way until the plan of the goal's

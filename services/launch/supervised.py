@@ -133,6 +133,9 @@ class SupervisedLauncher:
             self._view_announced = True
             say(f"  {view_line(url)}")
 
+    def log_of(self, service: str) -> str:
+        return str(self.out / "logs" / f"{service}.log")
+
     def stop(self) -> None:
         if self.supervisor is not None:
             self.supervisor.shutdown()
