@@ -23,6 +23,7 @@ from mazebot.common import topics as T
 from mazebot.services.launch import tickprofile
 from mazebot.services.launch.config import StackConfig, load_stack_config, sim_tick_ns
 from mazebot.services.launch.monitor import StackRun
+from mazebot.services.launch.result import BusName
 
 
 def recorded_counts(run_dir: Path, namespace: str) -> Counter[str]:
@@ -41,7 +42,8 @@ def recorded_counts(run_dir: Path, namespace: str) -> Counter[str]:
     return out
 
 
-def one_run(cfg: StackConfig, *, bus: str, profile: bool, tick_ns: int) -> dict[str, Any]:
+def one_run(cfg: StackConfig, *, bus: BusName, profile: bool,
+            tick_ns: int) -> dict[str, Any]:
     """One run with every service timed; its figures (and the profile's lines)."""
     with tempfile.TemporaryDirectory(prefix="mazebot-bench-") as d:
         folder = Path(d) / "timing"

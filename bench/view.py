@@ -28,6 +28,7 @@ from mazebot.common.bus import StopFlag
 from mazebot.services.launch.config import StackConfig, load_stack_config
 from mazebot.services.launch.inproc import ThreadLauncher
 from mazebot.services.launch.monitor import StackRun
+from mazebot.services.launch.result import BusName
 
 VARIANTS = ("off", "view", "view+client")
 
@@ -88,7 +89,7 @@ def view_config_dir(folder: Path, settings: dict[str, float]) -> Path:
     return folder
 
 
-def one_run(cfg: StackConfig, variant: str, *, bus: str,
+def one_run(cfg: StackConfig, variant: str, *, bus: BusName,
             settings: dict[str, float] | None = None) -> dict[str, Any]:
     """One run of ``variant``; its summary plus the client's message count."""
     if variant != "off":
@@ -107,8 +108,9 @@ def one_run(cfg: StackConfig, variant: str, *, bus: str,
             stack.start()
             if variant == "view+client":
                 # In memory the view's server is the launcher's (its port picked at start).
-                port = stack.launcher.view.port if isinstance(stack.launcher, ThreadLauncher) \
-                    else cfg.view_port
+                view = stack.launcher.view if isinstance(stack.launcher, ThreadLauncher) \
+                    else None
+                port = view.port if view is not None else cfg.view_port
                 reader = _Reader(f"ws://127.0.0.1:{port}")
                 reader.start()
             stack.watch(StopFlag())

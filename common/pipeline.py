@@ -6,8 +6,9 @@ fetches), its place in the lockstep tick, whether the simulator waits for it, an
 started and restarted. Everything else is derived from the table: the security roles and
 the router's ACL (:func:`mazebot.common.security.roles`), the supervisord programs
 (``services.launch.config.stack_plan``), the in-process launcher
-(``services.launch.inproc``), the ``mazebot <service>`` commands, ``mazebot status``, the
-tick profile's chain and the table in docs/architecture.md (:func:`markdown`).
+(``services.launch.inproc``), the ``mazebot <service>`` commands, the stack's default
+services, the order it stops in, the tick profile's chain and the table in
+docs/architecture.md (:func:`markdown`).
 
 How a service runs: its ``module`` has ``cli(argv) -> int`` (the process, started as
 ``python -m mazebot.common.cli <name> ...`` or, for a service outside the CLI, as ``python
@@ -78,8 +79,16 @@ class Service:
 
     @property
     def argv(self) -> tuple[str, ...]:
-        """How its process starts, after the Python interpreter."""
-        return self.process or ("-m", CLI_MODULE, self.name)
+        """How its process starts, after the Python interpreter: ``process``, else
+        ``-m mazebot.common.cli <name>`` for a command, else ``-m <module>``."""
+        if self.process:
+            return self.process
+        return ("-m", CLI_MODULE, self.name) if self.command else ("-m", self.module)
+
+    @property
+    def hears_everything(self) -> bool:
+        """It keeps or shows every message (recorder, view)."""
+        return "**" in self.subscribes
 
     @property
     def own_identity(self) -> bool:
@@ -154,6 +163,28 @@ def awaited(table: Table = PIPELINE) -> list[str]:
 
 def never_restarted(table: Table = PIPELINE) -> tuple[str, ...]:
     return tuple(s.name for s in table if not s.restart)
+
+
+def stop_stages(table: Table = PIPELINE) -> list[list[str]]:
+    """The order a stack stops in, each stage's services at once: the clock (once it is gone
+    nothing is published into a pipeline that is stopping, and it cannot re-send a tick a
+    stopped service never answered), the rest of the pipeline, those that hear everything
+    (so they keep the others' last messages: the recorder finishes its file), then what has
+    no bus session (the router)."""
+    clock = {s.name for s in table if s.tick == 1}
+    stages = [[s.name for s in table if s.name in clock],
+              [s.name for s in table if s.bus and s.name not in clock
+               and not s.hears_everything],
+              [s.name for s in table if s.bus and s.hears_everything],
+              [s.name for s in table if not s.bus]]
+    return [stage for stage in stages if stage]
+
+
+def check_services(wanted: Sequence[str], table: Table = PIPELINE) -> None:
+    """Refuse a service name the table does not know (a ValueError naming the known ones)."""
+    unknown = sorted(set(wanted) - set(names(table)))
+    if unknown:
+        raise ValueError(f"services: unknown {unknown}; known {list(names(table))}")
 
 
 def tick_chain(table: Table = PIPELINE) -> tuple[tuple[str, str], ...]:

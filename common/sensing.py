@@ -15,3 +15,13 @@ from typing import Literal, get_args
 Sensing = Literal["cell", "lidar"]
 #: The modes in their documented order; ``choices=`` of every ``--sensing`` flag.
 SENSING_MODES: tuple[Sensing, ...] = get_args(Sensing)
+
+
+def check_sensing(mode: str) -> Sensing:
+    """``mode`` when it is a sensing mode; else a ConfigError naming the known ones."""
+    from .errors import ConfigError
+
+    for known in SENSING_MODES:
+        if mode == known:
+            return known
+    raise ConfigError(f"sensing: unknown mode {mode!r}; known: {', '.join(SENSING_MODES)}")

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from mazebot.common.sensing import SENSING_MODES, Sensing
     from mazebot.services.launch.config import StackConfig
     from mazebot.services.launch.result import RunFailed, RunResult, read_summary
+    from mazebot.services.launch.supervise import LaunchError
     from mazebot.services.planner.base import Planner
     from mazebot.services.planner.explore import ExploreResult
 
@@ -48,11 +49,13 @@ _WHERE = {
     **dict.fromkeys(("RunResult", "RunFailed", "read_summary"),
                     "mazebot.services.launch.result"),
     "Planner": "mazebot.services.planner.base",
+    "LaunchError": "mazebot.services.launch.supervise",
     "ExploreResult": "mazebot.services.planner.explore",
 }
 
 __all__ = [
-    "SENSING_MODES", "BagError", "ConfigError", "ExploreResult", "Maze", "MazeFormatError",
+    "SENSING_MODES", "BagError", "ConfigError", "ExploreResult", "LaunchError", "Maze",
+    "MazeFormatError",
     "MazebotError", "Message", "Planner", "RunFailed", "RunResult", "Sensing", "StackConfig",
     "__version__", "explore", "generate_maze", "load_maze", "planners", "read_recording",
     "read_summary", "run", "shipped_mazes",

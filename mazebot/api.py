@@ -11,13 +11,16 @@ from __future__ import annotations
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal, NamedTuple
+from types import ModuleType
+from typing import TYPE_CHECKING, NamedTuple
 
 import msgspec
 
 from mazebot.common.errors import ConfigError, MazeFormatError
 from mazebot.common.maze import Maze
-from mazebot.common.sensing import Sensing
+from mazebot.common.sensing import Sensing, check_sensing
+from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES, BusName, Record
+from mazebot.services.planner.competition import TASKS, Task
 
 if TYPE_CHECKING:
     from mazebot.common.topics import Topic
@@ -27,9 +30,6 @@ if TYPE_CHECKING:
     from mazebot.services.planner.explore import ExploreResult
 
 MazeLike = Maze | str | Path
-Task = Literal["reach", "competition"]
-BusName = Literal["memory", "zenoh"]
-Record = Literal["full", "summary", "none"]
 
 
 def shipped_mazes() -> list[str]:
@@ -93,24 +93,23 @@ def planners() -> list[str]:
 
 def explore(maze: MazeLike | None = None, *, planner: str | Planner = "seed",
             sensing: Sensing = "cell", task: Task = "reach", diagonal: bool = False,
-            max_moves: int | None = None) -> ExploreResult:
+            max_moves: int | None = None, plans: bool = False) -> ExploreResult:
     """Explore ``maze`` on the grid, without physics: sense, plan, move one cell, replan, as
     ``mazebot explore``. ``planner`` is a name (:func:`planners`) or a
     :class:`~mazebot.services.planner.base.Planner` instance (then ``diagonal`` is its own).
-    The result is what ``mazebot explore --json`` prints."""
-    from mazebot.common.sensing import SENSING_MODES
+    ``plans``: keep every plan made (``ExploreResult.plans``; a large maze makes many).
+    The result is what ``mazebot explore --json`` prints (``--plans`` for the plans)."""
     from mazebot.services.planner.base import Planner
-    from mazebot.services.planner.explore import explore as explore_grid
+    from mazebot.services.planner.explore import explore_maze
     from mazebot.services.planner.registry import make_planner
 
-    if sensing not in SENSING_MODES:
-        raise ConfigError(f"sensing: unknown mode {sensing!r}; known: "
-                          f"{', '.join(SENSING_MODES)}")
-    if task not in ("reach", "competition"):
-        raise ConfigError(f"task: {task!r} is not 'reach' or 'competition'")
+    check_sensing(sensing)
+    if task not in TASKS:
+        raise ConfigError(f"task: {task!r} is not one of {', '.join(TASKS)}")
     true = load_maze(maze)
     p = planner if isinstance(planner, Planner) else make_planner(planner, diagonal=diagonal)
-    return explore_grid(true, p, sensing=sensing, max_moves=max_moves, task=task)
+    return explore_maze(true, p, sensing=sensing, max_moves=max_moves, task=task,
+                        plans=plans)
 
 
 def run(maze: MazeLike | None = None, *, planner: str | None = None,
@@ -140,6 +139,11 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
     from mazebot.services.launch.config import StackConfig, load_stack_config
     from mazebot.services.launch.run import out_dir, run_stack, stack_config
 
+    # Every argument is checked before anything is written.
+    if record not in RECORD_MODES:
+        raise ConfigError(f"record: {record!r} is not one of {', '.join(RECORD_MODES)}")
+    if bus not in BUS_NAMES:
+        raise ConfigError(f"bus: {bus!r} is not one of {', '.join(BUS_NAMES)}")
     folder = Path(config_dir) if config_dir is not None else None
     if isinstance(config, StackConfig):
         base = config
@@ -149,27 +153,35 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
     if folder is not None:  # the programs take their files from it (--config-dir)
         base = msgspec.structs.replace(base, config_dir=str(folder.resolve()))
     true = load_maze(maze) if maze is not None else None
+    # The services read the maze from a file: a given one as it is, else a copy (a
+    # generated or edited maze has no file of its own), beside the run when it is kept.
+    copied = true is not None and not (
+        isinstance(maze, (str, Path)) and true.source and Path(true.source).is_file())
     with tempfile.TemporaryDirectory(prefix="mazebot-maze-") as scratch:
-        run_dir = out_dir(Path(out) if out is not None else None) if record != "none" else \
-            (Path(out) if out is not None else None)
         maze_path: str | None = None
         if true is not None:
-            # The services read the maze from a file: a given one as it is, else a copy
-            # beside the run (a generated or edited maze has no file of its own).
-            source = Path(true.source) if true.source else None
-            if isinstance(maze, (str, Path)) and source is not None and source.is_file():
-                maze_path = str(source)
-            else:
-                where = run_dir if run_dir is not None else Path(scratch)
-                where.mkdir(parents=True, exist_ok=True)
-                copy = where / f"{true.name or 'maze'}.txt"
-                mazeio.save_maze(true, copy)
-                maze_path = str(copy)
+            maze_path = true.source if not copied else \
+                _save_copy(mazeio, true, Path(scratch))
         cfg = stack_config(base, config_dir=folder, maze=maze_path, planner=planner,
                            sensing=sensing, task=task, diagonal=diagonal,
                            timeout_s=timeout_s, router="auto")
-        return run_stack(cfg, run_dir, bus=bus, config_dir=folder, record=record,
-                         figures=figures, progress=progress)
+        run_dir = out_dir(Path(out) if out is not None else None) if record != "none" else \
+            (Path(out) if out is not None else None)
+        if copied and run_dir is not None and true is not None:
+            cfg = msgspec.structs.replace(cfg, maze=_save_copy(mazeio, true, run_dir))
+        result = run_stack(cfg, run_dir, bus=bus, config_dir=folder, record=record,
+                           figures=figures, progress=progress)
+    if copied and run_dir is None:
+        # Its copy was in the scratch folder, now gone: the result names no file.
+        result = msgspec.structs.replace(result, maze_path="")
+    return result
+
+
+def _save_copy(mazeio: ModuleType, maze: Maze, folder: Path) -> str:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{maze.name or 'maze'}.txt"
+    mazeio.save_maze(maze, path)
+    return str(path)
 
 
 class Message(NamedTuple):
@@ -194,6 +206,6 @@ def read_recording(path: str | Path | Iterable[str | Path], *,
     from mazebot.common.recording import iter_decoded
 
     sources = [path] if isinstance(path, (str, Path)) else list(path)
-    for _topic, record, msg in iter_decoded(sources, namespace=namespace,
-                                            topics=tuple(topics or T.TOPICS)):
+    chosen = tuple(T.TOPICS if topics is None else topics)
+    for _topic, record, msg in iter_decoded(sources, namespace=namespace, topics=chosen):
         yield Message(record.topic, record.log_time_ns, msg)

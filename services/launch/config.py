@@ -183,10 +183,10 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
     """The process graph of ``cfg`` for ``run_dir`` (nothing is started or written): one
     program per service of ``table`` (the pipeline) the stack knows, started when
     ``cfg.services`` names it."""
-    known = P.names(table)
-    unknown = set(cfg.services) - set(known)
-    if unknown:
-        raise ConfigError(f"services: unknown {sorted(unknown)}; known {list(known)}")
+    try:
+        P.check_services(cfg.services, table)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     run_dir = run_dir.resolve()
     conf_dir = cfg.config_folder()
     router = cfg.router
@@ -215,15 +215,13 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
                        *[w for k, hz in rates.items() for w in ("--sample", f"{k}={hz:g}")]]
             thinned_via = f"unixsock-stream/{sock}"
 
-    planner_flags = ["--diagonal"] if cfg.diagonal else []
-    if cfg.task != "reach":
-        planner_flags += ["--task", cfg.task]
+    flags = planner_flags(cfg)
     values: dict[str, str | list[str]] = {
         "maze": maze, "planner": cfg.planner, "sensing": cfg.sensing, "mode": cfg.mode,
         "odom": cfg.odom, "scan_hz": f"{cfg.scan_hz:g}",
         "recorder_lag_s": f"{recorder_lag_s(cfg):g}", "max_sim_s": f"{cfg.max_sim_s:g}",
         "await": ["--await", *cfg.await_services] if cfg.await_services else [],
-        "planner_flags": planner_flags, "planner_flags_text": " ".join(planner_flags),
+        "planner_flags": flags, "planner_flags_text": " ".join(flags),
         "recording": str(run_dir / "run.mcap"),
         "view_port": ["--port", str(cfg.view_port)] if cfg.view_port is not None else [],
         "router_config": str(router_conf), "router": router,
@@ -253,6 +251,12 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
                   "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
                   "--exclude", *P.never_restarted(table)]
     return StackPlan(cfg, run_dir, router, programs, crashguard, table=tuple(table))
+
+
+def planner_flags(cfg: StackConfig) -> list[str]:
+    """The planner's flags for the stack's choices, as on its command line."""
+    return (["--diagonal"] if cfg.diagonal else []) + \
+        (["--task", cfg.task] if cfg.task != "reach" else [])
 
 
 def fill(templates: tuple[str, ...], values: dict[str, str | list[str]], *,

@@ -17,16 +17,22 @@ import logging
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mazebot.services.view.live import LiveView
 
 from mazebot.common import pipeline as P
 from mazebot.common.bus import BaseBus, StopFlag
 from mazebot.common.config import deploy_path
+from mazebot.common.errors import ConfigError
 from mazebot.common.maze import Maze
 from mazebot.common.membus import MemoryBus, MemoryRouter
+from mazebot.common.threadctx import ThreadContext
 
-from .config import StackConfig, recorder_lag_s
+from .config import StackConfig, planner_flags, recorder_lag_s
 from .launcher import ServiceFailure
+from .result import BusName
 
 log = logging.getLogger("mazebot.inproc")
 
@@ -49,11 +55,6 @@ class _Worker(threading.Thread):
             log.exception("%s failed", self.service)
 
 
-def hears_everything(service: P.Service) -> bool:
-    """It keeps or shows the others' messages (recorder, view): it stops after them."""
-    return "**" in service.subscribes
-
-
 class _Context:
     """One service's :class:`~mazebot.common.pipeline.ThreadContext`."""
 
@@ -64,10 +65,9 @@ class _Context:
         self.maze = launcher.maze
         self.out = launcher.out
         self.recorder_lag_s = recorder_lag_s(launcher.cfg)
-        flags = ["--diagonal"] if launcher.cfg.diagonal else []
-        self.planner_flags = flags + (["--task", launcher.cfg.task]
-                                      if launcher.cfg.task != "reach" else [])
-        self.stop = launcher.last_stop if hears_everything(service) else launcher.first_stop
+        self.planner_flags = planner_flags(launcher.cfg)
+        # Those that hear everything stop after the others (common.pipeline.stop_stages).
+        self.stop = launcher.last_stop if service.hears_everything else launcher.first_stop
         self.handles = launcher.handles
         self._launcher = launcher
         self._say = say
@@ -97,21 +97,20 @@ class ThreadLauncher:
     """The stack's services as threads of this process, each on its own session of one
     in-memory router."""
 
-    bus_name = "memory"
+    bus_name: BusName = "memory"
 
     def __init__(self, cfg: StackConfig, out: Path, maze: Maze, *,
                  config_dir: Path | None = None, table: P.Table = P.PIPELINE) -> None:
         self.cfg = cfg
         self.out = out
         self.maze = maze
-        self.config_dir = config_dir
+        # The config folder given, else the stack config's own (as the processes get).
+        self.config_dir = config_dir or cfg.config_folder()
         self.table = tuple(table)
-        unknown = set(cfg.services) - set(P.names(self.table))
-        if unknown:
-            from mazebot.common.errors import ConfigError
-
-            raise ConfigError(f"services: unknown {sorted(unknown)}; known "
-                              f"{list(P.names(self.table))}")
+        try:
+            P.check_services(cfg.services, self.table)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
         self.router = MemoryRouter()
         #: The services stop on the first, then those that hear everything on the last.
         self.first_stop = StopFlag()
@@ -121,7 +120,7 @@ class ThreadLauncher:
         self.workers: list[_Worker] = []
 
     @property
-    def view(self) -> Any:
+    def view(self) -> LiveView | None:
         """The live view's server, when the stack has one."""
         return next((self.handles[s.name] for s in self.table if s.name in self.handles
                      and s.thinned), None)
@@ -135,11 +134,16 @@ class ThreadLauncher:
         # The monitor subscribes before any service speaks, so it misses nothing.
         bus = self.session("run")
         on_bus(bus)
-        wanted = [s for s in sorted(self.table, key=lambda s: s.priority)
+        # Those that hear everything first (nothing waits for the view: started after the
+        # clock it would miss the first ticks), then in the programs' start order.
+        wanted = [s for s in sorted(self.table, key=lambda s: (not s.hears_everything,
+                                                                s.priority))
                   if s.bus and s.name in self.cfg.services]
         # Every service is built before any thread starts: a bad config fails the start.
-        targets = [(s.name, importlib.import_module(s.module).thread(_Context(self, s, say)))
-                   for s in wanted]
+        targets: list[tuple[str, Callable[[], int]]] = []
+        for s in wanted:
+            ctx: ThreadContext = _Context(self, s, say)
+            targets.append((s.name, importlib.import_module(s.module).thread(ctx)))
         for name, target in targets:
             w = _Worker(name, target)
             self.workers.append(w)
@@ -162,7 +166,7 @@ class ThreadLauncher:
     def stop(self) -> None:
         # The clock and the services first, then those that hear everything, so they keep
         # the others' last messages (the recorder finishes the file).
-        last = {s.name for s in self.table if hears_everything(s)}
+        last = {s.name for s in self.table if s.hears_everything}
         self.first_stop.set()
         for w in self.workers:
             if w.service not in last:

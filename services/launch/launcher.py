@@ -14,6 +14,8 @@ from typing import Protocol
 
 from mazebot.common.bus import BaseBus
 
+from .result import BusName
+
 
 @dataclass(frozen=True)
 class ServiceFailure:
@@ -30,7 +32,7 @@ class ServiceFailure:
 
 class Launcher(Protocol):
     #: "zenoh" or "memory".
-    bus_name: str
+    bus_name: BusName
 
     def start(self, say: Callable[[str], None],
               on_bus: Callable[[BaseBus], None]) -> BaseBus:

@@ -16,7 +16,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import msgspec
 
@@ -31,7 +31,7 @@ from .config import StackConfig, sim_tick_ns
 from .figures import plot_run
 from .launcher import Launcher, ServiceFailure
 from .progress import LiveLine
-from .result import RunResult, encode_summary
+from .result import BusName, Record, RunResult, encode_summary
 from .summary import RunRecord, read_run, recordings, summarize
 
 if TYPE_CHECKING:
@@ -39,10 +39,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("mazebot.run")
 
-Record = Literal["full", "summary", "none"]
 #: The tick's time in a step error's text ("planner: step failed at t=3.1s: ValueError: x").
 _STEP_FAILED = re.compile(r"^\S+: step failed at t=[-\d.e+]+s: ")
-RECORD_MODES: tuple[Record, ...] = ("full", "summary", "none")
 
 
 @dataclass
@@ -63,7 +61,7 @@ class Progress:
     failure: ServiceFailure | None = None
 
 
-def make_launcher(cfg: StackConfig, out: Path, maze: Maze, *, bus: str,
+def make_launcher(cfg: StackConfig, out: Path, maze: Maze, *, bus: BusName,
                   config_dir: Path | None = None, table: P.Table = P.PIPELINE) -> Launcher:
     """The launcher of the pipeline ``table`` for ``bus``: "zenoh" (processes under
     supervisord) or "memory" (threads of this process)."""
@@ -82,7 +80,7 @@ class StackRun:
     """One run of the stack; usable from tests (start, watch, inspect, stop, finish)."""
 
     def __init__(self, cfg: StackConfig, out_dir: Path, *, quiet: bool = False,
-                 bus: str = "zenoh", config_dir: Path | None = None,
+                 bus: BusName = "zenoh", config_dir: Path | None = None,
                  record: Record = "full", table: P.Table = P.PIPELINE) -> None:
         self.cfg = cfg
         self.out = out_dir.resolve()
@@ -110,7 +108,7 @@ class StackRun:
         self._last_error: dict[str, str] = {}
 
     @property
-    def bus_name(self) -> str:
+    def bus_name(self) -> BusName:
         return self.launcher.bus_name
 
     @property
@@ -342,7 +340,7 @@ class StackRun:
         plot_run(self.maze, known, [list(c) for c in result.traversed],
                  [list(c) for c in result.shortest], self.out / "run.png",
                  trail=[(o.x_m, o.y_m) for o in rec.odoms[::5]],
-                 speed_path=[list(c) for c in result.speed_path] or None,
+                 speed_path=[list(c) for c in result.speed_path or []] or None,
                  title=f"{self.maze.name}: {result.planner}, {self.cfg.sensing} sensing, "
                        f"{result.moves} moves, {result.collisions} collisions")
         if self.seen is not None:

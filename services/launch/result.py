@@ -6,14 +6,32 @@ and the Python result have one schema; :func:`read_summary` reads a folder's bac
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import msgspec
 
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.messages import Cell
+
+#: What a run ran on: every service a thread of one process on the in-memory bus, or a
+#: process under supervisord through a zenoh router.
+BusName = Literal["memory", "zenoh"]
+BUS_NAMES: tuple[BusName, ...] = get_args(BusName)
+#: What a run writes: everything (run.mcap, summary.json, figures), the summary and its
+#: figure with no recorder, or nothing.
+Record = Literal["full", "summary", "none"]
+RECORD_MODES: tuple[Record, ...] = get_args(Record)
+Outcome = Literal["reached", "no_path", "collision", "timeout", "failed", "interrupted"]
+
+
+class Phase(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One phase of a competition run: the moves driven in it and its simulated seconds."""
+
+    moves: int
+    sim_s: float
 
 
 class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -24,8 +42,7 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
 
     #: The goal was reached with no collision (the simulator's pose in a goal cell).
     reached: bool
-    #: "reached", "no_path", "collision", "timeout", "failed" or "interrupted".
-    outcome: str
+    outcome: Outcome
     #: Cells whose centres the robot reached, in order, and their count less one.
     traversed: list[Cell]
     moves: int
@@ -53,17 +70,20 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     #: Messages recorded per key ({} when nothing was recorded).
     messages: dict[str, int]
     task: str
-    # --- the competition task's figures (defaults for "reach") -------------------------
-    proven: bool = False
-    speed_path: list[Cell] = msgspec.field(default_factory=list)
-    speed_moves: int = 0
-    speed_run_s: float = 0.0
-    #: Per phase (search, prove, return, speed_run): moves and simulated seconds.
-    phases: dict[str, dict[str, float]] = msgspec.field(default_factory=dict)
-    speed_path_m: float = 0.0
-    speed_turn_rad: float = 0.0
-    speed_bound_s: float = 0.0
-    speed_ratio: float = 0.0
+    # --- the competition task's figures (None, and absent from summary.json, for "reach";
+    # the speed run's length, turns and bound only once it has started) ----------------
+    #: No unknown wall could give a shorter path than the one over known-open edges.
+    proven: bool | None = None
+    speed_path: list[Cell] | None = None
+    speed_moves: int | None = None
+    speed_run_s: float | None = None
+    #: Per phase, in order: search, prove, return, speed_run.
+    phases: dict[str, Phase] | None = None
+    speed_path_m: float | None = None
+    speed_turn_rad: float | None = None
+    #: The speed run's time at the robot's limits, and the run's time over it.
+    speed_bound_s: float | None = None
+    speed_ratio: float | None = None
     # --- how the run went ------------------------------------------------------------------
     #: Why it ended, in words.
     message: str = ""
@@ -78,19 +98,20 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     #: The maze file run, the bus ("zenoh" or "memory"), what was recorded ("full",
     #: "summary" or "none") and the run folder ("" when nothing was kept).
     maze_path: str = ""
-    bus: str = ""
-    record: str = ""
+    bus: BusName = "memory"
+    record: Record = "full"
     out: str = ""
 
     def as_dict(self) -> dict[str, Any]:
-        """The result as ``summary.json`` holds it: plain JSON types, cells as lists."""
+        """The result as ``summary.json`` holds it: plain JSON types, cells as lists, the
+        fields that do not apply (None) left out."""
         d: dict[str, Any] = msgspec.json.decode(msgspec.json.encode(self))
-        return d
+        return {k: v for k, v in d.items() if v is not None}
 
 
 def encode_summary(result: RunResult) -> str:
     """``summary.json``'s text: the result, indented, one line per cell."""
-    text = msgspec.json.format(msgspec.json.encode(result).decode(), indent=2)
+    text = json.dumps(result.as_dict(), indent=2)
     return re.sub(r"\[\s+(-?\d+),\s+(-?\d+)\s+\]", r"[\1, \2]", text) + "\n"
 
 
@@ -110,7 +131,8 @@ def read_summary(path: str | Path) -> RunResult:
 
 
 class RunFailed(MazebotError):
-    """A run that could not go on: a service failed (or the stack could not start).
+    """A run that could not go on: a service failed (a stack that cannot start raises
+    ``LaunchError``, a bad configuration ``ConfigError``).
 
     ``service`` names it ("" when no one service is to blame), ``reason`` is its last error
     line, ``log`` the path of its log ("" when it has none), and ``result`` what the run

@@ -21,14 +21,15 @@ from typing import Any
 
 import msgspec
 
+from mazebot.common import pipeline as P
 from mazebot.common.bus import Interrupted, StopFlag, configure_logging
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.sensing import SENSING_MODES
 
 from .config import StackConfig, load_stack_config
-from .monitor import RECORD_MODES, Record, StackRun, gaps_line, recording_gaps
+from .monitor import StackRun, gaps_line, recording_gaps
 from .preflight import check_listen_free, check_maze, check_seconds
-from .result import RunFailed, RunResult
+from .result import BUS_NAMES, RECORD_MODES, BusName, Record, RunFailed, RunResult
 from .summary import competition_lines, traversal
 from .supervise import view_url_in_log
 
@@ -50,13 +51,16 @@ def stack_config(base: StackConfig | None = None, *, config_dir: Path | None = N
     if "timeout_s" in changes:
         check_seconds(changes["timeout_s"], what="timeout")
     try:
-        cfg = msgspec.structs.replace(cfg, **changes)
-        cfg.__post_init__()
-    except (TypeError, ValueError) as e:
+        # Decoded again, so every field is checked as from a file (a task, mode or sensing
+        # that is not one of its values; the limits).
+        cfg = msgspec.convert(msgspec.to_builtins(msgspec.structs.replace(cfg, **changes)),
+                              StackConfig)
+    except (TypeError, ValueError, msgspec.ValidationError) as e:
         raise ConfigError(f"stack config: {e}") from e
-    if cfg.sensing not in SENSING_MODES:
-        raise ConfigError(f"sensing: unknown mode {cfg.sensing!r}; known: "
-                          f"{', '.join(SENSING_MODES)}")
+    try:
+        P.check_services(cfg.services)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     from mazebot.services.planner.registry import PLANNERS
 
     if cfg.planner not in PLANNERS:
@@ -75,7 +79,7 @@ def without_recorder(cfg: StackConfig) -> StackConfig:
         await_services=[*(s for s in cfg.await_services if s != "recorder"), "run"])
 
 
-def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: str = "zenoh",
+def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: BusName = "zenoh",
               config_dir: Path | None = None, record: Record = "full", figures: bool = True,
               progress: bool = False, stop: StopFlag | None = None) -> RunResult:
     """One run of the stack ``cfg``: ``bus`` "zenoh" (processes under supervisord, through a
@@ -94,15 +98,15 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: str = "zenoh",
     """
     if record not in RECORD_MODES:
         raise ConfigError(f"record: {record!r} is not one of {', '.join(RECORD_MODES)}")
-    if bus not in ("zenoh", "memory"):
-        raise ConfigError(f"bus: {bus!r} is not 'zenoh' or 'memory'")
+    if bus not in BUS_NAMES:
+        raise ConfigError(f"bus: {bus!r} is not one of {', '.join(BUS_NAMES)}")
     if record != "full":
         cfg = without_recorder(cfg)
     scratch: Path | None = None
     if out is None and record == "none":
         scratch = Path(tempfile.mkdtemp(prefix="mazebot-run-"))
         out = scratch / "run"
-    keep = False  # a failed run's scratch folder stays: its logs say why
+    keep = False  # a failed run's scratch folder stays when its logs say why
     try:
         stack = StackRun(cfg, out_dir(out), bus=bus, config_dir=config_dir, record=record,
                          quiet=not progress)
@@ -119,7 +123,7 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: str = "zenoh",
         result = stack.finish(figures=figures)
         failure = stack.progress.failure
         if outcome == "failed":
-            keep = True
+            keep = bool(failure and failure.log)
             raise RunFailed(f"a service failed: {stack.progress.message}",
                             service=failure.service if failure else "",
                             reason=failure.reason if failure else stack.progress.message,
@@ -143,7 +147,7 @@ def report(result: RunResult) -> str:
              f"  time        {s.sim_time_s:.1f} s simulated in {s.wall_time_s:.1f} s wall "
              f"({s.realtime_factor:.1f}x real time, startup included)"]
     if s.task == "competition":
-        lines.append(competition_lines(msgspec.to_builtins(s)))
+        lines.append(competition_lines(s.as_dict()))
     if s.out:
         written = "run.mcap, summary.json, run.png, pid.png" if s.record == "full" else \
             "summary.json, run.png"
@@ -155,7 +159,7 @@ def report(result: RunResult) -> str:
     return "\n".join(lines)
 
 
-def run(cfg: StackConfig, out: Path | None, *, bus: str = "zenoh",
+def run(cfg: StackConfig, out: Path | None, *, bus: BusName = "zenoh",
         config_dir: Path | None = None, record: Record = "full") -> int:
     """``mazebot run``'s job: :func:`run_stack` with progress lines and the end-of-run
     lines; the exit code."""
@@ -251,6 +255,11 @@ def cli(argv: list[str]) -> int:
             check_listen_free(a.router, what="--router")
         if a.timeout is not None:
             check_seconds(a.timeout, what="--timeout")
+        from mazebot.services.planner.registry import PLANNERS
+
+        if a.planner is not None and a.planner not in PLANNERS:
+            raise MazebotError(f"--planner: unknown planner {a.planner!r}; known: "
+                               f"{', '.join(PLANNERS)}")
         if a.maze is not None:
             check_maze(Path(a.maze), what="--maze")
         cfg = stack_config(base, maze=a.maze, planner=a.planner, diagonal=a.diagonal,

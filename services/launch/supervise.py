@@ -18,6 +18,7 @@ from typing import Any
 
 from supervisor.xmlrpc import SupervisorTransport
 
+from mazebot.common import pipeline as P
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.errors import MazebotError
 from mazebot.services.view import view_line
@@ -152,15 +153,18 @@ class Supervisor:
         """Stop the programs in stages, each stage's programs at once: the simulator (the
         clock: once it is gone nothing is published into a pipeline that is stopping, and it
         cannot re-send a tick that a stopped controller never answered), the rest of the
-        pipeline, then the recorder (so it records their last messages), then the router.
+        pipeline, then the recorder and the view (so they keep their last messages), then the
+        router (common.pipeline.stop_stages).
 
         supervisord alone stops one program after the other and notices each exit only at
         its next wake-up (once a second): about a second per program."""
         rpc = self.rpc().supervisor
         procs = {p["name"]: p for p in rpc.getAllProcessInfo()}
-        last = {"sim", "recorder", "router"}
-        stages = [[n for n in procs if n == "sim"], [n for n in procs if n not in last],
-                  [n for n in procs if n == "recorder"], [n for n in procs if n == "router"]]
+        staged = P.stop_stages()
+        # Programs the table does not know stop with the rest of the pipeline.
+        known = {n for stage in staged for n in stage}
+        stages = [[n for n in stage if n in procs] for stage in staged]
+        stages[1:2] = [[*stages[1], *(n for n in procs if n not in known)]]
         for stage in stages:
             # BACKOFF too: supervisord would wait for one to start again before it shuts down.
             stopping = [n for n in stage

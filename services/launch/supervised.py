@@ -14,6 +14,7 @@ from mazebot.common.errors import MazebotError
 
 from .config import StackConfig, stack_plan
 from .launcher import ServiceFailure
+from .result import BusName
 from .supervise import LaunchError, Supervisor, view_line, view_url_in_log
 
 #: While waiting for the router: the longest connect attempt between two looks at the router
@@ -24,7 +25,7 @@ ROUTER_POLL_S = 0.25
 class SupervisedLauncher:
     """The stack's programs under a supervisord of the run folder's own."""
 
-    bus_name = "zenoh"
+    bus_name: BusName = "zenoh"
 
     def __init__(self, cfg: StackConfig, out: Path, *, table: P.Table = P.PIPELINE) -> None:
         self.cfg = cfg

@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 from mazebot.common import grid as G
 from mazebot.common.grid import Grid
@@ -49,7 +49,7 @@ Phase = Literal["search", "prove", "return", "speed_run", "done"]
 PHASES: tuple[str, ...] = ("search", "prove", "return", "speed_run")
 Strategy = Literal["home", "line"]
 Task = Literal["reach", "competition"]
-TASKS: tuple[str, ...] = ("reach", "competition")
+TASKS: tuple[Task, ...] = get_args(Task)
 
 
 def closed_copy(known: Maze) -> Maze:

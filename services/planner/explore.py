@@ -141,6 +141,15 @@ def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
                    diagonal=planner.diagonal)
 
 
+def explore_maze(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
+                 max_moves: int | None = None, task: Task = "reach",
+                 plans: bool = False) -> ExploreResult:
+    """:func:`explore` as ``mazebot explore`` and :func:`mazebot.explore` report it: every
+    plan made kept only with ``plans`` (there is one per move)."""
+    result = explore(true, planner, sensing=sensing, max_moves=max_moves, task=task)
+    return result if plans else msgspec.structs.replace(result, plans=[])
+
+
 def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
             max_moves: int | None = None, strategy: Strategy = "home") -> ExploreResult:
     """A competition run on the grid: search, prove, return, speed run, one cell per move
@@ -242,8 +251,8 @@ def report(r: ExploreResult) -> str:
 def main(args: argparse.Namespace) -> int:
     maze = load_maze(args.maze, check_reachable=False)
     planner = make_planner(args.planner, diagonal=args.diagonal)
-    result = explore(maze, planner, sensing=args.sensing, max_moves=args.max_moves,
-                     task=args.task)
+    result = explore_maze(maze, planner, sensing=args.sensing, max_moves=args.max_moves,
+                          task=args.task, plans=args.plans)
     if args.json:
         # The result as mazebot.explore() returns it, field for field.
         print(msgspec.json.encode(result).decode())
@@ -270,6 +279,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-moves", type=int, default=None,
                    help="give up after this many moves (default 4 * cells + 16)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plans", action="store_true",
+                   help="with --json, also every plan made (one per move)")
     return p
 
 
