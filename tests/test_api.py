@@ -52,23 +52,6 @@ def test_explore_agrees_with_the_cli_json_field_for_field() -> None:
     assert api.proven and api.speed_moves == api.optimal_moves == 18
 
 
-def test_the_first_example_of_docs_api_prints_what_it_says(tmp_path: Path,
-                                                          monkeypatch: pytest.MonkeyPatch
-                                                          ) -> None:
-    """The page's first code block, run as it is (the physics run on the in-memory bus,
-    nothing recorded: nothing is written in the working folder)."""
-    page = (ROOT / "docs" / "api.md").read_text()
-    block = page.split("```python\n", 1)[1].split("```", 1)[0]
-    expected = re.findall(r"print\(.*\)\s+# (.+)", block)
-    assert len(expected) == 2, block
-    monkeypatch.chdir(tmp_path)
-    printed = io.StringIO()
-    with contextlib.redirect_stdout(printed):
-        exec(compile(block, "docs/api.md", "exec"), {})
-    assert printed.getvalue().split("\n")[:2] == expected
-    assert list(tmp_path.iterdir()) == [], "record='none' wrote files"
-
-
 def test_a_summary_run_writes_its_result_as_summary_json_and_no_recording(
         tmp_path: Path) -> None:
     maze = tmp_path / "corridor.txt"
@@ -101,18 +84,22 @@ def test_bad_arguments_name_what_is_wrong(tmp_path: Path) -> None:
         mazebot.explore("seed", sensing="sonar")  # type: ignore[arg-type]
 
 
-def test_the_readme_python_example_prints_what_it_says(tmp_path: Path,
-                                                       monkeypatch: pytest.MonkeyPatch) -> None:
-    text = (ROOT / "README.md").read_text()
-    block = text.split("```python\n", 1)[1].split("```", 1)[0]
-    expected = re.findall(r"print\(.*\)\s+# (.+)", block)
+def test_the_python_example_of_the_readme_and_docs_api_prints_what_it_says(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The example both pages show (the same text), run as it is: the physics run on the
+    in-memory bus, nothing recorded, so nothing is written in the working folder."""
+    blocks = [(ROOT / page).read_text().split("```python\n", 1)[1].split("```", 1)[0]
+              for page in ("README.md", "docs/api.md")]
+    assert blocks[0] == blocks[1], "README.md and docs/api.md show different examples"
+    expected = re.findall(r"print\(.*\)\s+# (.+)", blocks[0])
     monkeypatch.chdir(tmp_path)
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
-        exec(compile(block, "README.md", "exec"), {})
+        exec(compile(blocks[0], "README.md", "exec"), {})
     lines = printed.getvalue().splitlines()
     assert lines[:1] == expected, lines
     assert len(lines) == 4 and all(ln.startswith("gen-8x8-s") for ln in lines[1:]), lines
+    assert list(tmp_path.iterdir()) == [], "record='none' wrote files"
 
 
 @pytest.mark.system

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -241,3 +242,25 @@ def test_run_cli_with_the_memory_bus_reports_the_run(tmp_path: Path) -> None:
     assert "memory bus" in proc.stdout and "reached:" in proc.stdout, proc.stdout
     assert cells(s["traversed"]) == [(0, 0), (1, 0)]
     assert not (tmp_path / "cli" / "logs").exists(), "no supervisord, no process logs"
+
+
+@pytest.mark.system
+def test_a_real_run_records_only_what_the_table_says_each_service_publishes(
+        runs: Callable[[str, str], Run]) -> None:
+    """Every key the zenoh run recorded has a publisher (or, for latched state, a server)
+    in the pipeline table (the router's access control, built from the table, refuses
+    anything else), and every service of the tick path published what the table says."""
+    from mazebot.common import pipeline as P
+
+    counts = Counter(m.topic for m in read_bag(runs("zenoh", "seed/cell").out / "run.mcap")
+                     .messages)
+    served = {k for s in P.PIPELINE for k in s.serves}  # latched state the recorder fetched
+    for key in counts:
+        if key.startswith("bot/foxglove/"):  # the recorder's own channels, not from the bus
+            continue
+        suffix = key.removeprefix("bot/")
+        assert P.publishers_of(suffix) or suffix in served, \
+            f"{key} was recorded, but no service publishes or serves it"
+    for name, suffix in P.tick_chain():
+        assert counts.get(f"bot/{suffix}", 0) > 0, f"{name} published no {suffix}"
+    assert counts.get("bot/recorder/ack", 0) > 0

@@ -1,6 +1,6 @@
 """The pipeline table (common.pipeline) is the stack's one description: a service declared
-in a table alone runs through both buses, with the rules the table gives it, and what a
-real run records is what the table says each service publishes."""
+in a table alone runs through both buses, with the rules the table gives it (what a real
+run records against the table: tests/test_pipeline.py)."""
 
 from __future__ import annotations
 
@@ -51,29 +51,6 @@ def test_a_service_declared_only_in_a_table_runs_through_either_bus(tmp_path: Pa
     odoms, heard = counts.get("bot/odom", 0), counts.get("bot/toy", 0)
     # It heard every tick but the last few (stopped with the others, before the recorder).
     assert odoms > 10 and odoms - 3 <= heard <= odoms, counts
-
-
-@pytest.mark.system
-@pytest.mark.timeout(240)
-def test_a_real_run_records_only_what_the_table_says_each_service_publishes(
-        tmp_path: Path) -> None:
-    """Every key a zenoh run recorded has a publisher (or, for latched state, a server) in
-    the table (the router's access control, built from the table, refuses anything else),
-    and every service of the tick path published what the table says it does."""
-    cfg = _corridor_cfg(tmp_path, list(ALL_SERVICES))
-    stack = StackRun(cfg, tmp_path / "run", quiet=True, bus="zenoh")  # type: ignore[arg-type]
-    assert stack.execute() == "reached", stack.progress.message
-    counts = _counts(tmp_path / "run")
-    # The recorder's own Foxglove channels are written by it, not heard on the bus.
-    bus_keys = [k for k in counts if not k.startswith("bot/foxglove/")]
-    served = {k for s in P.PIPELINE for k in s.serves}  # latched state the recorder fetched
-    for key in bus_keys:
-        suffix = key.removeprefix("bot/")
-        assert P.publishers_of(suffix) or suffix in served, \
-            f"{key} was recorded, but no service publishes or serves it"
-    for name, suffix in P.tick_chain():
-        assert counts.get(f"bot/{suffix}", 0) > 0, f"{name} published no {suffix}"
-    assert counts.get("bot/recorder/ack", 0) > 0
 
 
 def test_the_docs_hold_the_table_as_generated() -> None:

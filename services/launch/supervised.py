@@ -107,11 +107,12 @@ class SupervisedLauncher:
         for proc in self.supervisor.processes():
             name, state = proc["name"], proc["statename"]
             if state == "EXITED" and name in self.cfg.services:
-                # The crash guard restarts it after its delay; one never restarted has
-                # failed the run at once.
+                # The crash guard restarts it after its delay; one never restarted (or with
+                # no restarts allowed) has failed the run at once.
                 first = self._exited_since.setdefault(name, now)
-                if name not in P.never_restarted(self.table) and \
-                        now - first < self.cfg.restart_delay_s + 5.0:
+                restartable = self.cfg.restart_limit > 0 and \
+                    name not in P.never_restarted(self.table)
+                if restartable and now - first < self.cfg.restart_delay_s + 5.0:
                     continue
             elif state != "FATAL":
                 self._exited_since.pop(name, None)
