@@ -104,11 +104,16 @@ def _main(args: argparse.Namespace) -> int:
     return main(cfg, bus_config(args), stop=StopFlag().install())
 
 
+def node(ctx: ThreadContext) -> Node:
+    """The controller's node in a process of several services (common.pipeline)."""
+    cfg = load(ctx.config_path(), lockstep=ctx.stack.mode == "lockstep")
+    return Node(ControllerService(cfg), ctx.bus(), lockstep=cfg.lockstep, announce=False)
+
+
 def thread(ctx: ThreadContext) -> Callable[[], int]:
     """The controller as a thread of an in-process stack (common.pipeline)."""
-    cfg = load(ctx.config_path(), lockstep=ctx.stack.mode == "lockstep")
-    node = Node(ControllerService(cfg), ctx.bus(), lockstep=cfg.lockstep, announce=False)
-    return ctx.loop(node.bus, node.run)
+    n = node(ctx)
+    return ctx.loop(n.bus, n.run)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -161,14 +161,20 @@ def _run(args: argparse.Namespace) -> int:
     return main(cfg, bus_config(args), stop=StopFlag().install())
 
 
+def node(ctx: ThreadContext) -> Node:
+    """The planner's node in a process of several services (common.pipeline): on the
+    maze's geometry (its walls come from obstacles)."""
+    stack = ctx.stack
+    cfg = load(ctx.config_path(), planner=stack.planner, diagonal=stack.diagonal,
+               lockstep=stack.mode == "lockstep", task=stack.task)
+    return Node(PlannerService(cfg, ctx.maze), ctx.bus(), lockstep=cfg.lockstep,
+                announce=False, fetch_timeout_s=cfg.fetch_map_timeout_s)
+
+
 def thread(ctx: ThreadContext) -> Callable[[], int]:
     """The planner as a thread of an in-process stack (common.pipeline)."""
-    stack = ctx.stack
-    cfg = load(ctx.config_path(), maze=str(stack.maze_path()), planner=stack.planner,
-               diagonal=stack.diagonal, lockstep=stack.mode == "lockstep", task=stack.task)
-    node = Node(build(cfg), ctx.bus(), lockstep=cfg.lockstep, announce=False,
-                fetch_timeout_s=cfg.fetch_map_timeout_s)
-    return ctx.loop(node.bus, node.run)
+    n = node(ctx)
+    return ctx.loop(n.bus, n.run)
 
 
 def cli(argv: list[str] | None = None) -> int:

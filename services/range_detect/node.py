@@ -166,13 +166,18 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def node(ctx: ThreadContext) -> Node:
+    """Range detection's node in a process of several services (common.pipeline)."""
+    cfg = load(ctx.config_path(), sensing=ctx.stack.sensing,
+               lockstep=ctx.stack.mode == "lockstep")
+    return Node(build(cfg, ctx.maze), ctx.bus(), lockstep=cfg.lockstep, announce=False,
+                fetch_timeout_s=cfg.fetch_map_timeout_s)
+
+
 def thread(ctx: ThreadContext) -> Callable[[], int]:
     """Range detection as a thread of an in-process stack (common.pipeline)."""
-    stack = ctx.stack
-    cfg = load(ctx.config_path(), sensing=stack.sensing, lockstep=stack.mode == "lockstep")
-    node = Node(build(cfg, ctx.maze), ctx.bus(), lockstep=cfg.lockstep, announce=False,
-                fetch_timeout_s=cfg.fetch_map_timeout_s)
-    return ctx.loop(node.bus, node.run)
+    n = node(ctx)
+    return ctx.loop(n.bus, n.run)
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -61,6 +61,12 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     #: the services on that path leave over; it still keeps up, since the simulator waits
     #: once it lags ``recorder_lag_s`` behind. 0 = unchanged.
     nice: Annotated[int, msgspec.Meta(ge=0, le=19)] = 10
+    #: When asked to stop, keep receiving until nothing has come for this long (at most
+    #: ``drain_max_s``): the recorder stops last, but what the others sent just before
+    #: they stopped may still be on its way through the router (the lower-priority scans
+    #: of the last ticks, on a loaded machine). 0 = close at once.
+    drain_quiet_s: Annotated[float, msgspec.Meta(ge=0, le=10)] = 0.3
+    drain_max_s: Annotated[float, msgspec.Meta(ge=0, le=60)] = 3.0
 
 
 _MAZE = object()
@@ -235,6 +241,18 @@ def open_writer(cfg: RecorderConfig, out: Path, *, namespace: str,
     return writer
 
 
+def _drain(last_rx: list[float], *, quiet_s: float, max_s: float) -> None:
+    """Wait until nothing has been received for ``quiet_s`` (``last_rx[0]``, the monotonic
+    instant of the last sample), at most ``max_s``."""
+    deadline = time.monotonic() + max_s
+    while True:
+        now = time.monotonic()
+        left = quiet_s - (now - last_rx[0])
+        if left <= 0 or now >= deadline:
+            return
+        time.sleep(min(left, deadline - now))
+
+
 def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
            metadata: dict[str, str] | None = None, stop: StopFlag,
            announce: bool = True, writer: BagWriter | None = None) -> int:
@@ -256,9 +274,14 @@ def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
     thread.timing = ack_pub.timing = bus.timing
     thread.start()
     fetch_stop = threading.Event()
+    last_rx = [time.monotonic()]
+
+    def on_sample(key: str, data: bytes, _ts: int | None) -> None:
+        last_rx[0] = time.monotonic()
+        q.put((key, data), wake=key == tick_end)
+
     try:
-        bus.subscribe_raw(T.all_topics_key(bus.ns),
-                          lambda k, d, ts: q.put((k, d), wake=k == tick_end))
+        bus.subscribe_raw(T.all_topics_key(bus.ns), on_sample)
         fetcher = threading.Thread(target=_fetch_maze, name="maze-fetch", daemon=True,
                                    args=(bus, q, fetch_stop, cfg.maze_retry_s))
         fetcher.start()
@@ -274,6 +297,7 @@ def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
                                  message=f"recorder: writing {out} failed: {thread.error!r}"))
                 break
         fetch_stop.set()
+        _drain(last_rx, quiet_s=cfg.drain_quiet_s, max_s=cfg.drain_max_s)
         fetcher.join(timeout=cfg.maze_retry_s + 2.0)
     finally:
         # The session is closed: nothing more arrives. Write what is queued, then the summary.
@@ -342,7 +366,8 @@ def thread(ctx: ThreadContext) -> Callable[[], int]:
     from mazebot.common.config import load_config
 
     stack = ctx.stack
-    cfg = load_config(ctx.config_path(), RecorderConfig)
+    # The in-memory bus delivers as it publishes: nothing is on its way at the stop.
+    cfg = override(load_config(ctx.config_path(), RecorderConfig), drain_quiet_s=0.0)
     meta = {"maze": str(stack.maze_path()), "planner": stack.planner,
             "sensing": stack.sensing, "mode": stack.mode,
             "planner_flags": " ".join(ctx.planner_flags), "bus": "memory"}

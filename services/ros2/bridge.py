@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import logging
 import queue
 import threading
@@ -31,13 +32,13 @@ from typing import Any
 
 import msgspec
 
+from mazebot.common import pipeline as P
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, Bus, StopFlag, TypedPublisher
 from mazebot.common.config import deploy_path, load_config, override
 from mazebot.common.maze import Maze
 from mazebot.common.membus import MemoryBus
 from mazebot.common.messages import LaserScan, VelocityCommand
-from mazebot.common.node import Node
 from mazebot.common.service import add_bus_args, bus_config, run_cli
 
 from . import mapping as M
@@ -279,35 +280,66 @@ class Bridge:
 
 
 # ----- robot mode: the pipeline without a simulator --------------------------------------
+@dataclass(frozen=True)
+class _RobotChoices:
+    """What the services read of a stack, for a real robot: its sensing and planner, in
+    realtime (the robot's clock is the wall's)."""
+
+    sensing: str
+    planner: str
+    #: None: the planner's config decides (a robot takes no flags for them).
+    diagonal: bool | None = None
+    task: str | None = None
+    mode: str = "realtime"
+
+
+class _RobotContext:
+    """A service's :class:`~mazebot.common.threadctx.ThreadContext` in robot mode: built by
+    its module's ``node(ctx)``, run by :class:`RobotStack` (not as a thread of its own)."""
+
+    def __init__(self, service: P.Service, rc: RobotConfig, maze: Maze,
+                 bus_for: Callable[[str], BaseBus], config_dir: Path | None) -> None:
+        self.service = service
+        self.stack = _RobotChoices(sensing=rc.sensing, planner=rc.planner)
+        self.maze = maze
+        self.out = Path.cwd()
+        self.recorder_lag_s = 0.0
+        self.planner_flags: list[str] = []
+        self.stop = StopFlag()
+        self.handles: dict[str, Any] = {}
+        self._bus_for = bus_for
+        self._config_dir = config_dir
+
+    def bus(self) -> BaseBus:
+        return self._bus_for(self.service.name)
+
+    def config_path(self) -> Path:
+        return deploy_path(self.service.config, config_dir=self._config_dir)
+
+    def loop(self, bus: BaseBus, run: Callable[[StopFlag], int]) -> Callable[[], int]:
+        return lambda: run(self.stop)
+
+    def say(self, text: str) -> None:
+        print(text, flush=True)
+
+
 class RobotStack:
     """Range detection, planner and controller (realtime), and the bridge in robot mode,
     each on its own bus session from ``bus_for(name)``."""
 
     def __init__(self, cfg: BridgeConfig, bus_for: Callable[[str], BaseBus], *,
                  config_dir: Path | None = None, bridge: bool = True) -> None:
-        from mazebot.services.controller import node as controller_node
-        from mazebot.services.planner import node as planner_node
-        from mazebot.services.planner.node import PlannerService
-        from mazebot.services.range_detect import node as range_node
-
         rc = cfg.robot
         self.maze = robot_maze(rc)
-
-        def path(name: str) -> Path:
-            return deploy_path(name, config_dir=config_dir)
-
-        rcfg = range_node.load(path("range_detect.toml"), sensing=rc.sensing, lockstep=False)
-        pcfg = planner_node.load(path("planner.toml"), planner=rc.planner, lockstep=False)
-        ccfg = controller_node.load(path("controller.toml"), lockstep=False)
+        # The services that answer the tick (common.pipeline), in its order; the robot's
+        # own driver is the clock, reached through the bridge.
+        answering = [P.find(name) for name, _ in P.tick_chain()[1:]]
         self.nodes = [
-            Node(range_node.build(rcfg, self.maze), bus_for("range_detect"), lockstep=False,
-                 announce=False, fetch_timeout_s=rcfg.fetch_map_timeout_s),
-            Node(PlannerService(pcfg, self.maze), bus_for("planner"), lockstep=False,
-                 announce=False, fetch_timeout_s=pcfg.fetch_map_timeout_s),
-            Node(controller_node.ControllerService(ccfg), bus_for("controller"),
-                 lockstep=False, announce=False),
-        ]
-        self.bridge = Bridge(cfg, bus_for(SERVICE), robot_bus=bus_for("sim")) \
+            importlib.import_module(svc.module).node(
+                _RobotContext(svc, rc, self.maze, bus_for, config_dir))
+            for svc in answering]
+        clock = P.tick_chain()[0][0]
+        self.bridge = Bridge(cfg, bus_for(SERVICE), robot_bus=bus_for(clock)) \
             if bridge else None
 
     def start(self) -> None:
