@@ -12,6 +12,7 @@ Every malformed input raises :class:`common.errors.MazeFormatError` naming file,
 from __future__ import annotations
 
 import re
+import stat
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
@@ -24,6 +25,8 @@ from .maze import Maze, default_goals
 from .messages import OPEN, UNKNOWN, WALL, Cell
 
 POSTS = "o+"
+#: The largest maze file read (a 256x256 ASCII drawing is about 0.5 MB).
+MAX_MAZE_BYTES = 4 * 1024 * 1024
 _NUM_LINE = re.compile(r"^\s*(\d+)\s+(\d+)\s+([01])\s+([01])\s+([01])\s+([01])\s*$")
 
 
@@ -35,16 +38,30 @@ def seed_maze_path() -> Path:
 def load_maze(path: str | Path | None = None, *, check_reachable: bool = True) -> Maze:
     """Read a maze file in any supported format (auto-detected). ``None`` is the seed maze."""
     p = seed_maze_path() if path is None else Path(path)
-    try:
-        data = p.read_bytes()
-    except OSError as e:
-        raise MazeFormatError(f"cannot read maze file: {e.strerror}", file=str(p)) from e
+    data = read_maze_bytes(p)
     maze = parse_maze(data, filename=str(p))
     maze.name = maze.name or p.stem
     maze.source = str(p)
     if check_reachable:
         check_goal_reachable(maze, filename=str(p))
     return maze
+
+
+def read_maze_bytes(path: Path) -> bytes:
+    """A maze file's bytes: a regular file (not a device, a pipe or a folder) of at most
+    :data:`MAX_MAZE_BYTES`, whatever it claims."""
+    try:
+        st = path.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise MazeFormatError("not a regular file", file=str(path))
+        with path.open("rb") as f:
+            data = f.read(MAX_MAZE_BYTES + 1)
+    except OSError as e:
+        raise MazeFormatError(f"cannot read maze file: {e.strerror}", file=str(path)) from e
+    if len(data) > MAX_MAZE_BYTES:
+        raise MazeFormatError(f"larger than {MAX_MAZE_BYTES} bytes: not a maze file",
+                              file=str(path))
+    return data
 
 
 def parse_maze(data: bytes, *, filename: str = "<maze>") -> Maze:

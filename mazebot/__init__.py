@@ -34,7 +34,7 @@ if TYPE_CHECKING:
     from mazebot.services.launch.result import RunFailed, RunResult, read_summary
     from mazebot.services.launch.supervise import LaunchError
     from mazebot.services.planner.base import Planner
-    from mazebot.services.planner.explore import ExploreResult
+    from mazebot.services.planner.explore import ExploreResult, PlannerFailed
 
 #: public name -> the module that defines it
 _WHERE = {
@@ -50,15 +50,14 @@ _WHERE = {
                     "mazebot.services.launch.result"),
     "Planner": "mazebot.services.planner.base",
     "LaunchError": "mazebot.services.launch.supervise",
-    "ExploreResult": "mazebot.services.planner.explore",
+    **dict.fromkeys(("ExploreResult", "PlannerFailed"), "mazebot.services.planner.explore"),
 }
 
 __all__ = [
     "SENSING_MODES", "BagError", "ConfigError", "ExploreResult", "LaunchError", "Maze",
-    "MazeFormatError",
-    "MazebotError", "Message", "Planner", "RunFailed", "RunResult", "Sensing", "StackConfig",
-    "__version__", "explore", "generate_maze", "load_maze", "planners", "read_recording",
-    "read_summary", "run", "shipped_mazes",
+    "MazeFormatError", "MazebotError", "Message", "Planner", "PlannerFailed", "RunFailed",
+    "RunResult", "Sensing", "StackConfig", "__version__", "explore", "generate_maze",
+    "load_maze", "planners", "read_recording", "read_summary", "run", "shipped_mazes",
 ]
 assert set(__all__) == {"__version__", *_WHERE}, "every public name has its module"
 

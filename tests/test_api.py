@@ -175,3 +175,17 @@ def test_a_planner_that_raises_every_time_ends_the_run_at_once_naming_it(
         shutil.rmtree(log.parents[2], ignore_errors=True)
     else:
         assert e.log == ""
+
+
+def test_a_planner_that_raises_on_the_grid_is_named_in_one_error(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    with pytest.raises(mazebot.PlannerFailed,
+                       match="planner broken raised ZeroDivisionError: the broken planner"):
+        mazebot.explore("seed", planner=_BrokenPlanner())
+    _install_broken_plugin(tmp_path, monkeypatch)
+    out = subprocess.run(mazebot_cmd("explore", "--planner", "broken"), capture_output=True,
+                         text=True, env=python_env(), timeout=120)
+    assert out.returncode == 1, out
+    assert out.stderr.strip().splitlines() == [
+        "mazebot explore: planner broken raised ZeroDivisionError: the broken planner "
+        "divides by zero"], out.stderr

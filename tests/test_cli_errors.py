@@ -15,7 +15,7 @@ import pytest
 
 from mazebot.common.cli import main
 from mazebot.common.maze import Maze
-from mazebot.common.mazeio import load_maze, save_maze, seed_maze_path
+from mazebot.common.mazeio import MAX_MAZE_BYTES, load_maze, save_maze, seed_maze_path
 from mazebot.services.launch.config import StackConfig, stack_plan
 from mazebot.services.launch.preflight import check_maze
 from mazebot.sim.config import MAX_MAZE_SIDE
@@ -30,6 +30,7 @@ def bad_inputs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     save_maze(Maze.empty(MAX_MAZE_SIDE + 1, 3, fill=0, boundary=1), tmp_path / "wide.txt")
     save_maze(Maze.empty(200, 200, fill=0, boundary=1), tmp_path / "big.txt")
     (tmp_path / "binary.toml").write_bytes(bytes(range(256)))
+    (tmp_path / "huge.txt").write_bytes(b"o" * (MAX_MAZE_BYTES + 1))
     (tmp_path / "bad.toml").write_text("timeout_s = \n")
     (tmp_path / "nan.toml").write_text("timeout_s = nan\n")
     (tmp_path / "negative.toml").write_text("max_sim_s = -1.0\n")
@@ -66,6 +67,12 @@ CASES = [
                                            "PROTOCOL/HOST:PORT"),
     (["up", "--config", "binary.toml"], "binary.toml: not a TOML text file"),
     (["maze", "show", "empty.txt"], "empty.txt:1:1: empty maze file"),
+    # Not files: read without bound, they would never end.
+    (["maze", "show", "/dev/zero"], "/dev/zero:0:0: not a regular file"),
+    (["explore", "--maze", "/dev/zero"], "/dev/zero:0:0: not a regular file"),
+    (["run", "--maze", "/dev/zero"], "/dev/zero:0:0: not a regular file"),
+    (["maze", "show", "."], ".:0:0: not a regular file"),
+    (["maze", "show", "huge.txt"], f"huge.txt:0:0: larger than {MAX_MAZE_BYTES} bytes"),
     (["maze", "gen", "--width", "5", "--height", "5", "--seed", "1", "--out",
       "/nonexistent/x"], "--out /nonexistent/x: no such folder /nonexistent"),
     (["maze", "gen", "--width", "5", "--height", "5", "--seed", "1", "--out", "."],

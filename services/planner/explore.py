@@ -20,8 +20,9 @@ goal was reached, 1 when there is no path (or the move limit ran out).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -125,7 +126,8 @@ def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
             break
         if len(traversed) - 1 >= limit:
             break
-        path = planner.plan(known, cell, goals)
+        with planner_faults(planner):
+            path = planner.plan(known, cell, goals)
         if path is None:
             status = "no_path"
             break
@@ -139,6 +141,23 @@ def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
         sense(true, known, cell, sensing)
     return _result(true, known, planner, sensing, status, traversed, plans,
                    diagonal=planner.diagonal)
+
+
+@contextlib.contextmanager
+def planner_faults(planner: Planner) -> Iterator[None]:
+    """A planner that raises (a bug in it, a plugin's, say) becomes a
+    :class:`PlannerFailed` naming the planner and its exception; the traceback stays on
+    the exception's cause. Mazebot's own errors pass as they are."""
+    try:
+        yield
+    except MazebotError:
+        raise
+    except Exception as e:  # noqa: BLE001 - any bug in a planner: named, never hidden
+        raise PlannerFailed(f"planner {planner.name} raised {type(e).__name__}: {e}") from e
+
+
+class PlannerFailed(MazebotError):
+    """A planner raised while planning: a bug in it."""
 
 
 def explore_maze(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
@@ -173,7 +192,8 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
             break
         if len(traversed) - 1 >= limit:
             break
-        path = comp.plan(known, cell)
+        with planner_faults(planner):
+            path = comp.plan(known, cell)
         if path is None:
             status = "no_path"
             break
@@ -288,6 +308,9 @@ def cli(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return main(args)
+    except PlannerFailed as e:  # a bug in the planner, not bad input: the run failed
+        print(f"mazebot explore: {e}", file=sys.stderr)
+        return 1
     except MazebotError as e:
         print(f"mazebot explore: error: {e}", file=sys.stderr)
         return 2
