@@ -140,8 +140,8 @@ def report(result: RunResult) -> str:
     lines = [f"\n{s.outcome}: {s.message}",
              "  traversed   " + f"{s.moves} moves: "
              + " ".join(f"({x},{y})" for x, y in s.traversed),
-             f"  shortest    {s.shortest_moves} moves found "
-             f"(optimal with the maze known: {s.optimal_moves})",
+             f"  shortest    {s.shortest_moves} moves found, in the final map with its "
+             f"unknown walls open (optimal with the maze known: {s.optimal_moves})",
              f"  collisions  {s.collisions}; cross-track mean {s.cross_track_mean_m:.3f} m, "
              f"max {s.cross_track_max_m:.3f} m; {s.time_per_cell_mean_s:.1f} s per cell",
              f"  time        {s.sim_time_s:.1f} s simulated in {s.wall_time_s:.1f} s wall "
@@ -217,13 +217,23 @@ def cli(argv: list[str]) -> int:
                    help="config folder: its files override the shipped deploy/ files one by "
                         "one; the services get theirs from it")
     p.add_argument("--maze", default=None, help="maze file (default: the shipped seed maze)")
-    p.add_argument("--planner", default=None, help="seed | astar | dstar | floodfill")
-    p.add_argument("--diagonal", action="store_true", default=None)
+    from mazebot.services.planner.registry import planner_names
+
+    p.add_argument("--planner", default=None,
+                   help="a planner: " + ", ".join(planner_names())
+                        + " (built-in and installed plugins; default the stack's, seed)")
+    p.add_argument("--diagonal", action="store_true", default=None,
+                   help="allow diagonal moves through known-open cells (cost sqrt 2)")
     p.add_argument("--task", choices=("reach", "competition"), default=None,
                    help="reach: stop at the goal (default); competition: search, prove the "
                         "shortest path, return to the start, speed run")
-    p.add_argument("--sensing", choices=SENSING_MODES, default=None)
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
+    p.add_argument("--sensing", choices=SENSING_MODES, default=None,
+                   help="cell: the walls of the robot's cell (the seed's); lidar: also "
+                        "those the scan sees down open corridors (default the stack's, cell)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
+                   help="lockstep: the simulator steps when every service has answered "
+                        "(deterministic, as fast as the pipeline; default); realtime: on "
+                        "the wall clock")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>)")
     p.add_argument("--timeout", type=float, default=None, help="wall-clock limit, seconds")
     p.add_argument("--router", default=None,

@@ -256,7 +256,8 @@ def report(r: ExploreResult) -> str:
     else:
         lines.append(f"gave up: move limit reached after {r.moves} moves")
     if r.shortest:
-        lines.append(f"shortest path found: {_cells(r.shortest)}, {r.shortest_moves} moves")
+        lines.append(f"shortest path found: {_cells(r.shortest)}, {r.shortest_moves} moves "
+                     "(in the final map, its unknown walls open)")
     lines.append(f"optimal (whole maze known): {r.optimal_moves} moves")
     if r.task == "competition":
         lines.append("phases: " + ", ".join(f"{p} {int(v['moves'])} moves"
@@ -294,8 +295,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=TASKS, default="reach",
                    help="reach: stop at the goal (default); competition: search, prove the "
                         "shortest path, return to the start, speed run")
-    p.add_argument("--sensing", choices=SENSING_MODES, default="cell")
-    p.add_argument("--diagonal", action="store_true", help="allow diagonal moves")
+    p.add_argument("--sensing", choices=SENSING_MODES, default="cell",
+                   help="cell: the walls of the robot's cell (the seed's, default); lidar: "
+                        "also those a LIDAR sees down open corridors, 3 cells")
+    p.add_argument("--diagonal", action="store_true",
+                   help="allow diagonal moves through known-open cells (cost sqrt 2)")
     p.add_argument("--max-moves", type=int, default=None,
                    help="give up after this many moves (default 4 * cells + 16)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
