@@ -20,7 +20,7 @@ from mazebot.common.bus import StopFlag
 from mazebot.common.config import deploy_path, load_config
 from mazebot.common.mazeio import load_maze
 from mazebot.common.membus import MemoryBus, MemoryRouter
-from mazebot.common.messages import Event, encode
+from mazebot.common.messages import Event, Plan, encode
 from mazebot.common.node import Node, ServiceCore
 from mazebot.services.controller.core import ControllerConfig
 from mazebot.services.controller.node import ControllerService
@@ -217,3 +217,43 @@ def test_the_simulator_stops_stepping_at_its_simulated_time_limit_and_says_so(
     assert max(o.stamp_ns for o in rec.odoms) == 3_000_000_000, "stepped past the limit"
     said = [e for e in rec.events if e.kind == "info" and e.source == "sim"]
     assert said and "stopped stepping" in said[0].message, rec.events
+
+
+class _FuturePlanner:
+    """Puts, once the run is a few cells in, one plan stamped far in the future on the
+    planner's own key (what a valid credential could send)."""
+
+    def __init__(self, router: MemoryRouter) -> None:
+        self.as_planner = MemoryBus(router, "planner", namespace="bot")
+        self.done = False
+
+    def maybe_forge(self, plan: dict[str, object]) -> None:
+        if self.done or int(plan["stamp_ns"]) < 5_000_000_000:  # type: ignore[call-overload]
+            return
+        self.done = True
+        forged = msgspec.convert(plan, Plan)
+        self.as_planner.publisher(T.PLANNER).put(msgspec.structs.replace(
+            forged, stamp_ns=10**15, arrived=(0, 0), status="reached"))
+
+
+@pytest.mark.timeout(120)
+def test_a_plan_stamped_in_the_future_changes_neither_outcome_nor_time(tmp_path: Path) -> None:
+    maze = tmp_path / "corridor.txt"
+    maze.write_text("o---o---o---o---o\n| S           G |\no---o---o---o---o\n")
+    cfg = msgspec.structs.replace(load_stack_config(None), timeout_s=120, maze=str(maze))
+    results = []
+    for name in ("plain", "forged"):
+        stack = StackRun(cfg, tmp_path / name, quiet=True, bus="memory")
+        forger = _FuturePlanner(stack.launcher.router)
+        if name == "forged":
+            watcher = MemoryBus(stack.launcher.router, "watcher", namespace="bot")
+            watcher.subscribe_raw("bot/planner", lambda k, d, ts: forger.maybe_forge(
+                json.loads(d)))
+        assert stack.execute() == "reached", stack.progress.message
+        results.append((stack.finish(figures=False), stack.progress.ignored_messages,
+                        forger.done))
+    (plain, none_ignored, _), (forged, ignored, sent) = results
+    assert sent, "the forger never sent its plan"
+    assert (forged.outcome, forged.sim_time_s, forged.traversed) == \
+        (plain.outcome, plain.sim_time_s, plain.traversed)
+    assert (none_ignored, ignored) == (0, 1)

@@ -32,7 +32,7 @@ from .figures import plot_run
 from .launcher import Launcher, ServiceFailure
 from .progress import LiveLine
 from .result import BusName, Record, RunResult, encode_summary
-from .summary import RunRecord, read_run, recordings, summarize
+from .summary import AHEAD_NS, RunRecord, read_run, recordings, summarize
 
 if TYPE_CHECKING:
     from .supervise import Supervisor
@@ -57,6 +57,8 @@ class Progress:
     ignored_events: int = 0
     errors: int = 0
     goal_wall_s: float = 0.0
+    #: Messages stamped ahead of the simulator's clock, not believed.
+    ignored_messages: int = 0
     #: The service that failed the run (outcome "failed"), when one is to blame.
     failure: ServiceFailure | None = None
 
@@ -165,7 +167,8 @@ class StackRun:
             self.live.on_message(msg, max(len(p.arrived) - 1, 0))
             self._keep(msg)
             if isinstance(msg, Plan):
-                p.sim_s = msg.stamp_ns / 1e9
+                if not self._plausible(msg.stamp_ns):
+                    continue
                 p.status = msg.status
                 cell = (int(msg.arrived[0]), int(msg.arrived[1]))
                 if not p.arrived or p.arrived[-1] != cell:
@@ -176,10 +179,13 @@ class StackRun:
                                   f"{len(msg.path) - 1 if msg.path else '-'} to go")
                     if until_arrived is not None and len(p.arrived) >= until_arrived:
                         return ""
+            elif isinstance(msg, Odometry):
+                # Simulated time is the simulator's clock alone (its odometry), never a
+                # stamp another service put on its message.
+                self._odom = msg
+                p.sim_s = msg.stamp_ns / 1e9
                 if p.sim_s >= self.cfg.max_sim_s:
                     return self._end("timeout", f"simulated-time limit {self.cfg.max_sim_s:g}s")
-            elif isinstance(msg, Odometry):
-                self._odom = msg
                 self.last_tick_t = time.monotonic()
                 if self.first_tick_t is None:
                     self.first_tick_t = self.last_tick_t
@@ -190,6 +196,8 @@ class StackRun:
                         self._drain_plans(claim.stamp_ns)
                         return self._end("reached", claim.message)
             elif isinstance(msg, Event):
+                if not self._plausible(msg.stamp_ns):
+                    continue
                 owner = T.EVENT_OWNERS.get(msg.kind)
                 if owner is not None and msg.source != owner:
                     p.ignored_events += 1
@@ -259,19 +267,32 @@ class StackRun:
                 continue
             self._keep(msg)
 
+    def _plausible(self, stamp_ns: int) -> bool:
+        """A stamp within :data:`~.summary.AHEAD_NS` of the simulator's clock (a message of a
+        tick to come is refused, as the services refuse it); else counted and False."""
+        clock = self._odom.stamp_ns if self._odom is not None else 0
+        if stamp_ns <= clock + AHEAD_NS:
+            return True
+        self.progress.ignored_messages += 1
+        if self.progress.ignored_messages == 1:
+            log.warning("ignored a message stamped %d, ahead of the simulator's clock (%d); "
+                        "further ones are only counted", stamp_ns, clock)
+        return False
+
     def _keep(self, msg: object) -> None:
         """Keep what the summary needs when nothing is recorded (the recording is the
         source of truth otherwise)."""
         seen = self.seen
         if seen is None:
             return
-        if isinstance(msg, Plan):
+        if isinstance(msg, Plan) and self._plausible(msg.stamp_ns):
             seen.plans.append(msg)
         elif isinstance(msg, Odometry):
             seen.odoms.append(msg)
         elif isinstance(msg, WallMap):
             seen.last_map = msg
-        elif isinstance(msg, Event) and msg.source == T.EVENT_OWNERS.get(msg.kind, msg.source):
+        elif isinstance(msg, Event) and self._plausible(msg.stamp_ns) and \
+                msg.source == T.EVENT_OWNERS.get(msg.kind, msg.source):
             seen.events.append(msg)
 
     def _robot_at_goal(self, odom: Odometry, claim: Event) -> bool:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -150,8 +150,24 @@ def competition_lines(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+#: How far ahead of the simulator's clock a message may be stamped and still be believed:
+#: the services answer the tick they were given, so a plan or an event stamped later than
+#: the last odometry (plus this margin, for what arrives before that tick's odometry) was
+#: not the pipeline's answer.
+AHEAD_NS = 1_000_000_000
+
+
+def believable(rec: RunRecord) -> RunRecord:
+    """``rec`` without the plans and events stamped ahead of the simulator's clock (the
+    last recorded odometry), which a run does not believe."""
+    clock = max((o.stamp_ns for o in rec.odoms), default=0) + AHEAD_NS
+    return replace(rec, plans=[p for p in rec.plans if p.stamp_ns <= clock],
+                   events=[e for e in rec.events if e.stamp_ns <= clock])
+
+
 def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_time_s: float,
               outcome: str, diagonal: bool = False, task: str = "reach") -> dict[str, Any]:
+    rec = believable(rec)
     traversed = traversal(rec.plans)
     known = maze.unknown_copy()
     if rec.last_map is not None:
