@@ -373,6 +373,34 @@ class NoRouterError(MazebotError):
     """No router answered a bounded connect in time (the endpoint may still come up)."""
 
 
+#: What a refused session says when it had no credentials at all.
+NO_CREDENTIALS = ("none (no --credentials, no $MAZEBOT_SECRETS, no runs/stack/secrets in "
+                  "the working folder)")
+
+
+class CredentialsRefused(NoRouterError):
+    """A router listens at the endpoint but refused the session: its credentials (none, or
+    a stack's other than this router's)."""
+
+
+def _listening(endpoints: Iterable[str], *, timeout_s: float = 0.5) -> str:
+    """The first ``tcp/``/``tls/`` endpoint where something accepts a TCP connection ("" if
+    none): a router that refused a session is there, one that is missing is not."""
+    import socket
+
+    for ep in endpoints:
+        proto, _, rest = ep.partition("/")
+        host, _, port = rest.split("#", 1)[0].split("?", 1)[0].rpartition(":")
+        if proto not in ("tcp", "tls") or not port.isdigit():
+            continue
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+                return ep
+        except OSError:
+            continue
+    return ""
+
+
 class Interrupted(SystemExit):
     """A stop was asked for (a signal, or ``stop``) while the bus was still connecting.
 
@@ -446,10 +474,21 @@ class Bus(BaseBus):
                     raise MazebotError(f"{self.service}: cannot open a zenoh session to "
                                        f"{where}: {e}") from e
                 if deadline is not None and time.monotonic() >= deadline:
+                    there = _listening(self.cfg.connect)
+                    if there:
+                        from .security import find_credentials
+
+                        creds = find_credentials(self.service,
+                                                 explicit=self.cfg.credentials or "")
+                        used = str(creds) if creds else NO_CREDENTIALS
+                        what = ("this session (its credentials, or its TLS certificate)"
+                                if there.startswith("tls/") else "these credentials")
+                        raise CredentialsRefused(
+                            f"router at {there} refused {what}: {used}") from e
                     raise NoRouterError(
                         f"no zenoh router answered at {where} within "
-                        f"{self.connect_timeout_s:g} s (is `mazebot router` running there, "
-                        f"and does it know these credentials?)"
+                        f"{self.connect_timeout_s:g} s (is `mazebot router` running "
+                        f"there?)"
                     ) from e
                 if n == 0:
                     log.info("%s: no router at %s yet: retrying", self.service, where)

@@ -134,7 +134,8 @@ PIPELINE: tuple[Service, ...] = (
     Service("view", "mazebot.services.view.node", "watch the running stack live in Foxglove",
             config="view.toml", subscribes=("**",), fetches=("state/**",),
             identity="observer", optional=True, priority=50, thinned=True,
-            args=("{view_port}",)),
+            # it may start before its router: no connect timeout, as the other programs
+            args=("--connect-timeout", "0", "{view_port}")),
 )
 
 

@@ -50,6 +50,10 @@ SESSION_IDENTITY = {"status": "observer", "watch": "observer", "topic": "observe
                     **{s.name: s.bus_identity for s in PIPELINE
                        if s.bus and not s.own_identity}}
 
+#: ``mazebot up``'s default run folder (relative to the working folder): tools run beside
+#: it find the stack's credentials in its ``secrets/``.
+STACK_DIR = Path("runs/stack")
+
 #: A process given no ``--credentials`` takes ``<folder>/<identity>.cred`` from the secrets
 #: folder named here (or ``default.cred`` when it has no file of its own).
 SECRETS_ENV = "MAZEBOT_SECRETS"
@@ -274,15 +278,18 @@ def read_credentials(path: Path) -> Credentials:
 
 def find_credentials(identity: str, *, explicit: str = "") -> Path | None:
     """The credentials file of a session: ``explicit`` (``--credentials``) when it is a file;
-    else the one for ``identity`` in the folder ``explicit`` or ``$MAZEBOT_SECRETS`` (or its
-    ``default.cred``); else None (the session joins without credentials and an
-    authenticating router refuses it)."""
+    else the one for ``identity`` (or ``default.cred``) in the first folder of: ``explicit``,
+    ``$MAZEBOT_SECRETS``, ``runs/stack/secrets`` of the working folder (what ``mazebot up``
+    made, its default run folder); else None (the session joins without credentials and
+    an authenticating router refuses it)."""
     ident = SESSION_IDENTITY.get(identity, identity)
     if explicit and not Path(explicit).is_dir():
         return Path(explicit)
-    # A folder (given, or $MAZEBOT_SECRETS): one process with sessions of several
-    # identities takes each one's own file.
+    # A folder (given, or $MAZEBOT_SECRETS, or the one `mazebot up` made here): one process
+    # with sessions of several identities takes each one's own file.
     folder = explicit or os.environ.get(SECRETS_ENV, "")
+    if not folder and (STACK_DIR / "secrets").is_dir():
+        folder = str(STACK_DIR / "secrets")
     if not folder:
         return None
     for name in (ident, "default"):

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from mazebot.common.cli import main
+from mazebot.common.security import SECRETS_ENV
 from mazebot.services.launch.orphans import session_processes
 from mazebot.services.launch.run import out_dir
 from mazebot.services.launch.supervise import Supervisor
@@ -122,16 +123,25 @@ def _gone(pids: list[int], timeout_s: float) -> list[int]:
 
 
 def test_down_stops_the_orphans_of_a_killed_supervisord(tmp_path: Path,
-                                                         capsys: pytest.CaptureFixture[str]
+                                                         capsys: pytest.CaptureFixture[str],
+                                                         monkeypatch: pytest.MonkeyPatch
                                                          ) -> None:
-    run_dir = tmp_path / "stack"
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv(SECRETS_ENV, raising=False)
+    run_dir = tmp_path / "runs" / "stack"  # up's default, beside the tools
     stack = tmp_path / "stack.toml"
     view_port = free_port()
-    stack.write_text(f'router = "tcp/127.0.0.1:{free_port()}"\nview_port = {view_port}\n'
+    router = f"tcp/127.0.0.1:{free_port()}"
+    stack.write_text(f'router = "{router}"\nview_port = {view_port}\n'
                      'services = ["router", "recorder", "controller", "view"]\n')
     capsys.readouterr()
-    assert main(["up", "--config", str(stack), "--run-dir", str(run_dir)]) == 0
+    assert main(["up", "--config", str(stack)]) == 0
     assert f"live view: ws://127.0.0.1:{view_port} " in capsys.readouterr().out
+    # A tool beside the stack finds its credentials in the run folder: no flag needed.
+    assert main(["topic", "list", "--connect", router, "--window", "0.5", "--all"]) == 0, \
+        capsys.readouterr().err
+    listed = capsys.readouterr().out
+    assert "bot/odom" in listed and "controller" in listed, listed
     sup = Supervisor(run_dir)
     pids: dict[str, int] = {}
     try:

@@ -79,12 +79,13 @@ def test_a_client_without_credentials_or_with_a_wrong_password_cannot_connect(
         secure_router: str, stack_secrets: Path, tmp_path: Path,
         monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv(S.SECRETS_ENV, raising=False)
-    with pytest.raises(MazebotError, match="no zenoh router answered"):
+    # A router is there: the error says it refused, not that nobody answered.
+    with pytest.raises(MazebotError, match=r"refused these credentials: none \(no "):
         Bus(BusConfig(connect=[secure_router], namespace=NS), "hijacker",
             connect_timeout_s=0.5).__enter__()
     wrong = tmp_path / "controller.cred"
     wrong.write_text('user = "controller"\npassword = "guessed"\n')
-    with pytest.raises(MazebotError, match="no zenoh router answered"):
+    with pytest.raises(MazebotError, match=f"refused these credentials: {wrong}"):
         Bus(BusConfig(connect=[secure_router], namespace=NS, credentials=str(wrong)),
             "controller", connect_timeout_s=0.5).__enter__()
     with session(secure_router, stack_secrets, "controller") as ok:  # the right one does
@@ -253,7 +254,8 @@ def test_routers_link_over_mutual_tls_and_a_foreign_certificate_is_refused(
                             tls_root_ca=str(rogue / S.CA_CERT),
                             tls_certificate=str(rogue / "workstation.pem"),
                             tls_private_key=str(rogue / "workstation.key"))
-        with pytest.raises(MazebotError, match="no zenoh router answered"):
+        with pytest.raises(MazebotError, match=r"refused this session \(its credentials, or "
+                                               r"its TLS certificate\)"):
             Bus(foreign, "observer", connect_timeout_s=1.0).__enter__()
     finally:
         codes = [ws.stop(), robot.stop()]

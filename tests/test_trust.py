@@ -247,7 +247,7 @@ def test_a_plan_stamped_in_the_future_changes_neither_outcome_nor_time(tmp_path:
         forger = _FuturePlanner(stack.launcher.router)
         if name == "forged":
             watcher = MemoryBus(stack.launcher.router, "watcher", namespace="bot")
-            watcher.subscribe_raw("bot/planner", lambda k, d, ts: forger.maybe_forge(
+            watcher.subscribe_raw("bot/planner", lambda k, d, ts, f=forger: f.maybe_forge(
                 json.loads(d)))
         assert stack.execute() == "reached", stack.progress.message
         results.append((stack.finish(figures=False), stack.progress.ignored_messages,

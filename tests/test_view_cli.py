@@ -20,7 +20,7 @@ from mazebot.common.messages import Plan
 from mazebot.common.router import free_socket_path, parse_sample, router_config
 from mazebot.services.launch.config import load_stack_config, stack_plan, view_socket
 from mazebot.services.launch.progress import LiveLine, cells_known
-from tests.helpers import mazebot_cmd, python_env
+from tests.helpers import free_port, mazebot_cmd, python_env
 
 
 def test_the_view_program_is_known_to_the_stack_and_off_by_default(tmp_path: Path) -> None:
@@ -30,8 +30,19 @@ def test_the_view_program_is_known_to_the_stack_and_off_by_default(tmp_path: Pat
     on = msgspec.structs.replace(cfg, services=[*cfg.services, "view"], view_port=9123)
     view = {p.name: p for p in stack_plan(on, tmp_path).programs}["view"]
     assert view.command[3:5] == ["view", "--config"]
-    assert view.autostart and view.command[-2:] == ["--port", "9123"]
+    assert view.autostart and view.command[-4:] == ["--connect-timeout", "0", "--port", "9123"]
     assert "--connect" in view.command  # it joins the stack's router like any service
+
+
+def test_view_connect_gives_up_as_the_other_tools_do(capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    """A user's ``mazebot view --connect`` with no router there fails in one line (the
+    stack's own view program waits without limit: ``--connect-timeout 0``)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    assert main(["view", "--connect", endpoint, "--port", "0", "--connect-timeout",
+                 "0.5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"no zenoh router answered at {endpoint} within 0.5 s" in err[0]
 
 
 def test_mazebot_alone_prints_help_and_exits_2(capsys: pytest.CaptureFixture[str]) -> None:

@@ -117,6 +117,11 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: BusName = "zeno
                   f"{cfg.mode}, {bus} bus, task {cfg.task}; output {stack.out}", flush=True)
         try:
             stack.start()  # LaunchError (a MazebotError) when the stack cannot start
+            endpoint = getattr(stack.launcher, "endpoint", "")
+            if progress and endpoint:
+                secrets = stack.out / "secrets" if not cfg.secrets else Path(cfg.secrets)
+                print(f"  router {endpoint}; to watch: mazebot topic list --connect "
+                      f"{endpoint} --credentials {secrets}", flush=True)
             outcome = stack.watch(stop)
         finally:
             stack.stop()

@@ -21,6 +21,7 @@ from supervisor.xmlrpc import SupervisorTransport
 from mazebot.common import pipeline as P
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.errors import MazebotError
+from mazebot.common.security import STACK_DIR
 from mazebot.services.view import view_line
 
 from .config import (
@@ -36,7 +37,7 @@ from .preflight import check_listen_free, check_maze
 
 log = logging.getLogger("mazebot.launch")
 
-DEFAULT_RUN_DIR = Path("runs/stack")
+DEFAULT_RUN_DIR = STACK_DIR
 
 
 class LaunchError(MazebotError):

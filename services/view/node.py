@@ -185,13 +185,20 @@ def sampled_rates(cfg: ViewConfig, namespace: str) -> dict[str, float]:
     return {t.key(namespace): cfg.sample_hz for t in SAMPLED}
 
 
-def main(cfg: ViewConfig, bus_cfg: BusConfig) -> int:
+#: How long ``mazebot view`` waits for its router, as the other tools (0: without limit, as
+#: the programs a stack starts, which may come up before their router).
+CONNECT_TIMEOUT_S = 10.0
+
+
+def main(cfg: ViewConfig, bus_cfg: BusConfig, *,
+         connect_timeout_s: float | None = CONNECT_TIMEOUT_S) -> int:
     lower_priority(cfg.nice)
     stop = StopFlag().install()
     rates = sampled_rates(cfg, bus_cfg.namespace)
     view = start_view(cfg, namespace=bus_cfg.namespace, sampled=bool(rates))
     try:
-        bus = Bus(bus_cfg, "view", max_rate_hz=rates).__enter__()
+        bus = Bus(bus_cfg, "view", max_rate_hz=rates,
+                  connect_timeout_s=connect_timeout_s).__enter__()
     except BaseException:
         view.close()
         raise
@@ -214,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tls-cert", default=None, metavar="PEM",
                    help="certificate: serve wss:// only")
     p.add_argument("--tls-key", default=None, metavar="PEM", help="its PKCS#8 private key")
+    p.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S, metavar="S",
+                   help=f"give up when no router answers within S seconds (default "
+                        f"{CONNECT_TIMEOUT_S:g}; 0: keep trying, as under a stack)")
     return p
 
 
@@ -230,7 +240,8 @@ def load(args: argparse.Namespace) -> ViewConfig:
 def _run(args: argparse.Namespace) -> int:
     cfg = load(args)
     args.listen = None  # the bus's --listen was replaced by the WebSocket's
-    return main(cfg, bus_config(args))
+    timeout = args.connect_timeout
+    return main(cfg, bus_config(args), connect_timeout_s=timeout if timeout > 0 else None)
 
 
 def thread(ctx: ThreadContext) -> Callable[[], int]:
