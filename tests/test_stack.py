@@ -82,6 +82,7 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
     assert outcome == "reached", stack.progress.message
     assert s["collisions"] == 0
     assert cells(s["traversed"]) == expected, "a restarted service lost its place"
+    assert s["restarts"] == {"planner": 1, "range_detect": 1}, s["restarts"]
     sup_log = (out / "logs" / "supervisord.log").read_text()
     guard_log = (out / "logs" / "crashguard.log").read_text()
     for victim, pid in pids.items():

@@ -163,6 +163,9 @@ class ThreadLauncher:
     def log_of(self, service: str) -> str:
         return ""  # a thread's traceback is in this process's log
 
+    def restarts(self) -> dict[str, int]:
+        return {}  # a thread is never started again
+
     def stop(self) -> None:
         # The clock and the services first, then those that hear everything, so they keep
         # the others' last messages (the recorder finishes the file).

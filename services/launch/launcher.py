@@ -56,3 +56,7 @@ class Launcher(Protocol):
     def log_of(self, service: str) -> str:
         """The path of ``service``'s log ("" when its output is this process's own log)."""
         ...
+
+    def restarts(self) -> dict[str, int]:
+        """How often each service was started again after it died (none: not in it)."""
+        ...

@@ -345,6 +345,7 @@ class StackRun:
             wall_time_total_s=round(time.monotonic() - self.t0, 3),
             stepping_wall_s=round(self.last_tick_t - (self.first_tick_t or self.last_tick_t),
                                   3),
+            restarts=self.launcher.restarts(),
             maze_path=str(self.cfg.maze_path()), bus=self.bus_name, record=self.record,
             out=str(self.out) if self.record != "none" else "")
         if self.record == "none":

@@ -95,6 +95,8 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     recording_gaps: list[list[float]] = msgspec.field(default_factory=list)
     wall_time_total_s: float = 0.0
     stepping_wall_s: float = 0.0
+    #: How often each service was started again after it died (processes only).
+    restarts: dict[str, int] = msgspec.field(default_factory=dict)
     #: The maze file run, the bus ("zenoh" or "memory"), what was recorded ("full",
     #: "summary" or "none") and the run folder ("" when nothing was kept).
     maze_path: str = ""

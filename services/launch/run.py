@@ -30,7 +30,7 @@ from .config import StackConfig, load_stack_config
 from .monitor import StackRun, gaps_line, recording_gaps
 from .preflight import check_listen_free, check_maze, check_seconds
 from .result import BUS_NAMES, RECORD_MODES, BusName, Record, RunFailed, RunResult
-from .summary import competition_lines, traversal
+from .summary import competition_lines, recordings, traversal
 from .supervise import view_url_in_log
 
 log = logging.getLogger("mazebot.run")
@@ -154,10 +154,13 @@ def report(result: RunResult) -> str:
     if s.task == "competition":
         lines.append(competition_lines(s.as_dict()))
     if s.out:
-        written = "run.mcap, summary.json, run.png, pid.png" if s.record == "full" else \
-            "summary.json, run.png"
-        lines.append(f"  wrote       {Path(s.out) / written.split(', ')[0]}"
-                     + (", " + written.split(", ", 1)[1] if ", " in written else ""))
+        # Every recording (a restarted recorder writes run.1.mcap, ...), then the rest.
+        names = [p.name for p in recordings(Path(s.out))] if s.record == "full" else []
+        names += ["summary.json", "run.png"] + (["pid.png"] if s.record == "full" else [])
+        lines.append(f"  wrote       {Path(s.out) / names[0]}, " + ", ".join(names[1:]))
+    if s.restarts:
+        lines.append("  restarts    " + ", ".join(f"{n} {k}" for n, k in s.restarts.items())
+                     + " (died and started again by the crash guard)")
     gaps = gaps_line(s)
     if gaps:
         lines.append(gaps)

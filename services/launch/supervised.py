@@ -3,6 +3,7 @@ run's zenoh router; the monitor's session is opened as soon as the router accept
 
 from __future__ import annotations
 
+import re
 import time
 import xmlrpc.client
 from collections.abc import Callable
@@ -36,6 +37,8 @@ class SupervisedLauncher:
         self.endpoint = ""
         self._exited_since: dict[str, float] = {}
         self._view_announced = False
+        #: Each program's last start time seen (supervisord's), to notice a restart.
+        self._started: dict[str, int] = {}
 
     def start(self, say: Callable[[str], None],
               on_bus: Callable[[BaseBus], None]) -> BaseBus:
@@ -126,8 +129,21 @@ class SupervisedLauncher:
         return None
 
     def poll(self, say: Callable[[str], None]) -> None:
-        """Say where the live view serves, once its program has said so in its log (its
-        port may be chosen by the system: --view-port 0)."""
+        """Say which program was started again since the last look (a restarted service is
+        a fault the user must hear of), and where the live view serves once its program has
+        said so in its log (its port may be chosen by the system: --view-port 0)."""
+        if self.supervisor is not None:
+            try:
+                procs = self.supervisor.processes()
+            except (OSError, xmlrpc.client.Fault):
+                procs = []
+            for proc in procs:
+                name, start = proc["name"], int(proc["start"] or 0)
+                last = self._started.setdefault(name, start)
+                if start and last and start != last:
+                    say(f"  {name} died and was started again (see "
+                        f"{self.out / 'logs' / 'crashguard.log'})")
+                self._started[name] = start or last
         if self._view_announced or "view" not in self.cfg.services:
             return
         url = view_url_in_log(self.out / "logs" / "view.log")
@@ -137,6 +153,13 @@ class SupervisedLauncher:
 
     def log_of(self, service: str) -> str:
         return str(self.out / "logs" / f"{service}.log")
+
+    def restarts(self) -> dict[str, int]:
+        """How often the crash guard started each program again (its log says each time)."""
+        path = self.out / "logs" / "crashguard.log"
+        text = path.read_text(errors="replace") if path.exists() else ""
+        found = re.findall(r"crashguard: started (\S+) again", text)
+        return {name: found.count(name) for name in dict.fromkeys(found)}
 
     def stop(self) -> None:
         if self.supervisor is not None:
