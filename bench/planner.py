@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from mazebot.common.errors import MazebotError
 from mazebot.common.grid import Edge, direction_of, edge_index
 from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
@@ -158,6 +159,13 @@ def bench_size(n: int, *, discoveries: int, planners: Sequence[str], seed: int =
     return rows
 
 
+def optimal(r: ExploreResult) -> int:
+    """The optimum of a generated maze's run (a generated maze always has a path)."""
+    if r.optimal_moves is None:
+        raise MazebotError(f"{r.planner}: a generated maze without a path to the goal")
+    return r.optimal_moves
+
+
 def explore_means(count: int, *, size: int = 16, braid: float = 0.5) -> list[dict[str, Any]]:
     mazes = [generate(size, size, seed=s, braid=braid) for s in range(count)]
     out = []
@@ -167,7 +175,7 @@ def explore_means(count: int, *, size: int = 16, braid: float = 0.5) -> list[dic
             out.append({"planner": name, "sensing": sensing, "mazes": count,
                         "reached": sum(r.reached for r in rs),
                         "mean_moves": statistics.mean(r.moves for r in rs),
-                        "mean_optimal": statistics.mean(r.optimal_moves for r in rs)})
+                        "mean_optimal": statistics.mean(optimal(r) for r in rs)})
     return out
 
 
@@ -183,11 +191,11 @@ def _competition_row(name: str, label: str, mazes: Sequence[Maze],
             bad.append(m.name)
         for k in moves:
             moves[k].append(int(r.phases[k]["moves"]))
-        ratios.append(sum(int(r.phases[k]["moves"]) for k in moves) / max(r.optimal_moves, 1))
+        ratios.append(sum(int(r.phases[k]["moves"]) for k in moves) / max(optimal(r), 1))
     return {"planner": label, "strategy": strategy, "mazes": len(mazes),
             "median_ratio": statistics.median(ratios),
             "median_moves": {k: statistics.median(v) for k, v in moves.items()},
-            "median_optimal": statistics.median(r.optimal_moves for r in rs),
+            "median_optimal": statistics.median(optimal(r) for r in rs),
             "not_proven_or_not_optimal": bad}
 
 

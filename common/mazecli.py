@@ -8,11 +8,12 @@ from pathlib import Path
 
 from .errors import MazebotError
 from .mazegen import generate
-from .mazeio import load_maze, save_maze, write_ascii
+from .mazeio import load_maze, no_path_line, save_maze, write_ascii
 
 
 def show(path: Path | None) -> int:
-    maze = load_maze(path)
+    # A maze whose goal is unreachable is still shown, and said so (no_path_line).
+    maze = load_maze(path, check_reachable=False)
     print(write_ascii(maze), end="")
     path_cells = maze.shortest_path(unknown_open=False)
     print(f"name:   {maze.name}")
@@ -20,7 +21,8 @@ def show(path: Path | None) -> int:
     print(f"start:  {maze.start}")
     print(f"goals:  {' '.join(str(g) for g in maze.goals)}")
     if path_cells is None:
-        print("shortest path: none (goal unreachable)")
+        print("shortest path: none")
+        print(no_path_line("maze show", maze), file=sys.stderr)
         return 1
     print(f"shortest path: {len(path_cells) - 1} moves")
     print("  " + " ".join(f"({x},{y})" for x, y in path_cells))

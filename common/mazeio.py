@@ -319,6 +319,16 @@ def write_maz(maze: Maze) -> bytes:
 
 
 # ----- checks ---------------------------------------------------------------------------------
+#: What every command says of a maze whose goal cannot be reached (exit 1: a maze can be
+#: like that; a run on it ends with no path).
+NO_PATH = "no path: the goal cannot be reached from the start"
+
+
+def no_path_line(command: str, maze: Maze) -> str:
+    """The one line ``mazebot <command>`` ends with on a maze whose goal is unreachable."""
+    return f"mazebot {command}: {maze.source or maze.name}: {NO_PATH}"
+
+
 def check_goal_reachable(maze: Maze, *, filename: str) -> None:
     """Raise when no goal can be reached from the start through known-open edges."""
     for c in (maze.start, *maze.goals):

@@ -46,7 +46,8 @@ def test_explore_unsolvable_maze_exits_non_zero_with_a_clear_message(tmp_path: P
     assert done.returncode == 1, done.stderr
     out = json.loads(done.stdout)
     assert out["reached"] is False and out["status"] == "no_path"
-    assert "goal not reached (no_path)" in done.stderr
+    assert out["optimal_moves"] is None
+    assert "no path: the goal cannot be reached from the start" in done.stderr
 
 
 def test_explore_bad_maze_file_is_an_error_naming_the_file(
@@ -136,3 +137,27 @@ def test_unknown_sensing_is_an_error() -> None:
     corridor = Maze.empty(2, 1, fill=OPEN, boundary=WALL, goals=[(1, 0)])
     with pytest.raises(ValueError, match="unknown sensing 'sonar'"):
         sense(corridor, corridor.unknown_copy(), (0, 0), "sonar")  # type: ignore[arg-type]
+
+
+def test_an_unreachable_goal_gets_one_answer_from_every_command(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """``maze show``, ``explore`` and ``run`` say the same line and exit 1; the JSON says
+    null (not -1 or 0)."""
+    from mazebot.common.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    maze = tmp_path / "walled.txt"
+    maze.write_text("o---o---o\n| S |   |\no---o   o\n|     G |\no---o---o\n")
+    said = f": {maze}: no path: the goal cannot be reached from the start"
+    for argv, command in ((["maze", "show", str(maze)], "maze show"),
+                          (["explore", "--maze", str(maze), "--json"], "explore"),
+                          (["run", "--bus", "memory", "--maze", str(maze), "--out", "run",
+                            "--record", "summary"], "run")):
+        assert main(argv) == 1, argv
+        out, err = capsys.readouterr()
+        assert err.strip().splitlines()[-1] == f"mazebot {command}{said}", err
+        if command == "explore":
+            assert json.loads(out)["optimal_moves"] is None
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["optimal_moves"] is None and summary["outcome"] == "no_path"

@@ -133,7 +133,7 @@ def walled_goal_maze() -> Maze:
 def test_unsolvable_maze_ends_with_no_path(name: str) -> None:
     r = explore(walled_goal_maze(), make_planner(name), sensing="cell")
     assert r.status == "no_path" and not r.reached
-    assert r.optimal_moves == -1
+    assert r.optimal_moves is None
 
 
 # ----- property tests ------------------------------------------------------------------------

@@ -50,7 +50,8 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     #: the optimum with the whole maze known.
     shortest: list[Cell]
     shortest_moves: int
-    optimal_moves: int
+    #: None: the goal cannot be reached, even with the whole maze known.
+    optimal_moves: int | None
     sim_time_s: float
     #: Wall time from start to the run's end (start-up included), and its ratio.
     wall_time_s: float
@@ -106,9 +107,16 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
 
     def as_dict(self) -> dict[str, Any]:
         """The result as ``summary.json`` holds it: plain JSON types, cells as lists, the
-        fields that do not apply (None) left out."""
+        competition's fields left out where they do not apply (None); other None fields
+        are null (an unreachable goal's ``optimal_moves``)."""
         d: dict[str, Any] = msgspec.json.decode(msgspec.json.encode(self))
-        return {k: v for k, v in d.items() if v is not None}
+        return {k: v for k, v in d.items() if not (v is None and k in COMPETITION_FIELDS)}
+
+
+#: The fields only a competition run has (left out of a reach run's summary.json).
+COMPETITION_FIELDS = frozenset(("proven", "speed_path", "speed_moves", "speed_run_s", "phases",
+                                "speed_path_m", "speed_turn_rad", "speed_bound_s",
+                                "speed_ratio"))
 
 
 def encode_summary(result: RunResult) -> str:

@@ -146,7 +146,8 @@ def report(result: RunResult) -> str:
              "  traversed   " + f"{s.moves} moves: "
              + " ".join(f"({x},{y})" for x, y in s.traversed),
              f"  shortest    {s.shortest_moves} moves found, in the final map with its "
-             f"unknown walls open (optimal with the maze known: {s.optimal_moves})",
+             "unknown walls open (optimal with the maze known: "
+             f"{s.optimal_moves if s.optimal_moves is not None else 'none'})",
              f"  collisions  {s.collisions}; cross-track mean {s.cross_track_mean_m:.3f} m, "
              f"max {s.cross_track_max_m:.3f} m; {s.time_per_cell_mean_s:.1f} s per cell",
              f"  time        {s.sim_time_s:.1f} s simulated in {s.wall_time_s:.1f} s wall "
@@ -187,6 +188,12 @@ def run(cfg: StackConfig, out: Path | None, *, bus: BusName = "zenoh",
     print(report(result))
     if result.reached:
         return EXIT_REACHED
+    if result.optimal_moves is None:
+        from mazebot.common.mazeio import load_maze, no_path_line
+
+        print(no_path_line("run", load_maze(cfg.maze_path(), check_reachable=False)),
+              file=sys.stderr)
+        return EXIT_FAILED
     why = {"no_path": "no path to the goal", "collision": "the robot hit a wall",
            "timeout": "timed out"}.get(result.outcome, result.outcome)
     print(f"mazebot run: goal not reached: {why}", file=sys.stderr)

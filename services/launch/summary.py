@@ -189,7 +189,7 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
         "moves": max(len(traversed) - 1, 0),
         "shortest": [list(c) for c in shortest],
         "shortest_moves": max(len(shortest) - 1, 0),
-        "optimal_moves": max(len(optimal) - 1, 0),
+        "optimal_moves": len(optimal) - 1 if optimal else None,
         "sim_time_s": round(sim_time_s, 3),
         "wall_time_s": round(wall_time_s, 3),
         "realtime_factor": round(sim_time_s / wall_time_s, 2) if wall_time_s > 0 else 0.0,

@@ -32,7 +32,7 @@ from mazebot.common import grid
 from mazebot.common.errors import MazebotError
 from mazebot.common.grid import DIRECTION_ORDER, Grid, path_cost
 from mazebot.common.maze import Maze
-from mazebot.common.mazeio import load_maze
+from mazebot.common.mazeio import load_maze, no_path_line
 from mazebot.common.messages import OPEN, Cell
 from mazebot.common.sensing import SENSING_MODES, Sensing
 
@@ -56,7 +56,8 @@ class ExploreResult(msgspec.Struct, frozen=True, kw_only=True):
     distance_cells: float
     shortest: list[Cell]
     shortest_moves: int
-    optimal_moves: int
+    #: None: the goal cannot be reached, even with the whole maze known.
+    optimal_moves: int | None
     first_plan: list[Cell]
     plans: list[list[Cell]]
     known_edges: int
@@ -230,7 +231,7 @@ def _result(true: Maze, known: Maze, planner: Planner, sensing: Sensing, status:
         reached=status == "reached", status=status, traversed=traversed,
         moves=len(traversed) - 1, distance_cells=round(path_cost(traversed), 6),
         shortest=shortest, shortest_moves=max(len(shortest) - 1, 0),
-        optimal_moves=len(optimal) - 1 if optimal else -1,
+        optimal_moves=len(optimal) - 1 if optimal else None,
         first_plan=plans[0] if plans else [], plans=plans, known_edges=known.known_count(),
         **task_fields)
 
@@ -258,7 +259,8 @@ def report(r: ExploreResult) -> str:
     if r.shortest:
         lines.append(f"shortest path found: {_cells(r.shortest)}, {r.shortest_moves} moves "
                      "(in the final map, its unknown walls open)")
-    lines.append(f"optimal (whole maze known): {r.optimal_moves} moves")
+    lines.append("optimal (whole maze known): " + (f"{r.optimal_moves} moves"
+                                                   if r.optimal_moves is not None else "none"))
     if r.task == "competition":
         lines.append("phases: " + ", ".join(f"{p} {int(v['moves'])} moves"
                                             for p, v in r.phases.items()))
@@ -279,6 +281,9 @@ def main(args: argparse.Namespace) -> int:
         print(msgspec.json.encode(result).decode())
     else:
         print(report(result))
+    if result.optimal_moves is None:
+        print(no_path_line("explore", maze), file=sys.stderr)
+        return 1
     if not result.reached:
         print(f"mazebot explore: goal not reached ({result.status})", file=sys.stderr)
         return 1
