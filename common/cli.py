@@ -19,6 +19,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "status": ("mazebot.services.launch.supervise", "cli_status",
                "supervisor states and live services"),
     "down": ("mazebot.services.launch.supervise", "cli_down", "stop the stack"),
+    "monitor": ("mazebot.services.launch.attached", "cli",
+                "follow a stack mazebot up started, and end it with its run (its program)"),
     "certs": ("mazebot.common.security", "cli_certs",
               "a deployment's secrets: CA, host certificates, credentials, ACL"),
     "maze": ("mazebot.common.mazecli", "cli", "show or generate maze files"),

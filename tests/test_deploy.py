@@ -193,9 +193,11 @@ def test_up_print_shows_the_process_graph_without_starting_anything(tmp_path: Pa
                          capture_output=True, text=True, env=python_env(), timeout=60)
     assert out.returncode == 0, out.stderr
     lines = dict(line.split(": ", 1) for line in out.stdout.splitlines())
-    assert set(lines) == set(ALL_SERVICES)
+    # The host with the clock and the router also follows the run, and ends it (--until goal).
+    assert set(lines) == {*ALL_SERVICES, "monitor"}
     assert lines["planner"].endswith("(not on this host)")
-    assert "--await range_detect planner controller recorder" in lines["sim"]
+    assert "--await range_detect planner controller recorder run" in lines["sim"]
+    assert lines["monitor"].endswith(f"monitor --run-dir {tmp_path / 'run'}")
     assert not (tmp_path / "run").exists()
 
 

@@ -108,7 +108,9 @@ def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
             up.append((ns, run_dir))
         # The robot host's simulator is seen across the two routers once their TLS link is
         # up and every token has crossed it: status again until then (at most 10 times).
-        everyone = "alive on the bus (bot): controller, planner, range_detect, recorder, sim"
+        # ... and the robot host's run monitor (mazebot up --until goal, the default).
+        everyone = ("alive on the bus (bot): controller, planner, range_detect, recorder, run, "
+                    "sim")
         for _ in range(10):
             st = _in(ns_b, "mazebot.common.cli", "status", "--run-dir", str(run_b),
                      "--config", str(workstation), timeout=60)

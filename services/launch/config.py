@@ -17,7 +17,7 @@ import shlex
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import msgspec
 
@@ -75,6 +75,10 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     restart_limit: int = 5
     #: The live view's WebSocket port (``--view-port``); None = view.toml's.
     view_port: int | None = None
+    #: ``mazebot up``: stop the stack once the run has ended (the goal, the competition's
+    #: speed run, no path, a failure), its recording complete and summarised ("goal"), or
+    #: keep it running ("forever"). ``mazebot run`` always ends.
+    until: Literal["goal", "forever"] = "goal"
     #: Services the simulator waits for (liveliness tokens) before its first tick.
     await_services: list[str] = msgspec.field(default_factory=P.awaited)
     #: The deployment's secrets folder (``mazebot certs``: credentials, ACL, certificates);
@@ -114,6 +118,40 @@ def load_stack_config(path: Path | None, *, config_dir: Path | None = None) -> S
         if not Path(config_dir).is_dir():
             raise ConfigError(f"--config-dir {config_dir}: not a folder")
         cfg = msgspec.structs.replace(cfg, config_dir=str(Path(config_dir).resolve()))
+    return cfg
+
+
+def stack_config(base: StackConfig | None = None, *, config_dir: Path | None = None,
+                 **changes: Any) -> StackConfig:
+    """``base`` (default: the shipped ``stack.toml``, or the config folder's) with the
+    non-None ``changes`` applied and checked: a known planner, a readable maze, sane
+    limits. Raises :class:`~mazebot.common.errors.ConfigError` naming the field."""
+    cfg = base if base is not None else load_stack_config(None, config_dir=config_dir)
+    changes = {k: v for k, v in changes.items() if v is not None}
+    unknown = set(changes) - set(StackConfig.__struct_fields__)
+    if unknown:
+        raise ConfigError(f"unknown stack option(s) {sorted(unknown)}")
+    from .preflight import check_maze, check_seconds
+
+    if "timeout_s" in changes:
+        check_seconds(changes["timeout_s"], what="timeout")
+    try:
+        # Decoded again, so every field is checked as from a file (a task, mode or sensing
+        # that is not one of its values; the limits).
+        cfg = msgspec.convert(msgspec.to_builtins(msgspec.structs.replace(cfg, **changes)),
+                              StackConfig)
+    except (TypeError, ValueError, msgspec.ValidationError) as e:
+        raise ConfigError(f"stack config: {e}") from e
+    try:
+        P.check_services(cfg.services)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    from mazebot.services.planner.registry import PLANNERS
+
+    if cfg.planner not in PLANNERS:
+        raise ConfigError(f"planner: unknown planner {cfg.planner!r}; known: "
+                          f"{', '.join(PLANNERS)}")
+    check_maze(cfg.maze_path(), what="maze")
     return cfg
 
 
@@ -178,8 +216,12 @@ class StackPlan:
         return self.conf_path
 
 
+#: The program that follows a stack ``mazebot up`` started, and ends it (``until = "goal"``).
+MONITOR = "monitor"
+
+
 def stack_plan(cfg: StackConfig, run_dir: Path, *,
-               table: P.Table = P.PIPELINE) -> StackPlan:
+               table: P.Table = P.PIPELINE, monitor: bool = False) -> StackPlan:
     """The process graph of ``cfg`` for ``run_dir`` (nothing is started or written): one
     program per service of ``table`` (the pipeline) the stack knows, started when
     ``cfg.services`` names it."""
@@ -241,15 +283,22 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
                      "--credentials", str(credentials_file(secrets, svc.bus_identity))]
         return argv + fill(svc.args, values, service=svc.name)
 
+    if monitor:
+        # It must hear the run from its first tick: the simulator waits for it too.
+        values["await"] = ["--await", *cfg.await_services, "run"]
     programs = [Program(svc.name, command(svc), svc.priority, svc.name in cfg.services,
                         # never restarted: a new simulator starts again at tick 0
                         startretries=5 if svc.restart else 0, stopwaitsecs=svc.stopwaitsecs)
                 for svc in table
                 # an optional service is a program only when asked for
                 if not svc.optional or svc.name in cfg.services]
+    if monitor:
+        programs.append(Program(MONITOR, [sys.executable, "-m", P.CLI_MODULE, MONITOR,
+                                          "--run-dir", str(run_dir)], 60, True,
+                                startretries=0))
     crashguard = [sys.executable, "-m", "mazebot.services.launch.crashguard",
                   "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
-                  "--exclude", *P.never_restarted(table)]
+                  "--exclude", *P.never_restarted(table), *([MONITOR] if monitor else [])]
     return StackPlan(cfg, run_dir, router, programs, crashguard, table=tuple(table))
 
 

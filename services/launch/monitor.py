@@ -83,15 +83,16 @@ class StackRun:
 
     def __init__(self, cfg: StackConfig, out_dir: Path, *, quiet: bool = False,
                  bus: BusName = "zenoh", config_dir: Path | None = None,
-                 record: Record = "full", table: P.Table = P.PIPELINE) -> None:
+                 record: Record = "full", table: P.Table = P.PIPELINE,
+                 launcher: Launcher | None = None) -> None:
         self.cfg = cfg
         self.out = out_dir.resolve()
         self.record = record
         # An unsolvable maze is a legitimate run: it ends with no_path when the queue runs
         # empty (docs/seed.md#replanning-and-end-conditions).
         self.maze: Maze = load_maze(cfg.maze_path(), check_reachable=False)
-        self.launcher = make_launcher(cfg, self.out, self.maze, bus=bus,
-                                      config_dir=config_dir, table=table)
+        self.launcher = launcher or make_launcher(cfg, self.out, self.maze, bus=bus,
+                                                  config_dir=config_dir, table=table)
         self.quiet = quiet
         self.progress = Progress()
         self.bus: BaseBus | None = None

@@ -17,16 +17,14 @@ import sys
 import tempfile
 from datetime import datetime
 from pathlib import Path
-from typing import Any
 
 import msgspec
 
-from mazebot.common import pipeline as P
 from mazebot.common.bus import Interrupted, StopFlag, configure_logging
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.sensing import SENSING_MODES
 
-from .config import StackConfig, load_stack_config
+from .config import StackConfig, load_stack_config, stack_config
 from .monitor import StackRun, gaps_line, recording_gaps
 from .preflight import check_listen_free, check_maze, check_seconds
 from .result import BUS_NAMES, RECORD_MODES, BusName, Record, RunFailed, RunResult
@@ -36,38 +34,6 @@ from .supervise import view_url_in_log
 log = logging.getLogger("mazebot.run")
 
 EXIT_REACHED, EXIT_FAILED, EXIT_ERROR = 0, 1, 2
-
-
-def stack_config(base: StackConfig | None = None, *, config_dir: Path | None = None,
-                 **changes: Any) -> StackConfig:
-    """``base`` (default: the shipped ``stack.toml``, or the config folder's) with the
-    non-None ``changes`` applied and checked: a known planner, a readable maze, sane
-    limits. Raises :class:`~mazebot.common.errors.ConfigError` naming the field."""
-    cfg = base if base is not None else load_stack_config(None, config_dir=config_dir)
-    changes = {k: v for k, v in changes.items() if v is not None}
-    unknown = set(changes) - set(StackConfig.__struct_fields__)
-    if unknown:
-        raise ConfigError(f"unknown stack option(s) {sorted(unknown)}")
-    if "timeout_s" in changes:
-        check_seconds(changes["timeout_s"], what="timeout")
-    try:
-        # Decoded again, so every field is checked as from a file (a task, mode or sensing
-        # that is not one of its values; the limits).
-        cfg = msgspec.convert(msgspec.to_builtins(msgspec.structs.replace(cfg, **changes)),
-                              StackConfig)
-    except (TypeError, ValueError, msgspec.ValidationError) as e:
-        raise ConfigError(f"stack config: {e}") from e
-    try:
-        P.check_services(cfg.services)
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
-    from mazebot.services.planner.registry import PLANNERS
-
-    if cfg.planner not in PLANNERS:
-        raise ConfigError(f"planner: unknown planner {cfg.planner!r}; known: "
-                          f"{', '.join(PLANNERS)}")
-    check_maze(cfg.maze_path(), what="maze")
-    return cfg
 
 
 def without_recorder(cfg: StackConfig) -> StackConfig:

@@ -16,12 +16,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import msgspec
 from supervisor.xmlrpc import SupervisorTransport
 
 from mazebot.common import pipeline as P
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.errors import MazebotError
 from mazebot.common.security import STACK_DIR
+from mazebot.common.sensing import SENSING_MODES
+from mazebot.services.planner.competition import TASKS
 from mazebot.services.view import view_line
 
 from .config import (
@@ -30,6 +33,7 @@ from .config import (
     connectable,
     load_stack_config,
     secrets_folder,
+    stack_config,
     stack_plan,
 )
 from .orphans import session_processes, stop_orphans, supervisord_session
@@ -150,7 +154,7 @@ class Supervisor:
         line = " ".join(lines[first:])
         return line if len(line) <= 400 else line[:397] + "..."
 
-    def stop_stages(self, *, timeout_s: float = 30.0) -> None:
+    def stop_stages(self, *, timeout_s: float = 30.0, exclude: tuple[str, ...] = ()) -> None:
         """Stop the programs in stages, each stage's programs at once: the simulator (the
         clock: once it is gone nothing is published into a pipeline that is stopping, and it
         cannot re-send a tick that a stopped controller never answered), the rest of the
@@ -160,7 +164,7 @@ class Supervisor:
         supervisord alone stops one program after the other and notices each exit only at
         its next wake-up (once a second): about a second per program."""
         rpc = self.rpc().supervisor
-        procs = {p["name"]: p for p in rpc.getAllProcessInfo()}
+        procs = {p["name"]: p for p in rpc.getAllProcessInfo() if p["name"] not in exclude}
         staged = P.stop_stages()
         # Programs the table does not know stop with the rest of the pipeline.
         known = {n for stage in staged for n in stage}
@@ -232,15 +236,27 @@ def cli_up(argv: list[str]) -> int:
                    help="run only these programs on this host (multi-host)")
     p.add_argument("--print", action="store_true",
                    help="print the programs and their command lines and exit")
+    p.add_argument("--maze", default=None, help="maze file (default: the stack config's)")
+    p.add_argument("--planner", default=None, help="a planner (mazebot run --help)")
+    p.add_argument("--sensing", choices=SENSING_MODES, default=None)
+    p.add_argument("--task", choices=TASKS, default=None)
+    p.add_argument("--diagonal", action="store_true", default=None)
+    p.add_argument("--until", choices=("goal", "forever"), default=None,
+                   help="goal (default): once the run has ended, stop the programs (the "
+                        "recording complete, summary.json written) and keep supervisord up "
+                        "for mazebot status; forever: keep the stack running")
     a = p.parse_args(argv)
     try:
-        cfg = load_stack_config(a.config, config_dir=a.config_dir)
-        if a.services:
-            import msgspec
-
-            cfg = msgspec.structs.replace(cfg, services=a.services)
+        if a.maze is not None and not Path(a.maze).is_file():
+            raise MazebotError(f"--maze: no such file {a.maze}")
+        cfg = stack_config(load_stack_config(a.config, config_dir=a.config_dir),
+                           services=a.services or None, maze=a.maze, planner=a.planner,
+                           sensing=a.sensing, task=a.task, diagonal=a.diagonal,
+                           until=a.until)
         run_dir = a.run_dir.resolve()
-        plan = stack_plan(cfg, run_dir)
+        # The run is followed and ended here when this host has its clock and router.
+        monitor = cfg.until == "goal" and {"sim", "router"} <= set(cfg.services)
+        plan = stack_plan(cfg, run_dir, monitor=monitor)
         if a.print:
             print_graph(plan)
             return 0
@@ -263,6 +279,9 @@ def cli_up(argv: list[str]) -> int:
         check_maze(cfg.maze_path(), what="maze")
         plan.write()
         (run_dir / "router.endpoint").write_text(plan.connect + "\n")
+        (run_dir / "stack.json").write_bytes(msgspec.json.encode(cfg))
+        for old in ("summary.json", "run.mcap"):  # an earlier run's, not this one's
+            (run_dir / old).unlink(missing_ok=True)
         sup.start(foreground=False)
         try:
             sup.wait_running(list(cfg.services), timeout_s=30)
@@ -271,6 +290,9 @@ def cli_up(argv: list[str]) -> int:
             raise
         print(f"stack up: {', '.join(cfg.services)}; logs in {run_dir / 'logs'}; "
               f"supervisorctl -c {plan.conf_path} status")
+        if monitor:
+            print(f"it stops once the run has ended (--until goal): mazebot status "
+                  f"--run-dir {a.run_dir} shows the outcome")
         if "view" in cfg.services:
             url = wait_view_url(run_dir / "logs" / "view.log", timeout_s=10)
             print(view_line(url) if url
@@ -325,6 +347,12 @@ def cli_status(argv: list[str]) -> int:
         return 1
     for proc in procs:
         print(f"{proc['name']:<13} {proc['statename']:<9} {proc['description']}")
+    for line in run_lines(a.run_dir.resolve()):
+        print(line)
+    services = {s.name for s in P.PIPELINE}
+    if not any(p["statename"] in ("RUNNING", "STARTING") and p["name"] in services
+               for p in procs):
+        return 0  # the run has ended and its services are stopped: no bus to ask
     cfg = load_stack_config(a.config)
     saved = a.run_dir.resolve() / "router.endpoint"  # what `mazebot up` resolved
     endpoint = saved.read_text().strip() if saved.exists() else connectable(cfg.router)
@@ -343,6 +371,27 @@ def cli_status(argv: list[str]) -> int:
     return 0
 
 
+def run_lines(run_dir: Path) -> list[str]:
+    """What ``mazebot status`` says of the run: its outcome once it has ended (the
+    monitor's summary.json), and the recording's size."""
+    lines = []
+    summary = run_dir / "summary.json"
+    if summary.exists():
+        from .result import read_summary
+
+        s = read_summary(summary)
+        phase = f", phases {', '.join(s.phases)}" if s.phases else ""
+        lines.append(f"run: {s.outcome}: {s.moves} moves, {s.sim_time_s:.1f} s simulated"
+                     f"{phase}; {s.message}")
+    elif (run_dir / "stack.json").exists():
+        lines.append("run: going on (no outcome yet)")
+    mcaps = sorted(run_dir.glob("run*.mcap"))
+    if mcaps:
+        size = sum(p.stat().st_size for p in mcaps)
+        lines.append(f"recording: {', '.join(p.name for p in mcaps)}, {size / 1e6:.1f} MB")
+    return lines
+
+
 def cli_down(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="mazebot down")
     p.add_argument("--run-dir", type=Path, default=DEFAULT_RUN_DIR)
@@ -351,6 +400,7 @@ def cli_down(argv: list[str]) -> int:
     sup = Supervisor(run_dir)
     sid = supervisord_session(run_dir)
     running: list[str] = []
+    stopped = False
     if sup.socket.exists():
         try:
             running = [p["name"] for p in sup.processes()
@@ -359,6 +409,8 @@ def cli_down(argv: list[str]) -> int:
             sup.socket.unlink(missing_ok=True)  # a supervisord that is gone left it
         else:
             sup.shutdown()
+            stopped = True
+            # With --until goal the programs stopped when the run ended: only supervisord.
             print(f"stack down: stopped {', '.join(running) or 'no running program'} "
                   f"and supervisord")
     # Programs left behind by a supervisord that was killed (or that missed them).
@@ -371,7 +423,7 @@ def cli_down(argv: list[str]) -> int:
             print(f"mazebot down: still running: {', '.join(map(str, left))}",
                   file=sys.stderr)
             return 1
-    elif not running and not sup.socket.exists():
+    elif not stopped and not sup.socket.exists():
         if sid is None or not (run_dir / "supervisord.pid").exists():
             print(f"mazebot down: no stack running in {a.run_dir}", file=sys.stderr)
             return 1
