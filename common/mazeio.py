@@ -35,6 +35,22 @@ def seed_maze_path() -> Path:
     return Path(str(resources.files("mazebot.common") / "mazes" / "seed.txt"))
 
 
+def shipped_maze_names() -> list[str]:
+    """The mazes that ship with mazebot, by name (``seed``, ...)."""
+    folder = resources.files("mazebot.common") / "mazes"
+    return sorted(p.name[:-4] for p in folder.iterdir() if p.name.endswith(".txt"))
+
+
+def maze_file(name_or_path: str | Path) -> Path:
+    """A maze given on a command line: a file, else the shipped maze of that name (a file of
+    that name wins)."""
+    p = Path(name_or_path)
+    if not p.exists() and isinstance(name_or_path, str) and \
+            name_or_path in shipped_maze_names():
+        return seed_maze_path().with_name(f"{name_or_path}.txt")
+    return p
+
+
 def load_maze(path: str | Path | None = None, *, check_reachable: bool = True) -> Maze:
     """Read a maze file in any supported format (auto-detected). ``None`` is the seed maze."""
     p = seed_maze_path() if path is None else Path(path)

@@ -34,10 +34,9 @@ MazeLike = Maze | str | Path
 
 def shipped_mazes() -> list[str]:
     """The names of the mazes that ship with mazebot (``"seed"``, ...)."""
-    from importlib import resources
+    from mazebot.common.mazeio import shipped_maze_names
 
-    folder = resources.files("mazebot.common") / "mazes"
-    return sorted(p.name[:-4] for p in folder.iterdir() if p.name.endswith(".txt"))
+    return shipped_maze_names()
 
 
 def load_maze(maze: MazeLike | None = None, *, check_reachable: bool = False) -> Maze:
@@ -62,9 +61,7 @@ def load_maze(maze: MazeLike | None = None, *, check_reachable: bool = False) ->
         if check_reachable:
             mazeio.check_goal_reachable(parsed, filename="<text>")
         return parsed
-    path = Path(maze)
-    if not path.exists() and isinstance(maze, str) and maze in shipped_mazes():
-        path = mazeio.seed_maze_path().with_name(f"{maze}.txt")
+    path = mazeio.maze_file(maze)
     if not path.exists():
         raise MazeFormatError(f"no such maze file, and not a shipped maze "
                               f"({', '.join(shipped_mazes())})", file=str(maze))

@@ -161,3 +161,11 @@ def test_an_unreachable_goal_gets_one_answer_from_every_command(
             assert json.loads(out)["optimal_moves"] is None
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["optimal_moves"] is None and summary["outcome"] == "no_path"
+
+
+def test_a_shipped_maze_is_named_on_the_command_line(capsys: pytest.CaptureFixture[str],
+                                                     tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # no file called "seed" here
+    assert cli(["--maze", "seed", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["moves"] == 30

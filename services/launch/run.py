@@ -22,6 +22,7 @@ import msgspec
 
 from mazebot.common.bus import Interrupted, StopFlag, configure_logging
 from mazebot.common.errors import ConfigError, MazebotError
+from mazebot.common.mazeio import maze_file
 from mazebot.common.sensing import SENSING_MODES
 
 from .config import StackConfig, load_stack_config, stack_config
@@ -197,7 +198,8 @@ def cli(argv: list[str]) -> int:
     p.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
                    help="config folder: its files override the shipped deploy/ files one by "
                         "one; the services get theirs from it")
-    p.add_argument("--maze", default=None, help="maze file (default: the shipped seed maze)")
+    p.add_argument("--maze", default=None,
+                   help="maze file, or a shipped maze's name (default: seed)")
     from mazebot.services.planner.registry import planner_names
 
     p.add_argument("--planner", default=None,
@@ -237,8 +239,10 @@ def cli(argv: list[str]) -> int:
     configure_logging(a.log_level)
     try:
         base = load_stack_config(a.config, config_dir=a.config_dir)
-        if a.maze is not None and not Path(a.maze).exists():
-            raise MazebotError(f"--maze: no such file {a.maze}")
+        if a.maze is not None:
+            a.maze = str(maze_file(a.maze))  # a file, or a shipped maze's name
+            if not Path(a.maze).exists():
+                raise MazebotError(f"--maze: no such file {a.maze}")
         services = None
         if a.view or a.view_port is not None:
             services = [*base.services, *(["view"] if "view" not in base.services else [])]

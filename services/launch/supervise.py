@@ -22,6 +22,7 @@ from supervisor.xmlrpc import SupervisorTransport
 from mazebot.common import pipeline as P
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.errors import MazebotError
+from mazebot.common.mazeio import maze_file
 from mazebot.common.security import STACK_DIR
 from mazebot.common.sensing import SENSING_MODES
 from mazebot.services.planner.competition import TASKS
@@ -247,8 +248,10 @@ def cli_up(argv: list[str]) -> int:
                         "for mazebot status; forever: keep the stack running")
     a = p.parse_args(argv)
     try:
-        if a.maze is not None and not Path(a.maze).is_file():
-            raise MazebotError(f"--maze: no such file {a.maze}")
+        if a.maze is not None:
+            a.maze = str(maze_file(a.maze))  # a file, or a shipped maze's name
+            if not Path(a.maze).is_file():
+                raise MazebotError(f"--maze: no such file {a.maze}")
         cfg = stack_config(load_stack_config(a.config, config_dir=a.config_dir),
                            services=a.services or None, maze=a.maze, planner=a.planner,
                            sensing=a.sensing, task=a.task, diagonal=a.diagonal,

@@ -23,7 +23,6 @@ import argparse
 import contextlib
 import sys
 from collections.abc import Iterator, Sequence
-from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -32,7 +31,7 @@ from mazebot.common import grid
 from mazebot.common.errors import MazebotError
 from mazebot.common.grid import DIRECTION_ORDER, Grid, path_cost
 from mazebot.common.maze import Maze
-from mazebot.common.mazeio import load_maze, no_path_line
+from mazebot.common.mazeio import load_maze, maze_file, no_path_line
 from mazebot.common.messages import OPEN, Cell
 from mazebot.common.sensing import SENSING_MODES, Sensing
 
@@ -272,7 +271,8 @@ def report(r: ExploreResult) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    maze = load_maze(args.maze, check_reachable=False)
+    maze = load_maze(maze_file(args.maze) if args.maze is not None else None,
+                     check_reachable=False)
     planner = make_planner(args.planner, diagonal=args.diagonal)
     result = explore_maze(maze, planner, sensing=args.sensing, max_moves=args.max_moves,
                           task=args.task, plans=args.plans)
@@ -292,8 +292,9 @@ def main(args: argparse.Namespace) -> int:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mazebot explore", description=__doc__.split("\n\n")[0])
-    p.add_argument("--maze", type=Path, default=None,
-                   help="maze file (ASCII, mms num or .maz); default the seed maze")
+    p.add_argument("--maze", default=None,
+                   help="maze file (ASCII, mms num or .maz) or a shipped maze's name "
+                        "(seed); default the seed maze")
     p.add_argument("--planner", default="seed",
                    help="a planner name: " + ", ".join(planner_names())
                         + " or one a plugin registers (docs/planners.md)")
