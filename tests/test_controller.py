@@ -349,3 +349,17 @@ def test_command_round_trips_as_velocity_command() -> None:
     assert msgspec.structs.asdict(msg) == {"stamp_ns": 42, "linear_mps": 0.1,
                                            "angular_radps": -0.2, "distance_error_m": 0.7,
                                            "heading_error_rad": 0.3}
+
+
+def test_cross_track_is_measured_against_the_segment_driven_across_a_mid_move_replan() -> None:
+    """A replan turns the waypoint from east to north while the robot is still at its start
+    cell: the segment driven starts at the cell it departed, not at the old waypoint (which
+    read as 0.7 m off track, though the robot is on its line)."""
+    def plan(stamp: int, wx: float, wy: float) -> Plan:
+        return Plan(stamp_ns=stamp, status="exploring", path=[(0, 0), (1, 0)], next_x_m=wx,
+                    next_y_m=wy, planner="test", cell=(0, 0), arrived=(0, 0))
+
+    plans = [plan(0, 1.5, 0.5), plan(1, 0.5, 1.5), plan(2, 0.5, 1.5)]
+    odoms = [Odometry(stamp_ns=k, x_m=0.52, y_m=0.5 + 0.1 * k, yaw_rad=0.0) for k in range(3)]
+    xt = cross_track(odoms, plans)
+    assert len(xt.errors_m) == 3 and xt.max_m == pytest.approx(0.02, abs=1e-9), xt

@@ -198,6 +198,8 @@ def test_diagonal_moves_through_known_cells_cut_the_run_without_touching_a_wall(
     assert all(max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1 for a, b in steps), steps
     assert s["moves"] < 18 and s["shortest_moves"] <= s["moves"], s
     assert s["planner"] == "astar+diagonal"
+    # Measured against the segment driven, a replan mid-move does not read as a cell off.
+    assert s["cross_track_max_m"] <= 0.15, s["cross_track_max_m"]
 
 
 @pytest.mark.timeout(120)

@@ -1,9 +1,11 @@
 """Tracking figures of a run, from its ``odom`` and ``planner`` messages (pure, no I/O).
 
 Cross-track error: at each tick while the plan is ``exploring``, the distance from the robot
-to the straight segment from the previous waypoint to the current one (both cell centres, as
-the planner hands them over). Ticks before the first waypoint change have no segment and are
-skipped. Time per cell: simulation time between successive changes of ``Plan.arrived``.
+to the segment it is driving: from the centre of the cell it departed (``Plan.arrived``) to
+the plan's waypoint. A replan that changes the waypoint mid-move changes the segment's end,
+never its start (measured against the previous waypoint instead, one replan read as the
+robot being a cell off its track). Ticks at the departed cell's centre itself (waypoint
+there) are skipped. Time per cell: simulation time between successive changes of ``Plan.arrived``.
 """
 
 from __future__ import annotations
@@ -33,22 +35,29 @@ class CrossTrack(msgspec.Struct, frozen=True, kw_only=True):
         return max(self.errors_m, default=0.0)
 
 
-def cross_track(odoms: Iterable[Odometry], plans: Iterable[Plan]) -> CrossTrack:
+def driven_segment(plan: Plan, *, cell_size_m: float = 1.0
+                   ) -> tuple[float, float, float, float] | None:
+    """``(x0, y0, x1, y1)``: from the centre of the cell the robot departed to the plan's
+    waypoint (m, map frame); None when the waypoint is that centre (no segment)."""
+    x0, y0 = ((plan.arrived[0] + 0.5) * cell_size_m, (plan.arrived[1] + 0.5) * cell_size_m)
+    if math.hypot(plan.next_x_m - x0, plan.next_y_m - y0) <= 1e-6:
+        return None
+    return x0, y0, plan.next_x_m, plan.next_y_m
+
+
+def cross_track(odoms: Iterable[Odometry], plans: Iterable[Plan], *,
+                cell_size_m: float = 1.0) -> CrossTrack:
     """Cross-track error of each tick that has both an odometry and a plan (joined by stamp)."""
     by_stamp = {o.stamp_ns: o for o in odoms}
     stamps: list[int] = []
     errors: list[float] = []
-    current: tuple[float, float] | None = None
-    previous: tuple[float, float] | None = None
     for plan in sorted(plans, key=lambda p: p.stamp_ns):
-        wp = (plan.next_x_m, plan.next_y_m)
-        if current is None or math.hypot(wp[0] - current[0], wp[1] - current[1]) > 1e-6:
-            previous, current = current, wp
         odom = by_stamp.get(plan.stamp_ns)
-        if odom is None or previous is None or plan.status != "exploring":
+        segment = driven_segment(plan, cell_size_m=cell_size_m)
+        if odom is None or segment is None or plan.status != "exploring":
             continue
         stamps.append(plan.stamp_ns)
-        errors.append(cross_track_m(*previous, *current, odom.x_m, odom.y_m))
+        errors.append(cross_track_m(*segment, odom.x_m, odom.y_m))
     return CrossTrack(stamps_ns=stamps, errors_m=errors)
 
 

@@ -180,7 +180,7 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
     goal = next((e for e in rec.events if e.kind == "goal_reached"), None)
     end_ns = goal.stamp_ns if goal else (rec.odoms[-1].stamp_ns if rec.odoms else 0)
     sim_time_s = end_ns / 1e9
-    xt = cross_track(rec.odoms, rec.plans)
+    xt = cross_track(rec.odoms, rec.plans, cell_size_m=maze.cell_size_m)
     per_cell = time_per_cell_s(rec.plans)
     out = {
         "reached": goal is not None and collisions == 0,

@@ -59,6 +59,7 @@ from mazebot.common.messages import (
     json_schema,
 )
 from mazebot.services.controller.core import cross_track_m
+from mazebot.services.controller.metrics import driven_segment
 
 #: base_link's height above the floor: the wheel axle (docs/conventions.md, sim/robot.py;
 #: not imported from there, which would load pybullet).
@@ -272,8 +273,6 @@ class FoxgloveScene:
         self._odom_count = 0
         self._odoms: dict[int, Odometry] = {}
         self._cmd: VelocityCommand | None = None
-        self._waypoints: tuple[tuple[float, float] | None, tuple[float, float] | None] = (
-            None, None)
         self._arrived: Cell | None = None
         self.moves = 0
         self.last_stamp_ns = 0
@@ -380,11 +379,6 @@ class FoxgloveScene:
         return out
 
     def _status(self, msg: Plan) -> Derived | None:
-        wp = (msg.next_x_m, msg.next_y_m)
-        previous, current = self._waypoints
-        if current is None or math.hypot(wp[0] - current[0], wp[1] - current[1]) > 1e-6:
-            previous, current = current, wp
-            self._waypoints = (previous, current)
         arrived = tuple(msg.arrived)
         if self._arrived is not None and arrived != self._arrived:
             self.moves += 1
@@ -393,8 +387,10 @@ class FoxgloveScene:
         if odom is None and self.sampled:
             return None
         xt = 0.0
-        if odom is not None and previous is not None and msg.status == "exploring":
-            xt = cross_track_m(*previous, *current, odom.x_m, odom.y_m)
+        ref = self.truth or self.mapped
+        segment = driven_segment(msg, cell_size_m=ref.cell_size_m if ref is not None else 1.0)
+        if odom is not None and segment is not None and msg.status == "exploring":
+            xt = cross_track_m(*segment, odom.x_m, odom.y_m)
         cmd = self._cmd
         status = RunStatus(
             stamp_ns=msg.stamp_ns, status=msg.status, planner=msg.planner, cell=msg.cell,
