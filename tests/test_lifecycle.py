@@ -154,6 +154,12 @@ def test_down_stops_the_orphans_of_a_killed_supervisord(tmp_path: Path,
         left = {o.name: o.pid for o in session_processes(supervisord, sup.socket)}
         assert {n: left.get(n) for n in pids} == pids, "they outlive their supervisord"
         capsys.readouterr()
+        assert main(["status"]) == 1  # says which still run, and what stops them
+        said = capsys.readouterr().err
+        assert "supervisord of runs/stack is gone, its programs still run:" in said, said
+        assert all(f"{n} (pid {pid})" in said for n, pid in pids.items()), said
+        assert "mazebot down --run-dir runs/stack stops them" in said, said
+        capsys.readouterr()
         assert main(["down", "--run-dir", str(run_dir)]) == 0
         said = capsys.readouterr().out
         for name, pid in pids.items():

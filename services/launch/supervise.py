@@ -346,6 +346,14 @@ def cli_status(argv: list[str]) -> int:
     try:
         procs = sup.processes()
     except OSError as e:
+        sid = supervisord_session(a.run_dir.resolve())
+        left = session_processes(sid, sup.socket) if sid is not None else []
+        if left:
+            # Killed, its programs live on: say which, and how to stop them.
+            print(f"mazebot status: supervisord of {a.run_dir} is gone, its programs still "
+                  f"run: {', '.join(map(str, left))}; mazebot down --run-dir {a.run_dir} "
+                  "stops them", file=sys.stderr)
+            return 1
         print(f"mazebot status: no supervisord on {sup.socket}: {e}", file=sys.stderr)
         return 1
     for proc in procs:
