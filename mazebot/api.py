@@ -11,7 +11,6 @@ from __future__ import annotations
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from types import ModuleType
 from typing import TYPE_CHECKING, NamedTuple
 
 import msgspec
@@ -19,7 +18,7 @@ import msgspec
 from mazebot.common.errors import ConfigError, MazeFormatError
 from mazebot.common.maze import Maze
 from mazebot.common.sensing import Sensing, check_sensing
-from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES, BusName, Record
+from mazebot.services.launch.result import BusName, Record
 from mazebot.services.planner.competition import TASKS, Task
 
 if TYPE_CHECKING:
@@ -132,15 +131,10 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
     when a service failed, and :class:`~mazebot.common.errors.MazebotError` subclasses for
     bad arguments or files.
     """
-    from mazebot.common import mazeio
-    from mazebot.services.launch.config import StackConfig, load_stack_config
-    from mazebot.services.launch.run import out_dir, run_stack, stack_config
+    from mazebot.services.launch.config import StackConfig, load_stack_config, stack_config
+    from mazebot.services.launch.run import check_options, out_dir, run_stack
 
-    # Every argument is checked before anything is written.
-    if record not in RECORD_MODES:
-        raise ConfigError(f"record: {record!r} is not one of {', '.join(RECORD_MODES)}")
-    if bus not in BUS_NAMES:
-        raise ConfigError(f"bus: {bus!r} is not one of {', '.join(BUS_NAMES)}")
+    check_options(record=record, bus=bus)  # every argument is checked before a write
     folder = Path(config_dir) if config_dir is not None else None
     if isinstance(config, StackConfig):
         base = config
@@ -157,15 +151,14 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
     with tempfile.TemporaryDirectory(prefix="mazebot-maze-") as scratch:
         maze_path: str | None = None
         if true is not None:
-            maze_path = true.source if not copied else \
-                _save_copy(mazeio, true, Path(scratch))
+            maze_path = true.source if not copied else _save_copy(true, Path(scratch))
         cfg = stack_config(base, config_dir=folder, maze=maze_path, planner=planner,
                            sensing=sensing, task=task, diagonal=diagonal,
                            timeout_s=timeout_s, router="auto")
         run_dir = out_dir(Path(out) if out is not None else None) if record != "none" else \
             (Path(out) if out is not None else None)
         if copied and run_dir is not None and true is not None:
-            cfg = msgspec.structs.replace(cfg, maze=_save_copy(mazeio, true, run_dir))
+            cfg = msgspec.structs.replace(cfg, maze=_save_copy(true, run_dir))
         result = run_stack(cfg, run_dir, bus=bus, config_dir=folder, record=record,
                            figures=figures, progress=progress)
     if copied and run_dir is None:
@@ -174,10 +167,13 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
     return result
 
 
-def _save_copy(mazeio: ModuleType, maze: Maze, folder: Path) -> str:
+def _save_copy(maze: Maze, folder: Path) -> str:
+    """``maze`` written to ``folder`` as ``<name>.txt``; its path."""
+    from mazebot.common.mazeio import save_maze
+
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{maze.name or 'maze'}.txt"
-    mazeio.save_maze(maze, path)
+    save_maze(maze, path)
     return str(path)
 
 

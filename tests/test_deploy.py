@@ -205,7 +205,7 @@ def test_recording_gaps_are_counted_in_the_ticks_of_the_run_s_own_sim_toml(tmp_p
                                                                             ) -> None:
     from mazebot.common.messages import Odometry
     from mazebot.services.launch.config import sim_tick_ns
-    from mazebot.services.launch.run import recording_gaps
+    from mazebot.services.launch.monitor import recording_gaps
 
     conf = tmp_path / "conf"
     conf.mkdir()

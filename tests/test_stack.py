@@ -14,8 +14,8 @@ import pytest
 
 from mazebot.common.recording import read_bag
 from mazebot.services.launch.config import load_stack_config
+from mazebot.services.launch.monitor import StackRun, gaps_line
 from mazebot.services.launch.result import read_summary
-from mazebot.services.launch.run import StackRun, gaps_line
 from mazebot.services.launch.supervise import Supervisor
 from tests.helpers import mazebot_cmd, python_env, start_process, wait_until
 from tests.stackcheck import assert_clean_stop, cells, corridor, finish_along_the_corridor

@@ -20,8 +20,9 @@ from mazebot.common.bus import StopFlag
 from mazebot.common.errors import ConfigError
 from mazebot.common.messages import Odometry, encode
 from mazebot.services.launch.config import load_stack_config
-from mazebot.services.launch.run import StackRun, view_url_in_log
+from mazebot.services.launch.monitor import StackRun
 from mazebot.services.launch.summary import read_run, recordings, traversal
+from mazebot.services.launch.supervise import view_url_in_log
 from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
 from mazebot.services.view.live import LiveView
 from mazebot.services.view.node import ViewConfig, cli, parse_listen, tls_files

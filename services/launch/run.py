@@ -26,11 +26,10 @@ from mazebot.common.mazeio import maze_file
 from mazebot.common.sensing import SENSING_MODES
 
 from .config import StackConfig, load_stack_config, stack_config
-from .monitor import StackRun, gaps_line, recording_gaps
+from .monitor import StackRun, gaps_line
 from .preflight import check_listen_free, check_maze, check_seconds
 from .result import BUS_NAMES, RECORD_MODES, BusName, Record, RunFailed, RunResult
-from .summary import competition_lines, recordings, traversal
-from .supervise import view_url_in_log
+from .summary import competition_lines, recordings
 
 log = logging.getLogger("mazebot.run")
 
@@ -44,6 +43,14 @@ def without_recorder(cfg: StackConfig) -> StackConfig:
     return msgspec.structs.replace(
         cfg, services=[s for s in cfg.services if s != "recorder"],
         await_services=[*(s for s in cfg.await_services if s != "recorder"), "run"])
+
+
+def check_options(*, record: str, bus: str) -> None:
+    """Refuse a ``record`` or ``bus`` that is not one of its values (a ConfigError)."""
+    if record not in RECORD_MODES:
+        raise ConfigError(f"record: {record!r} is not one of {', '.join(RECORD_MODES)}")
+    if bus not in BUS_NAMES:
+        raise ConfigError(f"bus: {bus!r} is not one of {', '.join(BUS_NAMES)}")
 
 
 def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: BusName = "zenoh",
@@ -63,10 +70,7 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: BusName = "zeno
     :class:`~mazebot.common.errors.MazebotError` for a bad configuration or a stack that
     could not start (``LaunchError``).
     """
-    if record not in RECORD_MODES:
-        raise ConfigError(f"record: {record!r} is not one of {', '.join(RECORD_MODES)}")
-    if bus not in BUS_NAMES:
-        raise ConfigError(f"bus: {bus!r} is not one of {', '.join(BUS_NAMES)}")
+    check_options(record=record, bus=bus)
     if record != "full":
         cfg = without_recorder(cfg)
     scratch: Path | None = None
@@ -268,5 +272,4 @@ def cli(argv: list[str]) -> int:
         return EXIT_ERROR
 
 
-__all__ = ["StackRun", "run", "run_stack", "stack_config", "report", "cli", "traversal",
-           "out_dir", "recording_gaps", "gaps_line", "view_url_in_log", "RunResult", "RunFailed"]
+__all__ = ["run", "run_stack", "check_options", "report", "cli", "out_dir"]
