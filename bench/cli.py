@@ -5,8 +5,9 @@ Each benchmark is imported only when it runs, so ``mazebot bench --help`` import
 
 from __future__ import annotations
 
-import importlib
 import sys
+
+from mazebot.common.cli import call, listing
 
 #: name -> (module, function, summary). Functions take argv (list[str]) and return an exit
 #: code.
@@ -31,9 +32,7 @@ BENCHES: dict[str, tuple[str, str, str]] = {
 }
 
 USAGE = "usage: mazebot bench NAME [ARGS...]"
-WIDTH = max(map(len, BENCHES))
-HELP = "\n".join([USAGE, "", "Benchmarks that print figures:",
-                  *(f"  {name:<{WIDTH}}  {summary}" for name, (_, _, summary) in BENCHES.items()),
+HELP = "\n".join([USAGE, "", "Benchmarks that print figures:", *listing(BENCHES),
                   "", "mazebot bench NAME --help shows the options of one."])
 
 
@@ -45,4 +44,4 @@ def cli(argv: list[str]) -> int:
         print(f"{USAGE}\nNAME: {', '.join(BENCHES)}", file=sys.stderr)
         return 2
     module, func, _ = BENCHES[argv[0]]
-    return int(getattr(importlib.import_module(module), func)(argv[1:]) or 0)
+    return call(module, func, argv[1:])

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+from collections.abc import Mapping
 
 from .pipeline import PIPELINE
 
@@ -59,9 +60,20 @@ def version() -> str:
         return "0+unknown"
 
 
+def listing(table: Mapping[str, tuple[str, str, str]]) -> list[str]:
+    """A command table's lines for a help text: each name and its summary, aligned."""
+    width = max(map(len, table))
+    return [f"  {name:<{width}}  {summary}" for name, (_, _, summary) in table.items()]
+
+
+def call(module: str, func: str, argv: list[str]) -> int:
+    """Run a table's entry: import ``module`` (only now) and call ``func(argv)``."""
+    return int(getattr(importlib.import_module(module), func)(argv) or 0)
+
+
 def usage() -> str:
     lines = ["usage: mazebot [--version] COMMAND [ARGS...]", "", "commands:"]
-    lines += [f"  {name:<13} {summary}" for name, (_, _, summary) in COMMANDS.items()]
+    lines += listing(COMMANDS)
     lines += ["", "mazebot COMMAND --help shows the options of one command."]
     return "\n".join(lines)
 
@@ -87,11 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     module, func, _ = COMMANDS[name]
     if rest and (name, rest[0]) in SUBCOMMANDS:  # e.g. bag export: rosbag2 (services/ros2)
         (module, func), rest = SUBCOMMANDS[(name, rest[0])], rest[1:]
-    fn = getattr(importlib.import_module(module), func)
     from .pipes import quiet_broken_pipe
 
     # `mazebot ... | head`: the reader leaving is no error.
-    return quiet_broken_pipe(lambda: int(fn(rest) or 0))
+    return quiet_broken_pipe(lambda: call(module, func, rest))
 
 
 if __name__ == "__main__":
