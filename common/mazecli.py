@@ -22,7 +22,7 @@ def show(path: Path | None) -> int:
     print(f"goals:  {' '.join(str(g) for g in maze.goals)}")
     if path_cells is None:
         print("shortest path: none")
-        print(no_path_line("maze show", maze), file=sys.stderr)
+        print(no_path_line("maze show", maze.source or maze.name), file=sys.stderr)
         return 1
     print(f"shortest path: {len(path_cells) - 1} moves")
     print("  " + " ".join(f"({x},{y})" for x, y in path_cells))

@@ -340,9 +340,10 @@ def write_maz(maze: Maze) -> bytes:
 NO_PATH = "no path: the goal cannot be reached from the start"
 
 
-def no_path_line(command: str, maze: Maze) -> str:
-    """The one line ``mazebot <command>`` ends with on a maze whose goal is unreachable."""
-    return f"mazebot {command}: {maze.source or maze.name}: {NO_PATH}"
+def no_path_line(command: str, maze: str) -> str:
+    """The one line ``mazebot <command>`` ends with on ``maze`` (its file, else its name)
+    when its goal is unreachable."""
+    return f"mazebot {command}: {maze}: {NO_PATH}"
 
 
 def check_goal_reachable(maze: Maze, *, filename: str) -> None:

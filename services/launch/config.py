@@ -220,11 +220,22 @@ class StackPlan:
 MONITOR = "monitor"
 
 
+def awaiting_the_monitor(cfg: StackConfig) -> StackConfig:
+    """``cfg`` whose simulator also waits for the run monitor's liveliness token (identity
+    ``run``; it declares it once subscribed) before tick 0: a monitor that must hear the run
+    from its first tick (the one record of it when nothing else records, the one to end
+    it under ``mazebot up``)."""
+    if "run" in cfg.await_services:
+        return cfg
+    return msgspec.structs.replace(cfg, await_services=[*cfg.await_services, "run"])
+
+
 def stack_plan(cfg: StackConfig, run_dir: Path, *,
                table: P.Table = P.PIPELINE, monitor: bool = False) -> StackPlan:
     """The process graph of ``cfg`` for ``run_dir`` (nothing is started or written): one
     program per service of ``table`` (the pipeline) the stack knows, started when
-    ``cfg.services`` names it."""
+    ``cfg.services`` names it; with ``monitor``, also the run monitor's (its simulator
+    should await it: :func:`awaiting_the_monitor`)."""
     try:
         P.check_services(cfg.services, table)
     except ValueError as e:
@@ -283,9 +294,6 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
                      "--credentials", str(credentials_file(secrets, svc.bus_identity))]
         return argv + fill(svc.args, values, service=svc.name)
 
-    if monitor:
-        # It must hear the run from its first tick: the simulator waits for it too.
-        values["await"] = ["--await", *cfg.await_services, "run"]
     programs = [Program(svc.name, command(svc), svc.priority, svc.name in cfg.services,
                         # never restarted: a new simulator starts again at tick 0
                         startretries=5 if svc.restart else 0, stopwaitsecs=svc.stopwaitsecs)

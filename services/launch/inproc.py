@@ -98,6 +98,7 @@ class ThreadLauncher:
     in-memory router."""
 
     bus_name: BusName = "memory"
+    endpoint = ""  # no router: nothing outside this process can watch
 
     def __init__(self, cfg: StackConfig, out: Path, maze: Maze, *,
                  config_dir: Path | None = None, table: P.Table = P.PIPELINE) -> None:

@@ -33,6 +33,8 @@ class ServiceFailure:
 class Launcher(Protocol):
     #: "zenoh" or "memory".
     bus_name: BusName
+    #: The router endpoint a tool dials to watch the run ("" without a router).
+    endpoint: str
 
     def start(self, say: Callable[[str], None],
               on_bus: Callable[[BaseBus], None]) -> BaseBus:

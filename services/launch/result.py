@@ -113,10 +113,10 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         return {k: v for k, v in d.items() if not (v is None and k in COMPETITION_FIELDS)}
 
 
-#: The fields only a competition run has (left out of a reach run's summary.json).
-COMPETITION_FIELDS = frozenset(("proven", "speed_path", "speed_moves", "speed_run_s", "phases",
-                                "speed_path_m", "speed_turn_rad", "speed_bound_s",
-                                "speed_ratio"))
+#: The fields only a competition run has: those whose default is None (left out of a reach
+#: run's summary.json).
+COMPETITION_FIELDS = frozenset(f.name for f in msgspec.structs.fields(RunResult)
+                               if f.default is None)
 
 
 def encode_summary(result: RunResult) -> str:

@@ -25,7 +25,7 @@ from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.mazeio import maze_file
 from mazebot.common.sensing import SENSING_MODES
 
-from .config import StackConfig, load_stack_config, stack_config
+from .config import StackConfig, awaiting_the_monitor, load_stack_config, stack_config
 from .monitor import StackRun, gaps_line
 from .preflight import check_listen_free, check_maze, check_seconds
 from .result import BUS_NAMES, RECORD_MODES, BusName, Record, RunFailed, RunResult
@@ -38,11 +38,10 @@ EXIT_REACHED, EXIT_FAILED, EXIT_ERROR = 0, 1, 2
 
 def without_recorder(cfg: StackConfig) -> StackConfig:
     """``cfg`` with no recorder. The run monitor is then the only one to keep what happens,
-    so the simulator waits for its liveliness token (it declares it once subscribed) as it
-    would for the recorder's."""
-    return msgspec.structs.replace(
+    so the simulator waits for it as it would for the recorder."""
+    return awaiting_the_monitor(msgspec.structs.replace(
         cfg, services=[s for s in cfg.services if s != "recorder"],
-        await_services=[*(s for s in cfg.await_services if s != "recorder"), "run"])
+        await_services=[s for s in cfg.await_services if s != "recorder"]))
 
 
 def check_options(*, record: str, bus: str) -> None:
@@ -88,7 +87,7 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: BusName = "zeno
                   f"{cfg.mode}, {bus} bus, task {cfg.task}; output {stack.out}", flush=True)
         try:
             stack.start()  # LaunchError (a MazebotError) when the stack cannot start
-            endpoint = getattr(stack.launcher, "endpoint", "")
+            endpoint = stack.launcher.endpoint
             if progress and endpoint:
                 secrets = stack.out / "secrets" if not cfg.secrets else Path(cfg.secrets)
                 print(f"  router {endpoint}; to watch: mazebot topic list --connect "
@@ -160,10 +159,9 @@ def run(cfg: StackConfig, out: Path | None, *, bus: BusName = "zenoh",
     if result.reached:
         return EXIT_REACHED
     if result.optimal_moves is None:
-        from mazebot.common.mazeio import load_maze, no_path_line
+        from mazebot.common.mazeio import no_path_line
 
-        print(no_path_line("run", load_maze(cfg.maze_path(), check_reachable=False)),
-              file=sys.stderr)
+        print(no_path_line("run", result.maze_path or result.maze), file=sys.stderr)
         return EXIT_FAILED
     why = {"no_path": "no path to the goal", "collision": "the robot hit a wall",
            "timeout": "timed out"}.get(result.outcome, result.outcome)

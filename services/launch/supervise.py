@@ -31,6 +31,7 @@ from mazebot.services.view import view_line
 from .config import (
     CONF_NAME,
     StackPlan,
+    awaiting_the_monitor,
     connectable,
     load_stack_config,
     secrets_folder,
@@ -259,6 +260,8 @@ def cli_up(argv: list[str]) -> int:
         run_dir = a.run_dir.resolve()
         # The run is followed and ended here when this host has its clock and router.
         monitor = cfg.until == "goal" and {"sim", "router"} <= set(cfg.services)
+        if monitor:
+            cfg = awaiting_the_monitor(cfg)
         plan = stack_plan(cfg, run_dir, monitor=monitor)
         if a.print:
             print_graph(plan)

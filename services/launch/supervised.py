@@ -37,8 +37,8 @@ class SupervisedLauncher:
         self.endpoint = ""
         self._exited_since: dict[str, float] = {}
         self._view_announced = False
-        #: Each program's last start time seen (supervisord's), to notice a restart.
-        self._started: dict[str, int] = {}
+        #: The restarts already said on the console, per program.
+        self._said: dict[str, int] = {}
 
     def start(self, say: Callable[[str], None],
               on_bus: Callable[[BaseBus], None]) -> BaseBus:
@@ -132,18 +132,11 @@ class SupervisedLauncher:
         """Say which program was started again since the last look (a restarted service is
         a fault the user must hear of), and where the live view serves once its program has
         said so in its log (its port may be chosen by the system: --view-port 0)."""
-        if self.supervisor is not None:
-            try:
-                procs = self.supervisor.processes()
-            except (OSError, xmlrpc.client.Fault):
-                procs = []
-            for proc in procs:
-                name, start = proc["name"], int(proc["start"] or 0)
-                last = self._started.setdefault(name, start)
-                if start and last and start != last:
-                    say(f"  {name} died and was started again (see "
-                        f"{self.out / 'logs' / 'crashguard.log'})")
-                self._started[name] = start or last
+        for name, n in self.restarts().items():
+            if n > self._said.get(name, 0):
+                self._said[name] = n
+                say(f"  {name} died and was started again (see "
+                    f"{self.out / 'logs' / 'crashguard.log'})")
         if self._view_announced or "view" not in self.cfg.services:
             return
         url = view_url_in_log(self.out / "logs" / "view.log")

@@ -282,7 +282,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         print(report(result))
     if result.optimal_moves is None:
-        print(no_path_line("explore", maze), file=sys.stderr)
+        print(no_path_line("explore", maze.source or maze.name), file=sys.stderr)
         return 1
     if not result.reached:
         print(f"mazebot explore: goal not reached ({result.status})", file=sys.stderr)
