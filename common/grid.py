@@ -156,6 +156,57 @@ class Grid:
                     out.append(((nx, ny), SQRT2))
         return out
 
+    def distances(self, sources: Iterable[Cell], *,
+                  until: Collection[Cell] = ()) -> dict[Cell, int]:
+        """:func:`bfs_distances` over this grid's moves: the number of moves from the nearest
+        source to every reachable cell. With ``until``, the search stops once every cell as
+        near as the nearest of those cells has its distance (farther ones may be missing).
+        Without diagonals the four neighbours are read straight from the wall lists (the
+        explorer's proof and targets call this several times per move, and :meth:`moves`
+        builds a list per cell)."""
+        if self.diagonal and not until:
+            return bfs_distances(sources, self.moves)
+        dist = {s: 0 for s in sources}
+        stop = 0 if any(s in until for s in dist) else -1
+        queue: deque[Cell] = deque(dist)
+        pop, push = queue.popleft, queue.append
+        h, v, w, ht = self.h, self.v, self.width, self.height
+        while queue:
+            c = pop()
+            d = dist[c]
+            if 0 <= stop <= d:
+                break
+            d += 1
+            if self.diagonal:
+                found = [n for n, _ in self.moves(c)]
+            else:
+                x, y = c
+                row_v = v[y]
+                found = []
+                if x + 1 < w and row_v[x + 1] != WALL:
+                    found.append((x + 1, y))
+                if y + 1 < ht and h[y + 1][x] != WALL:
+                    found.append((x, y + 1))
+                if x > 0 and row_v[x] != WALL:
+                    found.append((x - 1, y))
+                if y > 0 and h[y][x] != WALL:
+                    found.append((x, y - 1))
+            for n in found:
+                if n not in dist:
+                    dist[n] = d
+                    push(n)
+                    if stop < 0 and n in until:
+                        stop = d
+        return dist
+
+    def passable(self, a: Cell, b: Cell) -> bool:
+        """True when the edge between 4-neighbours ``a`` and ``b`` (both in bounds) is not a
+        wall: the straight move between them is allowed."""
+        (ax, ay), (bx, by) = a, b
+        if ay == by:
+            return self.v[ay][max(ax, bx)] != WALL
+        return self.h[max(ay, by)][ax] != WALL
+
     def cost(self, a: Cell, b: Cell) -> float:
         """Cost of the single move a -> b, ``inf`` when it is not allowed."""
         for n, c in self.moves(a):

@@ -33,7 +33,6 @@ goal set (it plans to the nearest).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal, get_args
@@ -67,6 +66,8 @@ class Proof:
     free_moves: int  #: shortest start -> goal, unknown open (-1: no path at all)
     known_moves: int  #: shortest start -> goal over known-open edges (-1: none yet)
     candidates: list[tuple[Cell, Cell]] = field(default_factory=list)
+    #: moves from the start to every cell reachable from it, unknown open
+    from_start: dict[Cell, int] = field(default_factory=dict, repr=False)
 
     @property
     def proven(self) -> bool:
@@ -78,16 +79,16 @@ def prove_state(known: Maze, start: Cell, goals: Sequence[Cell], *,
     """The proof's state in ``known`` and the unknown edges that could still shorten the
     path (as cell pairs), per ``strategy``."""
     free = Grid.from_maze(known)
-    ds = G.bfs_distances([start], free.moves)
+    ds = free.distances([start])
     hits = [ds[g] for g in goals if g in ds]
     if not hits:
-        return Proof(free_moves=-1, known_moves=-1)
+        return Proof(free_moves=-1, known_moves=-1, from_start=ds)
     l_free = min(hits)
     closed = Grid.from_maze(known, unknown_open=False)
-    dk = G.bfs_distances([start], closed.moves)
+    dk = closed.distances([start])
     known_hits = [dk[g] for g in goals if g in dk]
     l_known = min(known_hits) if known_hits else -1
-    proof = Proof(free_moves=l_free, known_moves=l_known)
+    proof = Proof(free_moves=l_free, known_moves=l_known, from_start=ds)
     if proof.proven:
         return proof
     if strategy == "line":
@@ -95,7 +96,7 @@ def prove_state(known: Maze, start: Cell, goals: Sequence[Cell], *,
         proof.candidates = [(a, b) for a, b in zip(path, path[1:], strict=False)
                             if known.edge(G.edge_index(a, G.direction_of(a, b))) == UNKNOWN]
         return proof
-    dg = G.bfs_distances(goals, free.moves)
+    dg = free.distances(goals)
     far = l_free + 2
     h, v = free.h, free.v
     for a, da in ds.items():
@@ -199,8 +200,8 @@ class Competition:
         free = Grid.from_maze(known)
         if self.sight > 0:
             cells = list(dict.fromkeys(c for e in cells for c in _seen_from(free, e, self.sight)))
-        dr = G.bfs_distances([cell], free.moves)
-        ds = G.bfs_distances([self.start], free.moves)
+        dr = free.distances([cell], until=set(cells))
+        ds = self.proof.from_start  # the proof was made on this map (plan checks first)
         reach = [c for c in cells if c in dr]
         if not reach:
             return cells
@@ -220,7 +221,7 @@ def _seen_from(free: Grid, cell: Cell, sight: int) -> list[Cell]:
         c = (x, y)
         for _ in range(sight):
             n = (c[0] + dx, c[1] + dy)
-            if not free.in_bounds(n) or math.isinf(free.cost(c, n)):
+            if not free.in_bounds(n) or not free.passable(c, n):
                 break
             out.append(n)
             c = n

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from mazebot.common.grid import bfs_distances, dijkstra_distances
+from mazebot.common.grid import dijkstra_distances
 from mazebot.common.messages import Cell
 
 from .base import Planner
@@ -32,7 +32,7 @@ class FloodFillPlanner(Planner):
         """Distance of every reachable cell to the nearest goal (moves are symmetric)."""
         assert self.grid is not None
         if not self.diagonal:
-            return bfs_distances(goals, self.grid.moves)
+            return self.grid.distances(goals)
         return dijkstra_distances(goals, self.grid.moves, eps=_EPS)
 
     def search(self, start: Cell, goals: tuple[Cell, ...]) -> list[Cell] | None:
