@@ -156,28 +156,32 @@ class Grid:
                     out.append(((nx, ny), SQRT2))
         return out
 
-    def distances(self, sources: Iterable[Cell], *,
-                  until: Collection[Cell] = ()) -> dict[Cell, int]:
+    def distances(self, sources: Iterable[Cell], *, until: Collection[Cell] = (),
+                  depth: int | None = None) -> dict[Cell, int]:
         """:func:`bfs_distances` over this grid's moves: the number of moves from the nearest
         source to every reachable cell. With ``until``, the search stops once every cell as
-        near as the nearest of those cells has its distance (farther ones may be missing).
+        near as the nearest of those cells has its distance (farther ones may be missing);
+        with ``depth``, cells farther than that are left out.
         Without diagonals the four neighbours are read straight from the wall lists (the
         explorer's proof and targets call this several times per move, and :meth:`moves`
         builds a list per cell)."""
-        if self.diagonal and not until:
+        if self.diagonal and not until and depth is None:
             return bfs_distances(sources, self.moves)
         dist = {s: 0 for s in sources}
-        stop = 0 if any(s in until for s in dist) else -1
+        far = self.width * self.height  # beyond any distance in the grid
+        limit = far if depth is None else depth
+        if any(s in until for s in dist):
+            limit = 0
         queue: deque[Cell] = deque(dist)
         pop, push = queue.popleft, queue.append
-        h, v, w, ht = self.h, self.v, self.width, self.height
+        h, v, w, ht, diagonal = self.h, self.v, self.width, self.height, self.diagonal
         while queue:
             c = pop()
             d = dist[c]
-            if 0 <= stop <= d:
+            if d >= limit:
                 break
             d += 1
-            if self.diagonal:
+            if diagonal:
                 found = [n for n, _ in self.moves(c)]
             else:
                 x, y = c
@@ -195,8 +199,8 @@ class Grid:
                 if n not in dist:
                     dist[n] = d
                     push(n)
-                    if stop < 0 and n in until:
-                        stop = d
+                    if until and n in until and d < limit:
+                        limit = d
         return dist
 
     def passable(self, a: Cell, b: Cell) -> bool:

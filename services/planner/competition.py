@@ -85,7 +85,7 @@ def prove_state(known: Maze, start: Cell, goals: Sequence[Cell], *,
         return Proof(free_moves=-1, known_moves=-1, from_start=ds)
     l_free = min(hits)
     closed = Grid.from_maze(known, unknown_open=False)
-    dk = closed.distances([start])
+    dk = closed.distances([start], until=goals)
     known_hits = [dk[g] for g in goals if g in dk]
     l_known = min(known_hits) if known_hits else -1
     proof = Proof(free_moves=l_free, known_moves=l_known, from_start=ds)
@@ -96,7 +96,8 @@ def prove_state(known: Maze, start: Cell, goals: Sequence[Cell], *,
         proof.candidates = [(a, b) for a, b in zip(path, path[1:], strict=False)
                             if known.edge(G.edge_index(a, G.direction_of(a, b))) == UNKNOWN]
         return proof
-    dg = free.distances(goals)
+    # a cell farther than l_free from the goals is on no shortest path
+    dg = free.distances(goals, depth=l_free)
     far = l_free + 2
     h, v = free.h, free.v
     for a, da in ds.items():
