@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
             "reindex: complete a killed recorder's rosbag2 bag"),
     "replay": ("mazebot.services.recorder.replay", "cli", "replay a recording onto the bus"),
     "plot": ("mazebot.services.controller.plot", "cli", "plots from a recorded run (plot pid)"),
+    "sweep": ("mazebot.sweeps.cli", "cli",
+              "run planners over many mazes, grid or physics, local cores or Dask"),
     "bench": ("mazebot.bench.cli", "cli",
               "benchmarks that print figures (mazebot bench --help lists them)"),
     "topic": ("mazebot.services.introspect", "cli",

@@ -2,8 +2,9 @@
 
 Run the whole stack on a maze (:func:`run`), explore it on the grid (:func:`explore`), load
 or generate mazes, write a planner (:class:`Planner`), read a recording
-(:func:`read_recording`). Every result is a typed struct, every error a
-:class:`MazebotError`. docs/api.md has the whole surface, with examples.
+(:func:`read_recording`), sweep planners over many mazes (:func:`sweep`). Every result is
+a typed struct, every error a :class:`MazebotError`. docs/api.md has the whole surface,
+with examples.
 
 The names are imported on first use, so ``import mazebot`` is cheap (each service process
 imports the package).
@@ -26,6 +27,7 @@ if TYPE_CHECKING:
         read_recording,
         run,
         shipped_mazes,
+        sweep,
     )
     from mazebot.common.errors import BagError, ConfigError, MazebotError, MazeFormatError
     from mazebot.common.maze import Maze
@@ -35,11 +37,13 @@ if TYPE_CHECKING:
     from mazebot.services.launch.supervise import LaunchError
     from mazebot.services.planner.base import Planner
     from mazebot.services.planner.explore import ExploreResult, PlannerFailed
+    from mazebot.sweeps.engine import SweepResult
+    from mazebot.sweeps.runner import Row
 
 #: public name -> the module that defines it
 _WHERE = {
     **dict.fromkeys(("run", "explore", "load_maze", "generate_maze", "planners",
-                     "shipped_mazes", "read_recording", "Message"), "mazebot.api"),
+                     "shipped_mazes", "read_recording", "Message", "sweep"), "mazebot.api"),
     **dict.fromkeys(("MazebotError", "MazeFormatError", "ConfigError", "BagError"),
                     "mazebot.common.errors"),
     "Maze": "mazebot.common.maze",
@@ -51,13 +55,16 @@ _WHERE = {
     "Planner": "mazebot.services.planner.base",
     "LaunchError": "mazebot.services.launch.supervise",
     **dict.fromkeys(("ExploreResult", "PlannerFailed"), "mazebot.services.planner.explore"),
+    "SweepResult": "mazebot.sweeps.engine",
+    "Row": "mazebot.sweeps.runner",
 }
 
 __all__ = [
     "SENSING_MODES", "BagError", "ConfigError", "ExploreResult", "LaunchError", "Maze",
-    "MazeFormatError", "MazebotError", "Message", "Planner", "PlannerFailed", "RunFailed",
-    "RunResult", "Sensing", "StackConfig", "__version__", "explore", "generate_maze",
-    "load_maze", "planners", "read_recording", "read_summary", "run", "shipped_mazes",
+    "MazeFormatError", "MazebotError", "Message", "Planner", "PlannerFailed", "Row",
+    "RunFailed", "RunResult", "Sensing", "StackConfig", "SweepResult", "__version__",
+    "explore", "generate_maze", "load_maze", "planners", "read_recording", "read_summary",
+    "run", "shipped_mazes", "sweep",
 ]
 assert set(__all__) == {"__version__", *_WHERE}, "every public name has its module"
 

@@ -27,6 +27,8 @@ if TYPE_CHECKING:
     from mazebot.services.launch.result import RunResult
     from mazebot.services.planner.base import Planner
     from mazebot.services.planner.explore import ExploreResult
+    from mazebot.sweeps.engine import SweepResult
+    from mazebot.sweeps.spec import Level
 
 MazeLike = Maze | str | Path
 
@@ -131,7 +133,12 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
     when a service failed, and :class:`~mazebot.common.errors.MazebotError` subclasses for
     bad arguments or files.
     """
-    from mazebot.services.launch.config import StackConfig, load_stack_config, stack_config
+    from mazebot.services.launch.config import (
+        StackConfig,
+        check_view,
+        load_stack_config,
+        stack_config,
+    )
     from mazebot.services.launch.run import check_options, out_dir, run_stack
 
     check_options(record=record, bus=bus)  # every argument is checked before a write
@@ -155,6 +162,7 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
         cfg = stack_config(base, config_dir=folder, maze=maze_path, planner=planner,
                            sensing=sensing, task=task, diagonal=diagonal,
                            timeout_s=timeout_s, router="auto")
+        check_view(cfg)  # a stack.toml's live view that cannot serve: before the run folder
         run_dir = out_dir(Path(out) if out is not None else None) if record != "none" else \
             (Path(out) if out is not None else None)
         if copied and run_dir is not None and true is not None:
@@ -202,3 +210,46 @@ def read_recording(path: str | Path | Iterable[str | Path], *,
     chosen = tuple(T.TOPICS if topics is None else topics)
     for _topic, record, msg in iter_decoded(sources, namespace=namespace, topics=chosen):
         yield Message(record.topic, record.log_time_ns, msg)
+
+
+def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
+          generate: str | tuple[int, int] | None = None, seeds: str | Iterable[int] = (),
+          braid: float = 0.0, planners: Iterable[str] = ("dstar",),
+          sensing: Iterable[Sensing] = ("lidar",), tasks: Iterable[Task] = ("reach",),
+          diagonal: Iterable[bool] = (False,), level: Level = "grid",
+          bus: BusName = "memory", repeat: int = 1, record: Record | None = None,
+          figures: bool = False, timeout_s: float | None = None,
+          out: str | Path | None = None, jobs: int | None = None, dask: object = None,
+          resume: bool = False, fail_fast: bool = False,
+          progress: str = "quiet") -> SweepResult:
+    """Run every combination of ``mazes`` (files, folders, globs, shipped names) and
+    generated mazes (``generate`` "16x16" with ``seeds`` "1-100" or a list, ``braid``) with
+    ``planners``, ``sensing``, ``tasks``, ``diagonal`` settings and ``repeat``s, at
+    ``level`` "grid" (the explorer) or "physics" (:func:`run` on ``bus``), as
+    ``mazebot sweep`` (docs/sweeps.md).
+
+    ``jobs`` local processes (None: the CPU count; 1: this process) or ``dask`` (a
+    scheduler address, a ``distributed.Client`` or a cluster). Rows go to
+    ``out/results.jsonl`` (default ``sweeps/<time>``) as runs finish, the tables at the end;
+    ``resume`` skips the runs already there. A run that fails is a row with its error;
+    ``fail_fast`` stops at the first. ``record`` (physics): "summary" by default.
+    Raises :class:`~mazebot.common.errors.ConfigError` for bad arguments, before any run.
+    """
+    from mazebot.sweeps.engine import run_sweep
+    from mazebot.sweeps.spec import SweepSpec, parse_seeds, parse_size
+
+    if isinstance(mazes, (str, Path)):
+        maze_list = [str(mazes)]
+    elif isinstance(mazes, Maze):
+        raise ConfigError("sweep: give maze files, folders or globs (save a Maze with "
+                          "save_maze), or generate=/seeds=")
+    else:
+        maze_list = [str(m) for m in mazes]
+    size = parse_size(generate) if isinstance(generate, str) else generate
+    seed_list = parse_seeds(seeds) if isinstance(seeds, str) else [int(s) for s in seeds]
+    spec = SweepSpec(mazes=maze_list, generate=size, seeds=seed_list, braid=braid,
+                     planners=list(planners), sensing=list(sensing), tasks=list(tasks),
+                     diagonal=[bool(d) for d in diagonal], level=level, bus=bus,
+                     repeat=repeat, record=record, figures=figures, timeout_s=timeout_s)
+    return run_sweep(spec, out=Path(out) if out is not None else None, jobs=jobs, dask=dask,
+                     resume=resume, fail_fast=fail_fast, progress=progress)

@@ -78,3 +78,19 @@ def make_planner(name: str, *, diagonal: bool = False) -> Planner:
     except KeyError:
         raise ConfigError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}") from None
     return cls(diagonal=diagonal)
+
+
+def planner_distribution(name: str) -> tuple[str, str]:
+    """The distribution that provides planner ``name`` and its version: ``mazebot`` for a
+    built-in one, a plugin's own package otherwise (("", "") when it is unknown)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    if name in BUILTIN:
+        try:
+            return "mazebot", version("mazebot")
+        except PackageNotFoundError:
+            return "mazebot", ""
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == name and ep.dist is not None:
+            return ep.dist.name, ep.dist.version
+    return "", ""

@@ -1,0 +1,123 @@
+"""``mazebot sweep``: planners over many mazes, on the grid or in physics, on every core or a
+Dask cluster; a folder of results (docs/sweeps.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from mazebot.common.errors import MazebotError
+from mazebot.common.sensing import SENSING_MODES
+from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES
+from mazebot.services.planner.competition import TASKS
+
+from .spec import LEVELS, SweepSpec, parse_seeds, parse_size
+
+
+def _names(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def parser() -> argparse.ArgumentParser:
+    from mazebot.services.planner.registry import planner_names
+
+    p = argparse.ArgumentParser(
+        prog="mazebot sweep", description=__doc__.split("\n\n")[0],
+        epilog="Every run is a row of OUT/results.jsonl as it finishes; results.csv, "
+               "summary.md, summary.json and moves.png are written at the end. Exit 0 "
+               "when the sweep ran (failed runs are rows), 1 when --fail-fast stopped it, "
+               "2 for bad input, 130 when interrupted.")
+    src = p.add_argument_group("mazes")
+    src.add_argument("--mazes", nargs="+", default=[], metavar="PATH",
+                     help="maze files (ASCII, mms num, .maz), folders (their maze files, "
+                          "recursively) or globs (quote them); shipped names (seed) too")
+    src.add_argument("--generate", type=parse_size_arg, default=None, metavar="WxH",
+                     help="generated mazes of this size (with --seeds)")
+    src.add_argument("--seeds", type=parse_seeds_arg, default=[], metavar="A-B,...",
+                     help="the generator's seeds: 1-100, 3,5,8 or 1-10,20-25")
+    src.add_argument("--braid", type=float, default=0.0,
+                     help="fraction of dead ends removed from generated mazes (0: perfect)")
+    what = p.add_argument_group("runs")
+    what.add_argument("--planners", type=_names, default=["dstar"], metavar="A,B",
+                      help="planners, comma-separated: " + ", ".join(planner_names())
+                           + " or a plugin's (default dstar)")
+    what.add_argument("--sensing", type=_names, default=["lidar"], metavar="MODES",
+                      help=f"comma-separated of {', '.join(SENSING_MODES)} (default lidar)")
+    what.add_argument("--task", type=_names, default=["reach"], metavar="TASKS",
+                      help=f"comma-separated of {', '.join(TASKS)} (default reach)")
+    what.add_argument("--diagonal", choices=["no", "yes", "both"], default="no",
+                      help="diagonal moves through known-open cells: no (default), yes, or "
+                           "both (each run twice)")
+    what.add_argument("--level", choices=LEVELS, default="grid",
+                      help="grid: the explorer, one cell per move, no physics (default); "
+                           "physics: the whole stack")
+    what.add_argument("--bus", choices=BUS_NAMES, default="memory",
+                      help="physics: memory (threads of the worker, default) or zenoh "
+                           "(processes under supervisord through a router)")
+    what.add_argument("--repeat", type=int, default=1, help="runs per combination")
+    what.add_argument("--record", choices=RECORD_MODES, default=None,
+                      help="physics: full keeps each run's MCAP under OUT/runs/, summary "
+                           "(default) its summary.json, none nothing")
+    what.add_argument("--figures", action="store_true",
+                      help="physics: also each run's run.png (off by default)")
+    what.add_argument("--timeout", type=float, default=None, metavar="S",
+                      help="physics: wall-time limit per run (default the stack's)")
+    how = p.add_argument_group("execution")
+    how.add_argument("--out", type=Path, default=None,
+                     help="the sweep folder (default sweeps/<time>)")
+    how.add_argument("--jobs", type=int, default=None,
+                     help="local worker processes (default: the CPU count; 1: this process)")
+    how.add_argument("--dask", default=None, metavar="tcp://HOST:8786",
+                     help="run on this Dask scheduler's workers instead (pip install "
+                          "'mazebot[cluster]'; workers: dask worker tcp://HOST:8786)")
+    how.add_argument("--resume", action="store_true",
+                     help="finish the sweep in --out: skip the runs its results.jsonl has")
+    how.add_argument("--fail-fast", action="store_true",
+                     help="stop at the first failed run and exit 1")
+    how.add_argument("--progress", choices=["auto", "bar", "lines", "quiet"], default="auto",
+                     help="a bar on a terminal, lines every 5 s otherwise (auto)")
+    how.add_argument("--no-figure", action="store_true", help="no moves.png")
+    return p
+
+
+def parse_size_arg(text: str) -> tuple[int, int]:
+    try:
+        return parse_size(text)
+    except MazebotError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--generate: ")) from e
+
+
+def parse_seeds_arg(text: str) -> list[int]:
+    try:
+        return parse_seeds(text)
+    except MazebotError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--seeds: ")) from e
+
+
+def cli(argv: list[str] | None = None) -> int:
+    from .engine import run_sweep
+
+    a = parser().parse_args(argv)
+    diagonal = {"no": [False], "yes": [True], "both": [False, True]}[a.diagonal]
+    spec = SweepSpec(mazes=a.mazes, generate=a.generate, seeds=a.seeds, braid=a.braid,
+                     planners=a.planners, sensing=a.sensing, tasks=a.task, diagonal=diagonal,
+                     level=a.level, bus=a.bus, repeat=a.repeat, record=a.record,
+                     figures=a.figures, timeout_s=a.timeout)
+    try:
+        result = run_sweep(spec, out=a.out, jobs=a.jobs, dask=a.dask, resume=a.resume,
+                           fail_fast=a.fail_fast, progress=a.progress,
+                           figure=not a.no_figure)
+    except MazebotError as e:
+        print(f"mazebot sweep: error: {e}", file=sys.stderr)
+        return 2
+    print(f"sweep: {result.done}/{result.total} runs ({result.resumed} resumed), "
+          f"{result.failed} failed, {result.runs_per_s:.1f} runs/s on {result.executor}; "
+          f"{result.folder}/summary.md")
+    if result.stopped == "interrupted":
+        print("mazebot sweep: interrupted; --resume finishes it", file=sys.stderr)
+        return 130
+    if result.stopped:
+        print(f"mazebot sweep: {result.stopped}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,219 @@
+"""Where a sweep's runs go: this process, a pool of local worker processes, or a Dask
+distributed cluster. Each yields rows in the order runs finish; the rows themselves do not
+depend on the executor (a run is deterministic given its :class:`~.spec.RunSpec`).
+
+At most a few runs per worker are in flight at once, so a sweep of a million runs holds a
+few dozen specs in memory, not a million futures.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Generator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, Protocol
+
+from mazebot.common.errors import ConfigError
+
+from .runner import Row, error_text, run_one
+from .spec import RunSpec
+
+#: Runs handed to each worker ahead of the one it is doing.
+AHEAD = 2
+#: A run that was in flight when this many worker processes died is given up as failed.
+MAX_CRASHES = 2
+
+
+class Executor(Protocol):
+    """Runs specs, yields their rows as they finish; ``stop`` stops handing out runs."""
+
+    name: str
+
+    def rows(self, runs: Sequence[RunSpec]) -> Generator[Row, None, None]: ...
+
+    def stop(self) -> None: ...
+
+
+class InProcess:
+    """Every run in this process, one after another (``--jobs 1``)."""
+
+    name = "local:1"
+
+    def __init__(self) -> None:
+        self._stopped = False
+
+    def rows(self, runs: Sequence[RunSpec]) -> Generator[Row, None, None]:
+        for run in runs:
+            if self._stopped:
+                return
+            yield run_one(run, executor=self.name)
+
+    def stop(self) -> None:
+        self._stopped = True
+
+
+def _worker_init() -> None:
+    # The parent handles Ctrl-C (it stops handing out runs and ends the pool); a worker
+    # interrupted mid-run would only leave a half-done run behind.
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class ProcessPool:
+    """``jobs`` worker processes on this machine (``--jobs N``), started with ``spawn``: a
+    fresh interpreter each, so nothing of the parent (threads, open sessions) is inherited.
+    A worker that dies (a segfault in a plugin) is replaced; the runs it may have held are
+    retried, and one that was in flight at :data:`MAX_CRASHES` deaths is a failed row."""
+
+    def __init__(self, jobs: int) -> None:
+        if jobs < 1:
+            raise ConfigError(f"--jobs: {jobs} is not at least 1")
+        self.jobs = jobs
+        self.name = f"local:{jobs}"
+        self._stopped = False
+
+    def _pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(max_workers=self.jobs, initializer=_worker_init,
+                                   mp_context=multiprocessing.get_context("spawn"))
+
+    def rows(self, runs: Sequence[RunSpec]) -> Generator[Row, None, None]:
+        todo = list(reversed(runs))
+        crashes: dict[str, int] = {}
+        pool = self._pool()
+        pending: dict[Future[Row], RunSpec] = {}
+        try:
+            while (todo and not self._stopped) or pending:
+                while todo and not self._stopped and len(pending) < self.jobs * (AHEAD + 1):
+                    run = todo.pop()
+                    pending[pool.submit(run_one, run, executor=self.name)] = run
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                broken: list[RunSpec] = []
+                for fut in done:
+                    run = pending.pop(fut)
+                    try:
+                        yield fut.result()
+                    except BrokenProcessPool:
+                        broken.append(run)
+                if broken:
+                    # Every run still in the dead pool is lost with it: retry them in a new
+                    # one, except those already caught in as many deaths.
+                    broken += list(pending.values())
+                    pending.clear()
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    pool = self._pool()
+                    for run in broken:
+                        crashes[run.key] = crashes.get(run.key, 0) + 1
+                        if crashes[run.key] >= MAX_CRASHES:
+                            yield _crashed(run, self.name)
+                        else:
+                            todo.append(run)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def stop(self) -> None:
+        self._stopped = True
+
+
+class DaskCluster:
+    """A Dask distributed cluster (``--dask tcp://HOST:8786``, or a ``distributed.Client``
+    or ``LocalCluster`` given to :func:`mazebot.sweep`). Needs ``mazebot[cluster]`` here
+    and mazebot on every worker (``dask worker tcp://HOST:8786`` on each host)."""
+
+    def __init__(self, target: Any) -> None:
+        try:
+            import distributed
+        except ImportError as e:
+            raise ConfigError("--dask needs the distributed package: pip install "
+                              "'mazebot[cluster]'") from e
+        self._own = False
+        if isinstance(target, distributed.Client):
+            self.client = target
+        else:
+            address = getattr(target, "scheduler_address", target)
+            if not isinstance(address, str):
+                raise ConfigError(f"--dask: {target!r} is not a scheduler address, a Client "
+                                  "or a cluster")
+            try:
+                self.client = distributed.Client(address, timeout="10s",
+                                                 set_as_default=False)
+            except OSError as e:
+                raise ConfigError(f"--dask: no Dask scheduler answered at {address}: "
+                                  f"{e}") from e
+            self._own = True
+        self.name = f"dask:{self.client.scheduler.address}"
+        self._stopped = False
+
+    def workers(self) -> int:
+        return max(1, len(self.client.scheduler_info().get("workers", {})))
+
+    def rows(self, runs: Sequence[RunSpec]) -> Generator[Row, None, None]:
+        from distributed import as_completed
+
+        todo = list(reversed(runs))
+        window = self.workers() * (AHEAD + 1)
+        futures: dict[Any, RunSpec] = {}
+        while todo and len(futures) < window:
+            run = todo.pop()
+            futures[self.client.submit(run_one, run, executor=self.name, pure=False)] = run
+        if not futures:
+            return
+        ac = as_completed(list(futures), loop=self.client.loop)
+        try:
+            for fut in ac:
+                run = futures.pop(fut)
+                try:
+                    yield fut.result()
+                except Exception as e:  # noqa: BLE001 - a worker lost, KilledWorker, ...
+                    yield _crashed(run, self.name, error_text(e))
+                if todo and not self._stopped:
+                    nxt = todo.pop()
+                    f2 = self.client.submit(run_one, nxt, executor=self.name, pure=False)
+                    futures[f2] = nxt
+                    ac.add(f2)
+        finally:
+            for fut in futures:
+                fut.cancel()
+            if self._own:
+                self.client.close()
+
+    def stop(self) -> None:
+        self._stopped = True
+
+
+def _crashed(run: RunSpec, executor: str, why: str = "") -> Row:
+    """The failed row of a run whose worker died under it."""
+    return _failed_row(run, executor, why or f"the worker process died {MAX_CRASHES} times "
+                                             "while this run was in flight (a crash in "
+                                             "native code?)")
+
+
+def _failed_row(run: RunSpec, executor: str, error: str) -> Row:
+    from .runner import provenance
+
+    version, commit = provenance()
+    m = run.maze
+    return Row(key=run.key, status="failed", error=error, maze=m.name, maze_path=m.path,
+               maze_sha256=m.sha256, maze_seed=m.seed, maze_braid=m.braid, width=m.width,
+               height=m.height, optimal_moves=None, planner=run.planner, planner_dist="",
+               planner_version="", sensing=run.sensing, task=run.task,
+               diagonal=run.diagonal, level=run.level,
+               bus=run.bus if run.level == "physics" else "", repeat=run.repeat,
+               outcome="failed", mazebot_version=version, git_commit=commit,
+               executor=executor)
+
+
+def make_executor(*, jobs: int | None = None, dask: Any = None) -> Executor:
+    """The executor a sweep's options ask for: Dask when ``dask`` is given, else ``jobs``
+    local processes (None: the CPU count; 1: this process)."""
+    if dask is not None:
+        if jobs is not None:
+            raise ConfigError("--jobs and --dask: give one (a Dask cluster has its own "
+                              "workers)")
+        return DaskCluster(dask)
+    n = jobs if jobs is not None else (os.cpu_count() or 1)
+    if n < 1:
+        raise ConfigError(f"--jobs: {n} is not at least 1")
+    return InProcess() if n == 1 else ProcessPool(n)

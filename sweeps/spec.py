@@ -1,0 +1,271 @@
+"""What a sweep runs: its inputs (:class:`SweepSpec`) and the run list they expand to, one
+:class:`RunSpec` per cell of the cross product, each with a stable key.
+
+A run carries its maze's bytes (or its generator's size, seed and braid), not a path: a
+worker on another host has no access to this host's files, and the content's SHA-256 in
+every row says which maze it was.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import re
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Literal, get_args
+
+import msgspec
+
+from mazebot.common.errors import ConfigError
+from mazebot.common.maze import Maze
+from mazebot.common.sensing import SENSING_MODES, Sensing
+from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES, BusName, Record
+from mazebot.services.planner.competition import TASKS, Task
+
+Level = Literal["grid", "physics"]
+LEVELS: tuple[Level, ...] = get_args(Level)
+#: The maze files a folder contributes: every format mazebot reads (docs/api.md).
+MAZE_SUFFIXES = (".txt", ".num", ".maz")
+#: The largest run list one sweep expands to (a typo in a seed range should not make a
+#: sweep of a billion runs).
+MAX_RUNS = 1_000_000
+#: The largest generated maze (what ``mazebot maze gen`` makes and ``explore`` takes).
+MAX_SIDE = 256
+
+
+class MazeRef(msgspec.Struct, frozen=True, kw_only=True):
+    """One maze of a sweep: a file's content and where it was read, or a generator's
+    parameters (``seed`` not None)."""
+
+    name: str
+    width: int
+    height: int
+    #: the file as given on the command line, and the SHA-256 of its bytes ("" generated)
+    path: str = ""
+    sha256: str = ""
+    data: bytes = b""
+    seed: int | None = None
+    braid: float | None = None
+
+    @property
+    def label(self) -> str:
+        """The maze's part of a run key: ``<stem>@<sha256[:12]>`` for a file (two files of
+        one name differ in their hash), the generated maze's name otherwise."""
+        return self.name if self.seed is not None else f"{self.name}@{self.sha256[:12]}"
+
+    def load(self) -> Maze:
+        """The maze itself (generated anew from its seed, or parsed from its bytes)."""
+        if self.seed is not None:
+            from mazebot.common.mazegen import generate
+
+            return generate(self.width, self.height, seed=self.seed, braid=self.braid or 0.0)
+        from mazebot.common.mazeio import parse_maze
+
+        maze = parse_maze(self.data, filename=self.path or self.name)
+        maze.name = self.name
+        return maze
+
+
+class RunSpec(msgspec.Struct, frozen=True, kw_only=True):
+    """One run of a sweep: everything a worker needs, nothing of the host it came from."""
+
+    key: str
+    maze: MazeRef
+    planner: str
+    sensing: Sensing
+    task: Task
+    diagonal: bool
+    level: Level
+    bus: BusName
+    repeat: int
+    record: Record
+    #: the run's folder (physics with a record mode other than "none"; "" otherwise)
+    out: str = ""
+    figures: bool = False
+    timeout_s: float | None = None
+
+
+class SweepSpec(msgspec.Struct, frozen=True, kw_only=True):
+    """A sweep's inputs: mazes (files, folders, globs) and/or generated ones, crossed with
+    planners, sensing modes, tasks and diagonal settings, each run ``repeat`` times."""
+
+    mazes: list[str] = msgspec.field(default_factory=list)
+    #: generated mazes: ``(width, height)``, their seeds and braid
+    generate: tuple[int, int] | None = None
+    seeds: list[int] = msgspec.field(default_factory=list)
+    braid: float = 0.0
+    planners: list[str] = msgspec.field(default_factory=lambda: ["dstar"])
+    sensing: list[Sensing] = msgspec.field(default_factory=lambda: ["lidar"])
+    tasks: list[Task] = msgspec.field(default_factory=lambda: ["reach"])
+    diagonal: list[bool] = msgspec.field(default_factory=lambda: [False])
+    level: Level = "grid"
+    bus: BusName = "memory"
+    repeat: int = 1
+    #: None: "summary" at physics level, "none" on the grid (which has no recording)
+    record: Record | None = None
+    figures: bool = False
+    timeout_s: float | None = None
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"1-100"``, ``"3,5,8"``, ``"1-10,20-25"``: the seeds, in order, each once."""
+    seeds: dict[int, None] = {}
+    for part in (p.strip() for p in text.split(",")):
+        m = re.fullmatch(r"(\d+)(?:\s*-\s*(\d+))?", part)
+        if not m:
+            raise ConfigError(f"--seeds: {part!r} is not a seed or a range like 1-100")
+        lo, hi = int(m[1]), int(m[2] if m[2] is not None else m[1])
+        if hi < lo:
+            raise ConfigError(f"--seeds: the range {part!r} ends before it starts")
+        if hi - lo >= MAX_RUNS:
+            raise ConfigError(f"--seeds: {part!r} is more than {MAX_RUNS} seeds")
+        seeds.update(dict.fromkeys(range(lo, hi + 1)))
+    return list(seeds)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"16x16"`` -> (16, 16)."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m:
+        raise ConfigError(f"--generate: {text!r} is not a size like 16x16")
+    w, h = int(m[1]), int(m[2])
+    if not (1 <= w <= MAX_SIDE and 1 <= h <= MAX_SIDE):
+        raise ConfigError(f"--generate: {w}x{h} is outside 1x1 to {MAX_SIDE}x{MAX_SIDE}")
+    return w, h
+
+
+def maze_paths(patterns: Iterable[str]) -> list[Path]:
+    """The maze files named by files, folders (their maze files, recursively, by suffix) and
+    globs, in the order given, sorted within a folder or glob, each once."""
+    out: dict[Path, None] = {}
+    for pattern in patterns:
+        p = Path(pattern).expanduser()
+        if p.is_dir():
+            found = sorted(f for f in p.rglob("*")
+                           if f.suffix.lower() in MAZE_SUFFIXES and f.is_file())
+            if not found:
+                raise ConfigError(f"--mazes: {pattern}: a folder with no maze files "
+                                  f"({', '.join(MAZE_SUFFIXES)})")
+        elif glob.has_magic(pattern):
+            found = sorted(Path(f) for f in glob.glob(str(p), recursive=True)
+                           if Path(f).is_file())
+            if not found:
+                raise ConfigError(f"--mazes: {pattern}: no file matches")
+        else:
+            from mazebot.common.mazeio import maze_file
+
+            found = [maze_file(pattern)]
+        out.update(dict.fromkeys(found))
+    return list(out)
+
+
+def read_maze_ref(path: Path, *, given: str) -> MazeRef:
+    """One maze file read once, checked (a bad file is an error naming it, before any run)."""
+    from mazebot.common.mazeio import parse_maze, read_maze_bytes
+
+    if not path.exists() and not path.is_symlink():
+        raise ConfigError(f"--mazes: no such file {given}")
+    data = read_maze_bytes(path)
+    maze = parse_maze(data, filename=str(path))
+    return MazeRef(name=maze.name or path.stem, width=maze.width, height=maze.height,
+                   path=str(path), sha256=hashlib.sha256(data).hexdigest(), data=data)
+
+
+def maze_refs(spec: SweepSpec) -> list[MazeRef]:
+    """The sweep's mazes: the files, then the generated ones."""
+    refs = [read_maze_ref(p, given=str(p)) for p in maze_paths(spec.mazes)]
+    if spec.generate is not None:
+        if not spec.seeds:
+            raise ConfigError("--generate needs --seeds (e.g. --seeds 1-100)")
+        if not 0.0 <= spec.braid <= 1.0:
+            raise ConfigError(f"--braid: {spec.braid:g} is not in [0, 1]")
+        w, h = spec.generate
+        refs += [MazeRef(name=f"gen-{w}x{h}-s{s}-b{spec.braid:g}", width=w, height=h,
+                         seed=s, braid=spec.braid) for s in spec.seeds]
+    elif spec.seeds:
+        raise ConfigError("--seeds needs --generate WxH")
+    if not refs:
+        raise ConfigError("no mazes: give --mazes FILES|FOLDERS|GLOBS and/or --generate WxH "
+                          "--seeds A-B")
+    return refs
+
+
+def check(spec: SweepSpec) -> None:
+    """Every choice of the spec is one mazebot knows (ConfigError naming the option)."""
+    from mazebot.services.planner.registry import planner_names
+
+    known = planner_names()
+    for name, values, choices in (("--planners", spec.planners, known),
+                                  ("--sensing", spec.sensing, SENSING_MODES),
+                                  ("--task", spec.tasks, TASKS)):
+        if not values:
+            raise ConfigError(f"{name}: none given")
+        bad = [v for v in values if v not in choices]
+        if bad:
+            raise ConfigError(f"{name}: {', '.join(map(repr, bad))} not one of "
+                              f"{', '.join(choices)}")
+    if spec.level not in LEVELS:
+        raise ConfigError(f"--level: {spec.level!r} is not one of {', '.join(LEVELS)}")
+    if spec.bus not in BUS_NAMES:
+        raise ConfigError(f"--bus: {spec.bus!r} is not one of {', '.join(BUS_NAMES)}")
+    if spec.record is not None and spec.record not in RECORD_MODES:
+        raise ConfigError(f"--record: {spec.record!r} is not one of {', '.join(RECORD_MODES)}")
+    if spec.level == "grid" and spec.record not in (None, "none"):
+        raise ConfigError("--record: the grid level records nothing (use --level physics)")
+    if spec.repeat < 1:
+        raise ConfigError(f"--repeat: {spec.repeat} is not at least 1")
+    if spec.timeout_s is not None and not spec.timeout_s > 0:
+        raise ConfigError(f"--timeout: {spec.timeout_s:g} is not a positive number of seconds")
+
+
+def record_mode(spec: SweepSpec) -> Record:
+    if spec.record is not None:
+        return spec.record
+    return "summary" if spec.level == "physics" else "none"
+
+
+def run_key(maze: MazeRef, planner: str, sensing: str, task: str, diagonal: bool,
+            level: Level, bus: BusName, repeat: int) -> str:
+    """A run's stable key: the same inputs give the same key on every host and in every
+    sweep (``--resume`` finds a run by it)."""
+    where = level if level == "grid" else f"{level}-{bus}"
+    return "/".join([maze.label, planner, sensing, task, "diag" if diagonal else "orth",
+                     where, str(repeat)])
+
+
+def run_list(spec: SweepSpec, *, folder: Path | None = None,
+             mazes: Sequence[MazeRef] | None = None) -> list[RunSpec]:
+    """The cross product of the spec's mazes, planners, sensing modes, tasks, diagonal
+    settings and repeats, maze by maze. ``folder``: the sweep's, where a physics run keeps
+    what it records (``runs/<key>``)."""
+    check(spec)
+    refs = list(mazes) if mazes is not None else maze_refs(spec)
+    record = record_mode(spec)
+    total = (len(refs) * len(spec.planners) * len(spec.sensing) * len(spec.tasks)
+             * len(spec.diagonal) * spec.repeat)
+    if total > MAX_RUNS:
+        raise ConfigError(f"the sweep expands to {total} runs, more than {MAX_RUNS}")
+    runs: list[RunSpec] = []
+    for maze in refs:
+        for planner in dict.fromkeys(spec.planners):
+            for sensing in dict.fromkeys(spec.sensing):
+                for task in dict.fromkeys(spec.tasks):
+                    for diagonal in dict.fromkeys(spec.diagonal):
+                        for repeat in range(spec.repeat):
+                            key = run_key(maze, planner, sensing, task, diagonal,
+                                          spec.level, spec.bus, repeat)
+                            out = ""
+                            if spec.level == "physics" and record != "none" and folder:
+                                out = str(folder / "runs" / safe_name(key))
+                            runs.append(RunSpec(
+                                key=key, maze=maze, planner=planner, sensing=sensing,
+                                task=task, diagonal=diagonal, level=spec.level, bus=spec.bus,
+                                repeat=repeat, record=record, out=out, figures=spec.figures,
+                                timeout_s=spec.timeout_s))
+    return runs
+
+
+def safe_name(key: str) -> str:
+    """A run key as one folder name."""
+    return re.sub(r"[^A-Za-z0-9._@-]+", "_", key.replace("/", "__"))
