@@ -13,7 +13,11 @@ Times are wall-clock medians (``time.perf_counter_ns``), milliseconds; the ratio
 time / baseline time (< 1: faster than the baseline).
 
 Also (``--explore N``): mean moves to the goal over N generated braided 16x16 mazes, per
-planner and sensing, with the grid-level explorer.
+planner and sensing, with the grid-level explorer. This table and the next are sweeps
+(:mod:`mazebot.sweeps`, the rows of ``mazebot sweep --generate 16x16 --seeds 0-(N-1)
+--braid 0.5``) on ``--jobs`` processes; ``--out`` keeps their folders. Each table is printed
+as soon as it is done, with the sweep's progress lines on stderr meanwhile; a planner that
+raises is a failed row (and a floor failure), not the end of the bench.
 
 And (``--competition N``): the competition run (:mod:`mazebot.services.planner.competition`)
 on N generated braided 16x16 mazes, lidar sensing: the median over the mazes of (search +
@@ -31,23 +35,23 @@ import argparse
 import json
 import statistics
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mazebot.common.errors import MazebotError
 from mazebot.common.grid import Edge, direction_of, edge_index
 from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.messages import WALL, Cell
 from mazebot.common.sensing import SENSING_MODES
 from mazebot.services.planner.base import Planner
-from mazebot.services.planner.competition import Strategy
-from mazebot.services.planner.explore import ExploreResult, explore
 from mazebot.services.planner.registry import PLANNERS, make_planner
+from mazebot.sweeps.runner import Row, error_text
 
 State = tuple[Cell, Edge | None]
 
@@ -152,65 +156,85 @@ def bench_size(n: int, *, discoveries: int, planners: Sequence[str], seed: int =
     rows = [{"size": n, "planner": "csgraph-bfs", "first_ms": b_first, "replan_ms": b_replan,
              "first_ratio": 1.0, "replan_ratio": 1.0, "replans": len(states) - 1}]
     for name in planners:
-        first, replan = timed(partial(_fresh, name, true.goals))
+        try:
+            first, replan = timed(partial(_fresh, name, true.goals))
+        except Exception as e:  # noqa: BLE001 - a broken plugin is a row, not the end
+            rows.append({"size": n, "planner": name, "error": error_text(e)})
+            continue
         rows.append({"size": n, "planner": name, "first_ms": first, "replan_ms": replan,
                      "first_ratio": first / b_first, "replan_ratio": replan / b_replan,
                      "replans": len(states) - 1})
     return rows
 
 
-def optimal(r: ExploreResult) -> int:
-    """The optimum of a generated maze's run (a generated maze always has a path)."""
-    if r.optimal_moves is None:
-        raise MazebotError(f"{r.planner}: a generated maze without a path to the goal")
-    return r.optimal_moves
+def _sweep(folder: Path, count: int, *, planners: Sequence[str], sensing: Sequence[str],
+           task: str, strategy: str = "home", jobs: int | None, size: int = 16,
+           braid: float = 0.5) -> list[Row]:
+    """The sweep engine's rows for ``count`` generated braided mazes (seeds 0..count-1):
+    the same rows as ``mazebot sweep --generate 16x16 --seeds 0-(count-1) --braid 0.5``. A
+    planner that raises is failed rows, not the end of the bench."""
+    import mazebot
+
+    result = mazebot.sweep(generate=(size, size), seeds=range(count), braid=braid,
+                           planners=planners, sensing=sensing,  # type: ignore[arg-type]
+                           tasks=[task], strategies=[strategy],  # type: ignore[list-item]
+                           out=folder, jobs=jobs, progress="lines")
+    return result.rows
 
 
-def explore_means(count: int, *, size: int = 16, braid: float = 0.5) -> list[dict[str, Any]]:
-    mazes = [generate(size, size, seed=s, braid=braid) for s in range(count)]
+def explore_means(count: int, *, planners: Sequence[str], jobs: int | None = None,
+                  folder: Path) -> list[dict[str, Any]]:
+    """Mean moves to the goal per planner and sensing, from a sweep's rows."""
+    rows = _sweep(folder, count, planners=planners, sensing=SENSING_MODES, task="reach",
+                  jobs=jobs)
     out = []
     for sensing in SENSING_MODES:
-        for name in PLANNERS:
-            rs = [explore(m, make_planner(name), sensing=sensing) for m in mazes]
-            out.append({"planner": name, "sensing": sensing, "mazes": count,
-                        "reached": sum(r.reached for r in rs),
-                        "mean_moves": statistics.mean(r.moves for r in rs),
-                        "mean_optimal": statistics.mean(optimal(r) for r in rs)})
+        for name in planners:
+            rs = [r for r in rows if r.planner == name and r.sensing == sensing]
+            ok = [r for r in rs if r.status == "ok"]
+            out.append({"planner": name, "sensing": sensing, "mazes": len(rs),
+                        "reached": sum(r.reached for r in rs), "failed": len(rs) - len(ok),
+                        "error": next((r.error for r in rs if r.status == "failed"), ""),
+                        "mean_moves": statistics.mean(r.moves for r in ok) if ok else None,
+                        "mean_optimal": (statistics.mean(r.optimal_moves or 0 for r in ok)
+                                         if ok else None)})
     return out
 
 
-def _competition_row(name: str, label: str, mazes: Sequence[Maze],
-                     strategy: Strategy) -> dict[str, Any]:
-    rs: list[ExploreResult] = [explore(m, make_planner(name), sensing="lidar",
-                                       task="competition", strategy=strategy) for m in mazes]
-    ratios: list[float] = []
-    moves: dict[str, list[int]] = {"search": [], "prove": [], "return": []}
-    bad = []
-    for m, r in zip(mazes, rs, strict=True):
-        if not (r.proven and r.speed_moves == r.optimal_moves):
-            bad.append(m.name)
-        for k in moves:
-            moves[k].append(int(r.phases[k]["moves"]))
-        ratios.append(sum(int(r.phases[k]["moves"]) for k in moves) / max(optimal(r), 1))
-    return {"planner": label, "strategy": strategy, "mazes": len(mazes),
-            "median_ratio": statistics.median(ratios),
-            "median_moves": {k: statistics.median(v) for k, v in moves.items()},
-            "median_optimal": statistics.median(optimal(r) for r in rs),
+def _competition_row(label: str, rows: Sequence[Row], strategy: str) -> dict[str, Any]:
+    ok = [r for r in rows if r.status == "ok"]
+    bad = [r.maze for r in ok if not (r.proven and r.speed_moves == r.optimal_moves)]
+    moves = {k: [getattr(r, f"{k}_moves") or 0 for r in ok]
+             for k in ("search", "prove", "return")}
+    return {"planner": label, "strategy": strategy, "mazes": len(rows),
+            "failed": len(rows) - len(ok),
+            "error": next((r.error for r in rows if r.status == "failed"), ""),
+            "median_ratio": (statistics.median(r.explore_ratio or 0.0 for r in ok)
+                             if ok else None),
+            "median_moves": {k: statistics.median(v) if v else None
+                             for k, v in moves.items()},
+            "median_optimal": (statistics.median(r.optimal_moves or 0 for r in ok)
+                               if ok else None),
             "not_proven_or_not_optimal": bad}
 
 
-def competition_figures(count: int, *, size: int = 16, braid: float = 0.5,
-                        planners: Sequence[str] = ()) -> list[dict[str, Any]]:
-    """The reference mouse and each planner on ``count`` braided mazes (lidar sensing)."""
-    mazes = [generate(size, size, seed=s, braid=braid) for s in range(count)]
-    ref = _competition_row("floodfill", "reference", mazes, "line")
-    rows = [ref]
-    for name in planners or list(PLANNERS):
-        row = _competition_row(name, name, mazes, "home")
-        row["gain"] = 1.0 - row["median_ratio"] / ref["median_ratio"]
-        rows.append(row)
+def competition_figures(count: int, *, planners: Sequence[str], jobs: int | None = None,
+                        folder: Path) -> list[dict[str, Any]]:
+    """The reference mouse (flood fill, ``line`` proof) and each planner (``home``) on
+    ``count`` braided mazes, lidar sensing, from two sweeps' rows."""
+    ref_rows = _sweep(folder / "reference", count, planners=["floodfill"], sensing=["lidar"],
+                      task="competition", strategy="line", jobs=jobs)
+    rows = _sweep(folder / "planners", count, planners=planners, sensing=["lidar"],
+                  task="competition", jobs=jobs)
+    ref = _competition_row("reference", ref_rows, "line")
     ref["gain"] = 0.0
-    return rows
+    out = [ref]
+    for name in planners:
+        row = _competition_row(name, [r for r in rows if r.planner == name], "home")
+        row["gain"] = (1.0 - row["median_ratio"] / ref["median_ratio"]
+                       if row["median_ratio"] is not None and ref["median_ratio"] else None)
+        out.append(row)
+    return out
 
 
 def check_floors(rows: list[dict[str, Any]]) -> list[str]:
@@ -219,6 +243,9 @@ def check_floors(rows: list[dict[str, Any]]) -> list[str]:
     from-scratch BFS baseline."""
     fails = []
     for r in rows:
+        if "error" in r:
+            fails.append(f"{r['planner']} on {r['size']}x{r['size']}: {r['error']}")
+            continue
         if r["size"] == 16 and r["planner"] != "csgraph-bfs" and r["replan_ms"] >= 1.0:
             fails.append(f"{r['planner']} replan on 16x16 took {r['replan_ms']:.3f} ms (>= 1)")
         if r["size"] == 256 and r["planner"] == "dstar" and r["replan_ratio"] >= 1.0:
@@ -233,28 +260,68 @@ def cli(argv: list[str] | None = None) -> int:
     p.add_argument("--discoveries", type=int, default=20,
                    help="wall discoveries (replans) per size")
     p.add_argument("--repeats", type=int, default=3, help="runs of each sequence")
-    p.add_argument("--planners", nargs="+", choices=sorted(PLANNERS), default=list(PLANNERS))
+    p.add_argument("--planners", nargs="+", default=list(PLANNERS), metavar="NAME",
+                   help="planners to time and sweep: " + ", ".join(PLANNERS)
+                        + " (default all; a plugin's name too)")
     p.add_argument("--explore", type=int, default=50, metavar="N",
                    help="also explore N braided 16x16 mazes (0: skip)")
     p.add_argument("--competition", type=int, default=30, metavar="N",
                    help="also run the competition task on N braided 16x16 mazes (0: skip)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes of the exploration and competition sweeps "
+                        "(default: the CPU count)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="keep the sweeps' folders here (default: a temporary folder)")
     p.add_argument("--physics", action="store_true",
                    help="also run the competition task in the physics stack on the seed maze "
                         "(dstar, lidar; with and without --diagonal): the speed run against "
                         "the robot's limits")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
+    unknown = [n for n in args.planners if n not in PLANNERS]
+    if unknown:
+        print(f"mazebot bench planner: error: --planners: {', '.join(unknown)} not one of "
+              f"{', '.join(PLANNERS)}", file=sys.stderr)
+        return 2
+
+    def say(*text: str, flush: bool = False) -> None:
+        if not args.json:  # --json prints one object at the end
+            print(*text, flush=flush)
     rows: list[dict[str, Any]] = []
+    say(f"{'size':>5} {'planner':<12} {'first ms':>9} {'x base':>7} "
+        f"{'replan ms':>10} {'x base':>7} {'replans':>7}", flush=True)
     for n in args.sizes:
-        rows += bench_size(n, discoveries=args.discoveries, planners=args.planners,
-                           repeats=args.repeats)
-    means = explore_means(args.explore) if args.explore > 0 else []
-    comp = competition_figures(args.competition, planners=args.planners) \
-        if args.competition > 0 else []
+        size_rows = bench_size(n, discoveries=args.discoveries, planners=args.planners,
+                               repeats=args.repeats)
+        for r in size_rows:
+            say(_timing_line(r), flush=True)
+        rows += size_rows
+    with tempfile.TemporaryDirectory(prefix="mazebot-bench-") as scratch:
+        folder = args.out if args.out is not None else Path(scratch)
+        means: list[dict[str, Any]] = []
+        if args.explore > 0:
+            means = explore_means(args.explore, planners=args.planners, jobs=args.jobs,
+                                  folder=folder / "explore")
+            say(f"\nexploration, {args.explore} braided 16x16 mazes (braid 0.5, 2x2 centre "
+                "goal): mean moves")
+            for m in means:
+                say(_explore_line(m), flush=True)
+        comp: list[dict[str, Any]] = []
+        if args.competition > 0:
+            comp = competition_figures(args.competition, planners=args.planners,
+                                       jobs=args.jobs, folder=folder / "competition")
+            say(f"\ncompetition, {args.competition} braided 16x16 mazes, lidar sensing: "
+                "median (search + prove + return) / optimal moves")
+            for c in comp:
+                say(_competition_line(c), flush=True)
+            say(f"  (the search's ties move a median over {args.competition} mazes by several "
+                "% either way: docs/planners.md, \"What the choices are worth\")")
     fails = check_floors(rows)
     fails += [f"competition: {c['planner']} not proven or not optimal on "
               f"{', '.join(c['not_proven_or_not_optimal'])}"
               for c in comp if c["not_proven_or_not_optimal"]]
+    fails += [f"{c['planner']}: {c['failed']} failed runs: {c['error']}"
+              for c in [*means, *comp] if c["failed"]]
     physics: list[dict[str, Any]] = []
     if args.physics:
         from mazebot.bench.competition_physics import physics_figures
@@ -265,29 +332,6 @@ def cli(argv: list[str] | None = None) -> int:
         print(json.dumps({"timings": rows, "explore": means, "competition": comp,
                           "physics": physics, "floor_failures": fails}))
     else:
-        print(f"{'size':>5} {'planner':<12} {'first ms':>9} {'x base':>7} "
-              f"{'replan ms':>10} {'x base':>7} {'replans':>7}")
-        for r in rows:
-            print(f"{r['size']:>5} {r['planner']:<12} {r['first_ms']:>9.3f} "
-                  f"{r['first_ratio']:>7.2f} {r['replan_ms']:>10.3f} {r['replan_ratio']:>7.2f} "
-                  f"{r['replans']:>7}")
-        if means:
-            print(f"\nexploration, {args.explore} braided 16x16 mazes (braid 0.5, 2x2 centre "
-                  "goal): mean moves")
-            for m in means:
-                print(f"  {m['planner']:<10} {m['sensing']:<6} {m['mean_moves']:7.2f} "
-                      f"(optimal {m['mean_optimal']:.2f}, reached {m['reached']}/{m['mazes']})")
-        if comp:
-            print(f"\ncompetition, {args.competition} braided 16x16 mazes, lidar sensing: "
-                  "median (search + prove + return) / optimal moves")
-            for c in comp:
-                mm = c["median_moves"]
-                print(f"  {c['planner']:<10} {c['strategy']:<5} {c['median_ratio']:6.3f}  "
-                      f"gain {100 * c['gain']:+5.1f} %  (median moves: search {mm['search']:g}, "
-                      f"prove {mm['prove']:g}, return {mm['return']:g}; optimal "
-                      f"{c['median_optimal']:g})")
-            print("  (the search's ties move a median over 50 mazes by several % either way: "
-                  "docs/planners.md, \"What the choices are worth\")")
         if physics:
             from mazebot.bench.competition_physics import print_figures
 
@@ -295,6 +339,32 @@ def cli(argv: list[str] | None = None) -> int:
         for f in fails:
             print(f"FLOOR FAILED: {f}", file=sys.stderr)
     return 1 if fails else 0
+
+
+def _timing_line(r: dict[str, Any]) -> str:
+    if "error" in r:
+        return f"{r['size']:>5} {r['planner']:<12} failed: {r['error']}"
+    return (f"{r['size']:>5} {r['planner']:<12} {r['first_ms']:>9.3f} "
+            f"{r['first_ratio']:>7.2f} {r['replan_ms']:>10.3f} {r['replan_ratio']:>7.2f} "
+            f"{r['replans']:>7}")
+
+
+def _explore_line(m: dict[str, Any]) -> str:
+    if m["mean_moves"] is None:
+        return f"  {m['planner']:<10} {m['sensing']:<6} failed: {m['error']}"
+    failed = f", {m['failed']} failed" if m["failed"] else ""
+    return (f"  {m['planner']:<10} {m['sensing']:<6} {m['mean_moves']:7.2f} "
+            f"(optimal {m['mean_optimal']:.2f}, reached {m['reached']}/{m['mazes']}{failed})")
+
+
+def _competition_line(c: dict[str, Any]) -> str:
+    if c["median_ratio"] is None:
+        return f"  {c['planner']:<10} {c['strategy']:<5} failed: {c['error']}"
+    mm = c["median_moves"]
+    gain = "" if c["gain"] is None else f"gain {100 * c['gain']:+5.1f} %  "
+    return (f"  {c['planner']:<10} {c['strategy']:<5} {c['median_ratio']:6.3f}  {gain}"
+            f"(median moves: search {mm['search']:g}, prove {mm['prove']:g}, return "
+            f"{mm['return']:g}; optimal {c['median_optimal']:g})")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from mazebot.common.errors import ConfigError, MazeFormatError
 from mazebot.common.maze import Maze
 from mazebot.common.sensing import Sensing, check_sensing
 from mazebot.services.launch.result import BusName, Record
-from mazebot.services.planner.competition import TASKS, Task
+from mazebot.services.planner.competition import TASKS, Strategy, Task
 
 if TYPE_CHECKING:
     from mazebot.common.topics import Topic
@@ -220,8 +220,8 @@ def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
           bus: BusName = "memory", repeat: int = 1, record: Record | None = None,
           figures: bool = False, timeout_s: float | None = None,
           out: str | Path | None = None, jobs: int | None = None, dask: object = None,
-          resume: bool = False, fail_fast: bool = False,
-          progress: str = "quiet") -> SweepResult:
+          resume: bool = False, fail_fast: bool = False, progress: str = "quiet",
+          strategies: Iterable[Strategy] = ("home",)) -> SweepResult:
     """Run every combination of ``mazes`` (files, folders, globs, shipped names) and
     generated mazes (``generate`` "16x16" with ``seeds`` "1-100" or a list, ``braid``) with
     ``planners``, ``sensing``, ``tasks``, ``diagonal`` settings and ``repeat``s, at
@@ -233,6 +233,7 @@ def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
     ``out/results.jsonl`` (default ``sweeps/<time>``) as runs finish, the tables at the end;
     ``resume`` skips the runs already there. A run that fails is a row with its error;
     ``fail_fast`` stops at the first. ``record`` (physics): "summary" by default.
+    ``strategies``: the competition's proof strategies ("line": the reference mouse).
     Raises :class:`~mazebot.common.errors.ConfigError` for bad arguments, before any run.
     """
     from mazebot.sweeps.engine import run_sweep
@@ -250,6 +251,7 @@ def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
     spec = SweepSpec(mazes=maze_list, generate=size, seeds=seed_list, braid=braid,
                      planners=list(planners), sensing=list(sensing), tasks=list(tasks),
                      diagonal=[bool(d) for d in diagonal], level=level, bus=bus,
-                     repeat=repeat, record=record, figures=figures, timeout_s=timeout_s)
+                     repeat=repeat, record=record, figures=figures, timeout_s=timeout_s,
+                     strategies=list(strategies))
     return run_sweep(spec, out=Path(out) if out is not None else None, jobs=jobs, dask=dask,
                      resume=resume, fail_fast=fail_fast, progress=progress)

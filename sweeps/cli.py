@@ -12,7 +12,7 @@ from mazebot.common.sensing import SENSING_MODES
 from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES
 from mazebot.services.planner.competition import TASKS
 
-from .spec import LEVELS, SweepSpec, parse_seeds, parse_size
+from .spec import LEVELS, STRATEGIES, SweepSpec, parse_seeds, parse_size
 
 
 def _names(text: str) -> list[str]:
@@ -46,6 +46,11 @@ def parser() -> argparse.ArgumentParser:
                       help=f"comma-separated of {', '.join(SENSING_MODES)} (default lidar)")
     what.add_argument("--task", type=_names, default=["reach"], metavar="TASKS",
                       help=f"comma-separated of {', '.join(TASKS)} (default reach)")
+    what.add_argument("--strategy", type=_names, default=["home"], metavar="S",
+                      help="competition: the proof strategies, comma-separated of "
+                           f"{', '.join(STRATEGIES)} (home, the default: the edges that "
+                           "could shorten the path, nearest first; line: the unknown edges "
+                           "of one shortest free-space path, the reference mouse)")
     what.add_argument("--diagonal", choices=["no", "yes", "both"], default="no",
                       help="diagonal moves through known-open cells: no (default), yes, or "
                            "both (each run twice)")
@@ -103,7 +108,7 @@ def cli(argv: list[str] | None = None) -> int:
     spec = SweepSpec(mazes=a.mazes, generate=a.generate, seeds=a.seeds, braid=a.braid,
                      planners=a.planners, sensing=a.sensing, tasks=a.task, diagonal=diagonal,
                      level=a.level, bus=a.bus, repeat=a.repeat, record=a.record,
-                     figures=a.figures, timeout_s=a.timeout)
+                     figures=a.figures, timeout_s=a.timeout, strategies=a.strategy)
     try:
         result = run_sweep(spec, out=a.out, jobs=a.jobs, dask=a.dask, resume=a.resume,
                            fail_fast=a.fail_fast, progress=a.progress,

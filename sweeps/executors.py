@@ -199,6 +199,7 @@ def _failed_row(run: RunSpec, executor: str, error: str) -> Row:
                maze_sha256=m.sha256, maze_seed=m.seed, maze_braid=m.braid, width=m.width,
                height=m.height, optimal_moves=None, planner=run.planner, planner_dist="",
                planner_version="", sensing=run.sensing, task=run.task,
+               strategy=run.strategy if run.task == "competition" else "",
                diagonal=run.diagonal, level=run.level,
                bus=run.bus if run.level == "physics" else "", repeat=run.repeat,
                outcome="failed", mazebot_version=version, git_commit=commit,

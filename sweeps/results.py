@@ -98,8 +98,9 @@ class Results:
 
 
 # ----- tables ------------------------------------------------------------------------------
-#: A summary group: the rows of one planner, sensing, task, diagonal setting and level.
-GROUP_FIELDS = ("planner", "sensing", "task", "diagonal", "level")
+#: A summary group: the rows of one planner, sensing, task (and proof strategy), diagonal
+#: setting and level.
+GROUP_FIELDS = ("planner", "sensing", "task", "strategy", "diagonal", "level")
 #: The figures summarised per group (median, mean, p90 over the rows that have them).
 FIGURES = ("moves_ratio", "explore_ratio", "moves", "search_moves", "prove_moves",
            "return_moves", "speed_moves", "sim_time_s", "collisions")
@@ -182,8 +183,9 @@ def markdown(summary: dict[str, Any]) -> str:
 
     for g in summary["groups"]:
         proven = "" if g["proven_pct"] is None else f"{g['proven_pct']:.0f}"
+        task = g["task"] + (f" ({g['strategy']})" if g["strategy"] not in ("", "home") else "")
         lines.append(
-            f"| {g['planner']} | {g['sensing']} | {g['task']} | "
+            f"| {g['planner']} | {g['sensing']} | {task} | "
             f"{'yes' if g['diagonal'] else 'no'} | {g['level']} | {g['runs']} | "
             f"{g['failures']} | {g['reached_pct']:.0f} | {proven} | "
             f"{three(g['moves_ratio'])} | {three(g['explore_ratio'])} | "

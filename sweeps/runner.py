@@ -46,6 +46,8 @@ class Row(msgspec.Struct, frozen=True, kw_only=True):
     planner_version: str
     sensing: str
     task: str
+    #: competition: the proof strategy ("" for reach)
+    strategy: str
     diagonal: bool
     level: Level
     bus: str
@@ -119,6 +121,7 @@ def run_one(run: RunSpec, *, executor: str = "") -> Row:
         key=run.key, maze=m.name, maze_path=m.path, maze_sha256=m.sha256, maze_seed=m.seed,
         maze_braid=m.braid, width=m.width, height=m.height, planner=run.planner,
         planner_dist=dist, planner_version=dist_version, sensing=run.sensing, task=run.task,
+        strategy=run.strategy if run.task == "competition" else "",
         diagonal=run.diagonal, level=run.level, bus=run.bus if run.level == "physics" else "",
         repeat=run.repeat, mazebot_version=version, git_commit=commit, executor=executor,
         host=platform.node())
@@ -164,7 +167,7 @@ def _grid(run: RunSpec, maze: Any) -> dict[str, Any]:
     from mazebot.services.planner.registry import make_planner
 
     r = explore(maze, make_planner(run.planner, diagonal=run.diagonal), sensing=run.sensing,
-                task=run.task)
+                task=run.task, strategy=run.strategy)
     out: dict[str, Any] = dict(outcome=r.status, reached=r.reached, moves=r.moves,
                                optimal_moves=r.optimal_moves)
     if run.task == "competition":

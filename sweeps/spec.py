@@ -21,10 +21,11 @@ from mazebot.common.errors import ConfigError
 from mazebot.common.maze import Maze
 from mazebot.common.sensing import SENSING_MODES, Sensing
 from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES, BusName, Record
-from mazebot.services.planner.competition import TASKS, Task
+from mazebot.services.planner.competition import TASKS, Strategy, Task
 
 Level = Literal["grid", "physics"]
 LEVELS: tuple[Level, ...] = get_args(Level)
+STRATEGIES: tuple[Strategy, ...] = get_args(Strategy)
 #: The maze files a folder contributes: every format mazebot reads (docs/api.md).
 MAZE_SUFFIXES = (".txt", ".num", ".maz")
 #: The largest run list one sweep expands to (a typo in a seed range should not make a
@@ -84,6 +85,9 @@ class RunSpec(msgspec.Struct, frozen=True, kw_only=True):
     out: str = ""
     figures: bool = False
     timeout_s: float | None = None
+    #: the competition's proof strategy (docs/planners.md): "home", or "line" for the
+    #: reference mouse
+    strategy: Strategy = "home"
 
 
 class SweepSpec(msgspec.Struct, frozen=True, kw_only=True):
@@ -106,6 +110,8 @@ class SweepSpec(msgspec.Struct, frozen=True, kw_only=True):
     record: Record | None = None
     figures: bool = False
     timeout_s: float | None = None
+    #: competition runs: the proof strategies (reach runs take the first)
+    strategies: list[Strategy] = msgspec.field(default_factory=lambda: ["home"])
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -198,7 +204,8 @@ def check(spec: SweepSpec) -> None:
     known = planner_names()
     for name, values, choices in (("--planners", spec.planners, known),
                                   ("--sensing", spec.sensing, SENSING_MODES),
-                                  ("--task", spec.tasks, TASKS)):
+                                  ("--task", spec.tasks, TASKS),
+                                  ("--strategy", spec.strategies, STRATEGIES)):
         if not values:
             raise ConfigError(f"{name}: none given")
         bad = [v for v in values if v not in choices]
@@ -213,6 +220,8 @@ def check(spec: SweepSpec) -> None:
         raise ConfigError(f"--record: {spec.record!r} is not one of {', '.join(RECORD_MODES)}")
     if spec.level == "grid" and spec.record not in (None, "none"):
         raise ConfigError("--record: the grid level records nothing (use --level physics)")
+    if spec.level == "physics" and set(spec.strategies) != {"home"}:
+        raise ConfigError("--strategy: the physics stack proves with the home strategy only")
     if spec.repeat < 1:
         raise ConfigError(f"--repeat: {spec.repeat} is not at least 1")
     if spec.timeout_s is not None and not spec.timeout_s > 0:
@@ -226,11 +235,13 @@ def record_mode(spec: SweepSpec) -> Record:
 
 
 def run_key(maze: MazeRef, planner: str, sensing: str, task: str, diagonal: bool,
-            level: Level, bus: BusName, repeat: int) -> str:
+            level: Level, bus: BusName, repeat: int, strategy: Strategy = "home") -> str:
     """A run's stable key: the same inputs give the same key on every host and in every
-    sweep (``--resume`` finds a run by it)."""
+    sweep (``--resume`` finds a run by it). A strategy other than the default is part of
+    the task (``competition-line``)."""
     where = level if level == "grid" else f"{level}-{bus}"
-    return "/".join([maze.label, planner, sensing, task, "diag" if diagonal else "orth",
+    what = task if strategy == "home" else f"{task}-{strategy}"
+    return "/".join([maze.label, planner, sensing, what, "diag" if diagonal else "orth",
                      where, str(repeat)])
 
 
@@ -242,7 +253,7 @@ def run_list(spec: SweepSpec, *, folder: Path | None = None,
     check(spec)
     refs = list(mazes) if mazes is not None else maze_refs(spec)
     record = record_mode(spec)
-    total = (len(refs) * len(spec.planners) * len(spec.sensing) * len(spec.tasks)
+    total = (len(refs) * len(spec.planners) * len(spec.sensing) * len(_tasks(spec))
              * len(spec.diagonal) * spec.repeat)
     if total > MAX_RUNS:
         raise ConfigError(f"the sweep expands to {total} runs, more than {MAX_RUNS}")
@@ -250,11 +261,11 @@ def run_list(spec: SweepSpec, *, folder: Path | None = None,
     for maze in refs:
         for planner in dict.fromkeys(spec.planners):
             for sensing in dict.fromkeys(spec.sensing):
-                for task in dict.fromkeys(spec.tasks):
+                for task, strategy in _tasks(spec):
                     for diagonal in dict.fromkeys(spec.diagonal):
                         for repeat in range(spec.repeat):
                             key = run_key(maze, planner, sensing, task, diagonal,
-                                          spec.level, spec.bus, repeat)
+                                          spec.level, spec.bus, repeat, strategy)
                             out = ""
                             if spec.level == "physics" and record != "none" and folder:
                                 out = str(folder / "runs" / safe_name(key))
@@ -262,8 +273,18 @@ def run_list(spec: SweepSpec, *, folder: Path | None = None,
                                 key=key, maze=maze, planner=planner, sensing=sensing,
                                 task=task, diagonal=diagonal, level=spec.level, bus=spec.bus,
                                 repeat=repeat, record=record, out=out, figures=spec.figures,
-                                timeout_s=spec.timeout_s))
+                                timeout_s=spec.timeout_s, strategy=strategy))
     return runs
+
+
+def _tasks(spec: SweepSpec) -> list[tuple[Task, Strategy]]:
+    """The tasks with their strategies: each strategy for a competition, one reach."""
+    out: dict[tuple[Task, Strategy], None] = {}
+    for task in spec.tasks:
+        strategies: list[Strategy] = spec.strategies if task == "competition" else ["home"]
+        for strategy in strategies:
+            out[(task, strategy)] = None
+    return list(out)
 
 
 def safe_name(key: str) -> str:

@@ -41,3 +41,22 @@ def test_bench_cli_prints_timings_and_meets_the_16x16_floor(
     for c in comp.values():
         # search + prove + return covers at least the way there and back
         assert c["median_ratio"] >= 2.0 and c["not_proven_or_not_optimal"] == []
+
+
+def test_a_planner_that_raises_is_failed_rows_and_the_bench_goes_on(
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """The exploration and competition tables are sweeps: the broken planner's runs are
+    failed rows, the other planners' tables are complete, and the bench says what failed."""
+    from mazebot.services.planner import registry
+    from tests.test_api import _BrokenPlanner
+
+    monkeypatch.setitem(registry.PLANNERS, "broken", _BrokenPlanner)
+    code = cli(["--sizes", "16", "--discoveries", "4", "--repeats", "1", "--explore", "2",
+                "--competition", "2", "--jobs", "1", "--planners", "dstar", "broken"])
+    out, err = capsys.readouterr()
+    assert code == 1, (out, err)
+    assert "broken       failed: ZeroDivisionError: the broken planner divides by zero" in out
+    assert "  dstar      cell  " in out and "  broken     cell   failed: planner broken " \
+        "raised ZeroDivisionError" in out, out
+    assert "FLOOR FAILED: broken: 2 failed runs: planner broken raised" in err, err
+    assert "Traceback" not in out + err
