@@ -144,6 +144,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--await", dest="await_services", action="extend", nargs="+",
                    metavar="NAME", default=None,
                    help="services whose liveliness to wait for before tick 0")
+    p.add_argument("--await-timeout-s", type=float, default=None, metavar="S",
+                   help="start anyway when they are not all there after S seconds")
     p.add_argument("--resend-s", type=float, default=None,
                    help="lockstep: publish the tick again after this long without a command")
     p.add_argument("--recorder-lag-s", type=float, default=None, metavar="S",
@@ -160,8 +162,8 @@ def _main(args: argparse.Namespace) -> int:
     cfg = service_config(args.config, "sim.toml", SimConfig)
     cfg = override(cfg, mode=args.time_mode, tick_s=args.tick_s, scan_hz=args.scan_hz,
                    odom=args.odom, seed=args.seed, await_services=args.await_services,
-                   resend_s=args.resend_s, recorder_lag_s=args.recorder_lag_s,
-                   max_sim_s=args.max_sim_s)
+                   await_timeout_s=args.await_timeout_s, resend_s=args.resend_s,
+                   recorder_lag_s=args.recorder_lag_s, max_sim_s=args.max_sim_s)
     maze = load_maze(args.maze, check_reachable=False)  # an unsolvable maze is a valid world
     check_maze_size(maze.width, maze.height, source=f"--maze {maze.source}")
     stop = StopFlag().install()
@@ -178,7 +180,8 @@ def thread(ctx: ThreadContext) -> Callable[[], int]:
     stack = ctx.stack
     cfg = override(load_config(ctx.config_path(), SimConfig), mode=stack.mode,
                    scan_hz=stack.scan_hz, odom=stack.odom,
-                   await_services=stack.await_services, recorder_lag_s=ctx.recorder_lag_s,
+                   await_services=stack.await_services,
+                   await_timeout_s=stack.await_timeout_s, recorder_lag_s=ctx.recorder_lag_s,
                    max_sim_s=stack.max_sim_s)
     maze = ctx.maze
 

@@ -76,12 +76,18 @@ def test_every_converter_message_passes_the_official_schema(derived: list[Derive
 
 def test_values_survive_the_trip_into_the_official_messages(derived: list[Derived]) -> None:
     tf = next(d for d in derived if d.channel == "foxglove/tf" and d.stamp_ns > 0)
-    pb = check_message("foxglove.FrameTransform", tf.data)
-    assert pb.timestamp.ToNanoseconds() == tf.stamp_ns
-    assert (pb.parent_frame_id, pb.child_frame_id) == ("map", "base_link")
+    tree = {(t.parent_frame_id, t.child_frame_id): t for t in
+            check_message("foxglove.FrameTransforms", tf.data).transforms}
+    assert list(tree) == [("map", "odom"), ("odom", "base_footprint"),
+                          ("base_footprint", "base_link"), ("base_link", "base_scan")]
+    assert all(t.timestamp.ToNanoseconds() == tf.stamp_ns for t in tree.values())
+    pb = tree["odom", "base_footprint"]  # the odometry
     assert pb.rotation.z == pytest.approx(math.sin(math.pi / 4))
     assert pb.rotation.w == pytest.approx(math.cos(math.pi / 4))
-    assert pb.translation.z == pytest.approx(0.033)  # base_link: the wheel axle
+    assert pb.translation.z == 0.0
+    # base_link: the wheel axle; base_scan: the LIDAR's rays, 0.17 m above the floor
+    assert tree["base_footprint", "base_link"].translation.z == pytest.approx(0.033)
+    assert tree["base_link", "base_scan"].translation.z == pytest.approx(0.17 - 0.033)
     log = next(d for d in derived if d.channel == "foxglove/log" and b"collision" in d.data)
     pb_log = check_message("foxglove.Log", log.data)
     assert pb_log.level == official("foxglove.Log").ERROR

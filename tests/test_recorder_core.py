@@ -137,8 +137,8 @@ def test_foxglove_messages_decode_with_the_official_schemas() -> None:
     parsed = [(d.channel, check_derived(d)) for d in out]
     log = [pb for ch, pb in parsed if ch == "foxglove/log"][-1]
     assert log.level == 4 and (log.timestamp.seconds, log.timestamp.nanos) == (0, 5)
-    tf = [pb for ch, pb in parsed if ch == "foxglove/tf"][0]
-    assert (tf.parent_frame_id, tf.child_frame_id) == ("map", "base_link")
+    tf = [pb for ch, pb in parsed if ch == "foxglove/tf"][0].transforms[1]
+    assert (tf.parent_frame_id, tf.child_frame_id) == ("odom", "base_footprint")
     assert tf.rotation.z == pytest.approx(np.sin(np.pi / 4))
     status = [st for ch, st in parsed if ch == "foxglove/status"]
     assert len(status) == 12 and status[-1]["planner"] == "astar"

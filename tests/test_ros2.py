@@ -172,7 +172,8 @@ def test_export_reads_back_with_rosbags_standard_types_counts_and_values(
     assert (tf.header.frame_id, tf.child_frame_id) == ("odom", "base_footprint")
     assert tf.transform.translation.x == rec["odom"][-1].x_m
     static = {(t.header.frame_id, t.child_frame_id) for t in got["/tf_static"][0].transforms}
-    assert static == {("map", "odom"), ("base_footprint", "base_scan")}
+    assert static == {("map", "odom"), ("base_footprint", "base_link"),
+                      ("base_link", "base_scan")}
 
     # Scans: no return is +inf (REP-117), every other range as recorded (float32).
     infs = 0
@@ -435,7 +436,8 @@ def test_observe_mode_puts_standard_messages_on_bridge_keys() -> None:
     assert (tw.linear.x, tw.angular.z) == (0.1, -0.4)
     tf = ts.deserialize_cdr(seen["ros2/tf"][0], "tf2_msgs/msg/TFMessage")
     assert {(t.header.frame_id, t.child_frame_id) for t in tf.transforms} == {
-        ("odom", "base_footprint"), ("map", "odom"), ("base_footprint", "base_scan")}
+        ("odom", "base_footprint"), ("map", "odom"), ("base_footprint", "base_link"),
+        ("base_link", "base_scan")}
     assert bridge.bus.rejected["odom"] == 1
 
 

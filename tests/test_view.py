@@ -80,7 +80,8 @@ def test_a_foxglove_client_watches_the_run_live_and_the_run_is_unchanged(tmp_pat
                     got[m.topic].append(check_message(client.channels[m.topic]["schemaName"],
                                                       m.data))
                 xy = {(round(t.translation.x, 3), round(t.translation.y, 3))
-                      for t in got[f"{NS}/foxglove/tf"]}
+                      for tree in got[f"{NS}/foxglove/tf"] for t in tree.transforms
+                      if t.child_frame_id == "base_footprint"}  # the odometry
                 # The true maze's walls, once the view has fetched the maze from the sim.
                 truth = [w for w in got[f"{NS}/foxglove/walls"]
                          if "walls/unknown" in {e.id for e in w.entities}]

@@ -17,7 +17,7 @@ import shlex
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import msgspec
 
@@ -26,6 +26,9 @@ from mazebot.common.config import deploy_path, load_config
 from mazebot.common.errors import ConfigError
 from mazebot.common.mazeio import seed_maze_path
 from mazebot.common.sensing import Sensing
+
+if TYPE_CHECKING:
+    from mazebot.services.view.node import ViewConfig
 
 #: What a stack starts unless told otherwise (the pipeline's services that are not optional).
 ALL_SERVICES = tuple(P.default_services())
@@ -75,12 +78,21 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     restart_limit: int = 5
     #: The live view's WebSocket port (``--view-port``); None = view.toml's.
     view_port: int | None = None
+    #: The live view declares its liveliness token only once a Foxglove client has
+    #: subscribed (``--wait-for-client``; :func:`waiting_for_the_view` makes the simulator
+    #: await it).
+    view_wait_for_client: bool = False
+    #: The live view stays up this long after the run's end (``--linger``), seconds
+    #: (checked with the view's options: :func:`check_view`).
+    view_linger_s: float = 0.0
     #: ``mazebot up``: stop the stack once the run has ended (the goal, the competition's
     #: speed run, no path, a failure), its recording complete and summarised ("goal"), or
     #: keep it running ("forever"). ``mazebot run`` always ends.
     until: Literal["goal", "forever"] = "goal"
     #: Services the simulator waits for (liveliness tokens) before its first tick.
     await_services: list[str] = msgspec.field(default_factory=P.awaited)
+    #: How long it waits for them before it starts anyway, seconds; None = sim.toml's.
+    await_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
     #: The deployment's secrets folder (``mazebot certs``: credentials, ACL, certificates);
     #: "" = fresh credentials per run in ``<run dir>/secrets`` (docs/security.md).
     secrets: str = ""
@@ -230,6 +242,37 @@ def awaiting_the_monitor(cfg: StackConfig) -> StackConfig:
     return msgspec.structs.replace(cfg, await_services=[*cfg.await_services, "run"])
 
 
+def waiting_for_the_view(cfg: StackConfig) -> StackConfig:
+    """``cfg`` with the live view, whose simulator starts only once a Foxglove client has
+    subscribed to the view (``mazebot run --wait-for-client``): the view holds its
+    liveliness token until then, and the simulator awaits it for as long as the run may
+    last (``timeout_s``), not sim.toml's ``await_timeout_s``."""
+    return msgspec.structs.replace(
+        cfg, view_wait_for_client=True,
+        services=[*cfg.services, *(["view"] if "view" not in cfg.services else [])],
+        await_services=[*cfg.await_services,
+                        *(["view"] if "view" not in cfg.await_services else [])],
+        await_timeout_s=max(cfg.await_timeout_s or 0.0, cfg.timeout_s))
+
+
+def view_config(cfg: StackConfig) -> ViewConfig:
+    """The live view's configuration in this stack: view.toml (of the config folder, or
+    the shipped one) with the stack's view options (port, waiting for a client, linger)."""
+    from mazebot.services.view.node import ViewConfig, in_stack
+
+    return in_stack(load_config(deploy_path(SERVICE_CONFIGS["view"],
+                                            config_dir=cfg.config_folder()), ViewConfig), cfg)
+
+
+def check_view(cfg: StackConfig) -> None:
+    """Refuse, before anything starts or is written, a stack with a live view that could
+    not serve: its port in use, or an address beyond loopback without TLS (ConfigError)."""
+    if "view" in cfg.services:
+        from mazebot.services.view.node import check_can_serve
+
+        check_can_serve(view_config(cfg))
+
+
 def stack_plan(cfg: StackConfig, run_dir: Path, *,
                table: P.Table = P.PIPELINE, monitor: bool = False) -> StackPlan:
     """The process graph of ``cfg`` for ``run_dir`` (nothing is started or written): one
@@ -273,10 +316,16 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
         "maze": maze, "planner": cfg.planner, "sensing": cfg.sensing, "mode": cfg.mode,
         "odom": cfg.odom, "scan_hz": f"{cfg.scan_hz:g}",
         "recorder_lag_s": f"{recorder_lag_s(cfg):g}", "max_sim_s": f"{cfg.max_sim_s:g}",
-        "await": ["--await", *cfg.await_services] if cfg.await_services else [],
+        # --await last: it takes the rest of the simulator's line
+        "await": [*(["--await-timeout-s", f"{cfg.await_timeout_s:g}"]
+                    if cfg.await_timeout_s is not None else []),
+                  "--await", *cfg.await_services] if cfg.await_services else [],
         "planner_flags": flags, "planner_flags_text": " ".join(flags),
         "recording": str(run_dir / "run.mcap"),
-        "view_port": ["--port", str(cfg.view_port)] if cfg.view_port is not None else [],
+        # the view's own flags: its port, waiting for a client, lingering
+        "view_port": [*(["--port", str(cfg.view_port)] if cfg.view_port is not None else []),
+                      *(["--wait-for-client"] if cfg.view_wait_for_client else []),
+                      *(["--linger", f"{cfg.view_linger_s:g}"] if cfg.view_linger_s else [])],
         "router_config": str(router_conf), "router": router,
         "listen": [w for ep in cfg.listen for w in ("--listen", ep)],
         "connect": [w for c in cfg.connect for w in ("--connect", c)],
@@ -296,7 +345,10 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
 
     programs = [Program(svc.name, command(svc), svc.priority, svc.name in cfg.services,
                         # never restarted: a new simulator starts again at tick 0
-                        startretries=5 if svc.restart else 0, stopwaitsecs=svc.stopwaitsecs)
+                        startretries=5 if svc.restart else 0,
+                        # a lingering view is stopping all that time: not to be killed
+                        stopwaitsecs=svc.stopwaitsecs + (math.ceil(cfg.view_linger_s)
+                                                         if svc.name == "view" else 0))
                 for svc in table
                 # an optional service is a program only when asked for
                 if not svc.optional or svc.name in cfg.services]

@@ -22,10 +22,17 @@ import msgspec
 
 from mazebot.common.bus import Interrupted, StopFlag, configure_logging
 from mazebot.common.errors import ConfigError, MazebotError
-from mazebot.common.mazeio import maze_file
+from mazebot.common.mazeio import check_maze_path, maze_file
 from mazebot.common.sensing import SENSING_MODES
 
-from .config import StackConfig, awaiting_the_monitor, load_stack_config, stack_config
+from .config import (
+    StackConfig,
+    awaiting_the_monitor,
+    check_view,
+    load_stack_config,
+    stack_config,
+    waiting_for_the_view,
+)
 from .monitor import StackRun, gaps_line
 from .preflight import check_listen_free, check_maze, check_seconds
 from .result import BUS_NAMES, RECORD_MODES, BusName, Record, RunFailed, RunResult
@@ -70,6 +77,7 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: BusName = "zeno
     could not start (``LaunchError``).
     """
     check_options(record=record, bus=bus)
+    check_view(cfg)  # a live view that cannot serve fails here, before the run folder
     if record != "full":
         cfg = without_recorder(cfg)
     scratch: Path | None = None
@@ -92,7 +100,14 @@ def run_stack(cfg: StackConfig, out: Path | None = None, *, bus: BusName = "zeno
                 secrets = stack.out / "secrets" if not cfg.secrets else Path(cfg.secrets)
                 print(f"  router {endpoint}; to watch: mazebot topic list --connect "
                       f"{endpoint} --credentials {secrets}", flush=True)
+                # A view program says these in its log (a view thread on the run's console).
+                if cfg.view_wait_for_client:
+                    print("  live view: waiting for a Foxglove client to subscribe; the run "
+                          "starts then", flush=True)
             outcome = stack.watch(stop)
+            if progress and endpoint and cfg.view_linger_s:
+                print(f"  live view: the run has ended; it stays up {cfg.view_linger_s:g} s "
+                      "more", flush=True)
         finally:
             stack.stop()
         result = stack.finish(figures=figures)
@@ -233,6 +248,12 @@ def cli(argv: list[str]) -> int:
                         "mazebot view --help)")
     p.add_argument("--view-port", type=int, default=None, metavar="N",
                    help="the live view's port (implies --view)")
+    p.add_argument("--wait-for-client", action="store_true",
+                   help="the first tick waits until a Foxglove client has subscribed to the "
+                        "live view, so it sees the whole run (implies --view)")
+    p.add_argument("--linger", type=float, default=None, metavar="S",
+                   help="the live view stays up S seconds after the run's end (implies "
+                        "--view)")
     p.add_argument("--record", choices=RECORD_MODES, default="full",
                    help="full: run.mcap, summary.json and figures (default); summary: no "
                         "recorder, summary.json and run.png; none: write nothing")
@@ -242,11 +263,10 @@ def cli(argv: list[str]) -> int:
     try:
         base = load_stack_config(a.config, config_dir=a.config_dir)
         if a.maze is not None:
-            a.maze = str(maze_file(a.maze))  # a file, or a shipped maze's name
-            if not Path(a.maze).exists():
-                raise MazebotError(f"--maze: no such file {a.maze}")
+            # A file, or a shipped maze's name; "no such file", or why it cannot be opened.
+            a.maze = str(check_maze_path(maze_file(a.maze), what="--maze"))
         services = None
-        if a.view or a.view_port is not None:
+        if a.view or a.view_port is not None or a.wait_for_client or a.linger is not None:
             services = [*base.services, *(["view"] if "view" not in base.services else [])]
         if a.router is not None and a.bus == "zenoh" and "router" in base.services:
             check_listen_free(a.router, what="--router")
@@ -263,7 +283,9 @@ def cli(argv: list[str]) -> int:
                            task=a.task, sensing=a.sensing, mode=a.mode, timeout_s=a.timeout,
                            router=a.router or "auto",
                            stop_on_collision=False if a.keep_going else None,
-                           services=services, view_port=a.view_port)
+                           services=services, view_port=a.view_port, view_linger_s=a.linger)
+        if a.wait_for_client:
+            cfg = waiting_for_the_view(cfg)
         return run(cfg, a.out, bus=a.bus, config_dir=a.config_dir, record=a.record)
     except MazebotError as e:
         print(f"mazebot run: error: {e}", file=sys.stderr)

@@ -18,8 +18,11 @@ Foxglove's schemas.
 - ``robot`` (``foxglove.SceneUpdate``): the robot drawn from ``sim/burger.urdf`` (its visual
   cylinders and spheres, in ``base_link``, frame-locked) and a heading arrow; emitted with
   the first odometry.
-- ``tf`` (``foxglove.FrameTransform``): map -> base_link from each odom.
-- ``scan`` (``foxglove.LaserScan``): each scan in base_link. A ray with no return (range >
+- ``tf`` (``foxglove.FrameTransforms``): with each odom, the whole tree of
+  :mod:`mazebot.common.frames` (``map -> odom -> base_footprint -> base_link -> base_scan``),
+  stamped with it: the odometry as ``odom -> base_footprint``, the fixed joints alongside, so
+  a client that joins late or seeks has every frame from the next odometry on.
+- ``scan`` (``foxglove.LaserScan``): each scan in ``base_scan``. A ray with no return (range >
   range_max, see docs/conventions.md) is sent as +inf (REP-117's "no return"), which
   Foxglove does not draw, instead of the bus's finite range_max + 1 ring.
 - ``trail`` (``foxglove.PosesInFrame``): the path the robot drove, every ``trail_every``
@@ -42,6 +45,7 @@ import msgspec
 import numpy as np
 from foxglove import messages as fm
 
+from mazebot.common import frames as F
 from mazebot.common import topics as T
 from mazebot.common.maze import Maze
 from mazebot.common.messages import (
@@ -60,10 +64,6 @@ from mazebot.common.messages import (
 )
 from mazebot.services.controller.core import cross_track_m
 from mazebot.services.controller.metrics import driven_segment
-
-#: base_link's height above the floor: the wheel axle (docs/conventions.md, sim/robot.py;
-#: not imported from there, which would load pybullet).
-AXLE_HEIGHT_M = 0.033
 
 
 class SceneConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -101,7 +101,7 @@ CHANNELS: dict[str, type[Any]] = {
     "foxglove/walls": fm.SceneUpdate,
     "foxglove/plan": fm.SceneUpdate,
     "foxglove/robot": fm.SceneUpdate,
-    "foxglove/tf": fm.FrameTransform,
+    "foxglove/tf": fm.FrameTransforms,
     "foxglove/scan": fm.LaserScan,
     "foxglove/trail": fm.PosesInFrame,
     "foxglove/log": fm.Log,
@@ -178,6 +178,24 @@ def _pose(x: float = 0.0, y: float = 0.0, z: float = 0.0,
           q: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)) -> fm.Pose:
     return fm.Pose(position=fm.Vector3(x=x, y=y, z=z),
                    orientation=fm.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+
+
+def _transform(t: fm.Timestamp, parent: str, child: str, x: float = 0.0, y: float = 0.0,
+               z: float = 0.0, yaw: float = 0.0) -> fm.FrameTransform:
+    q = _quat(0.0, 0.0, yaw)
+    return fm.FrameTransform(timestamp=t, parent_frame_id=parent, child_frame_id=child,
+                             translation=fm.Vector3(x=x, y=y, z=z),
+                             rotation=fm.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+
+
+def tree(odom: Odometry) -> list[fm.FrameTransform]:
+    """The frame tree at ``odom``'s tick: ``map -> odom`` the identity (the simulator's
+    odometry is the true pose, in ``map``), ``odom -> base_footprint`` the odometry, then the
+    fixed joints (:data:`mazebot.common.frames.FIXED`)."""
+    t = timestamp(odom.stamp_ns)
+    return [_transform(t, F.MAP, F.ODOM),
+            _transform(t, F.ODOM, F.BASE_FOOTPRINT, odom.x_m, odom.y_m, yaw=odom.yaw_rad),
+            *(_transform(t, j.parent, j.child, j.x_m, j.y_m, j.z_m) for j in F.FIXED)]
 
 
 def wall_categories(truth: Maze | None, mapped: Maze | None
@@ -261,8 +279,8 @@ class FoxgloveScene:
 
     def __init__(self, cfg: SceneConfig | None = None, *, sampled: bool = False) -> None:
         self.cfg = cfg or SceneConfig()
-        #: Odometry arrives sampled (a live view): a plan whose tick's odometry was not
-        #: seen gives no status, rather than one with a cross-track error of 0.
+        #: Odometry arrives sampled (a live view): an exploring plan whose tick's odometry
+        #: was not seen gives no status, rather than one with a cross-track error of 0.
         self.sampled = sampled
         self.truth: Maze | None = None
         self.mapped: Maze | None = None
@@ -307,7 +325,7 @@ class FoxgloveScene:
         arrow = fm.ArrowPrimitive(pose=_pose(0.0, 0.0, 0.16), shaft_length=0.12,
                                   shaft_diameter=0.02, head_length=0.05, head_diameter=0.05,
                                   color=_rgba(*COLORS["heading"]))
-        entity = fm.SceneEntity(timestamp=timestamp(stamp_ns), frame_id="base_link",
+        entity = fm.SceneEntity(timestamp=timestamp(stamp_ns), frame_id=F.BASE_LINK,
                                 id="robot", frame_locked=True, cylinders=cylinders,
                                 spheres=spheres, arrows=[arrow],
                                 metadata=[fm.KeyValuePair(key="model", value="burger.urdf")])
@@ -327,14 +345,14 @@ class FoxgloveScene:
                 cubes += [_box(i * s, (j + 0.5) * s, hz / 2, th, s + th, hz, name)
                           for j, i in np.argwhere(vmask).tolist()]
                 entities.append(fm.SceneEntity(
-                    timestamp=t, frame_id="map", id=f"walls/{name}", cubes=cubes,
+                    timestamp=t, frame_id=F.MAP, id=f"walls/{name}", cubes=cubes,
                     metadata=[fm.KeyValuePair(key="category", value=name),
                               fm.KeyValuePair(key="count", value=str(len(cubes)))]))
             tiles = [_box((ref.start[0] + 0.5) * s, (ref.start[1] + 0.5) * s, 0.005,
                           s * 0.9, s * 0.9, 0.01, "start")]
             tiles += [_box((g[0] + 0.5) * s, (g[1] + 0.5) * s, 0.005, s * 0.9, s * 0.9, 0.01,
                            "goal") for g in ref.goals]
-            entities.append(fm.SceneEntity(timestamp=t, frame_id="map", id="cells",
+            entities.append(fm.SceneEntity(timestamp=t, frame_id=F.MAP, id="cells",
                                            cubes=tiles))
         return Derived("foxglove/walls", stamp_ns, fm.SceneUpdate(entities=entities).encode())
 
@@ -369,7 +387,7 @@ class FoxgloveScene:
                                     size=fm.Vector3(x=d, y=d, z=d),
                                     color=_rgba(*COLORS["waypoint"]))
         entity = fm.SceneEntity(
-            timestamp=timestamp(msg.stamp_ns), frame_id="map", id="plan", lines=lines,
+            timestamp=timestamp(msg.stamp_ns), frame_id=F.MAP, id="plan", lines=lines,
             spheres=[sphere],
             metadata=[fm.KeyValuePair(key="status", value=msg.status),
                       fm.KeyValuePair(key="planner", value=msg.planner),
@@ -384,8 +402,8 @@ class FoxgloveScene:
             self.moves += 1
         self._arrived = arrived  # type: ignore[assignment]
         odom = self._odoms.get(msg.stamp_ns)
-        if odom is None and self.sampled:
-            return None
+        if odom is None and self.sampled and msg.status == "exploring":
+            return None  # only an exploring plan's status has a cross-track error to miss
         xt = 0.0
         ref = self.truth or self.mapped
         segment = driven_segment(msg, cell_size_m=ref.cell_size_m if ref is not None else 1.0)
@@ -407,10 +425,8 @@ class FoxgloveScene:
             del self._odoms[min(self._odoms)]
         t = timestamp(msg.stamp_ns)
         q = _quat(0.0, 0.0, msg.yaw_rad)
-        out = [Derived("foxglove/tf", msg.stamp_ns, fm.FrameTransform(
-            timestamp=t, parent_frame_id=msg.frame_id or "map", child_frame_id="base_link",
-            translation=fm.Vector3(x=msg.x_m, y=msg.y_m, z=AXLE_HEIGHT_M),
-            rotation=fm.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])).encode())]
+        out = [Derived("foxglove/tf", msg.stamp_ns,
+                       fm.FrameTransforms(transforms=tree(msg)).encode())]
         if self._odom_count == 0:
             out.append(self.robot(msg.stamp_ns))
         c = self.cfg
@@ -422,7 +438,7 @@ class FoxgloveScene:
             del self._trail[:-c.trail_max_poses]
         if self._odom_count % max(c.trail_every, 1) == 0:
             out.append(Derived("foxglove/trail", msg.stamp_ns, fm.PosesInFrame(
-                timestamp=t, frame_id=msg.frame_id or "map", poses=list(self._trail)).encode()))
+                timestamp=t, frame_id=F.MAP, poses=list(self._trail)).encode()))
         self._odom_count += 1
         return out
 
@@ -432,7 +448,7 @@ class FoxgloveScene:
         rmax = msg.range_max_m
         ranges = [r if r <= rmax else math.inf for r in msg.ranges_m]
         return Derived("foxglove/scan", msg.stamp_ns, fm.LaserScan(
-            timestamp=timestamp(msg.stamp_ns), frame_id=msg.frame_id, pose=_pose(),
+            timestamp=timestamp(msg.stamp_ns), frame_id=F.SCAN, pose=_pose(),
             start_angle=msg.angle_min_rad, end_angle=end, ranges=ranges,
             intensities=[]).encode())
 

@@ -1,12 +1,12 @@
 """mazebot messages <-> ROS 2 messages: the one mapping the bag export, the rosbag2
 recorder and the bridge share (docs/ros2.md has the table).
 
-Frames, as TurtleBot3 names them: ``map`` is mazebot's maze frame (REP-103, origin at the
-south-west corner of cell (0, 0)); ``odom`` is the robot's odometry frame, placed in ``map``
-by :class:`Pose2D` ``maze_in_odom`` (the pose of the maze's origin in ``odom``; identity in
-the simulator, where odometry is the true pose); ``base_footprint`` is the robot on the
-floor; ``base_scan`` the LIDAR, 0.17 m above it. Odometry goes out in ``odom`` with child
-``base_footprint``; a scan in ``base_scan``; plans, walls and maps in ``map``.
+Frames: the tree of :mod:`mazebot.common.frames`, TurtleBot3's, ``map -> odom ->
+base_footprint -> base_link -> base_scan``, which the Foxglove channels use too. ``odom`` is
+placed in ``map`` by :class:`Pose2D` ``maze_in_odom`` (the pose of the maze's origin in
+``odom``; identity in the simulator, where odometry is the true pose). Odometry goes out in
+``odom`` with child ``base_footprint``; a scan in ``base_scan``; plans, walls and maps in
+``map``; the fixed joints (base_footprint -> base_link -> base_scan) on ``/tf_static``.
 
 Units are SI both sides. Stamps: ``stamp_ns`` is split into ``sec`` / ``nanosec`` (the
 simulation time in a recorded run, so a bag starts at t = 0). Covariances are left at 0
@@ -26,6 +26,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from mazebot.common import frames as F
 from mazebot.common.messages import (
     WALL,
     Event,
@@ -40,12 +41,10 @@ from mazebot.common.messages import (
 from . import types as R
 from .types import new
 
-MAP = "map"
-ODOM = "odom"
-BASE = "base_footprint"
-SCAN = "base_scan"
-#: Height of the LIDAR's rays above the floor (docs/conventions.md: the simulator's rays).
-SCAN_HEIGHT_M = 0.17
+MAP = F.MAP
+ODOM = F.ODOM
+BASE = F.BASE_FOOTPRINT
+SCAN = F.SCAN
 
 WALL_HEIGHT_M = 0.25
 WALL_THICKNESS_M = 0.04
@@ -250,12 +249,25 @@ def path(m: Plan, *, cell_size_m: float) -> Any:
     return new(R.PATH, header=header(m.stamp_ns, MAP), poses=poses)
 
 
+#: Where each field of a ``Plan`` goes in ``mazebot_msgs/msg/PlanStatus`` (a test keeps this
+#: equal to both types' fields): the stamp in the header, each waypoint's two coordinates in
+#: one ``geometry_msgs/msg/Point``, the rest under its own name.
+PLAN_STATUS_FIELDS: dict[str, str] = {
+    "stamp_ns": "header", "status": "status", "path": "path", "next_x_m": "next_waypoint",
+    "next_y_m": "next_waypoint", "planner": "planner", "cell": "cell",
+    "map_version": "map_version", "replans": "replans", "diagonal": "diagonal",
+    "arrived": "arrived", "phase": "phase", "from_x_m": "from_waypoint",
+    "from_y_m": "from_waypoint"}
+
+
 def plan_status(m: Plan) -> Any:
+    """mazebot_msgs/msg/PlanStatus: every field of the plan (:data:`PLAN_STATUS_FIELDS`)."""
     return new(R.PLAN_STATUS, header=header(m.stamp_ns, MAP), status=m.status,
                path=[cell_msg(c) for c in m.path],
                next_waypoint=point(m.next_x_m, m.next_y_m), planner=m.planner,
                cell=cell_msg(m.cell), map_version=int(m.map_version),
-               replans=int(m.replans), diagonal=bool(m.diagonal), arrived=cell_msg(m.arrived))
+               replans=int(m.replans), diagonal=bool(m.diagonal), arrived=cell_msg(m.arrived),
+               phase=m.phase, from_waypoint=point(m.from_x_m, m.from_y_m))
 
 
 def wall_map(m: WallMap) -> Any:
@@ -354,9 +366,9 @@ class Converter:
     """Turns mazebot messages, in recording order, into the ROS 2 messages of the mapping.
 
     One per stream (it remembers the cell size, the true maze and the last map version for
-    the wall markers). ``static_on_tf``: put the fixed transforms (map -> odom,
-    base_footprint -> base_scan) in each odometry's /tf message too, for listeners that
-    cannot get /tf_static late (the bridge has no transient-local history).
+    the wall markers). ``static_on_tf``: put the fixed transforms (map -> odom and the
+    robot's joints, :meth:`static_transforms`) in each odometry's /tf message too, for
+    listeners that cannot get /tf_static late (the bridge has no transient-local history).
     """
 
     def __init__(self, *, namespace: str = "bot", maze_in_odom: Pose2D = IDENTITY,
@@ -370,8 +382,11 @@ class Converter:
         self._last_map: WallMap | None = None
 
     def static_transforms(self, stamp_ns: int = 0) -> list[Any]:
+        """map -> odom, then the robot's fixed joints (base_footprint -> base_link ->
+        base_scan, :data:`mazebot.common.frames.FIXED`)."""
         return [transform(stamp_ns, MAP, ODOM, self.maze_in_odom.inverse()),
-                transform(stamp_ns, BASE, SCAN, Pose2D(), z=SCAN_HEIGHT_M)]
+                *(transform(stamp_ns, j.parent, j.child, Pose2D(j.x_m, j.y_m), z=j.z_m)
+                  for j in F.FIXED)]
 
     def tf_static(self, stamp_ns: int = 0) -> RosMessage:
         return RosMessage(Topics.tf_static, R.TF_MESSAGE, stamp_ns,

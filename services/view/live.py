@@ -19,6 +19,11 @@ status) send only their batch's last message: at real time that is every message
 lockstep run going 40 times faster sends a display's worth, not hundreds a second. Events,
 walls, the plan's scene, the robot and the log go out in full.
 
+The first message of each of those sampled channels always goes out, so a client that
+subscribed before the first tick (``--wait-for-client``) has every channel from tick 0. The
+raw channels of the registry's single-key topics are advertised from the start, for such a
+client to subscribe to before anything is published.
+
 Every message's log time is its ``stamp_ns`` (simulation time), and the server broadcasts
 the latest stamp as its time, so Foxglove's clock follows the simulation. What a late client
 would otherwise never see (the walls, the plan, the robot model, the trail, the true maze)
@@ -38,7 +43,7 @@ import msgspec
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 
 from mazebot.common import topics as T
-from mazebot.common.bus import BaseBus
+from mazebot.common.bus import BaseBus, StopFlag
 from mazebot.common.messages import MazeInfo, decode, encode, json_schema
 from mazebot.services.recorder.foxglove import (
     CHANNELS,
@@ -80,6 +85,7 @@ class _Listener(ServerListener):
 
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         self.view.want_resend(channel.topic)
+        self.view.subscribed.set()
 
 
 class LiveView:
@@ -100,6 +106,10 @@ class LiveView:
         self._raw: dict[str, foxglove.Channel] = {}
         self._maze_key = T.MAZE.key(namespace)
         self._raw[self._maze_key] = self._json_channel(self._maze_key, MazeInfo)
+        for topic in T.TOPICS:
+            if not topic.per_source:
+                self._raw[topic.key(namespace)] = self._json_channel(topic.key(namespace),
+                                                                     topic.type)
         self._derived: dict[str, foxglove.Channel] = {}
         for ch in CHANNELS:
             s = channel_schema(ch)
@@ -118,6 +128,10 @@ class LiveView:
         self._last_stamp = -1
         self._stop = threading.Event()
         self._latest: dict[str, tuple[foxglove.Channel, bytes, int]] = {}
+        #: Sampled channels (raw keys, derived names) whose first message has gone out.
+        self._first_sent: set[str] = set()
+        #: Set once a client has subscribed to a channel (the server's thread sets it).
+        self.subscribed = threading.Event()
         self._scan_keys = {T.SCAN.key(namespace)}
         #: Scans skipped for a later one in the same batch.
         self.sampled = 0
@@ -132,6 +146,20 @@ class LiveView:
         schema = foxglove.Schema(name=f"mazebot.{typ.__name__}", encoding="jsonschema",
                                  data=msgspec.json.encode(json_schema(typ)))
         return foxglove.Channel(key, schema=schema, message_encoding="json", context=self.ctx)
+
+    def has_subscriber(self) -> bool:
+        """Whether a client is subscribed to any channel now."""
+        return any(ch.has_sinks() for ch in (*self._raw.values(), *self._derived.values()))
+
+    def wait_for_client(self, stop: threading.Event | StopFlag, *, poll_s: float = 0.05
+                        ) -> bool:
+        """Block until a client has subscribed (True) or ``stop`` is set (False). The
+        subscription is seen through the server's callback, then confirmed on the channels,
+        so a message logged from then on reaches that client."""
+        while not stop.is_set():
+            if self.subscribed.wait(poll_s) and self.has_subscriber():
+                return True
+        return False
 
     @property
     def port(self) -> int:
@@ -175,13 +203,15 @@ class LiveView:
             except queue.Empty:
                 pass
             stamp = self._last_stamp
-            # A scan keeps no state in the scene: only a batch's last one per key is shown.
+            # A scan keeps no state in the scene: only a batch's last one per key is shown
+            # (and the very first, see the module docstring).
             last_scan = {item[0]: i for i, item in enumerate(batch)
                          if item is not None and item[0] in self._scan_keys}
             for i, item in enumerate(batch):
                 if item is None:
                     return
-                if item[0] in last_scan and last_scan[item[0]] != i:
+                if item[0] in last_scan and last_scan[item[0]] != i and \
+                        self.counts[item[0]] > 0:
                     self.sampled += 1
                     continue
                 try:
@@ -224,7 +254,7 @@ class LiveView:
         stamp = int(msg.stamp_ns)
         if raw is None:
             raw = self._raw[key] = self._json_channel(key, topic.type)
-        if topic.name in LATEST_RAW:
+        if topic.name in LATEST_RAW and self._sent_first(key, raw):
             self._latest[key] = (raw, data, stamp)
         else:
             raw.log(data, log_time=stamp)
@@ -235,11 +265,21 @@ class LiveView:
         for d in items:
             if d.channel in LATCHED:
                 self._latched[d.channel] = d
-            if d.channel in LATEST_DERIVED:
+            if d.channel in LATEST_DERIVED and self._sent_first(d.channel,
+                                                                  self._derived[d.channel]):
                 self._latest[d.channel] = (self._derived[d.channel], d.data, d.stamp_ns)
                 continue
             self._derived[d.channel].log(d.data, log_time=d.stamp_ns)
             self.sent += 1
+
+    def _sent_first(self, name: str, channel: foxglove.Channel) -> bool:
+        """Whether a sampled channel's first message has gone out to a client already
+        (else the caller sends this one at once)."""
+        if name in self._first_sent:
+            return True
+        if channel.has_sinks():
+            self._first_sent.add(name)
+        return False
 
     def _flush_latest(self) -> None:
         """Send the last message of each sampled channel this batch had (see LATEST_RAW)."""

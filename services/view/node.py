@@ -6,19 +6,26 @@ import the layout deploy/foxglove/layout.json. The view subscribes to every topi
 namespace as a plain subscriber (no lockstep answer, nobody waits for it) and drops samples
 rather than hold anything up.
 
+With --wait-for-client it declares its liveliness token only once a Foxglove client has
+subscribed: a simulator told to await the view (mazebot run --wait-for-client) starts its
+clock then, and the client sees the run from its first tick. With --linger S it keeps
+serving S seconds after it is told to stop (the run's end, in a stack).
+
 Loopback only, unless a TLS certificate and key are given (then wss:// only).
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import ipaddress
 import logging
+import socket
 import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import msgspec
 
@@ -40,6 +47,10 @@ from mazebot.services.view import view_line
 from .live import LiveView
 
 log = logging.getLogger("mazebot.view")
+
+#: The longest ``--linger``: a stack's launchers wait about a minute for a stopping service
+#: before they give up on it.
+MAX_LINGER_S = 50.0
 
 
 class ViewConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -63,6 +74,11 @@ class ViewConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     #: machine the pipeline keeps busy, the scheduler gives the view what is left over
     #: rather than an equal share. 0 = unchanged.
     nice: Annotated[int, msgspec.Meta(ge=0, le=19)] = 10
+    #: Declare the liveliness token only once a client has subscribed (a simulator that
+    #: awaits the view then starts with a client watching).
+    wait_for_client: bool = False
+    #: Keep serving this long after being told to stop, seconds (at most MAX_LINGER_S).
+    linger_s: Annotated[float, msgspec.Meta(ge=0.0, le=MAX_LINGER_S)] = 0.0
     scene: SceneConfig = msgspec.field(default_factory=SceneConfig)
 
 
@@ -124,6 +140,46 @@ def tls_files(cfg: ViewConfig) -> tuple[bytes | None, bytes | None]:
     return _read(cfg.tls_cert, "--tls-cert"), _read(cfg.tls_key, "--tls-key")
 
 
+def check_linger(seconds: float) -> float:
+    """A ``--linger`` value: 0 to MAX_LINGER_S seconds (ConfigError otherwise)."""
+    if not 0.0 <= seconds <= MAX_LINGER_S:  # also refuses nan
+        raise ConfigError(f"--linger {seconds:g}: expected 0 to {MAX_LINGER_S:g} seconds")
+    return seconds
+
+
+def in_stack(cfg: ViewConfig, stack: Any) -> ViewConfig:
+    """``cfg`` (a view.toml) with a stack's view options: ``stack`` is a
+    ``services.launch.config.StackConfig`` (its ``view_port``, ``view_wait_for_client``,
+    ``view_linger_s``)."""
+    return override(cfg, port=stack.view_port, wait_for_client=stack.view_wait_for_client or None,
+                    linger_s=check_linger(stack.view_linger_s) or None)
+
+
+def check_can_serve(cfg: ViewConfig) -> None:
+    """Refuse an address the view could not serve on, before anything of a stack starts: no
+    TLS beyond loopback (:func:`tls_files`), or the port in use (another view, anything
+    else). Tried by binding a socket as the server does (with address reuse, so connections
+    of an earlier server still closing do not count) and closing it at once; port 0 (any
+    free one) always passes."""
+    tls_files(cfg)
+    if cfg.port == 0:
+        return
+    try:
+        infos = socket.getaddrinfo(cfg.host.strip("[]"), cfg.port, type=socket.SOCK_STREAM)
+    except socket.gaierror as e:
+        raise ConfigError(f"view: cannot serve on {cfg.host}:{cfg.port}: {e.strerror}") from e
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(addr)
+            s.listen(1)
+        except OSError as e:
+            why = ("the port is in use (another live view? --view-port N, or 0 for any free "
+                   "port)" if e.errno == errno.EADDRINUSE else e.strerror)
+            raise ConfigError(f"view: cannot serve on {cfg.host}:{cfg.port}: {why}") from e
+
+
 def start_view(cfg: ViewConfig, *, namespace: str, sampled: bool = False) -> LiveView:
     """The live view's server, started (checks the address and TLS first). ``sampled``:
     its bus takes the state topics in at ``cfg.sample_hz`` (see :func:`sampled_rates`)."""
@@ -145,24 +201,52 @@ def _fetch_maze(bus: BaseBus, view: LiveView, stop: threading.Event, retry_s: fl
         stop.wait(retry_s)
 
 
+def _linger(view: LiveView, seconds: float, say: Callable[[str], None],
+            interrupt: StopFlag | None) -> None:
+    """Keep serving ``seconds`` more, or until ``interrupt`` is set (the run's own signal
+    flag, on the in-memory bus) or a second signal comes (a process's)."""
+    if seconds <= 0 or (interrupt is not None and interrupt.is_set()):
+        return  # an interrupted run wants to stop, not to look on
+    say(f"live view: the run has ended; {view.url} stays up {seconds:g} s more (Ctrl-C: "
+        "stop now)")
+    try:
+        (interrupt.event if interrupt is not None else threading.Event()).wait(seconds)
+    except KeyboardInterrupt:  # the second signal to this process: stop now, quietly
+        log.info("view: second signal: stopping now")
+
+
 def serve(bus: BaseBus, view: LiveView, stop: StopFlag, *, maze_retry_s: float = 1.0,
-          announce: bool = True) -> int:
-    """Feed ``view`` from ``bus`` until ``stop``; closes both. Exit code 0."""
+          announce: bool = True, wait_for_client: bool = False, linger_s: float = 0.0,
+          say: Callable[[str], None] | None = None, interrupt: StopFlag | None = None) -> int:
+    """Feed ``view`` from ``bus`` until ``stop``, then serve ``linger_s`` more; closes both.
+    ``wait_for_client``: the liveliness token only once a client has subscribed. ``say``
+    prints the progress lines (default: stdout when ``announce``, else the log). Exit code
+    0."""
+    if say is None:
+        say = (lambda text: print(text, flush=True)) if announce else \
+            (lambda text: log.info("%s", text))
     fetch_stop = threading.Event()
     try:
         view.attach(bus)
         fetcher = threading.Thread(target=_fetch_maze, name="view-maze", daemon=True,
                                    args=(bus, view, fetch_stop, maze_retry_s))
         fetcher.start()
-        bus.declare_alive()
         line = f"view ready: {bus.ns}/* on {view.url}"
         if announce:
             print(line, flush=True)
         else:
             log.info("%s", line)
+        if wait_for_client:
+            say(f"live view: waiting for a Foxglove client to subscribe on {view.url}; the "
+                "run starts then")
+            if view.wait_for_client(stop):
+                say("live view: a client has subscribed")
+        if not stop.is_set():
+            bus.declare_alive()  # a simulator awaiting the view starts now
         while not stop.wait(0.2):
             pass
         fetch_stop.set()
+        _linger(view, linger_s, say, interrupt)
         fetcher.join(timeout=maze_retry_s + 2.0)
     finally:
         bus.close()
@@ -202,7 +286,8 @@ def main(cfg: ViewConfig, bus_cfg: BusConfig, *,
     except BaseException:
         view.close()
         raise
-    return serve(bus, view, stop, maze_retry_s=cfg.maze_retry_s)
+    return serve(bus, view, stop, maze_retry_s=cfg.maze_retry_s,
+                 wait_for_client=cfg.wait_for_client, linger_s=cfg.linger_s)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -221,6 +306,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tls-cert", default=None, metavar="PEM",
                    help="certificate: serve wss:// only")
     p.add_argument("--tls-key", default=None, metavar="PEM", help="its PKCS#8 private key")
+    p.add_argument("--wait-for-client", action="store_true", default=None,
+                   help="declare the liveliness token only once a Foxglove client has "
+                        "subscribed: a simulator awaiting the view (--await view) starts then")
+    p.add_argument("--linger", type=float, default=None, metavar="S",
+                   help=f"keep serving S seconds after the stop signal (at most "
+                        f"{MAX_LINGER_S:g}; a second signal stops at once)")
     p.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S, metavar="S",
                    help=f"give up when no router answers within S seconds (default "
                         f"{CONNECT_TIMEOUT_S:g}; 0: keep trying, as under a stack)")
@@ -234,7 +325,9 @@ def load(args: argparse.Namespace) -> ViewConfig:
         host, port = parse_listen(args.ws_listen, default_port=port)
     if args.port is not None:
         port = _port(str(args.port), str(args.port))
-    return override(cfg, host=host, port=port, tls_cert=args.tls_cert, tls_key=args.tls_key)
+    return override(cfg, host=host, port=port, tls_cert=args.tls_cert, tls_key=args.tls_key,
+                    wait_for_client=args.wait_for_client,
+                    linger_s=None if args.linger is None else check_linger(args.linger))
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -250,14 +343,16 @@ def thread(ctx: ThreadContext) -> Callable[[], int]:
     nobody waits for it."""
     from mazebot.common.config import load_config
 
-    cfg = load_config(ctx.config_path(), ViewConfig)
-    if ctx.stack.view_port is not None:
-        cfg = override(cfg, port=ctx.stack.view_port)
+    cfg = in_stack(load_config(ctx.config_path(), ViewConfig), ctx.stack)
     view = start_view(cfg, namespace=ctx.stack.namespace)
     ctx.handles[ctx.service.name] = view
     ctx.say(f"  {view_line(view.url)}")
     bus = ctx.bus()
-    return lambda: serve(bus, view, ctx.stop, maze_retry_s=cfg.maze_retry_s, announce=False)
+    # Built in the run's main thread: the flag its signals set, if it installed one.
+    interrupt = StopFlag.installed
+    return lambda: serve(bus, view, ctx.stop, maze_retry_s=cfg.maze_retry_s, announce=False,
+                         wait_for_client=cfg.wait_for_client, linger_s=cfg.linger_s,
+                         say=lambda text: ctx.say(f"  {text}"), interrupt=interrupt)
 
 
 def cli(argv: list[str] | None = None) -> int:
