@@ -153,12 +153,15 @@ def test_an_unreachable_goal_gets_one_answer_from_every_command(
     for argv, command in ((["maze", "show", str(maze)], "maze show"),
                           (["explore", "--maze", str(maze), "--json"], "explore"),
                           (["run", "--bus", "memory", "--maze", str(maze), "--out", "run",
-                            "--record", "summary"], "run")):
+                            "--record", "summary", "--no-figures"], "run")):
         assert main(argv) == 1, argv
         out, err = capsys.readouterr()
         assert err.strip().splitlines()[-1] == f"mazebot {command}{said}", err
         if command == "explore":
             assert json.loads(out)["optimal_moves"] is None
+        if command == "run":  # --no-figures: the summary alone, and the line says so
+            assert f"wrote       {tmp_path / 'run' / 'summary.json'}\n" in out, out
+            assert not (tmp_path / "run" / "run.png").exists()
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["optimal_moves"] is None and summary["outcome"] == "no_path"
 

@@ -142,8 +142,11 @@ def report(result: RunResult) -> str:
     if s.out:
         # Every recording (a restarted recorder writes run.1.mcap, ...), then the rest.
         names = [p.name for p in recordings(Path(s.out))] if s.record == "full" else []
-        names += ["summary.json", "run.png"] + (["pid.png"] if s.record == "full" else [])
-        lines.append(f"  wrote       {Path(s.out) / names[0]}, " + ", ".join(names[1:]))
+        names += ["summary.json"]
+        # The figures that are there: --no-figures, or a figure that could not be written.
+        names += [n for n in ("run.png", "pid.png") if (Path(s.out) / n).is_file()]
+        lines.append(f"  wrote       {Path(s.out) / names[0]}"
+                     + "".join(f", {n}" for n in names[1:]))
     if s.restarts:
         lines.append("  restarts    " + ", ".join(f"{n} {k}" for n, k in s.restarts.items())
                      + " (died and started again by the crash guard)")
@@ -154,13 +157,13 @@ def report(result: RunResult) -> str:
 
 
 def run(cfg: StackConfig, out: Path | None, *, bus: BusName = "zenoh",
-        config_dir: Path | None = None, record: Record = "full") -> int:
+        config_dir: Path | None = None, record: Record = "full", figures: bool = True) -> int:
     """``mazebot run``'s job: :func:`run_stack` with progress lines and the end-of-run
     lines; the exit code."""
     stop = StopFlag().install()
     try:
         result = run_stack(cfg, out, bus=bus, config_dir=config_dir, record=record,
-                           progress=True, stop=stop)
+                           figures=figures, progress=True, stop=stop)
     except Interrupted:
         print("mazebot run: interrupted while starting; everything started is stopped",
               file=sys.stderr)
@@ -257,6 +260,8 @@ def cli(argv: list[str]) -> int:
     p.add_argument("--record", choices=RECORD_MODES, default="full",
                    help="full: run.mcap, summary.json and figures (default); summary: no "
                         "recorder, summary.json and run.png; none: write nothing")
+    p.add_argument("--no-figures", action="store_true",
+                   help="no run.png or pid.png (summary.json and run.mcap as --record says)")
     p.add_argument("--log-level", default="WARNING")
     a = p.parse_args(argv)
     configure_logging(a.log_level)
@@ -286,7 +291,8 @@ def cli(argv: list[str]) -> int:
                            services=services, view_port=a.view_port, view_linger_s=a.linger)
         if a.wait_for_client:
             cfg = waiting_for_the_view(cfg)
-        return run(cfg, a.out, bus=a.bus, config_dir=a.config_dir, record=a.record)
+        return run(cfg, a.out, bus=a.bus, config_dir=a.config_dir, record=a.record,
+                   figures=not a.no_figures)
     except MazebotError as e:
         print(f"mazebot run: error: {e}", file=sys.stderr)
         return EXIT_ERROR
