@@ -13,12 +13,21 @@ restarted recorder writes ``run.mcap``, ``run.1.mcap``, ...). The recorder write
 payload it receives, malformed ones included, so a payload that does not decode is counted
 and skipped rather than ending the read: a summary, a plot or a replay of a long run should
 not be lost to one bad message.
+
+A recording is untrusted input (docs/lifecycle.md, "Untrusted recordings"): its records are
+read by :mod:`.bagreader`, which bounds every length and what every chunk inflates to
+(``max_chunk_bytes``, the tools' ``--max-chunk-mib``) and raises a one-line
+:class:`~mazebot.common.errors.BagError` for anything malformed. A file that merely ends
+early (a recorder killed) is read up to its cut. What decodes may still be forged: a tool
+asks a :class:`~.screen.Screen` (:func:`bag_screen`, :meth:`Recording.screen`) which samples
+to keep, and says how many it skipped (:mod:`.screen` has the rules).
 """
 
 from __future__ import annotations
 
+import argparse
 import logging
-import struct
+from array import array
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -26,16 +35,21 @@ from pathlib import Path
 from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
 
 import msgspec
-import zstandard
-from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema, Statistics
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Footer, Metadata, Schema, Statistics
 
 from mazebot.common import topics as T
+from mazebot.common.bagreader import (
+    DEFAULT_MAX_CHUNK_BYTES,
+    MAGIC,
+    MIB,
+    ChunkStart,
+    IncompleteRecord,
+    RawMessage,
+    RecordReader,
+)
 from mazebot.common.errors import BagError
 from mazebot.common.messages import decode
-
-MAGIC = b"\x89MCAP0\r\n"
+from mazebot.common.screen import Screen, run_span
 
 log = logging.getLogger("mazebot.recording")
 
@@ -82,6 +96,8 @@ class Bag:
     #: ``messages`` holds the whole file (:func:`read_bag`), so it can be walked again
     #: without reading the file.
     loaded: bool = False
+    #: What one chunk (or record) may inflate to; a larger one is a :class:`BagError`.
+    max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES
 
     @property
     def namespace(self) -> str:
@@ -113,36 +129,40 @@ def _check_magic(path: Path) -> int:
 
 def iter_records(bag: Bag) -> Iterator[BagMessage]:
     """Messages of ``bag.path`` in file order; fills ``bag`` (channels, metadata, chunks,
-    complete/error) as it goes. Stops quietly at the first incomplete record."""
-    with open(bag.path, "rb") as f:
-        reader = StreamReader(f, emit_chunks=True, validate_crcs=True)
-        records = reader.records
+    complete/error) as it goes. Stops quietly where the file ends inside a record (setting
+    ``bag.error``); raises :class:`BagError` for anything malformed before that."""
+    try:
+        f = open(bag.path, "rb")  # noqa: SIM115 - closed below, also when the caller stops
+    except OSError as e:
+        raise BagError(f"{bag.path}: cannot read: {e.strerror}") from e
+    with f:
+        reader = RecordReader(f, path=bag.path, max_chunk_bytes=bag.max_chunk_bytes)
+        bag.size_bytes = reader.size
+        bag.chunks, bag.complete, bag.error, bag.good_bytes = 0, False, "", 0  # a new pass
         try:
-            for rec in records:
-                if isinstance(rec, Chunk):
-                    inner = breakup_chunk(rec, validate_crc=True)
-                    bag.chunks += 1
-                    if rec.compression:
-                        bag.compression.add(rec.compression)
-                    bag.good_bytes = f.tell()
-                    for r in inner:
-                        yield from _handle(bag, r)
-                    continue
-                bag.good_bytes = f.tell()
-                if isinstance(rec, Footer):
-                    bag.complete = True
-                yield from _handle(bag, rec)
-        except (McapError, struct.error, zstandard.ZstdError, ValueError, EOFError) as e:
-            bag.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+            for rec in reader.records():
+                bag.good_bytes = reader.good_bytes
+                if isinstance(rec, RawMessage):
+                    ch = bag.channels.get(rec.channel_id)
+                    if ch is None:
+                        raise BagError(f"{bag.path}: a message on channel {rec.channel_id}, "
+                                       "which no channel record declared before it")
+                    yield BagMessage(ch.topic, rec.log_time, rec.publish_time, rec.sequence,
+                                     rec.data)
+                else:
+                    _handle(bag, rec)
+        except IncompleteRecord as e:
+            bag.error = e.reason
             bag.complete = False
+        except OSError as e:
+            raise BagError(f"{bag.path}: cannot read: {e.strerror or e}") from e
 
 
-def _handle(bag: Bag, r: object) -> Iterator[BagMessage]:
-    if isinstance(r, Message):
-        ch = bag.channels.get(r.channel_id)
-        if ch is None:
-            raise ValueError(f"message on unknown channel {r.channel_id}")
-        yield BagMessage(ch.topic, r.log_time, r.publish_time, r.sequence, r.data)
+def _handle(bag: Bag, r: object) -> None:
+    if isinstance(r, ChunkStart):
+        bag.chunks += 1
+        if r.compression:
+            bag.compression.add(r.compression)
     elif isinstance(r, Schema):
         bag.schemas[r.id] = r
     elif isinstance(r, Channel):
@@ -154,20 +174,46 @@ def _handle(bag: Bag, r: object) -> Iterator[BagMessage]:
         bag.metadata.setdefault(r.name, {}).update(r.metadata)
     elif isinstance(r, Statistics):
         bag.statistics = r
+    elif isinstance(r, Footer):
+        bag.complete = True
 
 
-def open_bag(path: str | Path) -> Bag:
-    """A :class:`Bag` for ``path`` (checked to be MCAP); iterate it with :func:`iter_records`."""
+def open_bag(path: str | Path, *, max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES) -> Bag:
+    """A :class:`Bag` for ``path`` (checked to be MCAP); iterate it with :func:`iter_records`.
+    ``max_chunk_bytes``: what one chunk may inflate to (a larger one is an error)."""
     p = Path(path)
-    return Bag(path=p, size_bytes=_check_magic(p))
+    return Bag(path=p, size_bytes=_check_magic(p), max_chunk_bytes=max_chunk_bytes)
 
 
-def read_bag(path: str | Path) -> Bag:
+def read_bag(path: str | Path, *, max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES) -> Bag:
     """The whole recording in memory (messages in file order)."""
-    bag = open_bag(path)
+    bag = open_bag(path, max_chunk_bytes=max_chunk_bytes)
     bag.messages = list(iter_records(bag))
     bag.loaded = True
     return bag
+
+
+def add_max_chunk_arg(p: argparse.ArgumentParser) -> None:
+    """``--max-chunk-mib``, for every command that reads a recording."""
+    p.add_argument("--max-chunk-mib", type=_mib_arg, default=DEFAULT_MAX_CHUNK_BYTES // MIB,
+                   metavar="MIB", help="refuse a recording whose chunk inflates past MIB "
+                   f"MiB (default {DEFAULT_MAX_CHUNK_BYTES // MIB}; a guard against "
+                   "decompression bombs)")
+
+
+def chunk_cap(args: argparse.Namespace) -> int:
+    """The cap ``--max-chunk-mib`` set, in bytes."""
+    return int(args.max_chunk_mib) * MIB
+
+
+def _mib_arg(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of MiB >= 1, got {text!r}")
+    return n
 
 
 # ----- decoding by topic ---------------------------------------------------------------------
@@ -199,9 +245,11 @@ class Recording(Generic[S]):
     """
 
     def __init__(self, source: Source | Iterable[Source], *, namespace: str | None,
-                 topics: Iterable[S]) -> None:
+                 topics: Iterable[S], max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES) -> None:
         self.sources: list[Source] = ([source] if isinstance(source, (Bag, str, Path))
                                       else list(source))
+        #: What one chunk of a file named by path may inflate to (a Bag has its own).
+        self.max_chunk_bytes = max_chunk_bytes
         #: None: any namespace (a key's first segment), as a recording of one robot whose
         #: namespace the caller does not know yet.
         self.namespace = namespace
@@ -210,6 +258,9 @@ class Recording(Generic[S]):
         self.bags: list[Bag] = []
         self.counts: Counter[str] = Counter()
         self.skipped: Counter[str] = Counter()
+        #: The log time of every message read in the pass (all keys): the bulk of stamps
+        #: :meth:`screen` fences.
+        self.log_times: array[int] = array("Q")
 
     @property
     def complete(self) -> bool:
@@ -235,15 +286,23 @@ class Recording(Generic[S]):
         return found or next((t for t in self.topics
                               if isinstance(t, T.Topic) and t.owns(suffix)), None)
 
+    def screen(self) -> Screen:
+        """Which samples of the pass to keep: fenced by the span of every log time read
+        (call it after a pass)."""
+        return Screen(run_span(self.log_times))
+
     def _records(self) -> Iterator[BagMessage]:
         self.bags = []
         self.counts = Counter()
         self.skipped = Counter()
+        self.log_times = array("Q")
         for src in self.sources:
-            bag = src if isinstance(src, Bag) else open_bag(src)
+            bag = src if isinstance(src, Bag) else open_bag(
+                src, max_chunk_bytes=self.max_chunk_bytes)
             self.bags.append(bag)
             for m in bag.messages if bag.loaded else iter_records(bag):
                 self.counts[m.topic] += 1
+                self.log_times.append(m.log_time_ns)
                 yield m
 
     def undecoded(self) -> Iterator[tuple[S, BagMessage]]:
@@ -269,9 +328,20 @@ class Recording(Generic[S]):
 
 
 def iter_decoded(source: Source | Iterable[Source], *, namespace: str | None,
-                 topics: Iterable[S]) -> Recording[S]:
+                 topics: Iterable[S], max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES
+                 ) -> Recording[S]:
     """The messages of ``topics`` (e.g. ``T.TOPICS``, every bus topic) under ``namespace``
     (None: any) in ``source`` (one or several files, read in the order given), decoded:
     iterate the result for ``(topic, BagMessage, Struct)`` in file order, then ask it what
     was skipped (:attr:`Recording.skipped`) and whether every file was complete."""
-    return Recording(source, namespace=namespace, topics=topics)
+    return Recording(source, namespace=namespace, topics=topics,
+                     max_chunk_bytes=max_chunk_bytes)
+
+
+# ----- samples a tool should not trust (the rules: .screen) ---------------------------------
+def bag_screen(bag: Bag) -> Screen:
+    """The :class:`Screen` of one recording, fenced by the span of its every log time, so a
+    tool can screen in its first pass over it (a bag :func:`read_bag` loaded costs no read;
+    one from :func:`open_bag` is read once for its stamps)."""
+    records = bag.messages if bag.loaded else iter_records(bag)
+    return Screen(run_span(array("Q", (m.log_time_ns for m in records))))

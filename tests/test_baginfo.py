@@ -43,7 +43,7 @@ def test_info_of_a_finished_recording(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "maze=seed.txt" in out and "planner=astar" in out
     for topic, schema, enc in (("bot/odom", "mazebot.Odometry", "json"),
                                ("bot/foxglove/walls", "foxglove.SceneUpdate", "protobuf"),
-                               ("bot/foxglove/tf", "foxglove.FrameTransform", "protobuf")):
+                               ("bot/foxglove/tf", "foxglove.FrameTransforms", "protobuf")):
         assert re.search(rf"^  {topic} +{schema} .* {enc}$", out, re.M), out
     odom = next(ln for ln in out.splitlines() if ln.strip().startswith("bot/odom "))
     assert f" {counts['bot/odom']} " in odom and "10.00 Hz" in odom

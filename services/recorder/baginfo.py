@@ -3,18 +3,33 @@
 Duration, start and end (simulation time, and the wall time the recorder started), size,
 message count and rate per topic, schema names, metadata. A truncated file (recorder killed)
 is read up to its last complete chunk: a warning says how much was recovered and the exit
-code is 3. A file that is not MCAP: a clear error, exit 2.
+code is 3. A file that is not MCAP, or is malformed (a chunk that inflates past
+``--max-chunk-mib``, lengths that reach past the file, a failed CRC): one line naming the
+file and what was wrong, exit 2.
+
+Duration, start, end and rates are taken over the run's span (``run_span`` in
+:mod:`mazebot.common.screen`): a message stamped far outside the bulk of the stamps, as a
+forged far-future one, is counted but left out of them, and a line says how many were.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from array import array
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mazebot.common.recording import Bag, iter_records, open_bag
+from mazebot.common.recording import (
+    DEFAULT_MAX_CHUNK_BYTES,
+    Bag,
+    add_max_chunk_arg,
+    chunk_cap,
+    iter_records,
+    open_bag,
+)
+from mazebot.common.screen import Span, run_span
 from mazebot.common.service import run_cli
 
 EXIT_TRUNCATED = 3
@@ -22,7 +37,10 @@ EXIT_TRUNCATED = 3
 
 @dataclass
 class TopicStats:
+    #: Messages recorded, and the bytes of their payloads.
     count: int = 0
+    #: Of those, stamped inside the run's span; their first and last log times.
+    in_span: int = 0
     first_ns: int | None = None
     last_ns: int | None = None
     bytes: int = 0
@@ -34,6 +52,13 @@ class BagInfo:
     topics: dict[str, TopicStats] = field(default_factory=dict)
     start_ns: int | None = None
     end_ns: int | None = None
+    #: The run's span the times are taken over (None: no message).
+    span: Span | None = None
+
+    @property
+    def outside(self) -> int:
+        """Messages stamped outside the run's span (left out of duration and rates)."""
+        return sum(t.count - t.in_span for t in self.topics.values())
 
     @property
     def count(self) -> int:
@@ -49,24 +74,35 @@ class BagInfo:
         """Mean rate of a topic in messages per second of simulation time: (count - 1)
         intervals over its first-to-last span (0 with fewer than two stamps)."""
         t = self.topics[topic]
-        if t.count < 2 or t.first_ns is None or t.last_ns is None or t.last_ns <= t.first_ns:
+        if t.in_span < 2 or t.first_ns is None or t.last_ns is None or t.last_ns <= t.first_ns:
             return 0.0
-        return (t.count - 1) * 1e9 / (t.last_ns - t.first_ns)
+        return (t.in_span - 1) * 1e9 / (t.last_ns - t.first_ns)
 
 
-def bag_info(path: str | Path) -> BagInfo:
-    """Scan a recording (in file order, truncated files up to the last complete chunk)."""
-    bag = open_bag(path)
+def bag_info(path: str | Path, *, max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES) -> BagInfo:
+    """Scan a recording (in file order, truncated files up to the last complete chunk);
+    times over the run's span (see the module docstring)."""
+    bag = open_bag(path, max_chunk_bytes=max_chunk_bytes)
     info = BagInfo(bag)
+    stamps: dict[str, array[int]] = {}
+    every: array[int] = array("Q")
     for m in iter_records(bag):
         ts = info.topics.setdefault(m.topic, TopicStats())
         ts.count += 1
         ts.bytes += len(m.data)
-        t = m.log_time_ns
-        ts.first_ns = t if ts.first_ns is None else min(ts.first_ns, t)
-        ts.last_ns = t if ts.last_ns is None else max(ts.last_ns, t)
-        info.start_ns = t if info.start_ns is None else min(info.start_ns, t)
-        info.end_ns = t if info.end_ns is None else max(info.end_ns, t)
+        stamps.setdefault(m.topic, array("Q")).append(m.log_time_ns)
+        every.append(m.log_time_ns)
+    info.span = span = run_span(every)
+    for topic, times in stamps.items():
+        kept = [t for t in times if t in span] if span is not None else []
+        ts = info.topics[topic]
+        ts.in_span = len(kept)
+        if kept:
+            ts.first_ns, ts.last_ns = min(kept), max(kept)
+    firsts = [t.first_ns for t in info.topics.values() if t.first_ns is not None]
+    lasts = [t.last_ns for t in info.topics.values() if t.last_ns is not None]
+    info.start_ns = min(firsts, default=None)
+    info.end_ns = max(lasts, default=None)
     return info
 
 
@@ -96,6 +132,9 @@ def format_info(info: BagInfo) -> str:
         + (f"  (recorder started {meta['started_utc']})" if "started_utc" in meta else ""),
         f"End:               {_sim(info.end_ns)}",
         f"Messages:          {info.count}",
+        *([f"Outliers:          {info.outside} stamped outside the run's time span "
+           f"({info.span}, with margins): not in the duration or the rates"]
+          if info.outside else []),
         f"Chunks:            {bag.chunks} ({', '.join(sorted(bag.compression)) or 'none'})",
         f"Namespace:         {bag.namespace or '-'}",
     ]
@@ -137,7 +176,7 @@ def per_topic_counts(info: BagInfo) -> Counter[str]:
 
 
 def _info(args: argparse.Namespace) -> int:
-    info = bag_info(args.file)
+    info = bag_info(args.file, max_chunk_bytes=chunk_cap(args))
     print(format_info(info))
     if not info.bag.complete:
         print(recovery_warning(info), file=sys.stderr)
@@ -151,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     i = sub.add_parser("info", help="summarise a recording (exit 3 when truncated)")
     i.add_argument("file", type=Path)
+    add_max_chunk_arg(i)
     i.add_argument("--log-level", default="WARNING")
     return p
 

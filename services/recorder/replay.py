@@ -13,6 +13,10 @@ fast as the bus takes it. A progress bar goes to stderr.
 The replay's session gives up when no router answers within ``--connect-timeout`` seconds
 (default 10): exit 2 naming the endpoints. A truncated recording is replayed up to its last
 complete chunk, with a warning, and the exit code is then 3 (as for ``mazebot bag info``).
+A malformed one (a chunk past ``--max-chunk-mib``, lengths past the file) is refused before
+anything is published: exit 2. Recorded messages with a number not finite or past ±1e9,
+or stamped far outside the run's time span (which would stall the pacing), are left out,
+and stderr says how many.
 
 ``mazebot replay FILE --into planner ...``: see :mod:`.replay_planner`.
 """
@@ -32,7 +36,15 @@ import msgspec
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig, StopFlag, TypedPublisher
 from mazebot.common.errors import MazebotError
-from mazebot.common.recording import Bag, BagMessage, Recording, read_bag
+from mazebot.common.recording import (
+    Bag,
+    BagMessage,
+    Recording,
+    add_max_chunk_arg,
+    bag_screen,
+    chunk_cap,
+    read_bag,
+)
 from mazebot.common.service import add_bus_args, bus_config, run_cli
 
 from .baginfo import EXIT_TRUNCATED
@@ -49,8 +61,10 @@ def bus_messages(bag: Bag, *, topics: Iterable[str] | None = None,
     (``topics`` names or keys narrow them), from ``start_offset_s`` after the first stamp.
 
     The bytes are replayed as recorded. A payload that does not decode (the recorder keeps
-    them, for debugging) is left out, since every receiver would drop it, and the number
-    left out is said on stderr."""
+    them, for debugging) is left out, since every receiver would drop it, and so is one the
+    recording's :class:`~mazebot.common.screen.Screen` does not keep (a number not
+    finite or huge, a stamp far outside the run); the numbers left out are said on
+    stderr."""
     ns = bag.namespace
     wanted = list(T.TOPICS)
     if topics:
@@ -60,12 +74,16 @@ def bus_messages(bag: Bag, *, topics: Iterable[str] | None = None,
             names.add((t or T.topic(name)).name)
         wanted = [t for t in T.TOPICS if t.name in names]
     recording = Recording(bag, namespace=ns, topics=wanted)
-    picked = [(t, m) for t, m, _ in recording]
+    screen = bag_screen(bag)
+    picked = [(t, m) for t, m, msg in recording if screen.keep(m, msg)]
     if recording.skipped_total:
         n = recording.skipped_total
         print(f"replay: left out {n} recorded message{'s' if n > 1 else ''} that "
               f"{'do' if n > 1 else 'does'} not decode ({', '.join(recording.skipped)})",
               file=sys.stderr)
+    if screen.total:
+        print(f"replay: left out {screen.total} recorded message"
+              f"{'s' if screen.total > 1 else ''}: {screen.summary()}", file=sys.stderr)
     if not picked:
         return []
     t0 = min(m.log_time_ns for _, m in picked)
@@ -261,6 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect-timeout", type=float, default=DEFAULT_CONNECT_TIMEOUT_S,
                    metavar="S", help="give up (exit 2) when no router answers within S "
                    f"seconds (default {DEFAULT_CONNECT_TIMEOUT_S:g})")
+    add_max_chunk_arg(p)
     into = p.add_argument_group("replay into a service (offline debugging)")
     into.add_argument("--into", choices=("planner",), default=None,
                       help="feed a planner its recorded inputs in lockstep")
@@ -285,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
-    bag = read_bag(args.file)
+    bag = read_bag(args.file, max_chunk_bytes=chunk_cap(args))
     if not bag.complete:
         print(f"warning: {bag.path} is truncated ({bag.error or 'no footer'}); replaying the "
               f"{len(bag.messages)} messages of its {bag.chunks} complete chunks",

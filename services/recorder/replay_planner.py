@@ -43,7 +43,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import save_maze
 from mazebot.common.messages import Plan
 from mazebot.common.procwait import Child, ProcessWaitError
-from mazebot.common.recording import Bag, iter_decoded
+from mazebot.common.recording import Bag, bag_screen, iter_decoded
 from mazebot.services.planner.registry import PLANNERS
 
 from .playback import DEFAULT_CONNECT_TIMEOUT_S, Progress, wait_matching
@@ -72,6 +72,10 @@ class PlannerTicks:
     #: recorded plans and inputs that do not decode (left out: a planner would refuse them
     #: and a recorded plan that does not decode cannot be compared)
     malformed: int = 0
+    #: recorded plans and inputs the recording's Screen left out (a number not finite or
+    #: huge, a stamp far outside the run), and why, on one line
+    screened: int = 0
+    screen_note: str = ""
 
 
 def planner_ticks(bag: Bag, *, realtime: bool = False) -> PlannerTicks:
@@ -81,18 +85,24 @@ def planner_ticks(bag: Bag, *, realtime: bool = False) -> PlannerTicks:
     repeats the same bytes). Lockstep: a tick is ready once ``odom`` k and ``obstacles`` k
     have both been fed. Realtime (``realtime=True``): once ``odom`` k has been fed, after the
     obstacles recorded before it, as the planner then answers odom with the latest map.
-    A tick whose recorded plan never becomes ready is listed in ``skipped``."""
+    A tick whose recorded plan never becomes ready is listed in ``skipped``. Samples the
+    recording's :class:`~mazebot.common.screen.Screen` does not keep are left out (and
+    counted in ``screened``): a planner fed a forged extreme tests nothing recorded."""
     plans: dict[int, Plan] = {}
     inputs: list[tuple[str, int, bytes]] = []
     seen: set[tuple[str, int]] = set()
     recording = iter_decoded(bag, namespace=bag.namespace, topics=[T.PLANNER, *INPUTS])
+    screen = bag_screen(bag)
     for t, m, msg in recording:
+        if not screen.keep(m, msg):
+            continue
         if t is T.PLANNER:
             plans.setdefault(m.log_time_ns, msg)
         elif (t.name, m.log_time_ns) not in seen:
             seen.add((t.name, m.log_time_ns))
             inputs.append((t.name, m.log_time_ns, m.data))
-    out = PlannerTicks(malformed=recording.skipped_total)
+    out = PlannerTicks(malformed=recording.skipped_total, screened=screen.total,
+                       screen_note=screen.summary())
     pending: list[tuple[str, bytes]] = []
     fed: set[tuple[str, int]] = set()
     done: set[int] = set()
@@ -231,6 +241,9 @@ def replay_into_planner(bag: Bag, bus_cfg: BusConfig, *, namespace: str | None =
         _check_planner_name(planner, "--planner")
     realtime = bag.meta("mode") == "realtime"
     pt = planner_ticks(bag, realtime=realtime)
+    if pt.screened:
+        print(f"replay: left out {pt.screened} recorded planner message"
+              f"{'s' if pt.screened > 1 else ''}: {pt.screen_note}", file=sys.stderr)
     if not pt.ticks:
         raise MazebotError(f"{bag.path}: no recorded plan with its odom and obstacles inputs")
     if pt.skipped:

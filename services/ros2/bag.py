@@ -20,12 +20,15 @@ from them (:func:`reindex`).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import logging
 import os
 import shutil
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
@@ -43,8 +46,19 @@ from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.storage_mcap import McapWriter
 
 from mazebot.common import topics as T
-from mazebot.common.errors import MazebotError
+from mazebot.common.errors import BagError, MazebotError
 from mazebot.common.messages import MazeInfo, decode
+from mazebot.common.recording import (
+    DEFAULT_MAX_CHUNK_BYTES,
+    BagMessage,
+    add_max_chunk_arg,
+    bag_screen,
+    chunk_cap,
+    iter_records,
+    open_bag,
+    read_bag,
+)
+from mazebot.common.screen import Screen
 from mazebot.common.service import run_cli
 
 from .mapping import IDENTITY, Converter, Pose2D, RosMessage, Topics
@@ -112,6 +126,10 @@ class Ros2BagWriter:
         self.received: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
+        #: Samples an export left out as untrustworthy (a number not finite or huge, a
+        #: stamp far outside the run), and why, on one line.
+        self.screened = 0
+        self.screen_note = ""
         self.last_stamp_ns = 0
         self.finished = False
         self._static_written = False
@@ -142,9 +160,11 @@ class Ros2BagWriter:
         for m in self.converter.convert(msg):
             self.write(m)
 
-    def record(self, key: str, payload: bytes) -> None:
+    def record(self, key: str, payload: bytes, *,
+               keep: Callable[[msgspec.Struct], bool] | None = None) -> None:
         """One bus sample; a key outside the registry is skipped (it has no ROS 2 form), a
-        payload that does not decode is counted and logged."""
+        payload that does not decode is counted and logged. ``keep``: asked about the
+        decoded message, which is written only if it answers True (the caller counts)."""
         self.received[key] += 1
         topic = T.topic_for_key(key, self.namespace)
         if topic is None:
@@ -156,7 +176,8 @@ class Ros2BagWriter:
             log.warning("ros2 bag: malformed %s on %s (%d so far, not written): %s",
                         topic.type.__name__, key, self.rejected[key], e)
             return
-        self.record_message(msg)
+        if keep is None or keep(msg):
+            self.record_message(msg)
 
     def record_maze(self, info: MazeInfo) -> None:
         self.record_message(info)
@@ -190,35 +211,66 @@ class Ros2BagWriter:
 
 
 def export(src: str | Path, out: str | Path, *, namespace: str | None = None,
-           maze_in_odom: Pose2D = IDENTITY) -> Ros2BagWriter:
+           maze_in_odom: Pose2D = IDENTITY,
+           max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES) -> Ros2BagWriter:
     """Export a mazebot recording (MCAP) to a rosbag2 bag folder ``out`` (must not exist).
     Messages in file order; the Foxglove channels are left out (the bag has its own
-    standard types for the same views)."""
-    from mazebot.common.recording import read_bag
+    standard types for the same views), and so are the samples the recording's
+    :class:`~mazebot.common.screen.Screen` does not keep (counted on the writer).
 
-    bag = read_bag(src)  # whole: the namespace is in the metadata record
-    ns = namespace or bag.namespace or T.DEFAULT_NAMESPACE
+    Raises :class:`~mazebot.common.errors.BagError` for a recording that is not readable
+    or leaves nothing to export; ``out`` is then not created (or removed again)."""
+    bag = read_bag(src, max_chunk_bytes=max_chunk_bytes)  # whole: the namespace is in the
+    ns = namespace or bag.namespace or T.DEFAULT_NAMESPACE  # metadata record
     out = Path(out)
     if out.exists():
         raise MazebotError(f"{out} exists; a bag is written into a new folder")
+    maze_key = T.MAZE.key(ns)
+    if not any(m.topic == maze_key or T.topic_for_key(m.topic, ns) for m in bag.messages):
+        why = f" ({bag.error})" if bag.error else ""
+        raise BagError(f"{src}: nothing to export: no recorded message on a bus topic of "
+                       f"namespace {ns!r}{why}")
     meta = {f"source.{k}": v for k, v in bag.metadata.get("mazebot", {}).items()
             if k not in ("namespace", "clock")}
     meta["source"] = Path(src).name
-    w = Ros2BagWriter(out, namespace=ns, metadata=meta, maze_in_odom=maze_in_odom)
+    screen = bag_screen(bag)
+    try:
+        w = Ros2BagWriter(out, namespace=ns, metadata=meta, maze_in_odom=maze_in_odom)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)  # a folder the writer made before failing
+        raise
     try:
         for m in bag.messages:
-            if m.topic == T.MAZE.key(ns):
-                w.record_maze(decode(m.data, MazeInfo))
+            if m.topic == maze_key:
+                _export_maze(w, m, screen)
             else:
-                w.record(m.topic, m.data)
-    except BaseException:
+                w.record(m.topic, m.data, keep=functools.partial(screen.keep, m))
+        w.screened, w.screen_note = screen.total, screen.summary()
         w.finish()
+        if not sum(w.counts.values()):
+            raise BagError(f"{src}: nothing to export: none of its messages on {ns}/ decodes "
+                           "and passes the checks"
+                           + (f" ({w.screen_note})" if w.screened else ""))
+    except BaseException:
+        with contextlib.suppress(Exception):  # the error on its way out is the one to tell
+            w.finish()
         shutil.rmtree(out, ignore_errors=True)
         raise
-    w.finish()
     if not bag.complete:
         log.warning("%s is truncated: exported up to its last complete chunk", src)
     return w
+
+
+def _export_maze(w: Ros2BagWriter, m: BagMessage, screen: Screen) -> None:
+    """The recorded maze, unless it does not decode or the screen leaves it out."""
+    try:
+        info = decode(m.data, MazeInfo)
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as e:
+        w.rejected[m.topic] += 1
+        log.warning("ros2 bag: malformed MazeInfo on %s (not written): %s", m.topic, e)
+        return
+    if screen.keep(m, info):
+        w.record_maze(info)
 
 
 def bag_file(folder: Path) -> Path:
@@ -234,19 +286,19 @@ def bag_file(folder: Path) -> Path:
     return found[0]
 
 
-def reindex(src: str | Path, out: str | Path) -> tuple[int, bool]:
+def reindex(src: str | Path, out: str | Path, *,
+            max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES) -> tuple[int, bool]:
     """A complete bag ``out`` (a new folder) from the bag folder ``src``, whose recorder may
     have been killed: every message in its complete chunks, each topic with its recorded
     type, the index, the summary and ``metadata.yaml``. ``src`` is left as it is. Returns the
-    messages written and whether ``src`` was complete already."""
-    from mazebot.common.recording import iter_records, open_bag
-
+    messages written and whether ``src`` was complete already. A malformed ``src`` is a
+    :class:`~mazebot.common.errors.BagError`, and ``out`` is removed again."""
     src, out = Path(src), Path(out)
     if not src.is_dir():
         raise MazebotError(f"{src}: not a bag folder")
     if out.exists():
         raise MazebotError(f"{out} exists; the reindexed bag is written into a new folder")
-    bag = open_bag(bag_file(src))
+    bag = open_bag(bag_file(src), max_chunk_bytes=max_chunk_bytes)
     w = open_bag_writer(out)
     conns: dict[str, Connection] = {}
     n = 0
@@ -266,7 +318,8 @@ def reindex(src: str | Path, out: str | Path) -> tuple[int, bool]:
         w.set_custom_data("mazebot.reindexed_from", src.name)
         w.set_custom_data("mazebot.source_complete", str(bag.complete).lower())
     except BaseException:
-        w.close()
+        with contextlib.suppress(Exception):  # the error on its way out is the one to tell
+            w.close()
         shutil.rmtree(out, ignore_errors=True)
         raise
     w.close()
@@ -281,6 +334,8 @@ def describe(w: Ros2BagWriter) -> str:
         lines.append(f"  {t:<{width}}  {types.get(t, '?'):<36}  {w.counts[t]:>7}")
     if w.rejected:
         lines.append(f"  malformed (skipped): {dict(w.rejected)}")
+    if w.screened:
+        lines.append(f"  skipped {w.screened}: {w.screen_note}")
     return "\n".join(lines)
 
 
@@ -294,12 +349,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, help="the bag folder to create")
     p.add_argument("--namespace", default=None,
                    help="robot namespace (default: the recording's)")
+    add_max_chunk_arg(p)
     p.add_argument("--log-level", default="WARNING")
     return p
 
 
 def _export(args: argparse.Namespace) -> int:
-    w = export(args.file, args.out, namespace=args.namespace)
+    w = export(args.file, args.out, namespace=args.namespace,
+               max_chunk_bytes=chunk_cap(args))
     try:
         print(describe(w), flush=True)
     except BrokenPipeError:  # `| head`: the bag is written, the reader left early
@@ -320,6 +377,7 @@ def build_reindex_parser() -> argparse.ArgumentParser:
     p.add_argument("bag", type=Path, help="the bag folder")
     p.add_argument("--out", type=Path, default=None,
                    help="the new bag folder (default: <bag>-reindexed next to it)")
+    add_max_chunk_arg(p)
     p.add_argument("--log-level", default="WARNING")
     return p
 
@@ -327,7 +385,7 @@ def build_reindex_parser() -> argparse.ArgumentParser:
 def _reindex(args: argparse.Namespace) -> int:
     src: Path = args.bag
     out: Path = args.out or src.with_name(f"{src.name}-reindexed")
-    n, complete = reindex(src, out)
+    n, complete = reindex(src, out, max_chunk_bytes=chunk_cap(args))
     how = "was complete already" if complete else "ended in an incomplete record: kept " \
         "every complete chunk"
     print(f"wrote {out} (rosbag2, mcap, {n} messages); {src} {how}", flush=True)
