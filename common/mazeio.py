@@ -11,6 +11,7 @@ Every malformed input raises :class:`common.errors.MazeFormatError` naming file,
 
 from __future__ import annotations
 
+import errno
 import re
 import stat
 from collections.abc import Callable
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MazeFormatError
+from .errors import ConfigError, MazeFormatError
 from .grid import DIRECTION_ORDER, step
 from .maze import Maze, default_goals
 from .messages import OPEN, UNKNOWN, WALL, Cell
@@ -51,6 +52,21 @@ def maze_file(name_or_path: str | Path) -> Path:
     return p
 
 
+def check_maze_path(path: Path, *, what: str) -> Path:
+    """``path`` when it names something that exists (whether a regular file is for
+    :func:`read_maze_bytes` to check); else a :class:`ConfigError` "<what>: no such file
+    <path>", or the OS's reason when it is another (a symlink loop, a folder that cannot be
+    searched): ``Path.exists`` says False for those too, and "no such file" misleads."""
+    try:
+        path.stat()
+    except OSError as e:
+        if e.errno == errno.ENOENT:
+            raise ConfigError(f"{what}: no such file {path}") from e
+        loop = " (a symlink loop)" if e.errno == errno.ELOOP else ""
+        raise ConfigError(f"{what}: {path}: {e.strerror}{loop}") from e
+    return path
+
+
 def load_maze(path: str | Path | None = None, *, check_reachable: bool = True) -> Maze:
     """Read a maze file in any supported format (auto-detected). ``None`` is the seed maze."""
     p = seed_maze_path() if path is None else Path(path)
@@ -73,7 +89,9 @@ def read_maze_bytes(path: Path) -> bytes:
         with path.open("rb") as f:
             data = f.read(MAX_MAZE_BYTES + 1)
     except OSError as e:
-        raise MazeFormatError(f"cannot read maze file: {e.strerror}", file=str(path)) from e
+        loop = " (a symlink loop)" if e.errno == errno.ELOOP else ""
+        raise MazeFormatError(f"cannot read maze file: {e.strerror}{loop}",
+                              file=str(path)) from e
     if len(data) > MAX_MAZE_BYTES:
         raise MazeFormatError(f"larger than {MAX_MAZE_BYTES} bytes: not a maze file",
                               file=str(path))

@@ -15,12 +15,20 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import msgspec
 
-if TYPE_CHECKING:
-    from mazebot.common.recording import BagMessage
+
+class Recorded(Protocol):
+    """What the screen reads of a recorded message (a recording's ``BagMessage``)."""
+
+    @property
+    def topic(self) -> str: ...
+
+    @property
+    def log_time_ns(self) -> int: ...
+
 
 #: A number of a decoded message (its stamp aside) past this magnitude is no measurement of
 #: a maze run (a million kilometres, radians or metres per second) but a forged or corrupt
@@ -120,7 +128,7 @@ class Screen:
         self.implausible: Counter[str] = Counter()
         self.outside: Counter[str] = Counter()
 
-    def keep(self, record: BagMessage, decoded: object = None) -> bool:
+    def keep(self, record: Recorded, decoded: object = None) -> bool:
         """Whether to keep ``record`` (``decoded``: its message, None if not decoded); a
         skipped one is counted under its key."""
         if decoded is not None and not plausible(decoded):

@@ -23,6 +23,7 @@ from typing import IO, Any
 import msgspec
 
 from mazebot.common.errors import ConfigError
+from mazebot.common.figfile import save_figure
 
 from .runner import Row
 
@@ -100,10 +101,10 @@ class Results:
 # ----- tables ------------------------------------------------------------------------------
 #: A summary group: the rows of one planner, sensing, task (and proof strategy), diagonal
 #: setting and level.
-GROUP_FIELDS = ("planner", "sensing", "task", "strategy", "diagonal", "level")
+GROUP_FIELDS = ("planner", "robots", "sensing", "task", "strategy", "diagonal", "level")
 #: The figures summarised per group (median, mean, p90 over the rows that have them).
 FIGURES = ("moves_ratio", "explore_ratio", "moves", "search_moves", "prove_moves",
-           "return_moves", "speed_moves", "sim_time_s", "collisions")
+           "return_moves", "speed_moves", "sim_time_s", "collisions", "rounds")
 
 
 def _p90(values: Sequence[float]) -> float:
@@ -175,22 +176,23 @@ def markdown(summary: dict[str, Any]) -> str:
              "Each figure is median / mean / p90 over the group's runs that did not fail.", "",
              "| planner | sensing | task | diagonal | level | runs | failed | reached % | "
              "proven % | moves ÷ optimal | explore ÷ optimal | speed-run moves | "
-             "sim time s | collisions |",
-             "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "sim time s | collisions | rounds |",
+             "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def three(s: dict[str, float] | None) -> str:
         return "" if s is None else f"{s['median']:.3g} / {s['mean']:.3g} / {s['p90']:.3g}"
 
     for g in summary["groups"]:
+        who = g["planner"] if g["robots"] == 1 else f"{g['planner']} ×{g['robots']}"
         proven = "" if g["proven_pct"] is None else f"{g['proven_pct']:.0f}"
         task = g["task"] + (f" ({g['strategy']})" if g["strategy"] not in ("", "home") else "")
         lines.append(
-            f"| {g['planner']} | {g['sensing']} | {task} | "
+            f"| {who} | {g['sensing']} | {task} | "
             f"{'yes' if g['diagonal'] else 'no'} | {g['level']} | {g['runs']} | "
             f"{g['failures']} | {g['reached_pct']:.0f} | {proven} | "
             f"{three(g['moves_ratio'])} | {three(g['explore_ratio'])} | "
             f"{three(g['speed_moves'])} | {three(g['sim_time_s'])} | "
-            f"{three(g['collisions'])} |")
+            f"{three(g['collisions'])} | {three(g['rounds'])} |")
     failed = summary.get("failed_runs", [])
     if failed:
         lines += ["", "## Failed runs", ""]
@@ -222,10 +224,7 @@ def moves_figure(rows: Sequence[Row], path: Path) -> None:
         ax.grid(axis="y", alpha=0.3)
     axes[0][0].set_ylabel("moves ÷ optimal")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=100)
 
 
 def _write_text(path: Path, text: str) -> None:

@@ -32,6 +32,9 @@ def test_up_runs_the_job_stops_at_its_end_and_status_says_how_it_went(
 
         wait_until(ended, timeout_s=120, what="the stack's programs to stop at the run's end")
         summary = json.loads((run_dir / "summary.json").read_text())
+        # The monitor's last progress file (status reads it while the run goes on).
+        progress = json.loads((run_dir / "progress.json").read_text())
+        assert progress["moves"] == 2 and progress["sim_time_s"] > 0, progress
         assert summary["reached"] and summary["moves"] == 2 and summary["planner"] == "astar"
         assert summary["bus"] == "zenoh" and summary["messages"]["bot/odom"] > 10, summary
         bag = read_bag(run_dir / "run.mcap")

@@ -69,7 +69,7 @@ def test_sim_help_without_the_pybullet_banner() -> None:
 def test_help_texts_without_rest_markup() -> None:
     assert plain("``mazebot view``: see :mod:`mazebot.services.view` and "
                  ":class:`~mazebot.services.view.live.LiveView`") == (
-        "mazebot view: see mazebot.services.view and LiveView")
+        "mazebot view: see services/view/ and LiveView")
     install()
     from mazebot.services.recorder.node import build_parser
 

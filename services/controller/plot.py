@@ -4,6 +4,9 @@ Reads a recording written by the recorder: channel ``<ns>/cmd_vel`` (message enc
 ``json``, payload a :class:`VelocityCommand`) and, when present, ``<ns>/odom`` and
 ``<ns>/planner`` for the cross-track panel. Time is the messages' ``stamp_ns`` (simulation
 time). An unfinished recording (recorder killed) is read up to its last complete chunk.
+Samples a plot should not draw are skipped and counted on the output line: a number not
+finite or past ±1e9, or a stamp far outside the run's time span (``Screen`` in
+:mod:`mazebot.common.screen`).
 """
 
 from __future__ import annotations
@@ -18,7 +21,14 @@ import msgspec
 from mazebot.common import topics as T
 from mazebot.common.errors import BagError
 from mazebot.common.messages import Odometry, Plan, VelocityCommand
-from mazebot.common.recording import iter_decoded, open_bag
+from mazebot.common.recording import (
+    DEFAULT_MAX_CHUNK_BYTES,
+    BagMessage,
+    add_max_chunk_arg,
+    chunk_cap,
+    iter_decoded,
+    open_bag,
+)
 from mazebot.common.service import run_cli
 
 from .core import NS_PER_S
@@ -37,16 +47,22 @@ class PidRun(msgspec.Struct, kw_only=True):
     odoms: list[Odometry]
     plans: list[Plan]
     rejected: int = 0
+    #: Samples left out as untrustworthy (not finite or huge, or stamped outside the run),
+    #: and why, on one line.
+    screened: int = 0
+    screen_note: str = ""
 
 
-def read_run(path: Path, *, namespace: str | None = None) -> PidRun:
+def read_run(path: Path, *, namespace: str | None = None,
+             max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES) -> PidRun:
     """The controller's messages in a recording; raises :class:`BagError` if ``path`` is not
-    an MCAP file or holds no ``cmd_vel`` channel."""
-    bag = open_bag(path)  # raises BagError naming the file when it is not MCAP
+    a readable MCAP file or holds no ``cmd_vel`` channel."""
+    # open_bag raises BagError naming the file when it is not MCAP
+    bag = open_bag(path, max_chunk_bytes=max_chunk_bytes)
     recording = iter_decoded(bag, namespace=namespace, topics=_WANTED)
-    by_key: dict[str, list[Any]] = {}
+    by_key: dict[str, list[tuple[BagMessage, Any]]] = {}
     for _, m, msg in recording:
-        by_key.setdefault(m.topic, []).append(msg)
+        by_key.setdefault(m.topic, []).append((m, msg))
     wanted_suffixes = tuple("/" + t.suffix for t in _WANTED)
     recorded = [key for key in recording.counts if key.endswith(wanted_suffixes)]
     if not bag.complete:
@@ -64,11 +80,14 @@ def read_run(path: Path, *, namespace: str | None = None) -> PidRun:
     elif T.CMD_VEL.key(namespace) not in recording.counts:
         raise BagError(f"{path}: no channel {T.CMD_VEL.key(namespace)} (found namespaces: "
                        f"{', '.join(namespaces) or 'none'})")
-    series = {t.name: sorted(by_key.get(t.key(namespace), []), key=lambda m: m.stamp_ns)
+    screen = recording.screen()
+    series = {t.name: sorted((msg for m, msg in by_key.get(t.key(namespace), [])
+                              if screen.keep(m, msg)), key=lambda msg: msg.stamp_ns)
               for t in _WANTED}
     return PidRun(namespace=namespace, commands=series["cmd_vel"], odoms=series["odom"],
                   plans=series["planner"],
-                  rejected=sum(recording.skipped[t.key(namespace)] for t in _WANTED))
+                  rejected=sum(recording.skipped[t.key(namespace)] for t in _WANTED),
+                  screened=screen.total, screen_note=screen.summary())
 
 
 def plot_pid(run: PidRun, out: Path, *, title: str = "") -> None:
@@ -110,8 +129,9 @@ def plot_pid(run: PidRun, out: Path, *, title: str = "") -> None:
     fig.suptitle(title or f"controller: {run.namespace}/cmd_vel ({len(run.commands)} commands)")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    from mazebot.common.figfile import save_figure
+
+    save_figure(fig, out, dpi=100)  # FigureError (a MazebotError) when out cannot be written
 
 
 def parser() -> argparse.ArgumentParser:
@@ -123,17 +143,21 @@ def parser() -> argparse.ArgumentParser:
     pid.add_argument("--namespace", "--ns", default=None,
                      help="robot namespace (default: the only one recorded)")
     pid.add_argument("--title", default="")
+    add_max_chunk_arg(pid)
     p.add_argument("--log-level", default="INFO")
     return p
 
 
 def _main(args: argparse.Namespace) -> int:
-    run = read_run(args.mcap, namespace=args.namespace)
+    run = read_run(args.mcap, namespace=args.namespace,
+                   max_chunk_bytes=chunk_cap(args))
     if not run.commands:
-        raise BagError(f"{args.mcap}: channel {T.CMD_VEL.key(run.namespace)} has no messages")
+        raise BagError(f"{args.mcap}: channel {T.CMD_VEL.key(run.namespace)} has no messages"
+                       + (f" to plot (skipped {run.screen_note})" if run.screened else ""))
     plot_pid(run, args.output, title=args.title)
     print(f"wrote {args.output} ({len(run.commands)} commands"
-          f"{f', {run.rejected} malformed skipped' if run.rejected else ''})")
+          f"{f', {run.rejected} malformed skipped' if run.rejected else ''}"
+          f"{f'; skipped {run.screened}: {run.screen_note}' if run.screened else ''})")
     return 0
 
 

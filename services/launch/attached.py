@@ -8,9 +8,14 @@ in the run folder, and exits; supervisord stays up for ``mazebot status`` until
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
+import os
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
+from types import TracebackType
 
 import msgspec
 
@@ -18,12 +23,65 @@ from mazebot.common.bus import BaseBus, configure_logging
 from mazebot.common.errors import ConfigError, MazebotError
 
 from .config import MONITOR, StackConfig, credentials_file, secrets_folder
-from .monitor import StackRun
-from .supervise import Supervisor
+from .monitor import Progress, StackRun
+from .supervise import PROGRESS_FILE, RunProgress, Supervisor
 from .supervised import SupervisedLauncher
 
 #: The stack's resolved configuration, written by ``mazebot up`` for its monitor and status.
 STACK_FILE = "stack.json"
+
+log = logging.getLogger("mazebot.monitor")
+
+
+class ProgressWriter:
+    """Rewrites the run folder's progress file (:class:`~.supervise.RunProgress`) from the
+    monitor's :class:`~.monitor.Progress` every ``every_s`` while the run goes on, and once
+    more at its end, for ``mazebot status``. Each write goes to a temporary file renamed over
+    the old one, so a reader sees a whole file; one that fails (a full disk) is logged once
+    and the run carries on."""
+
+    def __init__(self, run_dir: Path, progress: Progress, *, every_s: float = 1.0) -> None:
+        self.path = run_dir / PROGRESS_FILE
+        self.progress = progress
+        self.every_s = every_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="progress", daemon=True)
+        self._failed = False
+
+    def snapshot(self) -> RunProgress:
+        p = self.progress
+        arrived = list(p.arrived)  # appended to by the monitor's thread meanwhile
+        return RunProgress(sim_time_s=round(p.sim_s, 3), moves=max(len(arrived) - 1, 0),
+                           status=p.status, phase=p.phase,
+                           cell=arrived[-1] if arrived else None, collisions=p.collisions)
+
+    def write(self) -> None:
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        try:
+            tmp.write_bytes(msgspec.json.encode(self.snapshot()))
+            os.replace(tmp, self.path)
+        except OSError as e:
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)  # no partial file left behind
+            if not self._failed:
+                self._failed = True
+                log.warning("cannot write %s: %s (mazebot status shows less)", self.path,
+                            e.strerror or e)
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.every_s):
+            self.write()
+
+    def __enter__(self) -> ProgressWriter:
+        self.write()
+        self._thread.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.write()
 
 
 class AttachedLauncher(SupervisedLauncher):
@@ -61,7 +119,8 @@ def main(run_dir: Path) -> int:
     stack = StackRun(cfg, run_dir, launcher=AttachedLauncher(cfg, run_dir.resolve()))
     try:
         stack.start()
-        outcome = stack.watch()
+        with ProgressWriter(run_dir, stack.progress):
+            outcome = stack.watch()
     finally:
         stack.stop()
     result = stack.finish()

@@ -358,7 +358,9 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
                                 startretries=0))
     crashguard = [sys.executable, "-m", "mazebot.services.launch.crashguard",
                   "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
-                  "--exclude", *P.never_restarted(table), *([MONITOR] if monitor else [])]
+                  # --exclude takes one program a time (repeated).
+                  *(arg for name in (*P.never_restarted(table), *([MONITOR] if monitor else []))
+                    for arg in ("--exclude", name))]
     return StackPlan(cfg, run_dir, router, programs, crashguard, table=tuple(table))
 
 

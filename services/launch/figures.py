@@ -6,14 +6,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib
+from mazebot.common.figfile import save_figure
+from mazebot.common.maze import Maze
+from mazebot.common.messages import UNKNOWN, WALL
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+if TYPE_CHECKING:
+    import matplotlib.pyplot as plt
 
-from mazebot.common.maze import Maze  # noqa: E402
-from mazebot.common.messages import UNKNOWN, WALL  # noqa: E402
+# pyplot is imported where a figure is drawn: it takes half a second, which every command
+# importing the run monitor would otherwise pay before its first line (errors included).
+
+
 
 
 def _draw_maze(ax: plt.Axes, maze: Maze, known: Maze | None) -> None:
@@ -51,6 +56,13 @@ def plot_run(maze: Maze, known: Maze | None, traversed: Sequence[Sequence[int]],
              shortest: Sequence[Sequence[int]], out: Path, *, title: str = "",
              trail: Sequence[tuple[float, float]] = (),
              speed_path: Sequence[Sequence[int]] | None = None) -> Path:
+    """Draw the run's two panels into ``out`` (PNG); raises :class:`FigureError` when the
+    file cannot be written (nothing is left at ``out`` then)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 6.5), constrained_layout=True)
     _draw_maze(a, maze, known)
     if trail:
@@ -72,6 +84,4 @@ def plot_run(maze: Maze, known: Maze | None, traversed: Sequence[Sequence[int]],
     b.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=8)
     if title:
         fig.suptitle(title)
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=90)

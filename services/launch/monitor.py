@@ -14,6 +14,7 @@ import queue
 import re
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,6 +24,7 @@ import msgspec
 from mazebot.common import pipeline as P
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, StopFlag
+from mazebot.common.figfile import FigureError
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze
 from mazebot.common.messages import Event, Odometry, Plan, WallMap
@@ -32,7 +34,7 @@ from .figures import plot_run
 from .launcher import Launcher, ServiceFailure
 from .progress import LiveLine
 from .result import BusName, Record, RunResult, encode_summary
-from .summary import AHEAD_NS, RunRecord, read_run, recordings, summarize
+from .summary import AHEAD_NS, RunRecord, SimClock, believable, read_run, recordings, summarize
 
 if TYPE_CHECKING:
     from .supervise import Supervisor
@@ -61,6 +63,8 @@ class Progress:
     ignored_messages: int = 0
     #: The service that failed the run (outcome "failed"), when one is to blame.
     failure: ServiceFailure | None = None
+    #: The competition task's phase the planner is in ("" for reach).
+    phase: str = ""
 
 
 def make_launcher(cfg: StackConfig, out: Path, maze: Maze, *, bus: BusName,
@@ -109,6 +113,10 @@ class StackRun:
         self.seen: RunRecord | None = None if record == "full" else RunRecord()
         #: Each service's last step error (its text without the tick's time).
         self._last_error: dict[str, str] = {}
+        #: The simulator's clock, from the odometry it believes; what comes out of the inbox
+        #: believed and not yet acted on (a held-back odometry comes out with its next).
+        self.clock = SimClock()
+        self._pending: deque[object] = deque()
 
     @property
     def bus_name(self) -> BusName:
@@ -162,15 +170,13 @@ class StackRun:
                     return self._end("failed", failed.message())
                 self.launcher.poll(self._say)
             try:
-                _topic, msg = self.bus.inbox.get(timeout=0.2)
+                msg = self._next(timeout_s=0.2)
             except queue.Empty:
                 continue
             self.live.on_message(msg, max(len(p.arrived) - 1, 0))
             self._keep(msg)
             if isinstance(msg, Plan):
-                if not self._plausible(msg.stamp_ns):
-                    continue
-                p.status = msg.status
+                p.status, p.phase = msg.status, msg.phase or p.phase
                 cell = (int(msg.arrived[0]), int(msg.arrived[1]))
                 if not p.arrived or p.arrived[-1] != cell:
                     p.arrived.append(cell)
@@ -197,8 +203,6 @@ class StackRun:
                         self._drain_plans(claim.stamp_ns)
                         return self._end("reached", claim.message)
             elif isinstance(msg, Event):
-                if not self._plausible(msg.stamp_ns):
-                    continue
                 owner = T.EVENT_OWNERS.get(msg.kind)
                 if owner is not None and msg.source != owner:
                     p.ignored_events += 1
@@ -263,22 +267,44 @@ class StackRun:
                             timeout_s)
                 return
             try:
-                _topic, msg = self.bus.inbox.get(timeout=min(left, 0.2))
+                msg = self._next(timeout_s=min(left, 0.2))
             except queue.Empty:
                 continue
             self._keep(msg)
 
+    def _next(self, *, timeout_s: float) -> object:
+        """The next message the monitor believes: an odometry that continues the simulator's
+        clock (:class:`~.summary.SimClock`; a held-back jump comes out with the odometry that
+        confirms it), a plan or an event not stamped ahead of that clock, anything else as it
+        came. Raises ``queue.Empty`` when nothing arrived within ``timeout_s``, or what
+        arrived is not believed (the caller's checks run before the next wait)."""
+        if not self._pending:
+            assert self.bus is not None
+            _topic, msg = self.bus.inbox.get(timeout=timeout_s)
+            if isinstance(msg, Odometry):
+                ignored = self.clock.ignored
+                self._pending.extend(self.clock.offer(msg))
+                if self.clock.ignored > ignored:  # a held-back one the clock did not follow
+                    self._ignored(self.clock.dropped_ns)
+            elif not isinstance(msg, Plan | Event) or self._plausible(msg.stamp_ns):
+                self._pending.append(msg)
+            if not self._pending:
+                raise queue.Empty
+        return self._pending.popleft()
+
     def _plausible(self, stamp_ns: int) -> bool:
         """A stamp within :data:`~.summary.AHEAD_NS` of the simulator's clock (a message of a
         tick to come is refused, as the services refuse it); else counted and False."""
-        clock = self._odom.stamp_ns if self._odom is not None else 0
-        if stamp_ns <= clock + AHEAD_NS:
+        if stamp_ns <= self.clock.now_ns + AHEAD_NS:
             return True
+        self._ignored(stamp_ns)
+        return False
+
+    def _ignored(self, stamp_ns: int) -> None:
         self.progress.ignored_messages += 1
         if self.progress.ignored_messages == 1:
             log.warning("ignored a message stamped %d, ahead of the simulator's clock (%d); "
-                        "further ones are only counted", stamp_ns, clock)
-        return False
+                        "further ones are only counted", stamp_ns, self.clock.now_ns)
 
     def _keep(self, msg: object) -> None:
         """Keep what the summary needs when nothing is recorded (the recording is the
@@ -286,14 +312,13 @@ class StackRun:
         seen = self.seen
         if seen is None:
             return
-        if isinstance(msg, Plan) and self._plausible(msg.stamp_ns):
+        if isinstance(msg, Plan):
             seen.plans.append(msg)
         elif isinstance(msg, Odometry):
             seen.odoms.append(msg)
         elif isinstance(msg, WallMap):
             seen.last_map = msg
-        elif isinstance(msg, Event) and self._plausible(msg.stamp_ns) and \
-                msg.source == T.EVENT_OWNERS.get(msg.kind, msg.source):
+        elif isinstance(msg, Event) and msg.source == T.EVENT_OWNERS.get(msg.kind, msg.source):
             seen.events.append(msg)
 
     def _robot_at_goal(self, odom: Odometry, claim: Event) -> bool:
@@ -331,8 +356,10 @@ class StackRun:
         """The run's result, from the recording (or, when nothing was recorded, from what the
         monitor saw); writes summary.json unless ``record`` is "none", and with ``figures``
         run.png (and pid.png from a recording)."""
-        rec = self.seen if self.seen is not None else read_run(recordings(self.out),
-                                                               self.cfg.namespace)
+        # What the run believes: the gaps, the trail and the summary leave out odometry that
+        # does not continue the simulator's clock, and what is stamped ahead of it.
+        rec = believable(self.seen if self.seen is not None else read_run(
+            recordings(self.out), self.cfg.namespace))
         summary = summarize(rec, self.maze, planner=self.cfg.planner + (
             "+diagonal" if self.cfg.diagonal else ""), sensing=self.cfg.sensing,
             wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome,
@@ -360,12 +387,15 @@ class StackRun:
         known = self.maze.unknown_copy()
         if rec.last_map is not None:
             known.update_from_wallmap(rec.last_map)
-        plot_run(self.maze, known, [list(c) for c in result.traversed],
-                 [list(c) for c in result.shortest], self.out / "run.png",
-                 trail=[(o.x_m, o.y_m) for o in rec.odoms[::5]],
-                 speed_path=[list(c) for c in result.speed_path or []] or None,
-                 title=f"{self.maze.name}: {result.planner}, {self.cfg.sensing} sensing, "
-                       f"{result.moves} moves, {result.collisions} collisions")
+        try:
+            plot_run(self.maze, known, [list(c) for c in result.traversed],
+                     [list(c) for c in result.shortest], self.out / "run.png",
+                     trail=[(o.x_m, o.y_m) for o in rec.odoms[::5]],
+                     speed_path=[list(c) for c in result.speed_path or []] or None,
+                     title=f"{self.maze.name}: {result.planner}, {self.cfg.sensing} sensing, "
+                           f"{result.moves} moves, {result.collisions} collisions")
+        except FigureError as e:  # e.g. a full disk: the run's result stands without it
+            log.warning("no run.png: %s", e)
         if self.seen is not None:
             return  # the controller's plot reads its errors from the recording
         from mazebot.common.errors import BagError
@@ -375,7 +405,7 @@ class StackRun:
         try:
             plot_pid(read_pid_run(self.out / "run.mcap", namespace=self.cfg.namespace),
                      self.out / "pid.png", title=f"{self.maze.name}: controller")
-        except BagError as e:  # e.g. a run that failed before the controller spoke
+        except (BagError, FigureError) as e:  # the controller never spoke, or a full disk
             log.warning("no pid.png: %s", e)
 
 

@@ -157,11 +157,53 @@ def competition_lines(s: dict[str, Any]) -> str:
 AHEAD_NS = 1_000_000_000
 
 
+class SimClock:
+    """The simulator's clock, from its odometry in the order it came: an odometry is believed
+    when it continues the clock, stamped at most :data:`AHEAD_NS` past the newest believed
+    one (the clock starts at 0). One stamped further ahead is held back, and believed with
+    the next when that one continues from it: the clock did move on (a recording's gap where
+    its recorder was restarted, a monitor that joined late). A lone far-future odometry (one
+    that a valid credential could forge) is never believed, and the next genuine tick carries
+    on; it cannot end a run at its simulated-time limit, claim a gap, or move the end."""
+
+    def __init__(self) -> None:
+        self.now_ns = 0
+        #: Odometry not believed so far (a held one is counted once it is dropped), and the
+        #: stamp of the last one.
+        self.ignored = 0
+        self.dropped_ns = 0
+        self._held: Odometry | None = None
+
+    def offer(self, odom: Odometry) -> list[Odometry]:
+        """What ``odom`` makes believed, in order: ``[odom]``, ``[held, odom]`` or none."""
+        held, self._held = self._held, None
+        if odom.stamp_ns <= self.now_ns + AHEAD_NS:
+            believed = [odom]
+        elif held is not None and held.stamp_ns < odom.stamp_ns <= held.stamp_ns + AHEAD_NS:
+            believed, held = [held, odom], None
+        else:
+            self._held = odom
+            believed = []
+        if held is not None:
+            self.ignored += 1
+            self.dropped_ns = held.stamp_ns
+        self.now_ns = max([self.now_ns, *(o.stamp_ns for o in believed)])
+        return believed
+
+
+def believed_odoms(odoms: list[Odometry]) -> list[Odometry]:
+    """``odoms`` (in recorded order) that the simulator's clock believes (:class:`SimClock`)."""
+    clock = SimClock()
+    return [b for o in odoms for b in clock.offer(o)]
+
+
 def believable(rec: RunRecord) -> RunRecord:
-    """``rec`` without the plans and events stamped ahead of the simulator's clock (the
-    last recorded odometry), which a run does not believe."""
-    clock = max((o.stamp_ns for o in rec.odoms), default=0) + AHEAD_NS
-    return replace(rec, plans=[p for p in rec.plans if p.stamp_ns <= clock],
+    """``rec`` as a run believes it: the odometry that continues the simulator's clock
+    (:class:`SimClock`), and the plans and events stamped at most :data:`AHEAD_NS` ahead of
+    that clock (the last believed odometry)."""
+    odoms = believed_odoms(rec.odoms)
+    clock = max((o.stamp_ns for o in odoms), default=0) + AHEAD_NS
+    return replace(rec, odoms=odoms, plans=[p for p in rec.plans if p.stamp_ns <= clock],
                    events=[e for e in rec.events if e.stamp_ns <= clock])
 
 

@@ -22,7 +22,7 @@ from supervisor.xmlrpc import SupervisorTransport
 from mazebot.common import pipeline as P
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.errors import MazebotError
-from mazebot.common.mazeio import maze_file
+from mazebot.common.mazeio import check_maze_path, maze_file
 from mazebot.common.security import STACK_DIR
 from mazebot.common.sensing import SENSING_MODES
 from mazebot.services.planner.competition import TASKS
@@ -48,6 +48,45 @@ DEFAULT_RUN_DIR = STACK_DIR
 
 class LaunchError(MazebotError):
     """The stack could not be started or stopped."""
+
+
+#: The run's progress while it goes on, rewritten by ``mazebot monitor`` about every second.
+PROGRESS_FILE = "progress.json"
+#: A progress file older than this says when it was last written (its monitor may be gone).
+PROGRESS_STALE_S = 5.0
+
+
+class RunProgress(msgspec.Struct, frozen=True, kw_only=True):
+    """What :data:`PROGRESS_FILE` holds: the monitor's view of a run still going on."""
+
+    sim_time_s: float
+    moves: int
+    #: The planner's last status (exploring, reached, no_path, ...).
+    status: str
+    #: The competition task's phase ("" for reach).
+    phase: str = ""
+    cell: tuple[int, int] | None = None
+    collisions: int = 0
+
+
+def progress_line(path: Path, *, now: float | None = None) -> str:
+    """``run: going on: ...`` from a progress file ("" when there is none or it cannot be
+    read: the status says only that the run goes on)."""
+    try:
+        raw = path.read_bytes()
+        age_s = (time.time() if now is None else now) - path.stat().st_mtime
+        pr = msgspec.json.decode(raw, type=RunProgress)
+    except (OSError, msgspec.DecodeError):
+        return ""
+    parts = [f"{pr.sim_time_s:.1f} s simulated", f"{pr.moves} moves", pr.status]
+    if pr.phase:
+        parts.append(f"phase {pr.phase}")
+    if pr.cell is not None:
+        parts.append(f"cell {pr.cell}")
+    if pr.collisions:
+        parts.append(f"{pr.collisions} collisions")
+    stale = f" (written {age_s:.0f} s ago)" if age_s > PROGRESS_STALE_S else ""
+    return "run: going on: " + ", ".join(parts) + stale
 
 
 def supervisord_exe() -> str:
@@ -250,9 +289,8 @@ def cli_up(argv: list[str]) -> int:
     a = p.parse_args(argv)
     try:
         if a.maze is not None:
-            a.maze = str(maze_file(a.maze))  # a file, or a shipped maze's name
-            if not Path(a.maze).is_file():
-                raise MazebotError(f"--maze: no such file {a.maze}")
+            # A file, or a shipped maze's name; "no such file", or why it cannot be opened.
+            a.maze = str(check_maze_path(maze_file(a.maze), what="--maze"))
         cfg = stack_config(load_stack_config(a.config, config_dir=a.config_dir),
                            services=a.services or None, maze=a.maze, planner=a.planner,
                            sensing=a.sensing, task=a.task, diagonal=a.diagonal,
@@ -286,7 +324,7 @@ def cli_up(argv: list[str]) -> int:
         plan.write()
         (run_dir / "router.endpoint").write_text(plan.connect + "\n")
         (run_dir / "stack.json").write_bytes(msgspec.json.encode(cfg))
-        for old in ("summary.json", "run.mcap"):  # an earlier run's, not this one's
+        for old in ("summary.json", "run.mcap", PROGRESS_FILE):  # an earlier run's
             (run_dir / old).unlink(missing_ok=True)
         sup.start(foreground=False)
         try:
@@ -387,7 +425,8 @@ def cli_status(argv: list[str]) -> int:
 
 def run_lines(run_dir: Path) -> list[str]:
     """What ``mazebot status`` says of the run: its outcome once it has ended (the
-    monitor's summary.json), and the recording's size."""
+    monitor's summary.json), while it goes on how far it is (its progress file), and the
+    recording's size."""
     lines = []
     summary = run_dir / "summary.json"
     if summary.exists():
@@ -398,7 +437,8 @@ def run_lines(run_dir: Path) -> list[str]:
         lines.append(f"run: {s.outcome}: {s.moves} moves, {s.sim_time_s:.1f} s simulated"
                      f"{phase}; {s.message}")
     elif (run_dir / "stack.json").exists():
-        lines.append("run: going on (no outcome yet)")
+        lines.append(progress_line(run_dir / PROGRESS_FILE)
+                     or "run: going on (no outcome yet)")
     mcaps = sorted(run_dir.glob("run*.mcap"))
     if mcaps:
         size = sum(p.stat().st_size for p in mcaps)

@@ -14,7 +14,8 @@ Sensing:
 
 ``mazebot explore --maze FILE --planner P --sensing cell|lidar [--diagonal] [--json]`` prints
 the traversal, the move count and the shortest path in the final known map; exit 0 when the
-goal was reached, 1 when there is no path (or the move limit ran out).
+goal was reached, 1 when there is no path (or the move limit ran out). It takes mazes up to
+64x64 cells (``--max-size N`` for larger ones; 128x128 takes minutes).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from typing import Any
 import msgspec
 
 from mazebot.common import grid
-from mazebot.common.errors import MazebotError
+from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.grid import DIRECTION_ORDER, Grid, path_cost
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze, maze_file, no_path_line
@@ -40,6 +41,12 @@ from .competition import PHASES, TASKS, Competition, Strategy, Task, prove_state
 from .registry import make_planner, planner_names
 
 LIDAR_CELLS = 3
+#: The largest side ``mazebot explore`` takes unless ``--max-size`` says otherwise: a move
+#: replans over the whole grid, so a perfect maze's exploration grows as the fourth power of
+#: its side (here, on a loaded 2-CPU machine: 64x64 took 2 to 30 s depending on the maze and
+#: planner, 128x128 four to five minutes). The simulator's limit is the same 64 for a reason
+#: of its own (mazebot.sim.config.MAX_MAZE_SIDE).
+MAX_EXPLORE_SIDE = 64
 
 
 class ExploreResult(msgspec.Struct, frozen=True, kw_only=True):
@@ -270,9 +277,19 @@ def report(r: ExploreResult) -> str:
     return "\n".join(lines)
 
 
+def check_explore_size(maze: Maze, *, max_side: int, source: str) -> None:
+    """Refuse a maze above ``max_side`` cells a side, naming ``source`` and the limit."""
+    if maze.width > max_side or maze.height > max_side:
+        raise ConfigError(f"{source}: a {maze.width}x{maze.height} maze is above explore's "
+                          f"limit of {max_side}x{max_side} cells (--max-size N raises it)")
+
+
 def main(args: argparse.Namespace) -> int:
+    if args.max_size < 1:
+        raise ConfigError(f"--max-size: expected a number of cells >= 1, got {args.max_size}")
     maze = load_maze(maze_file(args.maze) if args.maze is not None else None,
                      check_reachable=False)
+    check_explore_size(maze, max_side=args.max_size, source=f"--maze {maze.source}")
     planner = make_planner(args.planner, diagonal=args.diagonal)
     result = explore_maze(maze, planner, sensing=args.sensing, max_moves=args.max_moves,
                           task=args.task, plans=args.plans)
@@ -308,6 +325,10 @@ def parser() -> argparse.ArgumentParser:
                    help="allow diagonal moves through known-open cells (cost sqrt 2)")
     p.add_argument("--max-moves", type=int, default=None,
                    help="give up after this many moves (default 4 * cells + 16)")
+    p.add_argument("--max-size", type=int, default=MAX_EXPLORE_SIDE, metavar="N",
+                   help=f"refuse a maze wider or taller than N cells (default "
+                        f"{MAX_EXPLORE_SIDE}: its exploration ends within about 30 s; "
+                        "128x128 takes minutes)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plans", action="store_true",
                    help="with --json, also every plan made (one per move)")
