@@ -25,7 +25,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "certs": ("mazebot.common.security", "cli_certs",
               "a deployment's secrets: CA, host certificates, credentials, ACL"),
     "maze": ("mazebot.common.mazecli", "cli", "show or generate maze files"),
-    "explore": ("mazebot.services.planner.explore", "cli",
+    "explore": ("mazebot.services.planner.explorecli", "cli",
                 "grid-level exploration without physics"),
     "bag": ("mazebot.services.recorder.baginfo", "cli",
             "inspect a recorded MCAP (bag info); bag export --ros2: a rosbag2 bag; bag "

@@ -21,6 +21,7 @@ if TYPE_CHECKING:
     from mazebot.api import (
         Message,
         explore,
+        explore_fleet,
         generate_maze,
         load_maze,
         planners,
@@ -37,13 +38,15 @@ if TYPE_CHECKING:
     from mazebot.services.launch.supervise import LaunchError
     from mazebot.services.planner.base import Planner
     from mazebot.services.planner.explore import ExploreResult, PlannerFailed
+    from mazebot.services.planner.fleet import FleetResult
     from mazebot.sweeps.engine import SweepResult
     from mazebot.sweeps.runner import Row
 
 #: public name -> the module that defines it
 _WHERE = {
     **dict.fromkeys(("run", "explore", "load_maze", "generate_maze", "planners",
-                     "shipped_mazes", "read_recording", "Message", "sweep"), "mazebot.api"),
+                     "shipped_mazes", "read_recording", "Message", "sweep",
+                     "explore_fleet"), "mazebot.api"),
     **dict.fromkeys(("MazebotError", "MazeFormatError", "ConfigError", "BagError"),
                     "mazebot.common.errors"),
     "Maze": "mazebot.common.maze",
@@ -56,15 +59,17 @@ _WHERE = {
     "LaunchError": "mazebot.services.launch.supervise",
     **dict.fromkeys(("ExploreResult", "PlannerFailed"), "mazebot.services.planner.explore"),
     "SweepResult": "mazebot.sweeps.engine",
+    "FleetResult": "mazebot.services.planner.fleet",
     "Row": "mazebot.sweeps.runner",
 }
 
 __all__ = [
-    "SENSING_MODES", "BagError", "ConfigError", "ExploreResult", "LaunchError", "Maze",
+    "SENSING_MODES", "BagError", "ConfigError", "ExploreResult", "FleetResult", "LaunchError",
+    "Maze",
     "MazeFormatError", "MazebotError", "Message", "Planner", "PlannerFailed", "Row",
     "RunFailed", "RunResult", "Sensing", "StackConfig", "SweepResult", "__version__",
-    "explore", "generate_maze", "load_maze", "planners", "read_recording", "read_summary",
-    "run", "shipped_mazes", "sweep",
+    "explore", "explore_fleet", "generate_maze", "load_maze", "planners", "read_recording",
+    "read_summary", "run", "shipped_mazes", "sweep",
 ]
 assert set(__all__) == {"__version__", *_WHERE}, "every public name has its module"
 

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from mazebot.services.launch.result import RunResult
     from mazebot.services.planner.base import Planner
     from mazebot.services.planner.explore import ExploreResult
+    from mazebot.services.planner.fleet import FleetResult, FleetTask
     from mazebot.sweeps.engine import SweepResult
     from mazebot.sweeps.spec import Level
 
@@ -108,6 +109,28 @@ def explore(maze: MazeLike | None = None, *, planner: str | Planner = "seed",
     p = planner if isinstance(planner, Planner) else make_planner(planner, diagonal=diagonal)
     return explore_maze(true, p, sensing=sensing, max_moves=max_moves, task=task,
                         plans=plans)
+
+
+def explore_fleet(maze: MazeLike | None = None, *, robots: int = 2, planner: str = "dstar",
+                  sensing: Sensing = "lidar", task: FleetTask = "map",
+                  starts: Iterable[tuple[int, int]] | None = None,
+                  max_rounds: int | None = None) -> FleetResult:
+    """``robots`` robots explore ``maze`` together on the grid, sharing one wall map, each
+    with its own ``planner``, as ``mazebot explore --robots N`` (docs/fleet.md). ``task``:
+    "reach" (any robot at the goal), "map" (every edge reachable from the start known) or
+    "competition" (prove the shortest path with the shared map; the robot nearest the
+    start runs it). ``starts``: one cell per robot (default the maze's start, then the
+    cells nearest to it). The result counts rounds (one move or wait of every robot)."""
+    from mazebot.services.planner.fleet import explore_fleet as fleet
+    from mazebot.services.planner.fleet import start_cells
+    from mazebot.services.planner.registry import make_planner
+
+    check_sensing(sensing)
+    true = load_maze(maze)
+    cells = [(int(x), int(y)) for x, y in starts] if starts is not None else \
+        start_cells(true, robots)
+    return fleet(true, [make_planner(planner) for _ in range(robots)], sensing=sensing,
+                 task=task, starts=cells, max_rounds=max_rounds)
 
 
 def run(maze: MazeLike | None = None, *, planner: str | None = None,
@@ -215,13 +238,14 @@ def read_recording(path: str | Path | Iterable[str | Path], *,
 def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
           generate: str | tuple[int, int] | None = None, seeds: str | Iterable[int] = (),
           braid: float = 0.0, planners: Iterable[str] = ("dstar",),
-          sensing: Iterable[Sensing] = ("lidar",), tasks: Iterable[Task] = ("reach",),
+          sensing: Iterable[Sensing] = ("lidar",), tasks: Iterable[FleetTask] = ("reach",),
           diagonal: Iterable[bool] = (False,), level: Level = "grid",
           bus: BusName = "memory", repeat: int = 1, record: Record | None = None,
           figures: bool = False, timeout_s: float | None = None,
           out: str | Path | None = None, jobs: int | None = None, dask: object = None,
           resume: bool = False, fail_fast: bool = False, progress: str = "quiet",
-          strategies: Iterable[Strategy] = ("home",)) -> SweepResult:
+          strategies: Iterable[Strategy] = ("home",),
+          robots: Iterable[int] = (1,)) -> SweepResult:
     """Run every combination of ``mazes`` (files, folders, globs, shipped names) and
     generated mazes (``generate`` "16x16" with ``seeds`` "1-100" or a list, ``braid``) with
     ``planners``, ``sensing``, ``tasks``, ``diagonal`` settings and ``repeat``s, at
@@ -233,7 +257,8 @@ def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
     ``out/results.jsonl`` (default ``sweeps/<time>``) as runs finish, the tables at the end;
     ``resume`` skips the runs already there. A run that fails is a row with its error;
     ``fail_fast`` stops at the first. ``record`` (physics): "summary" by default.
-    ``strategies``: the competition's proof strategies ("line": the reference mouse).
+    ``strategies``: the competition's proof strategies ("line": the reference mouse);
+    ``robots``: fleet sizes (grid level; :func:`explore_fleet`).
     Raises :class:`~mazebot.common.errors.ConfigError` for bad arguments, before any run.
     """
     from mazebot.sweeps.engine import run_sweep
@@ -252,6 +277,6 @@ def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
                      planners=list(planners), sensing=list(sensing), tasks=list(tasks),
                      diagonal=[bool(d) for d in diagonal], level=level, bus=bus,
                      repeat=repeat, record=record, figures=figures, timeout_s=timeout_s,
-                     strategies=list(strategies))
+                     strategies=list(strategies), robots=[int(n) for n in robots])
     return run_sweep(spec, out=Path(out) if out is not None else None, jobs=jobs, dask=dask,
                      resume=resume, fail_fast=fail_fast, progress=progress)

@@ -10,13 +10,20 @@ from pathlib import Path
 from mazebot.common.errors import MazebotError
 from mazebot.common.sensing import SENSING_MODES
 from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES
-from mazebot.services.planner.competition import TASKS
+from mazebot.services.planner.fleet import FLEET_TASKS, MAX_ROBOTS
 
 from .spec import LEVELS, STRATEGIES, SweepSpec, parse_seeds, parse_size
 
 
 def _names(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _counts(text: str) -> list[int]:
+    try:
+        return [int(t) for t in _names(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a list of numbers") from None
 
 
 def parser() -> argparse.ArgumentParser:
@@ -45,7 +52,11 @@ def parser() -> argparse.ArgumentParser:
     what.add_argument("--sensing", type=_names, default=["lidar"], metavar="MODES",
                       help=f"comma-separated of {', '.join(SENSING_MODES)} (default lidar)")
     what.add_argument("--task", type=_names, default=["reach"], metavar="TASKS",
-                      help=f"comma-separated of {', '.join(TASKS)} (default reach)")
+                      help=f"comma-separated of {', '.join(FLEET_TASKS)} (default reach; map: "
+                           "a fleet's, every reachable edge known)")
+    what.add_argument("--robots", type=_counts, default=[1], metavar="N,M",
+                      help=f"fleet sizes, comma-separated, 1 to {MAX_ROBOTS} (grid level: "
+                           "robots sharing one map, docs/fleet.md; default 1)")
     what.add_argument("--strategy", type=_names, default=["home"], metavar="S",
                       help="competition: the proof strategies, comma-separated of "
                            f"{', '.join(STRATEGIES)} (home, the default: the edges that "
@@ -108,7 +119,8 @@ def cli(argv: list[str] | None = None) -> int:
     spec = SweepSpec(mazes=a.mazes, generate=a.generate, seeds=a.seeds, braid=a.braid,
                      planners=a.planners, sensing=a.sensing, tasks=a.task, diagonal=diagonal,
                      level=a.level, bus=a.bus, repeat=a.repeat, record=a.record,
-                     figures=a.figures, timeout_s=a.timeout, strategies=a.strategy)
+                     figures=a.figures, timeout_s=a.timeout, strategies=a.strategy,
+                     robots=a.robots)
     try:
         result = run_sweep(spec, out=a.out, jobs=a.jobs, dask=a.dask, resume=a.resume,
                            fail_fast=a.fail_fast, progress=a.progress,

@@ -200,7 +200,7 @@ def _failed_row(run: RunSpec, executor: str, error: str) -> Row:
                height=m.height, optimal_moves=None, planner=run.planner, planner_dist="",
                planner_version="", sensing=run.sensing, task=run.task,
                strategy=run.strategy if run.task == "competition" else "",
-               diagonal=run.diagonal, level=run.level,
+               diagonal=run.diagonal, level=run.level, robots=run.robots,
                bus=run.bus if run.level == "physics" else "", repeat=run.repeat,
                outcome="failed", mazebot_version=version, git_commit=commit,
                executor=executor)

@@ -14,6 +14,8 @@ from typing import Any, Literal
 
 import msgspec
 
+from mazebot.services.planner.competition import Task
+
 from .spec import Level, RunSpec
 
 Status = Literal["ok", "failed"]
@@ -52,6 +54,8 @@ class Row(msgspec.Struct, frozen=True, kw_only=True):
     level: Level
     bus: str
     repeat: int
+    #: robots exploring together (1: the single explorer, unless the task is "map")
+    robots: int = 1
     # --- how it ended ----------------------------------------------------------------------
     #: reached, no_path, move_limit (grid), collision, timeout (physics), failed
     outcome: str
@@ -71,6 +75,12 @@ class Row(msgspec.Struct, frozen=True, kw_only=True):
     sim_time_s: float | None = None
     collisions: int | None = None
     speed_run_s: float | None = None
+    #: a fleet (robots > 1, or the task "map"): rounds until done (one move or wait of
+    #: every robot), head-on meetings resolved, robot contacts (0), map conflicts
+    rounds: int | None = None
+    head_on: int | None = None
+    robot_contacts: int | None = None
+    conflicts: int | None = None
     #: physics with a record mode: the run's folder
     out: str = ""
     # --- how it went (TIMING_FIELDS) -------------------------------------------------------
@@ -123,8 +133,8 @@ def run_one(run: RunSpec, *, executor: str = "") -> Row:
         planner_dist=dist, planner_version=dist_version, sensing=run.sensing, task=run.task,
         strategy=run.strategy if run.task == "competition" else "",
         diagonal=run.diagonal, level=run.level, bus=run.bus if run.level == "physics" else "",
-        repeat=run.repeat, mazebot_version=version, git_commit=commit, executor=executor,
-        host=platform.node())
+        repeat=run.repeat, robots=run.robots, mazebot_version=version, git_commit=commit,
+        executor=executor, host=platform.node())
     maze = None
     try:
         maze = m.load()
@@ -166,8 +176,11 @@ def _grid(run: RunSpec, maze: Any) -> dict[str, Any]:
     from mazebot.services.planner.explore import explore
     from mazebot.services.planner.registry import make_planner
 
+    if run.robots > 1 or run.task == "map":
+        return _fleet(run, maze)
+    task: Task = "competition" if run.task == "competition" else "reach"
     r = explore(maze, make_planner(run.planner, diagonal=run.diagonal), sensing=run.sensing,
-                task=run.task, strategy=run.strategy)
+                task=task, strategy=run.strategy)
     out: dict[str, Any] = dict(outcome=r.status, reached=r.reached, moves=r.moves,
                                optimal_moves=r.optimal_moves)
     if run.task == "competition":
@@ -178,12 +191,28 @@ def _grid(run: RunSpec, maze: Any) -> dict[str, Any]:
     return out
 
 
+def _fleet(run: RunSpec, maze: Any) -> dict[str, Any]:
+    from mazebot.services.planner.fleet import explore_fleet
+    from mazebot.services.planner.registry import make_planner
+
+    f = explore_fleet(maze, [make_planner(run.planner) for _ in range(run.robots)],
+                      sensing=run.sensing, task=run.task)
+    out: dict[str, Any] = dict(outcome="reached" if f.done else f.status, reached=f.done,
+                               moves=f.moves, optimal_moves=f.optimal_moves, rounds=f.rounds,
+                               head_on=f.head_on, robot_contacts=f.robot_contacts,
+                               conflicts=f.conflicts)
+    if run.task == "competition":
+        out.update(proven=f.proven, speed_moves=f.speed_moves)
+    return out
+
+
 def _physics(run: RunSpec, maze: Any) -> dict[str, Any]:
     import mazebot
 
     if run.out:
         os.makedirs(run.out, exist_ok=True)
-    r = mazebot.run(maze, planner=run.planner, sensing=run.sensing, task=run.task,
+    task: Task = "competition" if run.task == "competition" else "reach"  # checked: no map
+    r = mazebot.run(maze, planner=run.planner, sensing=run.sensing, task=task,
                     diagonal=run.diagonal, bus=run.bus, record=run.record,
                     out=run.out or None, figures=run.figures, timeout_s=run.timeout_s)
     out: dict[str, Any] = dict(outcome=r.outcome, reached=r.reached, moves=r.moves,

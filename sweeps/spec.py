@@ -21,7 +21,8 @@ from mazebot.common.errors import ConfigError
 from mazebot.common.maze import Maze
 from mazebot.common.sensing import SENSING_MODES, Sensing
 from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES, BusName, Record
-from mazebot.services.planner.competition import TASKS, Strategy, Task
+from mazebot.services.planner.competition import Strategy
+from mazebot.services.planner.fleet import FLEET_TASKS, MAX_ROBOTS, FleetTask
 
 Level = Literal["grid", "physics"]
 LEVELS: tuple[Level, ...] = get_args(Level)
@@ -75,7 +76,7 @@ class RunSpec(msgspec.Struct, frozen=True, kw_only=True):
     maze: MazeRef
     planner: str
     sensing: Sensing
-    task: Task
+    task: FleetTask
     diagonal: bool
     level: Level
     bus: BusName
@@ -88,6 +89,8 @@ class RunSpec(msgspec.Struct, frozen=True, kw_only=True):
     #: the competition's proof strategy (docs/planners.md): "home", or "line" for the
     #: reference mouse
     strategy: Strategy = "home"
+    #: robots exploring together (more than 1, or the task "map": the fleet explorer)
+    robots: int = 1
 
 
 class SweepSpec(msgspec.Struct, frozen=True, kw_only=True):
@@ -101,7 +104,7 @@ class SweepSpec(msgspec.Struct, frozen=True, kw_only=True):
     braid: float = 0.0
     planners: list[str] = msgspec.field(default_factory=lambda: ["dstar"])
     sensing: list[Sensing] = msgspec.field(default_factory=lambda: ["lidar"])
-    tasks: list[Task] = msgspec.field(default_factory=lambda: ["reach"])
+    tasks: list[FleetTask] = msgspec.field(default_factory=lambda: ["reach"])
     diagonal: list[bool] = msgspec.field(default_factory=lambda: [False])
     level: Level = "grid"
     bus: BusName = "memory"
@@ -112,6 +115,8 @@ class SweepSpec(msgspec.Struct, frozen=True, kw_only=True):
     timeout_s: float | None = None
     #: competition runs: the proof strategies (reach runs take the first)
     strategies: list[Strategy] = msgspec.field(default_factory=lambda: ["home"])
+    #: fleet sizes (grid level): each run once per size
+    robots: list[int] = msgspec.field(default_factory=lambda: [1])
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -204,7 +209,7 @@ def check(spec: SweepSpec) -> None:
     known = planner_names()
     for name, values, choices in (("--planners", spec.planners, known),
                                   ("--sensing", spec.sensing, SENSING_MODES),
-                                  ("--task", spec.tasks, TASKS),
+                                  ("--task", spec.tasks, FLEET_TASKS),
                                   ("--strategy", spec.strategies, STRATEGIES)):
         if not values:
             raise ConfigError(f"{name}: none given")
@@ -222,6 +227,12 @@ def check(spec: SweepSpec) -> None:
         raise ConfigError("--record: the grid level records nothing (use --level physics)")
     if spec.level == "physics" and set(spec.strategies) != {"home"}:
         raise ConfigError("--strategy: the physics stack proves with the home strategy only")
+    if not spec.robots or any(not 1 <= n <= MAX_ROBOTS for n in spec.robots):
+        raise ConfigError(f"--robots: each of {spec.robots} must be in 1..{MAX_ROBOTS}")
+    if spec.level == "physics" and (spec.robots != [1] or "map" in spec.tasks):
+        raise ConfigError("--robots/--task map: fleets run at the grid level only")
+    if (max(spec.robots) > 1 or "map" in spec.tasks) and True in spec.diagonal:
+        raise ConfigError("--diagonal: a fleet moves on the four neighbours only")
     if spec.repeat < 1:
         raise ConfigError(f"--repeat: {spec.repeat} is not at least 1")
     if spec.timeout_s is not None and not spec.timeout_s > 0:
@@ -235,13 +246,15 @@ def record_mode(spec: SweepSpec) -> Record:
 
 
 def run_key(maze: MazeRef, planner: str, sensing: str, task: str, diagonal: bool,
-            level: Level, bus: BusName, repeat: int, strategy: Strategy = "home") -> str:
+            level: Level, bus: BusName, repeat: int, strategy: Strategy = "home",
+            robots: int = 1) -> str:
     """A run's stable key: the same inputs give the same key on every host and in every
     sweep (``--resume`` finds a run by it). A strategy other than the default is part of
-    the task (``competition-line``)."""
+    the task (``competition-line``), a fleet part of the planner (``dstar-x2``)."""
     where = level if level == "grid" else f"{level}-{bus}"
     what = task if strategy == "home" else f"{task}-{strategy}"
-    return "/".join([maze.label, planner, sensing, what, "diag" if diagonal else "orth",
+    who = planner if robots == 1 else f"{planner}-x{robots}"
+    return "/".join([maze.label, who, sensing, what, "diag" if diagonal else "orth",
                      where, str(repeat)])
 
 
@@ -254,32 +267,40 @@ def run_list(spec: SweepSpec, *, folder: Path | None = None,
     refs = list(mazes) if mazes is not None else maze_refs(spec)
     record = record_mode(spec)
     total = (len(refs) * len(spec.planners) * len(spec.sensing) * len(_tasks(spec))
-             * len(spec.diagonal) * spec.repeat)
+             * len(spec.diagonal) * len(spec.robots) * spec.repeat)
     if total > MAX_RUNS:
         raise ConfigError(f"the sweep expands to {total} runs, more than {MAX_RUNS}")
     runs: list[RunSpec] = []
     for maze in refs:
         for planner in dict.fromkeys(spec.planners):
-            for sensing in dict.fromkeys(spec.sensing):
-                for task, strategy in _tasks(spec):
-                    for diagonal in dict.fromkeys(spec.diagonal):
-                        for repeat in range(spec.repeat):
-                            key = run_key(maze, planner, sensing, task, diagonal,
-                                          spec.level, spec.bus, repeat, strategy)
-                            out = ""
-                            if spec.level == "physics" and record != "none" and folder:
-                                out = str(folder / "runs" / safe_name(key))
-                            runs.append(RunSpec(
-                                key=key, maze=maze, planner=planner, sensing=sensing,
-                                task=task, diagonal=diagonal, level=spec.level, bus=spec.bus,
-                                repeat=repeat, record=record, out=out, figures=spec.figures,
-                                timeout_s=spec.timeout_s, strategy=strategy))
+            for robots in dict.fromkeys(spec.robots):
+                for sensing in dict.fromkeys(spec.sensing):
+                    for task, strategy in _tasks(spec):
+                        for diagonal in dict.fromkeys(spec.diagonal):
+                            for repeat in range(spec.repeat):
+                                runs.append(_run(spec, folder, record, maze, planner,
+                                                 robots, sensing, task, strategy, diagonal,
+                                                 repeat))
     return runs
 
 
-def _tasks(spec: SweepSpec) -> list[tuple[Task, Strategy]]:
-    """The tasks with their strategies: each strategy for a competition, one reach."""
-    out: dict[tuple[Task, Strategy], None] = {}
+def _run(spec: SweepSpec, folder: Path | None, record: Record, maze: MazeRef, planner: str,
+         robots: int, sensing: Sensing, task: FleetTask, strategy: Strategy, diagonal: bool,
+         repeat: int) -> RunSpec:
+    key = run_key(maze, planner, sensing, task, diagonal, spec.level, spec.bus, repeat,
+                  strategy, robots)
+    out = ""
+    if spec.level == "physics" and record != "none" and folder:
+        out = str(folder / "runs" / safe_name(key))
+    return RunSpec(key=key, maze=maze, planner=planner, sensing=sensing, task=task,
+                   diagonal=diagonal, level=spec.level, bus=spec.bus, repeat=repeat,
+                   record=record, out=out, figures=spec.figures, timeout_s=spec.timeout_s,
+                   strategy=strategy, robots=robots)
+
+
+def _tasks(spec: SweepSpec) -> list[tuple[FleetTask, Strategy]]:
+    """The tasks with their strategies: each strategy for a competition, one otherwise."""
+    out: dict[tuple[FleetTask, Strategy], None] = {}
     for task in spec.tasks:
         strategies: list[Strategy] = spec.strategies if task == "competition" else ["home"]
         for strategy in strategies:
