@@ -64,9 +64,13 @@ def load_maze(maze: MazeLike | None = None, *, check_reachable: bool = False) ->
             mazeio.check_goal_reachable(parsed, filename="<text>")
         return parsed
     path = mazeio.maze_file(maze)
-    if not path.exists():
+    try:
+        path.stat()
+    except FileNotFoundError:
         raise MazeFormatError(f"no such maze file, and not a shipped maze "
-                              f"({', '.join(shipped_mazes())})", file=str(maze))
+                              f"({', '.join(shipped_mazes())})", file=str(maze)) from None
+    except OSError:
+        pass  # a symlink loop, a folder that cannot be searched: the reader says which
     return mazeio.load_maze(path, check_reachable=check_reachable)
 
 

@@ -189,3 +189,12 @@ def test_a_planner_that_raises_on_the_grid_is_named_in_one_error(
     assert out.stderr.strip().splitlines() == [
         "mazebot explore: planner broken raised ZeroDivisionError: the broken planner "
         "divides by zero"], out.stderr
+
+
+def test_load_maze_names_a_symlink_loop_as_one(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    a.symlink_to(b)
+    b.symlink_to(a)
+    with pytest.raises(mazebot.MazeFormatError, match=r"a\.txt:0:0: cannot read maze file: "
+                                                      r".*\(a symlink loop\)"):
+        mazebot.load_maze(str(a))

@@ -18,7 +18,8 @@ anything is published: exit 2. Recorded messages with a number not finite or pas
 or stamped far outside the run's time span (which would stall the pacing), are left out,
 and stderr says how many.
 
-``mazebot replay FILE --into planner ...``: see :mod:`.replay_planner`.
+``mazebot replay FILE --into planner ...`` feeds a planner its recorded inputs in lockstep
+and compares its plans (the options under "replay into a service" below).
 """
 
 from __future__ import annotations

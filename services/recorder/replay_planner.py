@@ -40,7 +40,7 @@ from mazebot.common.bus import Bus, BusConfig, StopFlag
 from mazebot.common.errors import MazebotError
 from mazebot.common.localrouter import local_router, stop_process
 from mazebot.common.maze import Maze
-from mazebot.common.mazeio import save_maze
+from mazebot.common.mazeio import check_maze_path, save_maze
 from mazebot.common.messages import Plan
 from mazebot.common.procwait import Child, ProcessWaitError
 from mazebot.common.recording import Bag, bag_screen, iter_decoded
@@ -173,10 +173,10 @@ def _maze_file(bag: Bag, maze: str | None, tmp: Path) -> Path:
     for c in candidates:
         if c:
             p = Path(c)
+            if maze:  # given: it must be there ("no such file", a symlink loop, ...)
+                return check_maze_path(p, what="--maze")
             if p.exists():
                 return p
-            if maze:
-                raise MazebotError(f"--maze {maze}: no such file")
             log.warning("replay: recorded maze path %s does not exist here", c)
     for _, _, info in iter_decoded(bag, namespace=bag.namespace, topics=[T.MAZE]):
         out = tmp / "recorded-maze.txt"
