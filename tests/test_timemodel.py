@@ -1,0 +1,72 @@
+"""The time model: its formulas, and the time-optimal search against every simple path on
+small mazes."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import mazebot
+from mazebot.common.grid import Grid, shortest_path
+from mazebot.common.timemodel import ModelLimits, fastest, path_s, segment_s, turn_s
+
+LIM = ModelLimits()
+
+
+def test_segments_and_turns_follow_the_trapezoid() -> None:
+    v, a = LIM.max_linear_mps, LIM.max_linear_accel_mps2
+    assert segment_s(3.0, LIM) == pytest.approx(3.0 / v + v / a)
+    short = v * v / a / 4  # the top speed is not reached: a triangle
+    assert segment_s(short, LIM) == pytest.approx(2 * math.sqrt(short / a))
+    w, al = LIM.max_angular_radps, LIM.max_angular_accel_radps2
+    assert turn_s(math.pi, LIM) == pytest.approx(math.pi / w + w / al)
+    assert turn_s(math.pi / 4, LIM) == pytest.approx(2 * math.sqrt(math.pi / 4 / al))
+    # one segment of 3 cells, a quarter turn, one of 2
+    path = [(0, 0), (1, 0), (2, 0), (3, 0), (3, 1), (3, 2)]
+    assert path_s(path, LIM) == pytest.approx(
+        segment_s(3, LIM) + turn_s(math.pi / 2, LIM) + segment_s(2, LIM))
+    assert path_s(path, LIM, yaw0_rad=math.pi / 2) == pytest.approx(
+        path_s(path, LIM) + turn_s(math.pi / 2, LIM))
+
+
+def _every_path_time(maze: mazebot.Maze, *, diagonal: bool) -> float:
+    """The least model time over every simple path start -> goal (exhaustive)."""
+    grid = Grid.from_maze(maze, diagonal=diagonal, unknown_open=False)
+    goals = set(maze.goals)
+    best = math.inf
+    stack = [[maze.start]]
+    for _ in range(2_000_000):
+        if not stack:
+            return best
+        path = stack.pop()
+        if path[-1] in goals:
+            best = min(best, path_s(path, LIM))
+            continue
+        for n, _ in grid.moves(path[-1]):
+            if n not in path:
+                stack.append([*path, n])
+    raise AssertionError("the exhaustive search did not end")
+
+
+@pytest.mark.parametrize("diagonal", [False, True])
+def test_the_search_finds_the_least_time_of_every_path(diagonal: bool) -> None:
+    for seed in range(6):
+        maze = mazebot.generate_maze(4, 4, seed=seed, braid=0.6)
+        f = fastest(maze, maze.start, maze.goals, LIM, diagonal=diagonal)
+        assert f.path is not None and f.path[0] == maze.start and f.path[-1] in maze.goals
+        assert f.time_s == pytest.approx(path_s(f.path, LIM)), "the path has its time"
+        assert f.time_s == pytest.approx(_every_path_time(maze, diagonal=diagonal)), seed
+
+
+def test_the_fastest_path_is_never_slower_than_the_fewest_cells() -> None:
+    for seed in range(10):
+        maze = mazebot.generate_maze(12, 12, seed=seed, braid=0.4)
+        cells = shortest_path(maze, maze.start, maze.goals, unknown_open=False)
+        assert cells is not None
+        f = fastest(maze, maze.start, maze.goals, LIM)
+        assert f.time_s <= path_s(cells, LIM) + 1e-9, seed
+    seed_maze = mazebot.load_maze("seed")
+    f = fastest(seed_maze, seed_maze.start, seed_maze.goals, LIM)
+    assert f.path is not None and len(f.path) - 1 == 18, "the seed's optimum is also fastest"
+    assert f.time_s == pytest.approx(98.288, abs=1e-3)
