@@ -3,10 +3,10 @@
 Runs the maze (default the seed maze) with ``--task competition`` on the in-memory pipeline
 (the same run, tick for tick, as through Zenoh), once with 4-moves and once with
 ``--diagonal``, and prints per run: proven, collisions, the speed run's path (moves and
-metres), its simulated time and the bound at the robot's limits, ``path length / 0.22 m/s +
-total turning angle / 2.84 rad/s`` (``services/launch/summary.py: speed_bound_s``). Floors:
-proven, no collision, speed run at most 1.2x the bound, and with diagonals a shorter path
-driven in less time. ``mazebot bench planner --physics`` runs it.
+metres), its simulated time and its model time (trapezoidal segments and turns at the
+robot's limits: docs/planners.md#the-time-model). Floors: proven, no collision, speed run at
+most 1.15x its model time, and with diagonals a shorter path driven in less time.
+``mazebot bench planner --physics`` runs it.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ from mazebot.common.bus import StopFlag
 from mazebot.services.launch.config import load_stack_config
 from mazebot.services.launch.monitor import StackRun
 
-#: The speed run may take at most this many times its bound at the robot's limits.
-SPEED_FLOOR = 1.2
+#: The speed run may take at most this many times its model time.
+SPEED_FLOOR = 1.15
 
 
 def competition_run(*, planner: str = "dstar", sensing: str = "lidar", diagonal: bool = False,
@@ -54,7 +54,7 @@ def physics_figures(*, planner: str = "dstar", maze: str = "") -> tuple[list[dic
                      "speed_path_m": s.get("speed_path_m", 0.0),
                      "speed_turn_rad": s.get("speed_turn_rad", 0.0),
                      "speed_run_s": s.get("speed_run_s", 0.0),
-                     "speed_bound_s": s.get("speed_bound_s", 0.0),
+                     "speed_run_model_s": s.get("speed_run_model_s", 0.0),
                      "speed_ratio": s.get("speed_ratio", 0.0),
                      "sim_time_s": s["sim_time_s"], "phases": s.get("phases", {})})
     fails = []
@@ -63,7 +63,7 @@ def physics_figures(*, planner: str = "dstar", maze: str = "") -> tuple[list[dic
             fails.append(f"{r['planner']}: reached {r['reached']}, proven {r['proven']}, "
                          f"{r['collisions']} collisions")
         if not 0 < r["speed_ratio"] <= SPEED_FLOOR:
-            fails.append(f"{r['planner']}: speed run {r['speed_ratio']:.3f}x its bound "
+            fails.append(f"{r['planner']}: speed run {r['speed_ratio']:.3f}x its model time "
                          f"(> {SPEED_FLOOR})")
     four, diag = rows
     if not (diag["speed_path_m"] < four["speed_path_m"]
@@ -76,12 +76,12 @@ def physics_figures(*, planner: str = "dstar", maze: str = "") -> tuple[list[dic
 
 def print_figures(rows: list[dict[str, Any]]) -> None:
     print("\ncompetition in the physics stack (in-memory pipeline), lidar sensing: speed run "
-          "vs the bound length / 0.22 m/s + turning / 2.84 rad/s")
+          "vs its model time (docs/planners.md#the-time-model)")
     for r in rows:
         ph = ", ".join(f"{p} {int(v['moves'])}/{v['sim_s']:.1f}s"
                        for p, v in r["phases"].items())
         print(f"  {r['planner']:<16} proven {r['proven']!s:<5} collisions {r['collisions']}  "
               f"speed run {r['speed_moves']} moves (optimal {r['optimal_moves']}), "
               f"{r['speed_path_m']:g} m, {r['speed_turn_rad']:.2f} rad turned: "
-              f"{r['speed_run_s']:.1f} s vs bound {r['speed_bound_s']:.1f} s = "
+              f"{r['speed_run_s']:.1f} s vs model {r['speed_run_model_s']:.1f} s = "
               f"{r['speed_ratio']:.3f}x  [phases moves/sim: {ph}]")

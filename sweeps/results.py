@@ -104,7 +104,8 @@ class Results:
 GROUP_FIELDS = ("planner", "robots", "sensing", "task", "strategy", "diagonal", "level")
 #: The figures summarised per group (median, mean, p90 over the rows that have them).
 FIGURES = ("moves_ratio", "explore_ratio", "moves", "search_moves", "prove_moves",
-           "return_moves", "speed_moves", "sim_time_s", "collisions", "rounds")
+           "return_moves", "speed_moves", "sim_time_s", "collisions", "rounds",
+           "speed_run_model_s", "search_model_s")
 
 
 def _p90(values: Sequence[float]) -> float:

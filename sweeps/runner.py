@@ -71,6 +71,13 @@ class Row(msgspec.Struct, frozen=True, kw_only=True):
     return_moves: int | None = None
     speed_moves: int | None = None
     explore_ratio: float | None = None
+    #: competition: what the proof optimised, and the model times
+    #: (docs/planners.md#the-time-model): the speed path's, search + prove + return's, the
+    #: time-optimal path's with the maze known
+    objective: str | None = None
+    speed_run_model_s: float | None = None
+    search_model_s: float | None = None
+    optimal_model_s: float | None = None
     #: physics: simulated seconds, collisions, the speed run's simulated seconds
     sim_time_s: float | None = None
     collisions: int | None = None
@@ -187,7 +194,9 @@ def _grid(run: RunSpec, maze: Any) -> dict[str, Any]:
         phases = {p: int(v.get("moves", 0)) for p, v in r.phases.items()}
         out.update(proven=r.proven, search_moves=phases.get("search", 0),
                    prove_moves=phases.get("prove", 0), return_moves=phases.get("return", 0),
-                   speed_moves=phases.get("speed_run", 0))
+                   speed_moves=phases.get("speed_run", 0), objective=r.objective,
+                   speed_run_model_s=r.speed_run_model_s, search_model_s=r.search_model_s,
+                   optimal_model_s=r.optimal_model_s)
     return out
 
 
@@ -221,7 +230,9 @@ def _physics(run: RunSpec, maze: Any) -> dict[str, Any]:
                                realtime_factor=round(r.realtime_factor, 3), out=r.out)
     if run.task == "competition":
         phases = r.phases or {}
-        out.update(proven=r.proven, speed_run_s=r.speed_run_s,
+        out.update(proven=r.proven, speed_run_s=r.speed_run_s, objective=r.objective,
+                   speed_run_model_s=r.speed_run_model_s, search_model_s=r.search_model_s,
+                   optimal_model_s=r.optimal_model_s,
                    **{f"{p}_moves": (phases[p].moves if p in phases else 0)
                       for p in ("search", "prove", "return")},
                    speed_moves=phases["speed_run"].moves if "speed_run" in phases else 0)

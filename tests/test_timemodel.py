@@ -70,3 +70,22 @@ def test_the_fastest_path_is_never_slower_than_the_fewest_cells() -> None:
     f = fastest(seed_maze, seed_maze.start, seed_maze.goals, LIM)
     assert f.path is not None and len(f.path) - 1 == 18, "the seed's optimum is also fastest"
     assert f.time_s == pytest.approx(98.288, abs=1e-3)
+
+
+def test_the_model_takes_the_shipped_speed_run_limits() -> None:
+    from mazebot.common.config import deploy_path, load_config
+    from mazebot.services.controller.core import ControllerConfig
+
+    cfg = load_config(deploy_path("controller.toml"), ControllerConfig)
+    assert (LIM.max_linear_mps, LIM.max_angular_radps) == (cfg.max_linear_mps,
+                                                           cfg.max_angular_radps)
+    assert (LIM.max_linear_accel_mps2, LIM.max_angular_accel_radps2) == (
+        cfg.speed.max_linear_accel_mps2, cfg.speed.max_angular_accel_radps2)
+
+
+def test_a_grid_competition_reports_its_model_times() -> None:
+    r = mazebot.explore("seed", planner="dstar", sensing="lidar", task="competition")
+    assert r.objective == "cells" and r.optimal_model_s == pytest.approx(98.288, abs=1e-3)
+    assert r.speed_run_model_s >= r.optimal_model_s
+    assert r.search_model_s == pytest.approx(
+        sum(r.phases[p]["model_s"] for p in ("search", "prove", "return")), abs=1e-2)

@@ -28,10 +28,12 @@ Outcome = Literal["reached", "no_path", "collision", "timeout", "failed", "inter
 
 
 class Phase(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """One phase of a competition run: the moves driven in it and its simulated seconds."""
+    """One phase of a competition run: the moves driven in it, its simulated seconds, and
+    the model time of what was driven (docs/planners.md#the-time-model)."""
 
     moves: int
     sim_s: float
+    model_s: float = 0.0
 
 
 class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -82,9 +84,15 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     phases: dict[str, Phase] | None = None
     speed_path_m: float | None = None
     speed_turn_rad: float | None = None
-    #: The speed run's time at the robot's limits, and the run's time over it.
-    speed_bound_s: float | None = None
+    #: The speed run's model time (docs/planners.md#the-time-model), and the simulated
+    #: speed run's time over it.
+    speed_run_model_s: float | None = None
     speed_ratio: float | None = None
+    #: What the proof optimised ("cells" or "time"); search + prove + return in the time
+    #: model; the time-optimal path's model time with the whole maze known.
+    objective: str | None = None
+    search_model_s: float | None = None
+    optimal_model_s: float | None = None
     # --- how the run went ------------------------------------------------------------------
     #: Why it ended, in words.
     message: str = ""
@@ -131,7 +139,11 @@ def read_summary(path: str | Path) -> RunResult:
     if p.is_dir():
         p = p / "summary.json"
     try:
-        return msgspec.json.decode(p.read_bytes(), type=RunResult)
+        raw = msgspec.json.decode(p.read_bytes())
+        if isinstance(raw, dict) and "speed_bound_s" in raw:
+            # written before the time model: its bound (no acceleration) under its old name
+            raw.setdefault("speed_run_model_s", raw.pop("speed_bound_s"))
+        return msgspec.convert(raw, type=RunResult)
     except OSError as e:
         raise MazebotError(f"{p}: cannot read: {e.strerror}") from e
     except msgspec.ValidationError as e:

@@ -11,6 +11,7 @@ from mazebot.common import topics as T
 from mazebot.common.maze import Maze
 from mazebot.common.messages import Cell, Event, Odometry, Plan, WallMap
 from mazebot.common.recording import iter_decoded
+from mazebot.common.timemodel import ModelLimits, fastest, path_s
 from mazebot.services.controller.metrics import cross_track, time_per_cell_s
 from mazebot.services.planner.competition import PHASES, prove_state, segments
 from mazebot.services.planner.explore import shortest_in
@@ -72,26 +73,26 @@ def traversal(plans: list[Plan]) -> list[Cell]:
 
 
 #: The robot's limits the speed run is measured against (TurtleBot3 Burger).
-MAX_LINEAR_MPS = 0.22
-MAX_ANGULAR_RADPS = 2.84
+#: The speed run's limits: the shipped controller.toml's (a test keeps them equal).
+LIMITS = ModelLimits()
 
 
-def speed_bound_s(maze: Maze, path: list[Cell], yaw0_rad: float) -> tuple[float, float, float]:
-    """``(bound s, path length m, total turn rad)``: the speed run's time at the robot's
-    limits, ``length / 0.22 m/s + turning / 2.84 rad/s``, the turning including the first
-    turn from ``yaw0_rad`` onto the path."""
+def speed_path_m(maze: Maze, path: list[Cell]) -> tuple[float, float]:
+    """``(length m, total turn rad)`` of a path: the turning counts each corner's turn."""
     corners = segments(path)
     length = sum(math.dist(a, b) for a, b in zip(path, path[1:], strict=False)) * \
         maze.cell_size_m
-    turn, heading = 0.0, yaw0_rad
+    turn, heading = 0.0, None
     for a, b in zip(corners, corners[1:], strict=False):
         h = math.atan2(b[1] - a[1], b[0] - a[0])
-        turn += abs((h - heading + math.pi) % (2 * math.pi) - math.pi)
+        if heading is not None:
+            turn += abs((h - heading + math.pi) % (2 * math.pi) - math.pi)
         heading = h
-    return length / MAX_LINEAR_MPS + turn / MAX_ANGULAR_RADPS, length, turn
+    return length, turn
 
 
-def competition(rec: RunRecord, maze: Maze, known: Maze, goal: Event | None) -> dict[str, Any]:
+def competition(rec: RunRecord, maze: Maze, known: Maze, goal: Event | None, *,
+                diagonal: bool = False, objective: str = "cells") -> dict[str, Any]:
     """The competition task's figures from a recording: phases (moves and simulated time,
     from the plans' ``phase`` and the ``phase`` events), the speed run's path and time."""
     starts: dict[str, int] = {"search": 0}
@@ -102,6 +103,7 @@ def competition(rec: RunRecord, maze: Maze, known: Maze, goal: Event | None) -> 
                 starts[name] = e.stamp_ns
     end_ns = goal.stamp_ns if goal else (rec.odoms[-1].stamp_ns if rec.odoms else 0)
     moves = {p: 0 for p in PHASES}
+    driven: dict[str, list[Cell]] = {p: [] for p in PHASES}
     last_cell: Cell | None = None
     driving = "search"
     speed: list[Cell] = []
@@ -109,31 +111,41 @@ def competition(rec: RunRecord, maze: Maze, known: Maze, goal: Event | None) -> 
         cell = (int(plan.arrived[0]), int(plan.arrived[1]))
         if last_cell is not None and cell != last_cell and driving in moves:
             moves[driving] += 1  # the move belongs to the phase it was driven in
+            if not driven[driving]:
+                driven[driving].append(last_cell)
+            driven[driving].append(cell)
         last_cell = cell
         driving = plan.phase or driving
         if plan.phase == "speed_run" and not speed:
             speed = [(int(c[0]), int(c[1])) for c in plan.path]
     phases: dict[str, dict[str, float]] = {}
     for i, p in enumerate(PHASES):
+        model = round(path_s(driven[p], LIMITS), 3)
         if p not in starts:
-            phases[p] = {"moves": moves[p], "sim_s": 0.0}
+            phases[p] = {"moves": moves[p], "sim_s": 0.0, "model_s": model}
             continue
         nxt = next((starts[q] for q in PHASES[i + 1:] if q in starts), end_ns)
-        phases[p] = {"moves": moves[p], "sim_s": round((nxt - starts[p]) / 1e9, 3)}
+        phases[p] = {"moves": moves[p], "sim_s": round((nxt - starts[p]) / 1e9, 3),
+                     "model_s": model}
     out: dict[str, Any] = {
         "proven": prove_state(known, maze.start, maze.goals).proven,
         "speed_path": [list(c) for c in speed],
         "speed_moves": max(len(speed) - 1, 0),
         "speed_run_s": phases["speed_run"]["sim_s"] if goal is not None and speed else 0.0,
         "phases": phases,
+        "objective": objective,
+        "search_model_s": round(sum(phases[p]["model_s"] for p in PHASES[:3]), 3),
+        "optimal_model_s": round(fastest(maze, maze.start, maze.goals, LIMITS,
+                                         diagonal=diagonal).time_s, 3),
     }
     if speed and "speed_run" in starts:
         odom = min(rec.odoms, key=lambda o: abs(o.stamp_ns - starts["speed_run"]),
                    default=None)
-        bound, length, turn = speed_bound_s(maze, speed, odom.yaw_rad if odom else 0.0)
+        model = path_s(speed, LIMITS, yaw0_rad=odom.yaw_rad if odom else 0.0)
+        length, turn = speed_path_m(maze, speed)
         out.update(speed_path_m=round(length, 3), speed_turn_rad=round(turn, 3),
-                   speed_bound_s=round(bound, 3),
-                   speed_ratio=round(out["speed_run_s"] / bound, 3) if bound > 0 else 0.0)
+                   speed_run_model_s=round(model, 3),
+                   speed_ratio=round(out["speed_run_s"] / model, 3) if model > 0 else 0.0)
     return out
 
 
@@ -145,8 +157,11 @@ def competition_lines(s: dict[str, Any]) -> str:
     lines.append(f"  proven      {'yes' if s.get('proven') else 'no'}; speed run "
                  f"{s.get('speed_moves', 0)} moves (optimal {s['optimal_moves']}), "
                  f"{s.get('speed_path_m', 0):g} m in {s.get('speed_run_s', 0):.1f} s simulated"
-                 + (f" = {s['speed_ratio']:.2f}x the limit bound {s['speed_bound_s']:.1f} s"
-                    if s.get("speed_bound_s") else ""))
+                 + (f" = {s['speed_ratio']:.2f}x its model time {s['speed_run_model_s']:.1f} s"
+                    if s.get("speed_run_model_s") else ""))
+    lines.append(f"  model time  search + prove + return {s.get('search_model_s', 0):.1f} s; "
+                 f"the time-optimal path {s.get('optimal_model_s', 0):.1f} s "
+                 "(docs/planners.md#the-time-model)")
     return "\n".join(lines)
 
 
@@ -249,5 +264,5 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
         "task": task,
     }
     if task == "competition":
-        out.update(competition(rec, maze, known, goal))
+        out.update(competition(rec, maze, known, goal, diagonal=diagonal))
     return out

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -35,12 +36,15 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazeio import load_maze, maze_file, no_path_line
 from mazebot.common.messages import OPEN, Cell
 from mazebot.common.sensing import SENSING_MODES, Sensing
+from mazebot.common.timemodel import ModelLimits, fastest, path_s
 
 from .base import Planner
 from .competition import PHASES, TASKS, Competition, Strategy, Task, prove_state
 from .registry import make_planner, planner_names
 
 LIDAR_CELLS = 3
+#: The speed run's limits for the model times (the shipped controller.toml's).
+LIMITS = ModelLimits()
 #: The largest side ``mazebot explore`` takes unless ``--max-size`` says otherwise: a move
 #: replans over the whole grid, so a perfect maze's exploration grows as the fourth power of
 #: its side (here, on a loaded 2-CPU machine: 64x64 took 2 to 30 s depending on the maze and
@@ -73,8 +77,16 @@ class ExploreResult(msgspec.Struct, frozen=True, kw_only=True):
     speed_path: list[Cell] = msgspec.field(default_factory=list)
     speed_moves: int = 0
     speed_distance_cells: float = 0.0
-    #: moves per phase (competition): search, prove, return, speed_run.
+    #: moves per phase (competition): search, prove, return, speed_run, and the model time
+    #: of what each drove (docs/planners.md#the-time-model).
     phases: dict[str, dict[str, float]] = msgspec.field(default_factory=dict)
+    #: competition: what the proof optimised ("cells" or "time"), the speed path's model
+    #: time (from the heading the robot came home on), search + prove + return in the model,
+    #: and the time-optimal path's model time with the whole maze known.
+    objective: str = ""
+    speed_run_model_s: float = 0.0
+    search_model_s: float = 0.0
+    optimal_model_s: float = 0.0
 
 
 def sense(true: Maze, known: Maze, cell: Cell, sensing: Sensing) -> int:
@@ -191,6 +203,7 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
     traversed = [cell]
     plans: list[list[Cell]] = []
     moves = {p: 0 for p in PHASES}
+    driven: dict[str, list[Cell]] = {p: [] for p in PHASES}
     status = "move_limit"
     for _ in range(limit + 1):
         comp.arrive(known, cell)
@@ -212,16 +225,25 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
         if truth.cost(cell, nxt) == float("inf"):
             raise MazebotError(f"planner {planner.name} moved {cell} -> {nxt} through a wall")
         moves[comp.phase] += 1
+        driven[comp.phase] += [cell, nxt] if not driven[comp.phase] else [nxt]
         cell = nxt
         traversed.append(cell)
         sense(true, known, cell, sensing)
     sp = comp.speed_path
+    model = {p: round(path_s(driven[p], LIMITS), 3) for p in PHASES}
+    home = driven["return"][-2:] if len(driven["return"]) >= 2 else []
+    yaw0 = math.atan2(home[1][1] - home[0][1], home[1][0] - home[0][0]) if home else None
     # The proof and the optimum are on 4-moves whatever the planner's moves.
     return _result(true, known, planner, sensing, status, traversed, plans, diagonal=False,
                    task="competition", proven=prove_state(known, true.start, goals).proven,
                    speed_path=sp, speed_moves=max(len(sp) - 1, 0),
                    speed_distance_cells=round(path_cost(sp), 6) if sp else 0.0,
-                   phases={p: {"moves": n} for p, n in moves.items()})
+                   phases={p: {"moves": n, "model_s": model[p]} for p, n in moves.items()},
+                   objective="cells",
+                   speed_run_model_s=round(path_s(sp, LIMITS, yaw0_rad=yaw0), 3) if sp else 0.0,
+                   search_model_s=round(sum(model[p] for p in PHASES[:3]), 3),
+                   optimal_model_s=round(fastest(true, true.start, goals, LIMITS,
+                                                 diagonal=planner.diagonal).time_s, 3))
 
 
 def _result(true: Maze, known: Maze, planner: Planner, sensing: Sensing, status: str,
