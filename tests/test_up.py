@@ -49,3 +49,34 @@ def test_up_runs_the_job_stops_at_its_end_and_status_says_how_it_went(
     finally:
         capsys.readouterr()
         assert main(["down"]) == 0, capsys.readouterr().err
+
+
+@pytest.mark.system
+@pytest.mark.timeout(120)
+def test_under_up_a_planner_that_raises_ends_the_run_and_status_names_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Not restarted forever by the supervisor: the monitor program ends the run at the
+    second identical failure, stops the programs, and status says which and why."""
+    from tests.test_api import _install_broken_plugin
+
+    _install_broken_plugin(tmp_path, monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "stack.toml").write_text(f'router = "tcp/127.0.0.1:{free_port()}"\n')
+    assert main(["up", "--config", "stack.toml", "--planner", "broken"]) == 0, \
+        capsys.readouterr().err
+    sup = Supervisor(tmp_path / "runs" / "stack")
+    try:
+        def ended() -> bool:
+            return all(p["statename"] not in ("RUNNING", "STARTING") for p in sup.processes())
+
+        wait_until(ended, timeout_s=60, what="the stack's programs to stop after the failure")
+        capsys.readouterr()
+        main(["status"])
+        out = capsys.readouterr().out
+        assert "run: failed: " in out and "planner failed twice on the same error" in out \
+            and "ZeroDivisionError: the broken planner divides by zero" in out, out
+        assert "logs/planner.log" in out, out
+    finally:
+        capsys.readouterr()
+        assert main(["down"]) == 0, capsys.readouterr().err
