@@ -15,6 +15,8 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "sim": ("mazebot.sim.bench", "cli", "simulator steps and LIDAR casts per second"),
     "range": ("mazebot.services.range_detect.bench", "cli", "range detection per scan"),
     "planner": ("mazebot.bench.planner", "cli", "planners on generated mazes"),
+    "explorer_speed": ("mazebot.bench.explorer_speed", "main",
+                       "grid competition runs per second in one process (a sweep's unit)"),
     "stack": ("mazebot.bench.stack", "cli",
               "the whole stack through the real processes: real-time factor"),
     "view": ("mazebot.bench.view", "cli",

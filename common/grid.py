@@ -10,12 +10,16 @@ Cells are ``(x, y)``: x east, y north, (0, 0) the south-west cell. An edge is
 ``("h", j, i)``, the horizontal edge on the south side of cell (i, j), or ``("v", j, i)``, the
 vertical edge on the west side of cell (i, j). Edge states are -1 unknown, 0 open, 1 wall.
 
+The searches a run repeats every move (:meth:`Grid.bfs`, :meth:`Grid.steps`) number the cells
+``y * width + x`` (:func:`cell_table`) and keep lists by that index instead of dicts of cells.
+
 This module knows nothing of :class:`common.maze.Maze` (the model builds on it, not the
 reverse): anything with ``width``, ``height`` and the ``h`` / ``v`` edge arrays will do.
 """
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 from collections import deque
@@ -92,6 +96,26 @@ class WallArrays(Protocol):
     v: np.ndarray
 
 
+@functools.lru_cache(maxsize=16)
+def cell_table(width: int, height: int) -> tuple[Cell, ...]:
+    """Every cell of a ``width`` x ``height`` grid by its flat index ``y * width + x`` (row
+    by row from the south-west cell): the searches that run per move index lists by it."""
+    return tuple((x, y) for y in range(height) for x in range(width))
+
+
+def _open_masks(h: np.ndarray, v: np.ndarray) -> list[list[bool]]:
+    """For each direction E, N, W, S, by flat cell index: whether the 4-move that way is
+    allowed (the edge is not a wall and the neighbour is inside the map). Built with numpy
+    once per map, so a search reads one list item per move instead of two nested ones and a
+    bounds test."""
+    open_h, open_v = h != WALL, v != WALL
+    # A move across the boundary leaves the map, whatever the boundary edge holds.
+    open_h[0] = open_h[-1] = False
+    open_v[:, 0] = open_v[:, -1] = False
+    return [m.ravel().tolist()
+            for m in (open_v[:, 1:], open_h[1:], open_v[:, :-1], open_h[:-1])]
+
+
 class Grid:
     """The move graph of a wall map: edge states as nested Python lists (fast scalar access)
     plus the move rules.
@@ -102,31 +126,54 @@ class Grid:
     when the four edges meeting at the corner it passes are all known open: the robot moves
     diagonally only through space it has seen. Out of bounds is never passable. A 4-move
     costs 1, a diagonal sqrt(2).
+
+    Besides ``h`` and ``v``, the grid keeps what its searches read per move: the 4-move masks
+    by flat cell index (:func:`cell_table`) and, per cell, its moves as flat indices
+    (:meth:`steps`, built when first asked). Change edges through :meth:`set_edge`, which
+    keeps both up to date.
     """
 
     def __init__(self, width: int, height: int, *, diagonal: bool = False,
                  unknown_open: bool = True) -> None:
+        n = width * height
+        self._fill(width, height, [[WALL] * width for _ in range(height + 1)],
+                   [[WALL] * (width + 1) for _ in range(height)],
+                   [[False] * n for _ in DIRECTION_ORDER], diagonal=diagonal,
+                   unknown_open=unknown_open)
+
+    def _fill(self, width: int, height: int, h: list[list[int]], v: list[list[int]],
+              allowed: list[list[bool]], *, diagonal: bool, unknown_open: bool) -> None:
         self.width = width
         self.height = height
         self.diagonal = diagonal
         self.unknown_open = unknown_open
-        self.h: list[list[int]] = [[WALL] * width for _ in range(height + 1)]
-        self.v: list[list[int]] = [[WALL] * (width + 1) for _ in range(height)]
+        self.h = h
+        self.v = v
+        #: the cell of each flat index
+        self.cells = cell_table(width, height)
+        self._open = allowed  # the 4-move masks, E, N, W, S
+        self._steps: list[tuple[tuple[int, float], ...] | None] = [None] * (width * height)
 
     @classmethod
     def from_maze(cls, walls: WallArrays, *, diagonal: bool = False,
                   unknown_open: bool = True) -> Grid:
-        g = cls(walls.width, walls.height, diagonal=diagonal, unknown_open=unknown_open)
         h, v = walls.h, walls.v
         if not unknown_open:
             # Unknown edges block 4-moves like walls; diagonals need known-open edges anyway.
             h, v = np.where(h == UNKNOWN, WALL, h), np.where(v == UNKNOWN, WALL, v)
-        g.h = h.tolist()
-        g.v = v.tolist()
+        # Filled in directly, not through __init__, whose all-wall lists would be thrown
+        # away: the explorer builds a grid every few moves.
+        g = cls.__new__(cls)
+        g._fill(walls.width, walls.height, h.tolist(), v.tolist(), _open_masks(h, v),
+                diagonal=diagonal, unknown_open=unknown_open)
         return g
 
     def in_bounds(self, c: Cell) -> bool:
         return 0 <= c[0] < self.width and 0 <= c[1] < self.height
+
+    def index(self, c: Cell) -> int:
+        """The flat index of cell ``c`` (in bounds): ``y * width + x``."""
+        return c[1] * self.width + c[0]
 
     def corner_open(self, cx: int, cy: int) -> bool:
         """True when the four edges meeting at post (cx, cy) are all known open."""
@@ -156,52 +203,118 @@ class Grid:
                     out.append(((nx, ny), SQRT2))
         return out
 
+    def steps(self, i: int) -> tuple[tuple[int, float], ...]:
+        """:meth:`moves` of the cell with flat index ``i``, as (flat index, cost) pairs in the
+        same order. Kept per cell until :meth:`set_edge` changes one of its moves: a planner
+        that searches the same grid move after move reads them from here."""
+        out = self._steps[i]
+        if out is None:
+            w = self.width
+            out = tuple((n[1] * w + n[0], cost) for n, cost in self.moves(self.cells[i]))
+            self._steps[i] = out
+        return out
+
     def distances(self, sources: Iterable[Cell], *, until: Collection[Cell] = (),
                   depth: int | None = None) -> dict[Cell, int]:
         """:func:`bfs_distances` over this grid's moves: the number of moves from the nearest
-        source to every reachable cell. With ``until``, the search stops once every cell as
-        near as the nearest of those cells has its distance (farther ones may be missing);
-        with ``depth``, cells farther than that are left out.
-        Without diagonals the four neighbours are read straight from the wall lists (the
-        explorer's proof and targets call this several times per move, and :meth:`moves`
-        builds a list per cell)."""
-        if self.diagonal and not until and depth is None:
-            return bfs_distances(sources, self.moves)
-        dist = {s: 0 for s in sources}
-        far = self.width * self.height  # beyond any distance in the grid
-        limit = far if depth is None else depth
-        if any(s in until for s in dist):
+        source to every reachable cell, in the order the search reached them. With
+        ``until``, the search stops once every cell as near as the nearest of those cells
+        has its distance (farther ones may be missing); with ``depth``, cells farther than
+        that are left out. (:meth:`bfs` is the same search on flat indices.) Raises
+        ValueError for a source outside the map."""
+        sources = list(sources)
+        for s in sources:
+            if not self.in_bounds(s):
+                raise ValueError(f"cell {s} is outside the {self.width}x{self.height} map")
+        dist, order = self.bfs([self.index(s) for s in sources],
+                               until=[self.index(c) for c in until if self.in_bounds(c)],
+                               depth=depth)
+        cells = self.cells
+        return {cells[i]: dist[i] for i in order}
+
+    def bfs(self, sources: Iterable[int], *, until: Collection[int] = (),
+            depth: int | None = None) -> tuple[list[int], list[int]]:
+        """Breadth-first search over flat cell indices (see :meth:`distances` for ``until``
+        and ``depth``): the number of moves from the nearest source by index (-1 where not
+        reached) and the indices reached, in the order reached. The explorer's proof and
+        targets run several of these per move, hence lists instead of dicts of cells."""
+        n = self.width * self.height
+        dist = [-1] * n
+        order: list[int] = []
+        for s in sources:
+            if dist[s] < 0:
+                dist[s] = 0
+                order.append(s)
+        stop = set(until)
+        limit = n if depth is None else depth  # n: beyond any distance in the grid
+        if any(s in stop for s in order):
             limit = 0
-        queue: deque[Cell] = deque(dist)
-        pop, push = queue.popleft, queue.append
-        h, v, w, ht, diagonal = self.h, self.v, self.width, self.height, self.diagonal
-        while queue:
-            c = pop()
+        if self.diagonal:
+            self._bfs_steps(dist, order, stop, limit)
+            return dist, order
+        east, north, west, south = self._open
+        w = self.width
+        # The four moves unrolled, in the seed's order E, N, W, S: this loop is the
+        # explorer's hottest, and a loop over the directions costs it a quarter more.
+        for c in order:
             d = dist[c]
             if d >= limit:
                 break
             d += 1
-            if diagonal:
-                found = [n for n, _ in self.moves(c)]
-            else:
-                x, y = c
-                row_v = v[y]
-                found = []
-                if x + 1 < w and row_v[x + 1] != WALL:
-                    found.append((x + 1, y))
-                if y + 1 < ht and h[y + 1][x] != WALL:
-                    found.append((x, y + 1))
-                if x > 0 and row_v[x] != WALL:
-                    found.append((x - 1, y))
-                if y > 0 and h[y][x] != WALL:
-                    found.append((x, y - 1))
-            for n in found:
-                if n not in dist:
-                    dist[n] = d
-                    push(n)
-                    if until and n in until and d < limit:
+            if east[c] and dist[c + 1] < 0:
+                dist[c + 1] = d
+                order.append(c + 1)
+                if c + 1 in stop and d < limit:
+                    limit = d
+            if north[c] and dist[c + w] < 0:
+                dist[c + w] = d
+                order.append(c + w)
+                if c + w in stop and d < limit:
+                    limit = d
+            if west[c] and dist[c - 1] < 0:
+                dist[c - 1] = d
+                order.append(c - 1)
+                if c - 1 in stop and d < limit:
+                    limit = d
+            if south[c] and dist[c - w] < 0:
+                dist[c - w] = d
+                order.append(c - w)
+                if c - w in stop and d < limit:
+                    limit = d
+        return dist, order
+
+    def _bfs_steps(self, dist: list[int], order: list[int], stop: set[int],
+                   limit: int) -> None:
+        """:meth:`bfs` over every move (diagonals too), in :meth:`moves` order."""
+        for c in order:
+            d = dist[c]
+            if d >= limit:
+                break
+            d += 1
+            for m, _ in self.steps(c):
+                if dist[m] < 0:
+                    dist[m] = d
+                    order.append(m)
+                    if m in stop and d < limit:
                         limit = d
-        return dist
+
+    def straight_reach(self, sources: Iterable[int], length: int) -> list[int]:
+        """Flat indices: each source, followed by the cells up to ``length`` straight
+        4-moves from it as far as the moves are allowed (towards E, N, W, then S, nearest
+        first each way), each index once, where it first comes."""
+        w = self.width
+        rays = list(zip(self._open, (1, w, -1, -w), strict=True))
+        out: dict[int, None] = {}
+        for s in sources:
+            out[s] = None
+            for allowed, offset in rays:
+                i = s
+                for _ in range(length):
+                    if not allowed[i]:
+                        break
+                    i += offset
+                    out[i] = None
+        return list(out)
 
     def passable(self, a: Cell, b: Cell) -> bool:
         """True when the edge between 4-neighbours ``a`` and ``b`` (both in bounds) is not a
@@ -212,7 +325,15 @@ class Grid:
         return self.h[max(ay, by)][ax] != WALL
 
     def cost(self, a: Cell, b: Cell) -> float:
-        """Cost of the single move a -> b, ``inf`` when it is not allowed."""
+        """Cost of the single move a -> b, ``inf`` when it is not allowed (read from
+        :meth:`steps` when ``a`` is in bounds: the explorer checks every move it makes)."""
+        if self.in_bounds(a):
+            if self.in_bounds(b):
+                j = self.index(b)
+                for m, c in self.steps(self.index(a)):
+                    if m == j:
+                        return c
+            return math.inf
         for n, c in self.moves(a):
             if n == b:
                 return c
@@ -223,6 +344,14 @@ class Grid:
         if state == UNKNOWN and not self.unknown_open:
             state = WALL
         (self.h if grid == "h" else self.v)[j][i] = state
+        allowed, w = state != WALL, self.width
+        east, north, west, south = self._open
+        if grid == "h" and 0 < j < self.height and 0 <= i < w:
+            north[(j - 1) * w + i] = south[j * w + i] = allowed
+        elif grid == "v" and 0 < i < w and 0 <= j < self.height:
+            east[j * w + i - 1] = west[j * w + i] = allowed
+        for c in self.edge_cells(e):
+            self._steps[c[1] * w + c[0]] = None
 
     def edge_cells(self, e: Edge) -> list[Cell]:
         """Cells whose outgoing move costs change when edge ``e`` changes: the two cells it

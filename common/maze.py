@@ -73,15 +73,18 @@ class Maze:
     def edge(self, e: Edge) -> int:
         """State of one edge, ``("h", j, i)`` or ``("v", j, i)``."""
         kind, j, i = e
-        return int((self.h if kind == "h" else self.v)[j, i])
+        # item() reads a Python int straight away: the explorer reads edges per sensed cell
+        state: int = (self.h if kind == "h" else self.v).item(j, i)
+        return state
 
     def set_edge(self, e: Edge, state: int) -> bool:
         """Set one edge; returns True when its state changed."""
         kind, j, i = e
         arr = self.h if kind == "h" else self.v
-        old = int(arr[j, i])
+        if arr.item(j, i) == state:
+            return False
         arr[j, i] = state
-        return old != state
+        return True
 
     def wall(self, cell: Cell, direction: str) -> int:
         """State of the edge on ``direction`` side of ``cell``."""
@@ -90,6 +93,20 @@ class Maze:
     def set_wall(self, cell: Cell, direction: str, state: int) -> bool:
         """Set one edge; returns True when its state changed."""
         return self.set_edge(edge_index(cell, direction), state)
+
+    def copy_walls_from(self, other: Maze, cell: Cell) -> int:
+        """Copy the four walls of ``cell`` from ``other`` (a map of the same size: the true
+        maze, say, into what the robot knows); returns how many of them changed. One call
+        instead of four reads and four writes: the explorer senses a few cells per move."""
+        x, y = cell
+        changed = 0
+        for mine, theirs, j, i in ((self.v, other.v, y, x + 1), (self.h, other.h, y + 1, x),
+                                   (self.v, other.v, y, x), (self.h, other.h, y, x)):
+            state = theirs.item(j, i)
+            if mine.item(j, i) != state:
+                mine[j, i] = state
+                changed += 1
+        return changed
 
     def cell_walls(self, cell: Cell) -> dict[str, int]:
         return {d: self.wall(cell, d) for d in DIRECTION_ORDER}

@@ -24,9 +24,15 @@ from mazebot.common.messages import Cell
 
 def changed_edges(old_h: np.ndarray, old_v: np.ndarray, new_h: np.ndarray,
                   new_v: np.ndarray) -> list[Edge]:
-    """Edges whose state differs between two maps of the same size."""
-    out: list[Edge] = [("h", int(j), int(i)) for j, i in np.argwhere(old_h != new_h)]
-    out += [("v", int(j), int(i)) for j, i in np.argwhere(old_v != new_v)]
+    """Edges whose state differs between two maps of the same size, the ``h`` ones first,
+    each kind row by row. (Flat positions and divmod: a planner diffs the map every plan, and
+    ``np.argwhere`` costs several times more on maps this small.)"""
+    out: list[Edge] = []
+    for kind, old, new in (("h", old_h, new_h), ("v", old_v, new_v)):
+        if old.tobytes() == new.tobytes():  # the common case, and cheaper to rule out
+            continue
+        width = old.shape[1]
+        out += [(kind, k // width, k % width) for k in np.flatnonzero(old != new).tolist()]
     return out
 
 

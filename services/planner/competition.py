@@ -78,17 +78,26 @@ def prove_state(known: Maze, start: Cell, goals: Sequence[Cell], *,
                 strategy: Strategy = "home") -> Proof:
     """The proof's state in ``known`` and the unknown edges that could still shorten the
     path (as cell pairs), per ``strategy``."""
-    free = Grid.from_maze(known)
-    ds = free.distances([start])
-    hits = [ds[g] for g in goals if g in ds]
+    return _prove(Grid.from_maze(known), known, start, goals, strategy=strategy)
+
+
+def _prove(free: Grid, known: Maze, start: Cell, goals: Sequence[Cell], *,
+           strategy: Strategy) -> Proof:
+    """:func:`prove_state` on ``free``, the grid of ``known`` with unknown edges open (the
+    competition keeps one per map). The searches run on flat cell indices
+    (:meth:`Grid.bfs`)."""
+    s, gs = free.index(start), [free.index(g) for g in goals]
+    ds, order = free.bfs([s])
+    from_start = {free.cells[i]: ds[i] for i in order}
+    hits = [ds[g] for g in gs if ds[g] >= 0]
     if not hits:
-        return Proof(free_moves=-1, known_moves=-1, from_start=ds)
+        return Proof(free_moves=-1, known_moves=-1, from_start=from_start)
     l_free = min(hits)
     closed = Grid.from_maze(known, unknown_open=False)
-    dk = closed.distances([start], until=goals)
-    known_hits = [dk[g] for g in goals if g in dk]
+    dk, _ = closed.bfs([s], until=gs)
+    known_hits = [dk[g] for g in gs if dk[g] >= 0]
     l_known = min(known_hits) if known_hits else -1
-    proof = Proof(free_moves=l_free, known_moves=l_known, from_start=ds)
+    proof = Proof(free_moves=l_free, known_moves=l_known, from_start=from_start)
     if proof.proven:
         return proof
     if strategy == "line":
@@ -97,18 +106,43 @@ def prove_state(known: Maze, start: Cell, goals: Sequence[Cell], *,
                             if known.edge(G.edge_index(a, G.direction_of(a, b))) == UNKNOWN]
         return proof
     # a cell farther than l_free from the goals is on no shortest path
-    dg = free.distances(goals, depth=l_free)
-    far = l_free + 2
-    h, v = free.h, free.v
-    for a, da in ds.items():
-        x, y = a
-        # each edge once: east of a (v[y][x + 1]) and north of a (h[y + 1][x])
-        for b, state in (((x + 1, y), v[y][x + 1]), ((x, y + 1), h[y + 1][x])):
-            if state != UNKNOWN or b not in ds:
-                continue
-            if da + 1 + dg.get(b, far) == l_free or ds[b] + 1 + dg.get(a, far) == l_free:
-                proof.candidates.append((a, b))
+    dg, _ = free.bfs(gs, depth=l_free)
+    proof.candidates = _candidates(free, known, ds, order, dg, l_free)
     return proof
+
+
+def _candidates(free: Grid, known: Maze, ds: list[int], order: list[int], dg: list[int],
+                l_free: int) -> list[tuple[Cell, Cell]]:
+    """The unknown edges between cells a and b with ``d_start(a) + 1 + d_goal(b) == l_free``
+    (either way round), given the distances by flat index (-1: not reached), as cell
+    pairs: each edge once, as the edge east or north of its cell a, in the order the
+    start's search reached a, east before north."""
+    far = l_free + 2  # farther from the goals than any shortest path goes
+    to_goal = [d if d >= 0 else far for d in dg]
+    east, north = _unknown_masks(known)
+    cells, w = free.cells, free.width
+    out: list[tuple[Cell, Cell]] = []
+    # b, on the other side of an unknown edge from a reached cell a, is reached too.
+    for a in order:
+        if east[a]:
+            b = a + 1
+            if ds[a] + 1 + to_goal[b] == l_free or ds[b] + 1 + to_goal[a] == l_free:
+                out.append((cells[a], cells[b]))
+        if north[a]:
+            b = a + w
+            if ds[a] + 1 + to_goal[b] == l_free or ds[b] + 1 + to_goal[a] == l_free:
+                out.append((cells[a], cells[b]))
+    return out
+
+
+def _unknown_masks(known: Maze) -> tuple[list[bool], list[bool]]:
+    """By flat cell index: whether the edge east of the cell, and the one north of it, is
+    unknown with a cell on its other side."""
+    east = known.v[:, 1:] == UNKNOWN
+    east[:, -1] = False
+    north = known.h[1:] == UNKNOWN
+    north[-1] = False
+    return east.ravel().tolist(), north.ravel().tolist()
 
 
 class Competition:
@@ -136,6 +170,8 @@ class Competition:
         self.speed_path: list[Cell] = []
         self.proof: Proof | None = None
         self._proof_key: tuple[bytes, bytes] | None = None
+        self._free: Grid | None = None  # the map of the proof, unknown edges open
+        self._sought: tuple[list[Cell], list[int]] | None = None
 
     @property
     def done(self) -> bool:
@@ -167,8 +203,12 @@ class Competition:
     def _proven(self, known: Maze) -> bool:
         key = (known.h.tobytes(), known.v.tobytes())
         if self.proof is None or key != self._proof_key:
-            self.proof = prove_state(known, self.start, self.goals, strategy=self.strategy)
+            # One free-space grid per map: the proof and the targets search the same one.
+            self._free = Grid.from_maze(known)
+            self.proof = _prove(self._free, known, self.start, self.goals,
+                                strategy=self.strategy)
             self._proof_key = key
+            self._sought = None
         return self.proof.proven
 
     def plan(self, known: Maze, cell: Cell) -> list[Cell] | None:
@@ -184,7 +224,7 @@ class Competition:
             assert self.proof is not None
             if self.proof.free_moves < 0:
                 return None
-            return self.planner.plan(known, cell, self._targets(known, cell))
+            return self.planner.plan(known, cell, self._targets(cell))
         if self.phase == "return":
             return self.home_planner.plan(closed_copy(known), cell, (self.start,))
         if self.phase == "speed_run":
@@ -193,40 +233,40 @@ class Competition:
             return self.home_planner.plan(closed_copy(known), cell, self.goals)
         return [cell]
 
-    def _targets(self, known: Maze, cell: Cell) -> list[Cell]:
-        assert self.proof is not None
-        cells = list(dict.fromkeys(c for e in self.proof.candidates for c in e))
+    def _targets(self, cell: Cell) -> list[Cell]:
+        """The cells to plan to next from ``cell``, on the map of the proof (:meth:`plan`
+        checks the proof first)."""
+        assert self.proof is not None and self._free is not None
+        cells, indices = self._sought_cells()
         if self.strategy == "line":
-            return cells
-        free = Grid.from_maze(known)
-        if self.sight > 0:
-            cells = list(dict.fromkeys(c for e in cells for c in _seen_from(free, e, self.sight)))
-        dr = free.distances([cell], until=set(cells))
-        ds = self.proof.from_start  # the proof was made on this map (plan checks first)
-        reach = [c for c in cells if c in dr]
+            return list(cells)
+        free = self._free
+        dr, _ = free.bfs([free.index(cell)], until=indices)
+        reach = [(c, dr[i]) for c, i in zip(cells, indices, strict=True) if dr[i] >= 0]
         if not reach:
-            return cells
-        best = min(dr[c] for c in reach)
-        near = [c for c in reach if dr[c] == best]
+            return list(cells)
+        best = min(d for _, d in reach)
+        near = [c for c, d in reach if d == best]
+        ds = self.proof.from_start
         home = min(ds.get(c, 0) for c in near)
         return [c for c in near if ds.get(c, 0) == home]
 
-
-def _seen_from(free: Grid, cell: Cell, sight: int) -> list[Cell]:
-    """Cells from which line-of-sight sensing of ``sight`` cells would sense ``cell``'s walls:
-    ``cell`` and the cells up to ``sight`` straight steps away through edges not known to be
-    walls (an unknown one on the way is sensed first: progress either way)."""
-    out = [cell]
-    x, y = cell
-    for dx, dy in ((1, 0), (0, 1), (-1, 0), (0, -1)):
-        c = (x, y)
-        for _ in range(sight):
-            n = (c[0] + dx, c[1] + dy)
-            if not free.in_bounds(n) or not free.passable(c, n):
-                break
-            out.append(n)
-            c = n
-    return out
+    def _sought_cells(self) -> tuple[list[Cell], list[int]]:
+        """The cells whose sensing resolves a candidate edge, with their flat indices: the
+        candidates' cells and, with ``sight``, the cells line-of-sight sensing of ``sight``
+        cells would sense them from, up to ``sight`` straight steps away through edges not
+        known to be walls (an unknown one on the way is sensed first: progress either
+        way). Kept per map, as the proof is: the robot often plans again before it senses
+        anything new."""
+        assert self.proof is not None and self._free is not None
+        if self._sought is None:
+            free = self._free
+            indices = list(dict.fromkeys(free.index(c) for e in self.proof.candidates
+                                         for c in e))
+            if self.strategy == "home" and self.sight > 0:
+                indices = free.straight_reach(indices, self.sight)
+            self._sought = ([free.cells[i] for i in indices], indices)
+        return self._sought
 
 
 def speed_path(known: Maze, start: Cell, goals: Sequence[Cell], *,

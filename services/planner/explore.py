@@ -107,7 +107,7 @@ def sense(true: Maze, known: Maze, cell: Cell, sensing: Sensing) -> int:
 
 
 def _sense_cell(true: Maze, known: Maze, cell: Cell) -> int:
-    return sum(known.set_wall(cell, d, true.wall(cell, d)) for d in DIRECTION_ORDER)
+    return known.copy_walls_from(true, cell)
 
 
 def shortest_in(known: Maze, start: Cell, goals: Sequence[Cell], *,
