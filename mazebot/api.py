@@ -19,7 +19,7 @@ from mazebot.common.errors import ConfigError, MazeFormatError
 from mazebot.common.maze import Maze
 from mazebot.common.sensing import Sensing, check_sensing
 from mazebot.services.launch.result import BusName, Record
-from mazebot.services.planner.competition import TASKS, Strategy, Task
+from mazebot.services.planner.competition import OBJECTIVES, TASKS, Objective, Strategy, Task
 
 if TYPE_CHECKING:
     from mazebot.common.topics import Topic
@@ -96,12 +96,15 @@ def planners() -> list[str]:
 
 def explore(maze: MazeLike | None = None, *, planner: str | Planner = "seed",
             sensing: Sensing = "cell", task: Task = "reach", diagonal: bool = False,
-            max_moves: int | None = None, plans: bool = False) -> ExploreResult:
+            max_moves: int | None = None, plans: bool = False,
+            objective: Objective = "cells") -> ExploreResult:
     """Explore ``maze`` on the grid, without physics: sense, plan, move one cell, replan, as
     ``mazebot explore``. ``planner`` is a name (:func:`planners`) or a
     :class:`~mazebot.services.planner.base.Planner` instance (then ``diagonal`` is its own).
     ``plans``: keep every plan made (``ExploreResult.plans``; a large maze makes many).
-    The result is what ``mazebot explore --json`` prints (``--plans`` for the plans)."""
+    The result is what ``mazebot explore --json`` prints (``--plans`` for the plans).
+    ``objective`` (competition): "cells" proves and drives the path of fewest cells, "time"
+    the fastest in the time model (docs/planners.md#the-time-model)."""
     from mazebot.services.planner.base import Planner
     from mazebot.services.planner.explore import explore_maze
     from mazebot.services.planner.registry import make_planner
@@ -109,10 +112,12 @@ def explore(maze: MazeLike | None = None, *, planner: str | Planner = "seed",
     check_sensing(sensing)
     if task not in TASKS:
         raise ConfigError(f"task: {task!r} is not one of {', '.join(TASKS)}")
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"objective: {objective!r} is not one of {', '.join(OBJECTIVES)}")
     true = load_maze(maze)
     p = planner if isinstance(planner, Planner) else make_planner(planner, diagonal=diagonal)
     return explore_maze(true, p, sensing=sensing, max_moves=max_moves, task=task,
-                        plans=plans)
+                        plans=plans, objective=objective)
 
 
 def explore_fleet(maze: MazeLike | None = None, *, robots: int = 2, planner: str = "dstar",
@@ -139,7 +144,8 @@ def explore_fleet(maze: MazeLike | None = None, *, robots: int = 2, planner: str
 
 def run(maze: MazeLike | None = None, *, planner: str | None = None,
         sensing: Sensing | None = None, task: Task | None = None,
-        diagonal: bool | None = None, bus: BusName = "memory", out: str | Path | None = None,
+        diagonal: bool | None = None, objective: Objective | None = None,
+        bus: BusName = "memory", out: str | Path | None = None,
         record: Record = "full", figures: bool = True, progress: bool = False,
         timeout_s: float | None = None, config: StackConfig | str | Path | None = None,
         config_dir: str | Path | None = None) -> RunResult:
@@ -148,7 +154,8 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
     controller (and recorder) on ``bus`` "memory" (threads of this process) or "zenoh"
     (processes under supervisord, through an authenticated router).
 
-    ``planner``, ``sensing``, ``task`` and ``diagonal`` None take the stack config's values
+    ``planner``, ``sensing``, ``task``, ``diagonal`` and ``objective`` (competition: "cells"
+    or "time") None take the stack config's values
     (``config``: a :class:`StackConfig` or a ``stack.toml``; default the shipped one: seed,
     cell, reach, no diagonals). ``record``: "full" writes ``run.mcap``, ``summary.json``
     and (``figures``) ``run.png`` and ``pid.png`` to ``out`` (default a new ``runs/<time>``
@@ -188,7 +195,7 @@ def run(maze: MazeLike | None = None, *, planner: str | None = None,
             maze_path = true.source if not copied else _save_copy(true, Path(scratch))
         cfg = stack_config(base, config_dir=folder, maze=maze_path, planner=planner,
                            sensing=sensing, task=task, diagonal=diagonal,
-                           timeout_s=timeout_s, router="auto")
+                           objective=objective, timeout_s=timeout_s, router="auto")
         check_view(cfg)  # a stack.toml's live view that cannot serve: before the run folder
         run_dir = out_dir(Path(out) if out is not None else None) if record != "none" else \
             (Path(out) if out is not None else None)
@@ -249,7 +256,8 @@ def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
           out: str | Path | None = None, jobs: int | None = None, dask: object = None,
           resume: bool = False, fail_fast: bool = False, progress: str = "quiet",
           strategies: Iterable[Strategy] = ("home",),
-          robots: Iterable[int] = (1,)) -> SweepResult:
+          robots: Iterable[int] = (1,),
+          objectives: Iterable[Objective] = ("cells",)) -> SweepResult:
     """Run every combination of ``mazes`` (files, folders, globs, shipped names) and
     generated mazes (``generate`` "16x16" with ``seeds`` "1-100" or a list, ``braid``) with
     ``planners``, ``sensing``, ``tasks``, ``diagonal`` settings and ``repeat``s, at
@@ -262,7 +270,8 @@ def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
     ``resume`` skips the runs already there. A run that fails is a row with its error;
     ``fail_fast`` stops at the first. ``record`` (physics): "summary" by default.
     ``strategies``: the competition's proof strategies ("line": the reference mouse);
-    ``robots``: fleet sizes (grid level; :func:`explore_fleet`).
+    ``robots``: fleet sizes (grid level; :func:`explore_fleet`); ``objectives``: the
+    competition's ("cells", "time").
     Raises :class:`~mazebot.common.errors.ConfigError` for bad arguments, before any run.
     """
     from mazebot.sweeps.engine import run_sweep
@@ -281,6 +290,7 @@ def sweep(mazes: MazeLike | Iterable[str | Path] = (), *,
                      planners=list(planners), sensing=list(sensing), tasks=list(tasks),
                      diagonal=[bool(d) for d in diagonal], level=level, bus=bus,
                      repeat=repeat, record=record, figures=figures, timeout_s=timeout_s,
-                     strategies=list(strategies), robots=[int(n) for n in robots])
+                     strategies=list(strategies), robots=[int(n) for n in robots],
+                     objectives=list(objectives))
     return run_sweep(spec, out=Path(out) if out is not None else None, jobs=jobs, dask=dask,
                      resume=resume, fail_fast=fail_fast, progress=progress)

@@ -62,6 +62,9 @@ def parser() -> argparse.ArgumentParser:
                            f"{', '.join(STRATEGIES)} (home, the default: the edges that "
                            "could shorten the path, nearest first; line: the unknown edges "
                            "of one shortest free-space path, the reference mouse)")
+    what.add_argument("--objective", type=_names, default=["cells"], metavar="O",
+                      help="competition: the objectives, comma-separated of cells (default), "
+                           "time (docs/planners.md#the-time-model)")
     what.add_argument("--diagonal", choices=["no", "yes", "both"], default="no",
                       help="diagonal moves through known-open cells: no (default), yes, or "
                            "both (each run twice)")
@@ -120,7 +123,7 @@ def cli(argv: list[str] | None = None) -> int:
                      planners=a.planners, sensing=a.sensing, tasks=a.task, diagonal=diagonal,
                      level=a.level, bus=a.bus, repeat=a.repeat, record=a.record,
                      figures=a.figures, timeout_s=a.timeout, strategies=a.strategy,
-                     robots=a.robots)
+                     robots=a.robots, objectives=a.objective)
     try:
         result = run_sweep(spec, out=a.out, jobs=a.jobs, dask=a.dask, resume=a.resume,
                            fail_fast=a.fail_fast, progress=a.progress,

@@ -101,7 +101,8 @@ class Results:
 # ----- tables ------------------------------------------------------------------------------
 #: A summary group: the rows of one planner, sensing, task (and proof strategy), diagonal
 #: setting and level.
-GROUP_FIELDS = ("planner", "robots", "sensing", "task", "strategy", "diagonal", "level")
+GROUP_FIELDS = ("planner", "robots", "sensing", "task", "strategy", "objective", "diagonal",
+                "level")
 #: The figures summarised per group (median, mean, p90 over the rows that have them).
 FIGURES = ("moves_ratio", "explore_ratio", "moves", "search_moves", "prove_moves",
            "return_moves", "speed_moves", "sim_time_s", "collisions", "rounds",
@@ -186,7 +187,9 @@ def markdown(summary: dict[str, Any]) -> str:
     for g in summary["groups"]:
         who = g["planner"] if g["robots"] == 1 else f"{g['planner']} ×{g['robots']}"
         proven = "" if g["proven_pct"] is None else f"{g['proven_pct']:.0f}"
-        task = g["task"] + (f" ({g['strategy']})" if g["strategy"] not in ("", "home") else "")
+        task = g["task"] + "".join(f" ({g[k]})" for k, plain in (("strategy", "home"),
+                                                                 ("objective", "cells"))
+                                   if g[k] not in ("", None, plain))
         lines.append(
             f"| {who} | {g['sensing']} | {task} | "
             f"{'yes' if g['diagonal'] else 'no'} | {g['level']} | {g['runs']} | "

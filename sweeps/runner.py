@@ -187,7 +187,7 @@ def _grid(run: RunSpec, maze: Any) -> dict[str, Any]:
         return _fleet(run, maze)
     task: Task = "competition" if run.task == "competition" else "reach"
     r = explore(maze, make_planner(run.planner, diagonal=run.diagonal), sensing=run.sensing,
-                task=task, strategy=run.strategy)
+                task=task, strategy=run.strategy, objective=run.objective)
     out: dict[str, Any] = dict(outcome=r.status, reached=r.reached, moves=r.moves,
                                optimal_moves=r.optimal_moves)
     if run.task == "competition":
@@ -222,6 +222,7 @@ def _physics(run: RunSpec, maze: Any) -> dict[str, Any]:
         os.makedirs(run.out, exist_ok=True)
     task: Task = "competition" if run.task == "competition" else "reach"  # checked: no map
     r = mazebot.run(maze, planner=run.planner, sensing=run.sensing, task=task,
+                    objective=run.objective,
                     diagonal=run.diagonal, bus=run.bus, record=run.record,
                     out=run.out or None, figures=run.figures, timeout_s=run.timeout_s)
     out: dict[str, Any] = dict(outcome=r.outcome, reached=r.reached, moves=r.moves,

@@ -21,7 +21,7 @@ from mazebot.common.errors import ConfigError
 from mazebot.common.maze import Maze
 from mazebot.common.sensing import SENSING_MODES, Sensing
 from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES, BusName, Record
-from mazebot.services.planner.competition import Strategy
+from mazebot.services.planner.competition import OBJECTIVES, Objective, Strategy
 from mazebot.services.planner.fleet import FLEET_TASKS, MAX_ROBOTS, FleetTask
 
 Level = Literal["grid", "physics"]
@@ -91,6 +91,8 @@ class RunSpec(msgspec.Struct, frozen=True, kw_only=True):
     strategy: Strategy = "home"
     #: robots exploring together (more than 1, or the task "map": the fleet explorer)
     robots: int = 1
+    #: the competition's objective: the fewest "cells" or the fastest in "time"
+    objective: Objective = "cells"
 
 
 class SweepSpec(msgspec.Struct, frozen=True, kw_only=True):
@@ -117,6 +119,8 @@ class SweepSpec(msgspec.Struct, frozen=True, kw_only=True):
     strategies: list[Strategy] = msgspec.field(default_factory=lambda: ["home"])
     #: fleet sizes (grid level): each run once per size
     robots: list[int] = msgspec.field(default_factory=lambda: [1])
+    #: competition runs: the objectives (docs/planners.md#the-time-model)
+    objectives: list[Objective] = msgspec.field(default_factory=lambda: ["cells"])
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -210,7 +214,8 @@ def check(spec: SweepSpec) -> None:
     for name, values, choices in (("--planners", spec.planners, known),
                                   ("--sensing", spec.sensing, SENSING_MODES),
                                   ("--task", spec.tasks, FLEET_TASKS),
-                                  ("--strategy", spec.strategies, STRATEGIES)):
+                                  ("--strategy", spec.strategies, STRATEGIES),
+                                  ("--objective", spec.objectives, OBJECTIVES)):
         if not values:
             raise ConfigError(f"{name}: none given")
         bad = [v for v in values if v not in choices]
@@ -225,6 +230,8 @@ def check(spec: SweepSpec) -> None:
         raise ConfigError(f"--record: {spec.record!r} is not one of {', '.join(RECORD_MODES)}")
     if spec.level == "grid" and spec.record not in (None, "none"):
         raise ConfigError("--record: the grid level records nothing (use --level physics)")
+    if (max(spec.robots) > 1 or "map" in spec.tasks) and set(spec.objectives) != {"cells"}:
+        raise ConfigError("--objective: a fleet proves the fewest cells only")
     if spec.level == "physics" and set(spec.strategies) != {"home"}:
         raise ConfigError("--strategy: the physics stack proves with the home strategy only")
     if not spec.robots or any(not 1 <= n <= MAX_ROBOTS for n in spec.robots):
@@ -247,12 +254,14 @@ def record_mode(spec: SweepSpec) -> Record:
 
 def run_key(maze: MazeRef, planner: str, sensing: str, task: str, diagonal: bool,
             level: Level, bus: BusName, repeat: int, strategy: Strategy = "home",
-            robots: int = 1) -> str:
+            robots: int = 1, objective: Objective = "cells") -> str:
     """A run's stable key: the same inputs give the same key on every host and in every
     sweep (``--resume`` finds a run by it). A strategy other than the default is part of
-    the task (``competition-line``), a fleet part of the planner (``dstar-x2``)."""
+    the task (``competition-line``), as is an objective other than cells
+    (``competition-time``); a fleet is part of the planner (``dstar-x2``)."""
     where = level if level == "grid" else f"{level}-{bus}"
-    what = task if strategy == "home" else f"{task}-{strategy}"
+    what = task + ("" if strategy == "home" else f"-{strategy}") + \
+        ("" if objective == "cells" else f"-{objective}")
     who = planner if robots == 1 else f"{planner}-x{robots}"
     return "/".join([maze.label, who, sensing, what, "diag" if diagonal else "orth",
                      where, str(repeat)])
@@ -275,36 +284,41 @@ def run_list(spec: SweepSpec, *, folder: Path | None = None,
         for planner in dict.fromkeys(spec.planners):
             for robots in dict.fromkeys(spec.robots):
                 for sensing in dict.fromkeys(spec.sensing):
-                    for task, strategy in _tasks(spec):
+                    for task, strategy, objective in _tasks(spec):
                         for diagonal in dict.fromkeys(spec.diagonal):
                             for repeat in range(spec.repeat):
                                 runs.append(_run(spec, folder, record, maze, planner,
-                                                 robots, sensing, task, strategy, diagonal,
-                                                 repeat))
+                                                 robots, sensing, task, strategy, objective,
+                                                 diagonal, repeat))
     return runs
 
 
 def _run(spec: SweepSpec, folder: Path | None, record: Record, maze: MazeRef, planner: str,
-         robots: int, sensing: Sensing, task: FleetTask, strategy: Strategy, diagonal: bool,
-         repeat: int) -> RunSpec:
+         robots: int, sensing: Sensing, task: FleetTask, strategy: Strategy,
+         objective: Objective, diagonal: bool, repeat: int) -> RunSpec:
     key = run_key(maze, planner, sensing, task, diagonal, spec.level, spec.bus, repeat,
-                  strategy, robots)
+                  strategy, robots, objective)
     out = ""
     if spec.level == "physics" and record != "none" and folder:
         out = str(folder / "runs" / safe_name(key))
     return RunSpec(key=key, maze=maze, planner=planner, sensing=sensing, task=task,
                    diagonal=diagonal, level=spec.level, bus=spec.bus, repeat=repeat,
                    record=record, out=out, figures=spec.figures, timeout_s=spec.timeout_s,
-                   strategy=strategy, robots=robots)
+                   strategy=strategy, robots=robots, objective=objective)
 
 
-def _tasks(spec: SweepSpec) -> list[tuple[FleetTask, Strategy]]:
-    """The tasks with their strategies: each strategy for a competition, one otherwise."""
-    out: dict[tuple[FleetTask, Strategy], None] = {}
+def _tasks(spec: SweepSpec) -> list[tuple[FleetTask, Strategy, Objective]]:
+    """The tasks with their strategies and objectives: each of those for a competition
+    (the line strategy proves fewest cells only), one otherwise."""
+    out: dict[tuple[FleetTask, Strategy, Objective], None] = {}
     for task in spec.tasks:
-        strategies: list[Strategy] = spec.strategies if task == "competition" else ["home"]
-        for strategy in strategies:
-            out[(task, strategy)] = None
+        if task != "competition":
+            out[(task, "home", "cells")] = None
+            continue
+        for strategy in spec.strategies:
+            for objective in spec.objectives:
+                if strategy == "home" or objective == "cells":
+                    out[(task, strategy, objective)] = None
     return list(out)
 
 

@@ -89,3 +89,40 @@ def test_a_grid_competition_reports_its_model_times() -> None:
     assert r.speed_run_model_s >= r.optimal_model_s
     assert r.search_model_s == pytest.approx(
         sum(r.phases[p]["model_s"] for p in ("search", "prove", "return")), abs=1e-2)
+
+
+@pytest.mark.parametrize("diagonal", [False, True])
+@pytest.mark.parametrize(("size", "braid"), [(8, 0.0), (8, 0.5), (16, 0.0), (16, 0.3),
+                                             (32, 0.0), (32, 0.5)])
+def test_the_time_objective_proves_and_drives_the_fastest_path(size: int, braid: float,
+                                                               diagonal: bool) -> None:
+    for seed in range(2 if size < 32 else 1):
+        maze = mazebot.generate_maze(size, size, seed=seed, braid=braid)
+        r = mazebot.explore(maze, planner="dstar", sensing="lidar", task="competition",
+                            diagonal=diagonal, objective="time")
+        assert r.reached and r.proven and r.objective == "time", (seed, r.status)
+        best = fastest(maze, maze.start, maze.goals, LIM, diagonal=diagonal)
+        assert path_s(r.speed_path, LIM) == pytest.approx(best.time_s, abs=1e-6), seed
+        if size <= 16:
+            cells = mazebot.explore(maze, planner="dstar", sensing="lidar",
+                                    task="competition", diagonal=diagonal)
+            assert path_s(r.speed_path, LIM) <= path_s(cells.speed_path, LIM) + 1e-9
+
+
+def test_a_sweep_crosses_the_objectives() -> None:
+    from mazebot.sweeps.spec import SweepSpec, run_list
+
+    runs = run_list(SweepSpec(generate=(8, 8), seeds=[1], tasks=["reach", "competition"],
+                              objectives=["cells", "time"]))
+    assert [r.key.split("/")[3] for r in runs] == ["reach", "competition",
+                                                   "competition-time"]
+
+
+def test_the_stack_hands_the_objective_to_the_planner() -> None:
+    from mazebot.services.launch.config import planner_flags, stack_config
+
+    cfg = stack_config(task="competition", objective="time")
+    assert planner_flags(cfg)[-2:] == ["--objective", "time"]
+    assert "--objective" not in planner_flags(stack_config(task="competition"))
+    with pytest.raises(mazebot.ConfigError, match="objective"):
+        stack_config(objective="fastest")

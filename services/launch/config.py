@@ -102,6 +102,9 @@ class StackConfig(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: More endpoints the router listens on (other hosts' routers dial them); beyond
     #: loopback only ``tls/``.
     listen: list[str] = msgspec.field(default_factory=list)
+    #: competition: prove and drive the path of fewest "cells" or the fastest in "time"
+    #: (docs/planners.md#the-time-model).
+    objective: Literal["cells", "time"] = "cells"
 
     def __post_init__(self) -> None:
         # A nan or negative limit would start a stack that never (or at once) times out.
@@ -367,7 +370,8 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
 def planner_flags(cfg: StackConfig) -> list[str]:
     """The planner's flags for the stack's choices, as on its command line."""
     return (["--diagonal"] if cfg.diagonal else []) + \
-        (["--task", cfg.task] if cfg.task != "reach" else [])
+        (["--task", cfg.task] if cfg.task != "reach" else []) + \
+        (["--objective", cfg.objective] if cfg.objective != "cells" else [])
 
 
 def fill(templates: tuple[str, ...], values: dict[str, str | list[str]], *,

@@ -363,7 +363,7 @@ class StackRun:
         summary = summarize(rec, self.maze, planner=self.cfg.planner + (
             "+diagonal" if self.cfg.diagonal else ""), sensing=self.cfg.sensing,
             wall_time_s=self.progress.goal_wall_s, outcome=self.progress.outcome,
-            diagonal=self.cfg.diagonal, task=self.cfg.task)
+            diagonal=self.cfg.diagonal, task=self.cfg.task, objective=self.cfg.objective)
         result = msgspec.convert(summary, RunResult)
         result = msgspec.structs.replace(
             result, message=self.progress.message,

@@ -230,6 +230,9 @@ def cli(argv: list[str]) -> int:
     p.add_argument("--task", choices=("reach", "competition"), default=None,
                    help="reach: stop at the goal (default); competition: search, prove the "
                         "shortest path, return to the start, speed run")
+    p.add_argument("--objective", choices=("cells", "time"), default=None,
+                   help="competition: prove and drive the path of fewest cells (default) or "
+                        "the fastest in the time model (docs/planners.md#the-time-model)")
     p.add_argument("--sensing", choices=SENSING_MODES, default=None,
                    help="cell: the walls of the robot's cell (the seed's); lidar: also "
                         "those the scan sees down open corridors (default the stack's, cell)")
@@ -286,6 +289,7 @@ def cli(argv: list[str]) -> int:
             check_maze(Path(a.maze), what="--maze")
         cfg = stack_config(base, maze=a.maze, planner=a.planner, diagonal=a.diagonal,
                            task=a.task, sensing=a.sensing, mode=a.mode, timeout_s=a.timeout,
+                           objective=a.objective,
                            router=a.router or "auto",
                            stop_on_collision=False if a.keep_going else None,
                            services=services, view_port=a.view_port, view_linger_s=a.linger)

@@ -223,7 +223,8 @@ def believable(rec: RunRecord) -> RunRecord:
 
 
 def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_time_s: float,
-              outcome: str, diagonal: bool = False, task: str = "reach") -> dict[str, Any]:
+              outcome: str, diagonal: bool = False, task: str = "reach",
+              objective: str = "cells") -> dict[str, Any]:
     rec = believable(rec)
     traversed = traversal(rec.plans)
     known = maze.unknown_copy()
@@ -264,5 +265,6 @@ def summarize(rec: RunRecord, maze: Maze, *, planner: str, sensing: str, wall_ti
         "task": task,
     }
     if task == "competition":
-        out.update(competition(rec, maze, known, goal, diagonal=diagonal))
+        out.update(competition(rec, maze, known, goal, diagonal=diagonal,
+                               objective=objective))
     return out

@@ -281,6 +281,7 @@ def cli_up(argv: list[str]) -> int:
     p.add_argument("--planner", default=None, help="a planner (mazebot run --help)")
     p.add_argument("--sensing", choices=SENSING_MODES, default=None)
     p.add_argument("--task", choices=TASKS, default=None)
+    p.add_argument("--objective", choices=("cells", "time"), default=None)
     p.add_argument("--diagonal", action="store_true", default=None)
     p.add_argument("--until", choices=("goal", "forever"), default=None,
                    help="goal (default): once the run has ended, stop the programs (the "
@@ -294,6 +295,7 @@ def cli_up(argv: list[str]) -> int:
         cfg = stack_config(load_stack_config(a.config, config_dir=a.config_dir),
                            services=a.services or None, maze=a.maze, planner=a.planner,
                            sensing=a.sensing, task=a.task, diagonal=a.diagonal,
+                           objective=a.objective,
                            until=a.until)
         run_dir = a.run_dir.resolve()
         # The run is followed and ended here when this host has its clock and router.

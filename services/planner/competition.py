@@ -43,10 +43,15 @@ from mazebot.common.maze import Maze
 from mazebot.common.messages import UNKNOWN, WALL, Cell
 
 from .base import Planner
+from .timeproof import TimeProof, fastest_path, prove_time_state
 
 Phase = Literal["search", "prove", "return", "speed_run", "done"]
 PHASES: tuple[str, ...] = ("search", "prove", "return", "speed_run")
 Strategy = Literal["home", "line"]
+#: What the proof and the speed run optimise: the fewest cells, or the least time in the
+#: time model (docs/planners.md#the-time-model; :mod:`.timeproof`).
+Objective = Literal["cells", "time"]
+OBJECTIVES: tuple[Objective, ...] = get_args(Objective)
 Task = Literal["reach", "competition"]
 TASKS: tuple[Task, ...] = get_args(Task)
 
@@ -156,7 +161,10 @@ class Competition:
 
     def __init__(self, planner: Planner, *, start: Cell, goals: Sequence[Cell],
                  strategy: Strategy = "home", speed_diagonal: bool | None = None,
-                 sight: int = 0) -> None:
+                 sight: int = 0, objective: Objective = "cells") -> None:
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective {objective!r} is not one of {', '.join(OBJECTIVES)}")
+        self.objective: Objective = objective
         self.planner = planner
         # Separate instances: incremental planners keep their state per map and goal set.
         self.home_planner = type(planner)(diagonal=False)
@@ -168,7 +176,7 @@ class Competition:
         self.phase: Phase = "search"
         self.changes: list[tuple[Phase, Cell]] = []
         self.speed_path: list[Cell] = []
-        self.proof: Proof | None = None
+        self.proof: Proof | TimeProof | None = None
         self._proof_key: tuple[bytes, bytes] | None = None
         self._free: Grid | None = None  # the map of the proof, unknown edges open
         self._sought: tuple[list[Cell], list[int]] | None = None
@@ -191,8 +199,9 @@ class Competition:
             elif self.phase == "prove" and self._proven(known):
                 self._enter("return", cell)
             elif self.phase == "return" and cell == self.start:
-                self.speed_path = speed_path(known, self.start, self.goals,
-                                             diagonal=self.speed_diagonal) or []
+                find = fastest_path if self.objective == "time" else speed_path
+                self.speed_path = find(known, self.start, self.goals,
+                                       diagonal=self.speed_diagonal) or []
                 self._enter("speed_run", cell)
             elif self.phase == "speed_run" and cell in self.goals:
                 self._enter("done", cell)
@@ -205,8 +214,13 @@ class Competition:
         if self.proof is None or key != self._proof_key:
             # One free-space grid per map: the proof and the targets search the same one.
             self._free = Grid.from_maze(known)
-            self.proof = _prove(self._free, known, self.start, self.goals,
-                                strategy=self.strategy)
+            if self.objective == "time":
+                # The fastest path, with the speed run's moves: its diagonals too.
+                self.proof = prove_time_state(known, self.start, self.goals,
+                                              diagonal=self.speed_diagonal)
+            else:
+                self.proof = _prove(self._free, known, self.start, self.goals,
+                                    strategy=self.strategy)
             self._proof_key = key
             self._sought = None
         return self.proof.proven

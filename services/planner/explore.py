@@ -39,7 +39,16 @@ from mazebot.common.sensing import SENSING_MODES, Sensing
 from mazebot.common.timemodel import ModelLimits, fastest, path_s
 
 from .base import Planner
-from .competition import PHASES, TASKS, Competition, Strategy, Task, prove_state
+from .competition import (
+    OBJECTIVES,
+    PHASES,
+    TASKS,
+    Competition,
+    Objective,
+    Strategy,
+    Task,
+    prove_state,
+)
 from .registry import make_planner, planner_names
 
 LIDAR_CELLS = 3
@@ -121,12 +130,13 @@ def shortest_in(known: Maze, start: Cell, goals: Sequence[Cell], *,
 
 def explore(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
             max_moves: int | None = None, task: Task = "reach",
-            strategy: Strategy = "home") -> ExploreResult:
+            strategy: Strategy = "home", objective: Objective = "cells") -> ExploreResult:
     """Explore ``true`` from its start to its goals with ``planner``, one cell per move;
     ``task="competition"`` goes on through prove, return and the speed run
     (:mod:`.competition`)."""
     if task == "competition":
-        return compete(true, planner, sensing=sensing, max_moves=max_moves, strategy=strategy)
+        return compete(true, planner, sensing=sensing, max_moves=max_moves, strategy=strategy,
+                       objective=objective)
     if task != "reach":
         raise ValueError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
     goals = tuple(true.goals)
@@ -181,15 +191,17 @@ class PlannerFailed(MazebotError):
 
 def explore_maze(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
                  max_moves: int | None = None, task: Task = "reach",
-                 plans: bool = False) -> ExploreResult:
+                 plans: bool = False, objective: Objective = "cells") -> ExploreResult:
     """:func:`explore` as ``mazebot explore`` and :func:`mazebot.explore` report it: every
     plan made kept only with ``plans`` (there is one per move)."""
-    result = explore(true, planner, sensing=sensing, max_moves=max_moves, task=task)
+    result = explore(true, planner, sensing=sensing, max_moves=max_moves, task=task,
+                     objective=objective)
     return result if plans else msgspec.structs.replace(result, plans=[])
 
 
 def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
-            max_moves: int | None = None, strategy: Strategy = "home") -> ExploreResult:
+            max_moves: int | None = None, strategy: Strategy = "home",
+            objective: Objective = "cells") -> ExploreResult:
     """A competition run on the grid: search, prove, return, speed run, one cell per move
     (the robot senses in every phase)."""
     goals = tuple(true.goals)
@@ -197,7 +209,8 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
     limit = max_moves if max_moves is not None else 16 * true.width * true.height + 16
     truth = Grid.from_maze(true, diagonal=True)
     comp = Competition(planner, start=true.start, goals=goals, strategy=strategy,
-                       sight=LIDAR_CELLS if sensing == "lidar" and strategy == "home" else 0)
+                       sight=LIDAR_CELLS if sensing == "lidar" and strategy == "home" else 0,
+                       objective=objective)
     cell = true.start
     sense(true, known, cell, sensing)
     traversed = [cell]
@@ -233,13 +246,16 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
     model = {p: round(path_s(driven[p], LIMITS), 3) for p in PHASES}
     home = driven["return"][-2:] if len(driven["return"]) >= 2 else []
     yaw0 = math.atan2(home[1][1] - home[0][1], home[1][0] - home[0][0]) if home else None
-    # The proof and the optimum are on 4-moves whatever the planner's moves.
+    # The cells proof and optimum are on 4-moves whatever the planner's moves; the time
+    # proof on the speed run's moves.
+    proven = (comp.proof.proven if objective == "time" and comp.proof is not None else
+              prove_state(known, true.start, goals).proven)
     return _result(true, known, planner, sensing, status, traversed, plans, diagonal=False,
-                   task="competition", proven=prove_state(known, true.start, goals).proven,
+                   task="competition", proven=proven,
                    speed_path=sp, speed_moves=max(len(sp) - 1, 0),
                    speed_distance_cells=round(path_cost(sp), 6) if sp else 0.0,
                    phases={p: {"moves": n, "model_s": model[p]} for p, n in moves.items()},
-                   objective="cells",
+                   objective=objective,
                    speed_run_model_s=round(path_s(sp, LIMITS, yaw0_rad=yaw0), 3) if sp else 0.0,
                    search_model_s=round(sum(model[p] for p in PHASES[:3]), 3),
                    optimal_model_s=round(fastest(true, true.start, goals, LIMITS,
@@ -314,7 +330,7 @@ def main(args: argparse.Namespace) -> int:
     check_explore_size(maze, max_side=args.max_size, source=f"--maze {maze.source}")
     planner = make_planner(args.planner, diagonal=args.diagonal)
     result = explore_maze(maze, planner, sensing=args.sensing, max_moves=args.max_moves,
-                          task=args.task, plans=args.plans)
+                          task=args.task, plans=args.plans, objective=args.objective)
     if args.json:
         # The result as mazebot.explore() returns it, field for field.
         print(msgspec.json.encode(result).decode())
@@ -340,6 +356,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=TASKS, default="reach",
                    help="reach: stop at the goal (default); competition: search, prove the "
                         "shortest path, return to the start, speed run")
+    p.add_argument("--objective", choices=OBJECTIVES, default="cells",
+                   help="competition: prove and drive the path of fewest cells (default) or "
+                        "the fastest one in the time model (docs/planners.md)")
     p.add_argument("--sensing", choices=SENSING_MODES, default="cell",
                    help="cell: the walls of the robot's cell (the seed's, default); lidar: "
                         "also those a LIDAR sees down open corridors, 3 cells")

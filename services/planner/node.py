@@ -37,7 +37,7 @@ from mazebot.common.service import (
 )
 from mazebot.common.threadctx import ThreadContext
 
-from .competition import TASKS, Competition, Task
+from .competition import OBJECTIVES, TASKS, Competition, Objective, Task
 from .registry import PLANNERS, make_planner
 from .tracker import Tracker
 
@@ -61,6 +61,8 @@ class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     task: Task = "reach"
     #: speed run: a segment's end is reached within this distance (m) of its centre.
     corner_tol_m: float = 0.05
+    #: competition: prove and drive the fewest "cells" or the fastest in "time".
+    objective: Objective = "cells"
 
 
 class PlannerService(ServiceCore):
@@ -72,8 +74,8 @@ class PlannerService(ServiceCore):
         self.cfg = cfg
         self.maze = maze
         self.planner = make_planner(cfg.planner, diagonal=cfg.diagonal)
-        mission = Competition(self.planner, start=maze.start, goals=maze.goals) \
-            if cfg.task == "competition" else None
+        mission = Competition(self.planner, start=maze.start, goals=maze.goals,
+                              objective=cfg.objective) if cfg.task == "competition" else None
         self.tracker = Tracker(maze, self.planner, arrive_tol_m=cfg.arrive_tol_m,
                                mission=mission, corner_tol_m=cfg.corner_tol_m)
         self.last_map: WallMap | None = None
@@ -145,6 +147,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--arrive-tol-m", type=float, default=None)
     p.add_argument("--task", choices=TASKS, default=None,
                    help="reach: stop at the goal; competition: search, prove, return, speed run")
+    p.add_argument("--objective", choices=OBJECTIVES, default=None,
+                   help="competition: prove and drive the fewest cells or the fastest path "
+                        "in the time model")
     add_mode_args(p)
     add_bus_args(p)
     return p
@@ -157,7 +162,8 @@ def load(path: Path | None = None, **changes: Any) -> PlannerConfig:
 
 def _run(args: argparse.Namespace) -> int:
     cfg = load(args.config, maze=args.maze, planner=args.planner, diagonal=args.diagonal,
-               arrive_tol_m=args.arrive_tol_m, lockstep=lockstep_flag(args), task=args.task)
+               arrive_tol_m=args.arrive_tol_m, lockstep=lockstep_flag(args), task=args.task,
+               objective=args.objective)
     return main(cfg, bus_config(args), stop=StopFlag().install())
 
 
@@ -166,7 +172,7 @@ def node(ctx: ThreadContext) -> Node:
     maze's geometry (its walls come from obstacles)."""
     stack = ctx.stack
     cfg = load(ctx.config_path(), planner=stack.planner, diagonal=stack.diagonal,
-               lockstep=stack.mode == "lockstep", task=stack.task)
+               lockstep=stack.mode == "lockstep", task=stack.task, objective=stack.objective)
     return Node(PlannerService(cfg, ctx.maze), ctx.bus(), lockstep=cfg.lockstep,
                 announce=False, fetch_timeout_s=cfg.fetch_map_timeout_s)
 
