@@ -17,6 +17,8 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "planner": ("mazebot.bench.planner", "cli", "planners on generated mazes"),
     "explorer_speed": ("mazebot.bench.explorer_speed", "main",
                        "grid competition runs per second in one process (a sweep's unit)"),
+    "sweep": ("mazebot.bench.sweep", "main",
+              "the sweep engine: runs/s per job, --jobs 2 and Dask against one job, physics"),
     "stack": ("mazebot.bench.stack", "cli",
               "the whole stack through the real processes: real-time factor"),
     "view": ("mazebot.bench.view", "cli",

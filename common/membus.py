@@ -52,6 +52,9 @@ class MemoryRouter:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._subs: list[tuple[int, str, RawCallback]] = []
+        # key -> the callbacks of the subscriptions matching it: every tick puts the same
+        # few keys, and matching each against every expression was a good part of a tick.
+        self._routes: dict[str, list[RawCallback]] = {}
         self._queryables: list[tuple[int, str, Callable[[], msgspec.Struct | None]]] = []
         self._tokens: dict[str, int] = {}
         self._alive_changed = threading.Condition(self._lock)
@@ -65,7 +68,10 @@ class MemoryRouter:
 
     def put(self, key: str, data: bytes) -> None:
         with self._lock:
-            subs = [cb for _, expr, cb in self._subs if key_matches(expr, key)]
+            subs = self._routes.get(key)
+            if subs is None:
+                subs = self._routes[key] = [cb for _, expr, cb in self._subs
+                                            if key_matches(expr, key)]
             self.puts += 1
         stamp = time.time_ns()
         for cb in subs:
@@ -78,6 +84,7 @@ class MemoryRouter:
     def subscribe(self, owner: int, expr: str, cb: RawCallback) -> None:
         with self._lock:
             self._subs.append((owner, expr, cb))
+            self._routes.clear()
 
     def serve(self, owner: int, key: str, supplier: Callable[[], msgspec.Struct | None]
               ) -> None:
@@ -121,6 +128,7 @@ class MemoryRouter:
         """Everything a closed session declared goes away, its liveliness tokens too."""
         with self._alive_changed:
             self._subs = [s for s in self._subs if s[0] != owner]
+            self._routes.clear()
             self._queryables = [q for q in self._queryables if q[0] != owner]
             self._tokens = {k: o for k, o in self._tokens.items() if o != owner}
             self._alive_changed.notify_all()

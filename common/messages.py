@@ -72,9 +72,14 @@ class LaserScan(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     def __post_init__(self) -> None:
         _finite("scan limits", self.angle_min_rad, self.angle_increment_rad,
                 self.range_min_m, self.range_max_m)
-        for r in self.ranges_m:
-            if not math.isfinite(r) or r < 0.0:
-                raise ValueError(f"scan ranges must be finite and >= 0, got {r!r}")
+        ranges = self.ranges_m
+        # Every scan is checked where it is made and where it is decoded: one sum and one
+        # min over the ranges (a nan or an inf makes the sum so), the slow loop only to
+        # name a bad value.
+        if ranges and (not math.isfinite(sum(ranges)) or min(ranges) < 0.0):
+            for r in ranges:
+                if not math.isfinite(r) or r < 0.0:
+                    raise ValueError(f"scan ranges must be finite and >= 0, got {r!r}")
 
     def angles_rad(self) -> list[float]:
         n = len(self.ranges_m)

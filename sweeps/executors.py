@@ -187,7 +187,10 @@ def _crashed(run: RunSpec, executor: str, why: str = "") -> Row:
     """The failed row of a run whose worker died under it."""
     return _failed_row(run, executor, why or f"the worker process died {MAX_CRASHES} times "
                                              "while this run was in flight (a crash in "
-                                             "native code?)")
+                                             "native code; or, from a script, a call of "
+                                             "mazebot.sweep not under if __name__ == "
+                                             "\"__main__\":, which every worker runs "
+                                             "again)")
 
 
 def _failed_row(run: RunSpec, executor: str, error: str) -> Row:

@@ -14,15 +14,16 @@ from typing import Any, Literal
 
 import msgspec
 
+from mazebot.common.maze import Maze
 from mazebot.services.planner.competition import Task
 
-from .spec import Level, RunSpec
+from .spec import Level, MazeRef, RunSpec
 
 Status = Literal["ok", "failed"]
 
 #: The fields that say how and where a run went, not what it did: two executors give rows
 #: equal but for these.
-TIMING_FIELDS = ("wall_s", "realtime_factor", "executor", "host")
+TIMING_FIELDS = ("wall_s", "realtime_factor", "stepping_factor", "executor", "host")
 
 
 class Row(msgspec.Struct, frozen=True, kw_only=True):
@@ -88,7 +89,7 @@ class Row(msgspec.Struct, frozen=True, kw_only=True):
     head_on: int | None = None
     robot_contacts: int | None = None
     conflicts: int | None = None
-    #: physics with a record mode: the run's folder
+    #: physics with a record mode: the run's folder, in the sweep's folder (``runs/...``)
     out: str = ""
     # --- how it went (TIMING_FIELDS) -------------------------------------------------------
     mazebot_version: str
@@ -97,6 +98,9 @@ class Row(msgspec.Struct, frozen=True, kw_only=True):
     host: str = ""
     wall_s: float = 0.0
     realtime_factor: float | None = None
+    #: physics: simulated seconds per wall second while the simulator stepped (start-up
+    #: left out), to compare with ``mazebot bench sim``'s
+    stepping_factor: float | None = None
 
     def comparable(self) -> dict[str, Any]:
         """The row without its timing fields: equal for the same key on any executor."""
@@ -126,14 +130,28 @@ def provenance() -> tuple[str, str]:
     return __version__, head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-def run_one(run: RunSpec, *, executor: str = "") -> Row:
-    """Run ``run`` and return its row (a failed one for anything the run raised)."""
+@functools.cache
+def _distribution(planner: str) -> tuple[str, str]:
+    """:func:`planner_distribution`, once per planner and process (it reads every installed
+    distribution's entry points)."""
     from mazebot.services.planner.registry import planner_distribution
 
+    return planner_distribution(planner)
+
+
+@functools.lru_cache(maxsize=8)
+def _maze(ref: MazeRef) -> Maze:
+    """The run's maze, made once for the runs of one maze that follow each other on a
+    worker (the run list goes maze by maze: every planner and setting of one maze)."""
+    return ref.load()
+
+
+def run_one(run: RunSpec, *, executor: str = "") -> Row:
+    """Run ``run`` and return its row (a failed one for anything the run raised)."""
     t0 = time.perf_counter()
     version, commit = provenance()
     m = run.maze
-    dist, dist_version = planner_distribution(run.planner)
+    dist, dist_version = _distribution(run.planner)
     base: dict[str, Any] = dict(
         key=run.key, maze=m.name, maze_path=m.path, maze_sha256=m.sha256, maze_seed=m.seed,
         maze_braid=m.braid, width=m.width, height=m.height, planner=run.planner,
@@ -144,7 +162,7 @@ def run_one(run: RunSpec, *, executor: str = "") -> Row:
         executor=executor, host=platform.node())
     maze = None
     try:
-        maze = m.load()
+        maze = _maze(m)
         figures = _grid(run, maze) if run.level == "grid" else _physics(run, maze)
     except Exception as e:  # noqa: BLE001 - whatever the run raised is its row's error
         return Row(status="failed", error=error_text(e),
@@ -228,7 +246,12 @@ def _physics(run: RunSpec, maze: Any) -> dict[str, Any]:
     out: dict[str, Any] = dict(outcome=r.outcome, reached=r.reached, moves=r.moves,
                                optimal_moves=r.optimal_moves,
                                sim_time_s=round(r.sim_time_s, 3), collisions=r.collisions,
-                               realtime_factor=round(r.realtime_factor, 3), out=r.out)
+                               realtime_factor=round(r.realtime_factor, 3),
+                               # where in the sweep folder (the same on every executor)
+                               out=str(Path(r.out).relative_to(Path(run.out).parents[1]))
+                               if r.out and run.out else "",
+                               stepping_factor=(round(r.sim_time_s / r.stepping_wall_s, 3)
+                                                if r.stepping_wall_s > 0 else None))
     if run.task == "competition":
         phases = r.phases or {}
         out.update(proven=r.proven, speed_run_s=r.speed_run_s, objective=r.objective,
