@@ -30,6 +30,31 @@ RUNS_PER_S_FLOOR = 25.0
 STEPPING_FLOOR = 0.7
 
 
+def _spin(n: int) -> int:
+    s = 0
+    for i in range(n):
+        s += i * i % 7
+    return s
+
+
+def machine_scaling(n: int = 4_000_000) -> float:
+    """This machine's own speed-up of pure-Python work in 2 processes over 1: the ceiling
+    of any ``--jobs 2`` figure here (a VM's two CPUs rarely give 2x)."""
+    import multiprocessing
+    import time
+
+    t = time.perf_counter()
+    _spin(n)
+    _spin(n)
+    one = time.perf_counter() - t
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(_spin, [1000, 1000])  # started before the clock
+        t = time.perf_counter()
+        pool.map(_spin, [n, n])
+        two = time.perf_counter() - t
+    return one / two
+
+
 def _same(a: Any, b: Any) -> bool:
     return [r.comparable() for r in a.rows] == [r.comparable() for r in b.rows]
 
@@ -117,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster")
     a = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="mazebot-bench-sweep-") as scratch:
+        print(f"machine: pure-Python work in 2 processes runs {machine_scaling():.2f}x one "
+              "(the ceiling of a --jobs 2 figure here)", flush=True)
         lines, fails = grid(Path(scratch), a.seeds, dask=not a.no_dask)
         print("\n".join(lines), flush=True)
         if a.physics_runs > 0:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
 from collections.abc import Generator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -22,6 +23,9 @@ from .spec import RunSpec
 
 #: Runs handed to each worker ahead of the one it is doing.
 AHEAD = 2
+#: The most runs in one task of a local pool, and of a Dask cluster.
+POOL_BATCH = 4
+DASK_BATCH = 8
 #: A run that was in flight when this many worker processes died is given up as failed.
 MAX_CRASHES = 2
 
@@ -62,9 +66,26 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def start_method() -> str:
+    """How worker processes start: ``fork`` when this process runs one thread (a worker is
+    ready at once, with the explorer already imported: on 200 grid runs of 25 ms, a
+    ``spawn`` worker's second of start-up is a fifth of the sweep), ``spawn`` otherwise (a
+    fork copies other threads' locks as they are, which can hang the child)."""
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
+def preload() -> None:
+    """Import what a grid run needs before workers fork from this process."""
+    import mazebot.services.planner.explore  # noqa: F401
+    import mazebot.services.planner.fleet  # noqa: F401
+    import mazebot.services.planner.registry  # noqa: F401
+
+
 class ProcessPool:
-    """``jobs`` worker processes on this machine (``--jobs N``), started with ``spawn``: a
-    fresh interpreter each, so nothing of the parent (threads, open sessions) is inherited.
+    """``jobs`` worker processes on this machine (``--jobs N``), forked or spawned
+    (:func:`start_method`).
     A worker that dies (a segfault in a plugin) is replaced; the runs it may have held are
     retried, and one that was in flight at :data:`MAX_CRASHES` deaths is a failed row."""
 
@@ -76,31 +97,37 @@ class ProcessPool:
         self._stopped = False
 
     def _pool(self) -> ProcessPoolExecutor:
+        method = start_method()
+        if method == "fork":
+            preload()
         return ProcessPoolExecutor(max_workers=self.jobs, initializer=_worker_init,
-                                   mp_context=multiprocessing.get_context("spawn"))
+                                   mp_context=multiprocessing.get_context(method))
 
     def rows(self, runs: Sequence[RunSpec]) -> Generator[Row, None, None]:
-        todo = list(reversed(runs))
+        # A few runs per task when there are many (fewer wake-ups of this process, which
+        # shares the CPUs with the workers), one when they are few (an even spread).
+        size = max(1, min(POOL_BATCH, len(runs) // (self.jobs * 8)))
+        todo = [list(runs[i:i + size]) for i in range(0, len(runs), size)][::-1]
         crashes: dict[str, int] = {}
         pool = self._pool()
-        pending: dict[Future[Row], RunSpec] = {}
+        pending: dict[Future[list[Row]], list[RunSpec]] = {}
         try:
             while (todo and not self._stopped) or pending:
                 while todo and not self._stopped and len(pending) < self.jobs * (AHEAD + 1):
-                    run = todo.pop()
-                    pending[pool.submit(run_one, run, executor=self.name)] = run
+                    batch = todo.pop()
+                    pending[pool.submit(run_batch, batch, executor=self.name)] = batch
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 broken: list[RunSpec] = []
                 for fut in done:
-                    run = pending.pop(fut)
+                    batch = pending.pop(fut)
                     try:
-                        yield fut.result()
+                        yield from fut.result()
                     except BrokenProcessPool:
-                        broken.append(run)
+                        broken += batch
                 if broken:
                     # Every run still in the dead pool is lost with it: retry them in a new
-                    # one, except those already caught in as many deaths.
-                    broken += list(pending.values())
+                    # one, one run a task, except those already caught in as many deaths.
+                    broken += [run for b in pending.values() for run in b]
                     pending.clear()
                     pool.shutdown(wait=True, cancel_futures=True)
                     pool = self._pool()
@@ -109,7 +136,7 @@ class ProcessPool:
                         if crashes[run.key] >= MAX_CRASHES:
                             yield _crashed(run, self.name)
                         else:
-                            todo.append(run)
+                            todo.append([run])
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
@@ -152,27 +179,35 @@ class DaskCluster:
     def rows(self, runs: Sequence[RunSpec]) -> Generator[Row, None, None]:
         from distributed import as_completed
 
-        todo = list(reversed(runs))
-        window = self.workers() * (AHEAD + 1)
-        futures: dict[Any, RunSpec] = {}
-        while todo and len(futures) < window:
-            run = todo.pop()
-            futures[self.client.submit(run_one, run, executor=self.name, pure=False)] = run
-        if not futures:
+        # A task per few runs: a grid run takes tens of milliseconds, and the scheduler's
+        # work per task (on this host, beside the workers on a small cluster) is not free.
+        workers = self.workers()
+        size = max(1, min(DASK_BATCH, len(runs) // (workers * 4)))
+        batches = [list(runs[i:i + size]) for i in range(0, len(runs), size)]
+        todo = list(reversed(batches))
+        window = workers * (AHEAD + 1)
+        futures: dict[Any, list[RunSpec]] = {}
+
+        def submit() -> Any:
+            batch = todo.pop()
+            fut = self.client.submit(run_batch, batch, executor=self.name, pure=False)
+            futures[fut] = batch
+            return fut
+
+        first = [submit() for _ in range(min(window, len(todo)))]
+        if not first:
             return
-        ac = as_completed(list(futures), loop=self.client.loop)
+        ac = as_completed(first, loop=self.client.loop)
         try:
             for fut in ac:
-                run = futures.pop(fut)
+                batch = futures.pop(fut)
                 try:
-                    yield fut.result()
+                    rows = fut.result()
                 except Exception as e:  # noqa: BLE001 - a worker lost, KilledWorker, ...
-                    yield _crashed(run, self.name, error_text(e))
+                    rows = [_crashed(run, self.name, error_text(e)) for run in batch]
+                yield from rows
                 if todo and not self._stopped:
-                    nxt = todo.pop()
-                    f2 = self.client.submit(run_one, nxt, executor=self.name, pure=False)
-                    futures[f2] = nxt
-                    ac.add(f2)
+                    ac.add(submit())
         finally:
             for fut in futures:
                 fut.cancel()
@@ -181,6 +216,11 @@ class DaskCluster:
 
     def stop(self) -> None:
         self._stopped = True
+
+
+def run_batch(runs: list[RunSpec], *, executor: str) -> list[Row]:
+    """Several runs in one task, in order."""
+    return [run_one(run, executor=executor) for run in runs]
 
 
 def _crashed(run: RunSpec, executor: str, why: str = "") -> Row:

@@ -29,6 +29,8 @@ class Progress:
         if self.mode == "bar":
             from tqdm import tqdm
 
+            # No monitor thread: worker processes fork from this one (executors).
+            tqdm.monitor_interval = 0
             self._bar = tqdm(total=total, initial=done, file=self.stream, unit="run",
                              dynamic_ncols=True, smoothing=0.1)
 
