@@ -257,8 +257,9 @@ def test_a_physics_sweep_keeps_summaries_and_fails_one_row_for_a_broken_planner(
     ok, bad = result.rows
     assert (ok.status, ok.outcome, ok.moves, ok.optimal_moves) == ("ok", "reached", 30, 18)
     assert ok.sim_time_s and ok.collisions == 0 and ok.realtime_factor, ok
-    summary = Path(ok.out) / "summary.json"
-    assert summary.is_file() and not (Path(ok.out) / "run.mcap").exists()
+    assert ok.out.startswith("runs/"), "a run's folder is named within the sweep's"
+    summary = Path(result.folder) / ok.out / "summary.json"
+    assert summary.is_file() and not (summary.parent / "run.mcap").exists()
     assert mazebot.read_summary(summary).moves == 30
     assert bad.status == "failed" and "ZeroDivisionError: the broken planner divides by " \
         "zero" in bad.error, bad.error

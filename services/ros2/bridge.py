@@ -290,6 +290,7 @@ class _RobotChoices:
     #: None: the planner's config decides (a robot takes no flags for them).
     diagonal: bool | None = None
     task: str | None = None
+    objective: str | None = None
     mode: str = "realtime"
 
 
