@@ -57,25 +57,24 @@ class ModelLimits(msgspec.Struct, frozen=True, kw_only=True):
         return self.max_linear_mps ** 2 / self.max_linear_accel_mps2
 
 
+def _trapezoid_s(distance: float, top: float, accel: float) -> float:
+    """Seconds to cover ``distance`` from rest to rest at most ``top`` fast, speeding up and
+    slowing down at ``accel``: a trapezoid, or a triangle when the top is not reached."""
+    if distance <= 0:
+        return 0.0
+    if distance >= top * top / accel:
+        return distance / top + top / accel
+    return 2.0 * math.sqrt(distance / accel)
+
+
 def segment_s(length_m: float, lim: ModelLimits) -> float:
     """Seconds to drive ``length_m`` from standstill to standstill."""
-    v, a = lim.max_linear_mps, lim.max_linear_accel_mps2
-    if length_m <= 0:
-        return 0.0
-    if length_m >= v * v / a:
-        return length_m / v + v / a
-    return 2.0 * math.sqrt(length_m / a)
+    return _trapezoid_s(length_m, lim.max_linear_mps, lim.max_linear_accel_mps2)
 
 
 def turn_s(angle_rad: float, lim: ModelLimits) -> float:
     """Seconds to turn in place by ``angle_rad`` (its size)."""
-    w, alpha = lim.max_angular_radps, lim.max_angular_accel_radps2
-    theta = abs(angle_rad)
-    if theta <= 0:
-        return 0.0
-    if theta >= w * w / alpha:
-        return theta / w + w / alpha
-    return 2.0 * math.sqrt(theta / alpha)
+    return _trapezoid_s(abs(angle_rad), lim.max_angular_radps, lim.max_angular_accel_radps2)
 
 
 def _turn_between(h0: float, h1: float) -> float:

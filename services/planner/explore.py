@@ -336,11 +336,18 @@ def main(args: argparse.Namespace) -> int:
         print(msgspec.json.encode(result).decode())
     else:
         print(report(result))
-    if result.optimal_moves is None:
+    return exit_code(maze, unreachable=result.optimal_moves is None, done=result.reached,
+                     why=f"goal not reached ({result.status})")
+
+
+def exit_code(maze: Maze, *, unreachable: bool, done: bool, why: str) -> int:
+    """``mazebot explore``'s exit: 1 with the one line for an unreachable goal (every
+    command's, docs/lifecycle.md), 1 with ``why`` when the task was not done, else 0."""
+    if unreachable:
         print(no_path_line("explore", maze.source or maze.name), file=sys.stderr)
         return 1
-    if not result.reached:
-        print(f"mazebot explore: goal not reached ({result.status})", file=sys.stderr)
+    if not done:
+        print(f"mazebot explore: {why}", file=sys.stderr)
         return 1
     return 0
 

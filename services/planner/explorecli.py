@@ -9,7 +9,7 @@ import sys
 import msgspec
 
 from mazebot.common.errors import ConfigError, MazebotError
-from mazebot.common.mazeio import load_maze, maze_file, no_path_line
+from mazebot.common.mazeio import load_maze, maze_file
 
 from . import explore as single
 from .explore import PlannerFailed, check_explore_size
@@ -76,13 +76,9 @@ def fleet_main(args: argparse.Namespace) -> int:
     result = explore_fleet(maze, planners, sensing=args.sensing, task=args.task,
                            starts=starts)
     print(msgspec.json.encode(result).decode() if args.json else fleet_report(result))
-    if result.optimal_moves is None and args.task != "map":
-        print(no_path_line("explore", maze.source or maze.name), file=sys.stderr)
-        return 1
-    if not result.done:
-        print(f"mazebot explore: task not done ({result.status})", file=sys.stderr)
-        return 1
-    return 0
+    return single.exit_code(maze, unreachable=result.optimal_moves is None and
+                            args.task != "map", done=result.done,
+                            why=f"task not done ({result.status})")
 
 
 def cli(argv: list[str] | None = None) -> int:
