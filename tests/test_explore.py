@@ -14,7 +14,8 @@ from mazebot.common.grid import DIRECTION_ORDER, edge_index
 from mazebot.common.maze import Maze
 from mazebot.common.mazeio import save_maze
 from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell
-from mazebot.services.planner.explore import cli, sense
+from mazebot.services.planner.explore import sense
+from mazebot.services.planner.explorecli import cli
 from tests.helpers import ROOT, mazebot_cmd, python_env
 from tests.test_planner import SEED_SHORTEST, SEED_TRAVERSAL, walled_goal_maze
 

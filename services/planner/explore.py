@@ -382,14 +382,3 @@ def parser() -> argparse.ArgumentParser:
                    help="with --json, also every plan made (one per move)")
     return p
 
-
-def cli(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    try:
-        return main(args)
-    except PlannerFailed as e:  # a bug in the planner, not bad input: the run failed
-        print(f"mazebot explore: {e}", file=sys.stderr)
-        return 1
-    except MazebotError as e:
-        print(f"mazebot explore: error: {e}", file=sys.stderr)
-        return 2
