@@ -164,3 +164,27 @@ def test_closed_loop_matches_the_explorer_on_a_generated_maze(name: str) -> None
 def test_closed_loop_with_diagonal_moves_reaches_the_goal() -> None:
     traversal, status = closed_loop(load_maze(), "astar", diagonal=True)
     assert status == "reached" and traversal[-1] == (4, 4)
+
+
+@pytest.mark.parametrize("objective", ["cells", "time"])
+def test_with_the_time_objective_a_known_straight_is_driven_to_its_end(objective: str) -> None:
+    """The waypoint is the far end of the straight over known-open edges (the robot does
+    not slow at each centre); with the cells objective, the next cell as ever. Arrivals
+    still come cell by cell."""
+    from mazebot.common.mazeio import parse_ascii
+    from mazebot.services.planner.competition import Competition
+
+    true = parse_ascii("o---o---o---o---o---o\n| S               G |\no---o---o---o---o---o\n")
+    planner = make_planner("dstar")
+    mission = Competition(planner, start=true.start, goals=true.goals,
+                          objective=objective)  # type: ignore[arg-type]
+    t = Tracker(true, planner, mission=mission)
+    t.update_map(sensed(true, true.unknown_copy(), list(true.cells()), 1))
+    at = t.step(odom(0, 0.5, 0.5)).plan  # on the start cell's centre
+    far = (4.5, 0.5) if objective == "time" else (1.5, 0.5)
+    assert (at.next_x_m, at.next_y_m) == far, at
+    passing = t.step(odom(1, 1.2, 0.5)).plan  # in the next cell, short of its centre
+    assert (passing.next_x_m, passing.next_y_m) == (far if objective == "time" else
+                                                   (1.5, 0.5)), passing
+    through = t.step(odom(2, 1.52, 0.51)).plan
+    assert through.arrived == (1, 0), "the centre passed is an arrival"

@@ -30,8 +30,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from mazebot.common import grid as G
 from mazebot.common.maze import Maze
-from mazebot.common.messages import Cell, Event, Odometry, Plan, PlanStatus, WallMap
+from mazebot.common.messages import OPEN, Cell, Event, Odometry, Plan, PlanStatus, WallMap
 
 from .base import Planner
 from .competition import Competition, segments
@@ -195,7 +196,12 @@ class Tracker:
                                     "walled off; stopping")
         else:
             self._no_path_announced = False
-            if self._centre_reached and len(path) > 1:
+            far = self._known_straight(path) if m.objective == "time" else None
+            if far is not None:
+                waypoint = self.known.cell_center(far)
+                if len(path) > 1:
+                    self._committed = path[1]
+            elif self._centre_reached and len(path) > 1:
                 self._committed = path[1]
                 waypoint = self.known.cell_center(path[1])
         plan = Plan(stamp_ns=stamp, status=status, path=list(path or []),
@@ -204,6 +210,31 @@ class Tracker:
                     diagonal=self.planner.diagonal, arrived=self.arrived or cell, phase=m.phase,
                     from_x_m=cx, from_y_m=cy)
         return TickOutput(plan, events)
+
+    def _known_straight(self, path: list[Cell]) -> Cell | None:
+        """With the time objective, off the speed run: the far end of the straight ahead
+        over known-open edges, when the robot is already driving along it (it came into
+        its cell from the cell behind, or has reached its cell's centre), so it drives
+        through the cells' centres at full speed instead of slowing at each; None when the
+        next move turns, or crosses an edge not known open (then cell by cell as ever).
+        The robot still passes each centre within the arrival tolerance: arrivals, sensing
+        and replanning happen per cell as before."""
+        if len(path) < 2:
+            return None
+        d = (path[1][0] - path[0][0], path[1][1] - path[0][1])
+        if abs(d[0]) + abs(d[1]) != 1:
+            return None
+        came = self.arrived
+        behind = (path[0][0] - d[0], path[0][1] - d[1])
+        if not self._centre_reached and came != behind:
+            return None
+        end = path[0]
+        for a, b in zip(path, path[1:], strict=False):
+            if (b[0] - a[0], b[1] - a[1]) != d or \
+                    self.known.wall(a, G.direction_of(a, b)) != OPEN:
+                break
+            end = b
+        return end if end != path[0] else None
 
     def _speed_step(self, odom: Odometry, stamp: int, cell: Cell, changes: int) -> TickOutput:
         m = self.mission
