@@ -4,6 +4,7 @@ Dask cluster; a folder of results (docs/sweeps.md)."""
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from mazebot.common.sensing import SENSING_MODES
 from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES
 from mazebot.services.planner.fleet import FLEET_TASKS, MAX_ROBOTS
 
+from .progress import PROGRESS_MODES
 from .spec import LEVELS, STRATEGIES, SweepSpec, parse_seeds, parse_size
 
 
@@ -94,10 +96,14 @@ def parser() -> argparse.ArgumentParser:
                      help="finish the sweep in --out: skip the runs its results.jsonl has")
     how.add_argument("--fail-fast", action="store_true",
                      help="stop at the first failed run and exit 1")
-    how.add_argument("--progress", choices=["auto", "bar", "lines", "quiet"], default="auto",
+    how.add_argument("--progress", choices=PROGRESS_MODES, default="auto",
                      help="a bar on a terminal, lines every 5 s otherwise (auto)")
     how.add_argument("--no-figure", action="store_true", help="no moves.png")
     return p
+
+
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def parse_size_arg(text: str) -> tuple[int, int]:
@@ -118,6 +124,13 @@ def cli(argv: list[str] | None = None) -> int:
     from .engine import run_sweep
 
     a = parser().parse_args(argv)
+    if a.resume and a.out is None:
+        print("mazebot sweep: error: --resume needs --out (the folder of the sweep to "
+              "finish)", file=sys.stderr)
+        return 2
+    # SIGTERM (timeout, a batch scheduler, a supervisor) stops as Ctrl-C does: the rows so
+    # far, the tables, exit 130.
+    signal.signal(signal.SIGTERM, _interrupt)
     diagonal = {"no": [False], "yes": [True], "both": [False, True]}[a.diagonal]
     spec = SweepSpec(mazes=a.mazes, generate=a.generate, seeds=a.seeds, braid=a.braid,
                      planners=a.planners, sensing=a.sensing, tasks=a.task, diagonal=diagonal,

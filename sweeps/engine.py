@@ -12,9 +12,11 @@ from typing import Any
 
 import msgspec
 
+from mazebot.common.errors import ConfigError
+
 from . import results as R
 from .executors import Executor, make_executor
-from .progress import Progress
+from .progress import PROGRESS_MODES, Progress
 from .runner import Row, provenance
 from .spec import MazeRef, SweepSpec, maze_refs, run_list
 
@@ -59,6 +61,8 @@ def run_sweep(spec: SweepSpec, *, out: Path | None = None, jobs: int | None = No
     from mazebot.services.planner.registry import planner_distribution
 
     t0 = time.perf_counter()
+    if progress not in PROGRESS_MODES:
+        raise ConfigError(f"--progress: {progress!r} is not one of {', '.join(PROGRESS_MODES)}")
     refs = maze_refs(spec)  # every input checked before a folder is made
     folder = out if out is not None else default_folder()
     runs = run_list(spec, folder=folder.resolve(), mazes=refs)

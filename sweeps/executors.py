@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 import threading
 from collections.abc import Generator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -26,7 +27,8 @@ AHEAD = 2
 #: The most runs in one task of a local pool, and of a Dask cluster.
 POOL_BATCH = 4
 DASK_BATCH = 8
-#: A run that was in flight when this many worker processes died is given up as failed.
+#: (Kept for the message) a run is given up when the worker died under it twice: once
+#: among others, once alone.
 MAX_CRASHES = 2
 
 
@@ -58,12 +60,21 @@ class InProcess:
         self._stopped = True
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int) -> None:
     # The parent handles Ctrl-C (it stops handing out runs and ends the pool); a worker
     # interrupted mid-run would only leave a half-done run behind.
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A worker ends with its parent, however that ends (SIGKILL included): a forked worker
+    # holds copies of the pool's pipes, so it would never read their end and wait forever.
+    if sys.platform == "linux":
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    if os.getppid() != parent:  # it died before the line above took effect
+        os._exit(1)
 
 
 def start_method() -> str:
@@ -86,8 +97,9 @@ def preload() -> None:
 class ProcessPool:
     """``jobs`` worker processes on this machine (``--jobs N``), forked or spawned
     (:func:`start_method`).
-    A worker that dies (a segfault in a plugin) is replaced; the runs it may have held are
-    retried, and one that was in flight at :data:`MAX_CRASHES` deaths is a failed row."""
+    A worker that dies (a segfault in a plugin) is replaced; the runs the dead pool held are
+    run again one at a time, alone in the pool, and a run whose worker dies then is a failed
+    row (the others, which only shared a pool with it, are not)."""
 
     def __init__(self, jobs: int) -> None:
         if jobs < 1:
@@ -101,6 +113,7 @@ class ProcessPool:
         if method == "fork":
             preload()
         return ProcessPoolExecutor(max_workers=self.jobs, initializer=_worker_init,
+                                   initargs=(os.getpid(),),
                                    mp_context=multiprocessing.get_context(method))
 
     def rows(self, runs: Sequence[RunSpec]) -> Generator[Row, None, None]:
@@ -108,14 +121,26 @@ class ProcessPool:
         # shares the CPUs with the workers), one when they are few (an even spread).
         size = max(1, min(POOL_BATCH, len(runs) // (self.jobs * 8)))
         todo = [list(runs[i:i + size]) for i in range(0, len(runs), size)][::-1]
+        # Runs that were in a pool when a worker died, to run again one at a time (alone
+        # in the pool: a death then is that run's own).
+        suspects: list[RunSpec] = []
         crashes: dict[str, int] = {}
         pool = self._pool()
         pending: dict[Future[list[Row]], list[RunSpec]] = {}
         try:
-            while (todo and not self._stopped) or pending:
-                while todo and not self._stopped and len(pending) < self.jobs * (AHEAD + 1):
-                    batch = todo.pop()
+            while ((todo or suspects) and not self._stopped) or pending:
+                while not self._stopped and (suspects or todo):
+                    if suspects:
+                        if pending:
+                            break  # a suspect runs alone
+                        batch = [suspects.pop()]
+                    elif len(pending) < self.jobs * (AHEAD + 1):
+                        batch = todo.pop()
+                    else:
+                        break
                     pending[pool.submit(run_batch, batch, executor=self.name)] = batch
+                    if len(batch) == 1 and batch[0].key in crashes:
+                        break
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 broken: list[RunSpec] = []
                 for fut in done:
@@ -125,18 +150,17 @@ class ProcessPool:
                     except BrokenProcessPool:
                         broken += batch
                 if broken:
-                    # Every run still in the dead pool is lost with it: retry them in a new
-                    # one, one run a task, except those already caught in as many deaths.
+                    alone = len(broken) == 1 and not pending and broken[0].key in crashes
                     broken += [run for b in pending.values() for run in b]
                     pending.clear()
                     pool.shutdown(wait=True, cancel_futures=True)
                     pool = self._pool()
                     for run in broken:
-                        crashes[run.key] = crashes.get(run.key, 0) + 1
-                        if crashes[run.key] >= MAX_CRASHES:
+                        if alone:  # it ran alone: the death was its own
                             yield _crashed(run, self.name)
-                        else:
-                            todo.append([run])
+                            continue
+                        crashes[run.key] = crashes.get(run.key, 0) + 1
+                        suspects.append(run)
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
@@ -166,7 +190,7 @@ class DaskCluster:
             try:
                 self.client = distributed.Client(address, timeout="10s",
                                                  set_as_default=False)
-            except OSError as e:
+            except (OSError, ValueError, TypeError) as e:
                 raise ConfigError(f"--dask: no Dask scheduler answered at {address}: "
                                   f"{e}") from e
             self._own = True

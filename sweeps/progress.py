@@ -7,6 +7,8 @@ import sys
 import time
 from typing import IO, Any
 
+#: How progress is shown: a bar on a terminal else lines, a bar, lines, nothing.
+PROGRESS_MODES = ("auto", "bar", "lines", "quiet")
 #: Seconds between two plain progress lines.
 LINE_EVERY_S = 5.0
 

@@ -11,6 +11,7 @@ exactly once.
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import math
@@ -34,33 +35,35 @@ _decoder = msgspec.json.Decoder(Row)
 
 
 def read_rows(path: Path) -> tuple[list[Row], int]:
-    """The whole rows of a results file and the byte length they take (a partial or
-    unreadable last line, from a killed sweep, is not counted). Raises ConfigError naming
-    the file and line for a bad line before the last."""
-    rows: list[Row] = []
-    good = 0
+    """The whole rows of a results file and the byte length they take (a last line without
+    its newline, from a killed sweep, is not counted). Raises ConfigError naming the file
+    and line for a whole line that is not a row."""
     try:
         f = path.open("rb")
     except FileNotFoundError:
         return [], 0
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from e
-    bad = ""
     with f:
-        for n, line in enumerate(iter(lambda: f.readline(MAX_LINE + 1), b""), start=1):
-            if bad:  # a bad line with more after it: not the mark of a killed sweep
-                raise ConfigError(bad)
-            if not line.endswith(b"\n"):
-                if len(line) > MAX_LINE:
-                    raise ConfigError(f"{path}:{n}: a line longer than {MAX_LINE} bytes: "
-                                      "not a sweep row")
-                break  # the last line, cut short
-            try:
-                rows.append(_decoder.decode(line))
-            except (msgspec.DecodeError, msgspec.ValidationError) as e:
-                bad = f"{path}:{n}: not a sweep row: {e}"
-                continue
-            good += len(line)
+        return _read_rows(f, path)
+
+
+def _read_rows(f: IO[bytes], path: Path) -> tuple[list[Row], int]:
+    rows: list[Row] = []
+    good = 0
+    for n, line in enumerate(iter(lambda: f.readline(MAX_LINE + 1), b""), start=1):
+        if not line.endswith(b"\n"):
+            if len(line) > MAX_LINE:
+                raise ConfigError(f"{path}:{n}: a line longer than {MAX_LINE} bytes: "
+                                  "not a sweep row")
+            break  # the last line, cut short
+        try:
+            rows.append(_decoder.decode(line))
+        except (msgspec.DecodeError, msgspec.ValidationError) as e:
+            # A whole line (it ends with its newline) was written whole: not the cut a
+            # killed sweep leaves, so not for --resume to drop.
+            raise ConfigError(f"{path}:{n}: not a sweep row: {e}") from e
+        good += len(line)
     return rows, good
 
 
@@ -76,12 +79,32 @@ class Results:
         """Start writing; with ``resume`` the rows already there (a partial last line is
         cut off), else an existing results file is an error (the caller asks for --resume
         or a new folder)."""
-        self.folder.mkdir(parents=True, exist_ok=True)
-        rows, good = read_rows(self.path) if resume else ([], 0)
-        if not resume and self.path.exists() and self.path.stat().st_size:
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            self._file = self.path.open("r+b" if self.path.exists() else "w+b")
+        except OSError as e:
+            raise ConfigError(f"--out {self.folder}: {e.strerror or e}") from e
+        try:
+            # One sweep per folder: a second one (a --resume started beside a live sweep)
+            # would cut the other's last line. A POSIX record lock, which belongs to this
+            # process alone (workers forked from it do not hold it) and ends with it; it
+            # also ends when this process closes any file of this path, so the rows are
+            # read through this same file.
+            fcntl.lockf(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._file.close()
+            self._file = None
+            raise ConfigError(f"--out {self.folder}: another sweep is writing there") from None
+        self._file.seek(0)
+        try:
+            rows, good = _read_rows(self._file, self.path) if resume else ([], 0)
+        except ConfigError:
+            self.close()
+            raise
+        if not resume and self.path.stat().st_size:
+            self.close()
             raise ConfigError(f"{self.path} holds a sweep's results already: --resume to "
                               "finish it, or another --out")
-        self._file = self.path.open("r+b" if self.path.exists() else "wb")
         self._file.truncate(good)
         self._file.seek(good)
         return rows

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import glob
 import hashlib
+import logging
 import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -24,14 +25,17 @@ from mazebot.services.launch.result import BUS_NAMES, RECORD_MODES, BusName, Rec
 from mazebot.services.planner.competition import OBJECTIVES, Objective, Strategy
 from mazebot.services.planner.fleet import FLEET_TASKS, MAX_ROBOTS, FleetTask
 
+log = logging.getLogger("mazebot.sweep")
+
 Level = Literal["grid", "physics"]
 LEVELS: tuple[Level, ...] = get_args(Level)
 STRATEGIES: tuple[Strategy, ...] = get_args(Strategy)
 #: The maze files a folder contributes: every format mazebot reads (docs/api.md).
 MAZE_SUFFIXES = (".txt", ".num", ".maz")
-#: The largest run list one sweep expands to (a typo in a seed range should not make a
-#: sweep of a billion runs).
-MAX_RUNS = 1_000_000
+#: The largest run list one sweep expands to: a typo in a seed range should not make a
+#: sweep of a billion runs, and the run list and the rows are held in memory (about 1 KB
+#: each; split a larger sweep into several folders).
+MAX_RUNS = 200_000
 #: The largest generated maze (what ``mazebot maze gen`` makes and ``explore`` takes).
 MAX_SIDE = 256
 
@@ -188,8 +192,19 @@ def read_maze_ref(path: Path, *, given: str) -> MazeRef:
 
 
 def maze_refs(spec: SweepSpec) -> list[MazeRef]:
-    """The sweep's mazes: the files, then the generated ones."""
-    refs = [read_maze_ref(p, given=str(p)) for p in maze_paths(spec.mazes)]
+    """The sweep's mazes: the files, then the generated ones. A file whose name and content
+    are another's (a copy in a second folder) is the same maze: it is run once, under the
+    first one's path, and logged."""
+    refs: list[MazeRef] = []
+    seen: dict[str, MazeRef] = {}
+    for p in maze_paths(spec.mazes):
+        ref = read_maze_ref(p, given=str(p))
+        if ref.label in seen:
+            log.warning("sweep: %s is the same maze as %s (name and SHA-256): run once",
+                        ref.path, seen[ref.label].path)
+            continue
+        seen[ref.label] = ref
+        refs.append(ref)
     if spec.generate is not None:
         if not spec.seeds:
             raise ConfigError("--generate needs --seeds (e.g. --seeds 1-100)")
@@ -222,6 +237,14 @@ def check(spec: SweepSpec) -> None:
         if bad:
             raise ConfigError(f"{name}: {', '.join(map(repr, bad))} not one of "
                               f"{', '.join(choices)}")
+    if not spec.robots or any(not 1 <= n <= MAX_ROBOTS for n in spec.robots):
+        raise ConfigError(f"--robots: each of {spec.robots} must be in 1..{MAX_ROBOTS}")
+    if not spec.diagonal:
+        raise ConfigError("--diagonal: none given")
+    if spec.generate is not None:
+        w, h = spec.generate
+        if not (1 <= w <= MAX_SIDE and 1 <= h <= MAX_SIDE):
+            raise ConfigError(f"--generate: {w}x{h} is outside 1x1 to {MAX_SIDE}x{MAX_SIDE}")
     if spec.level not in LEVELS:
         raise ConfigError(f"--level: {spec.level!r} is not one of {', '.join(LEVELS)}")
     if spec.bus not in BUS_NAMES:
@@ -234,8 +257,6 @@ def check(spec: SweepSpec) -> None:
         raise ConfigError("--objective: a fleet proves the fewest cells only")
     if spec.level == "physics" and set(spec.strategies) != {"home"}:
         raise ConfigError("--strategy: the physics stack proves with the home strategy only")
-    if not spec.robots or any(not 1 <= n <= MAX_ROBOTS for n in spec.robots):
-        raise ConfigError(f"--robots: each of {spec.robots} must be in 1..{MAX_ROBOTS}")
     if spec.level == "physics" and (spec.robots != [1] or "map" in spec.tasks):
         raise ConfigError("--robots/--task map: fleets run at the grid level only")
     if (max(spec.robots) > 1 or "map" in spec.tasks) and True in spec.diagonal:
@@ -279,6 +300,9 @@ def run_list(spec: SweepSpec, *, folder: Path | None = None,
              * len(spec.diagonal) * len(spec.robots) * spec.repeat)
     if total > MAX_RUNS:
         raise ConfigError(f"the sweep expands to {total} runs, more than {MAX_RUNS}")
+    if total == 0:
+        raise ConfigError("the sweep expands to no runs (--strategy line proves the fewest "
+                          "cells only: give it --objective cells)")
     runs: list[RunSpec] = []
     for maze in refs:
         for planner in dict.fromkeys(spec.planners):

@@ -18,7 +18,7 @@ from mazebot.common.errors import ConfigError
 from mazebot.sweeps import progress as P
 from mazebot.sweeps.results import RESULTS, read_rows
 from mazebot.sweeps.spec import SweepSpec, maze_paths, parse_seeds, run_list
-from tests.helpers import ROOT, mazebot_cmd, python_env
+from tests.helpers import ROOT, mazebot_cmd, python_env, wait_until
 
 SEED = ROOT / "common" / "mazes" / "seed.txt"
 
@@ -191,6 +191,8 @@ def test_killed_sweep_resumes_with_every_run_exactly_once(tmp_path: Path) -> Non
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
+    wait_until(lambda: not _processes_naming(str(out)), timeout_s=10,
+               what="the killed sweep's worker processes to end with it")
     with results.open("ab") as f:  # a row cut short by the kill
         f.write(b'{"key":"gen-8x8-s1-b0.3/dst')
     before, _ = read_rows(results)
@@ -217,6 +219,19 @@ def test_killed_sweep_resumes_with_every_run_exactly_once(tmp_path: Path) -> Non
     assert proc.returncode == 130, (proc.returncode, stderr)
     assert "interrupted; --resume finishes it" in stderr
     assert (tmp_path / "int" / "summary.md").exists()
+
+
+def _processes_naming(text: str) -> list[int]:
+    """The pids of the processes whose command line holds ``text``."""
+    out = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                if text.encode() in (proc / "cmdline").read_bytes():
+                    out.append(int(proc.name))
+            except OSError:
+                continue
+    return out
 
 
 def test_read_rows_drops_a_cut_last_line_and_names_a_bad_one(tmp_path: Path) -> None:
@@ -273,3 +288,28 @@ def test_sweep_help_lists_the_installed_planners() -> None:
     for name in mazebot.planners():
         assert name in text, name
     assert "--dask" in text and "--resume" in text and "--fail-fast" in text
+
+
+def _dies_on_two_mazes(run, *, executor=""):  # type: ignore[no-untyped-def]
+    """run_one, except that the worker dies (as a segfault would) on seeds 5 and 30."""
+    import os
+
+    from mazebot.sweeps.runner import run_one
+
+    if run.maze.seed in (5, 30):
+        os._exit(1)
+    return run_one(run, executor=executor)
+
+
+def test_a_worker_that_dies_fails_only_its_own_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The runs that shared the dead pool are run again alone; only those whose worker dies
+    alone too are failed rows."""
+    from mazebot.sweeps import executors as E
+
+    monkeypatch.setattr(E, "start_method", lambda: "fork")  # the patch below reaches it
+    monkeypatch.setattr(E, "run_one", _dies_on_two_mazes)
+    runs = run_list(SweepSpec(generate=(5, 5), seeds=list(range(1, 41))))
+    rows = list(E.ProcessPool(2).rows(runs))
+    assert sorted(r.key for r in rows) == sorted(r.key for r in runs), "every run once"
+    failed = sorted(r.maze_seed for r in rows if r.status == "failed")
+    assert failed == [5, 30], failed
