@@ -69,6 +69,10 @@ def fleet_main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--robots: {args.robots} is not in 1..{MAX_ROBOTS}")
     if args.diagonal:
         raise ConfigError("--diagonal: a fleet moves on the four neighbours only")
+    if args.objective != "cells":
+        raise ConfigError("--objective: a fleet proves the fewest cells only")
+    if args.plans or args.max_moves is not None:
+        raise ConfigError("--plans, --max-moves: a fleet has neither (it counts rounds)")
     starts = parse_starts(args.starts, maze=maze) if args.starts is not None else None
     if starts is not None and len(starts) != args.robots:
         raise ConfigError(f"--starts: {len(starts)} cells for {args.robots} robots")

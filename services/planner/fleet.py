@@ -51,6 +51,9 @@ MAX_ROBOTS = 16
 #: Cells near a target already taken cost this much more per cell closer than SPREAD_CELLS.
 SPREAD_COST = 3.0
 SPREAD_CELLS = 4
+#: A fleet state (cells, phase, edges known) seen more often than this ends the run as a
+#: deadlock: the robots are going round in circles.
+LOOP_REPEATS = 2
 
 
 class RobotResult(msgspec.Struct, frozen=True, kw_only=True):
@@ -75,7 +78,8 @@ class FleetResult(msgspec.Struct, frozen=True, kw_only=True):
     sensing: str
     task: str
     #: "done" (the task), "no_path", "round_limit", "deadlock" (no robot could move for
-    #: several rounds with the task not done)
+    #: several rounds, or the robots came back to the same cells with nothing more known,
+    #: with the task not done)
     status: str
     done: bool
     #: rounds until the task was done (a round is one move or wait of every robot)
@@ -283,6 +287,7 @@ def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing =
     spath: list[Cell] = []
     status = "round_limit"
     still = 0
+    visits: dict[tuple[tuple[Cell, ...], str, int], int] = {}
     rounds = 0
     optimal = G.shortest_path(true, true.start, goals, unknown_open=False)
     reachable_edges = _edges_of(true, open_true)
@@ -347,7 +352,12 @@ def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing =
         head_on += h
         contacts += _contacts(robots)
         still = 0 if moved or not paths else still + 1
-        if still >= 4:
+        # The same robots in the same cells, in the same phase, with nothing more known:
+        # a third time is a loop (robots swinging to and fro), not progress.
+        state = (tuple(r.cell for r in robots), phase, known.known_count())
+        if moved:  # standing still is the other counter's
+            visits[state] = visits.get(state, 0) + 1
+        if still >= 4 or visits.get(state, 0) > LOOP_REPEATS:
             status = "deadlock"
             break
     per = [RobotResult(name=r.name, start=r.start, traversed=r.traversed,
@@ -450,7 +460,7 @@ def _targets(phase: str, live: list[_Robot], plan_map: Maze, known: Maze, true: 
         if r.k == runner.k or r.cell not in keep:
             continue
         # A spot it can get to: not past another parked robot.
-        around = [o.cell for o in live if o.k not in (r.k, runner.k)]
+        around = [o.cell for o in live if o.k != r.k]
         closed = Grid.from_maze(_blocked_copy(plan_map, around), unknown_open=False)
         spot = next((c for c in closed.distances([r.cell])
                      if c not in keep and c not in taken), None)
@@ -491,8 +501,12 @@ def _move(live: list[_Robot], paths: dict[int, list[Cell]], res: Reservations,
                 r = by_k.get(loser)
                 if r is None:
                     continue  # a stalled robot cannot yield
+                # A mover held up by a robot that stands still only takes a detour: to
+                # back off would hand the way to no one (and swing to and fro).
+                detour_only = standing and loser == k
                 step = _yield_step(r, paths.get(loser), res, plan_map,
-                                   keep_off=set(paths.get(winner, [])), strict=strict)
+                                   keep_off=set(paths.get(winner, [])), strict=strict,
+                                   detour_only=detour_only)
                 if step is not None:
                     want[r.k] = step
                     r.yields += 1
@@ -521,15 +535,18 @@ def _move(live: list[_Robot], paths: dict[int, list[Cell]], res: Reservations,
 
 
 def _yield_step(r: _Robot, path: list[Cell] | None, res: Reservations, plan_map: Maze, *,
-                keep_off: set[Cell], strict: bool) -> Cell | None:
+                keep_off: set[Cell], strict: bool, detour_only: bool = False) -> Cell | None:
     """The cell a yielding robot steps to: the first of a detour around the other robots
-    if one exists, else a free open neighbour off the other robot's way (``keep_off``);
-    unless ``strict``, else any free open neighbour. None when there is none."""
+    if one exists, else (not ``detour_only``) a free open neighbour off the other robot's
+    way (``keep_off``); unless ``strict``, else any free open neighbour. None when there is
+    none."""
     others = [c for k, c in res.here.items() if k != r.k]
     if path:
         detour = G.shortest_path(_blocked_copy(plan_map, others), r.cell, [path[-1]])
         if detour and len(detour) > 1 and detour[1] not in keep_off:
             return detour[1]
+    if detour_only:
+        return None
     free = [G.step(r.cell, d) for d in G.DIRECTION_ORDER
             if plan_map.in_bounds(G.step(r.cell, d)) and plan_map.wall(r.cell, d) == OPEN
             and G.step(r.cell, d) not in others]
