@@ -4,6 +4,7 @@ small mazes."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -126,3 +127,25 @@ def test_the_stack_hands_the_objective_to_the_planner() -> None:
     assert "--objective" not in planner_flags(stack_config(task="competition"))
     with pytest.raises(mazebot.ConfigError, match="objective"):
         stack_config(objective="fastest")
+
+
+def test_an_old_summary_is_read_without_its_bound(tmp_path: Path) -> None:
+    """summary.json files from before the time model had speed_bound_s (no acceleration):
+    read, that figure left out rather than taken for the model time."""
+    import json
+
+    r = mazebot.explore("seed", planner="dstar", sensing="lidar", task="competition",
+                        objective="time")
+    assert r.speed_run_model_s == pytest.approx(r.optimal_model_s), \
+        "both first turns free: the optimal path shows no gap"
+    from mazebot.services.launch.result import read_summary
+
+    old = {"reached": True, "outcome": "reached", "traversed": [[0, 0]], "moves": 0,
+           "shortest": [], "shortest_moves": 0, "optimal_moves": 18, "sim_time_s": 1.0,
+           "wall_time_s": 1.0, "realtime_factor": 1.0, "collisions": 0,
+           "cross_track_mean_m": 0.0, "cross_track_max_m": 0.0, "time_per_cell_mean_s": 0.0,
+           "time_per_cell_max_s": 0.0, "planner": "dstar", "sensing": "lidar", "maze": "seed",
+           "ticks": 1, "recording_complete": True, "messages": {}, "task": "competition",
+           "speed_bound_s": 82.5}
+    (tmp_path / "summary.json").write_text(json.dumps(old))
+    assert read_summary(tmp_path).speed_run_model_s is None

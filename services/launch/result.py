@@ -84,8 +84,9 @@ class RunResult(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     phases: dict[str, Phase] | None = None
     speed_path_m: float | None = None
     speed_turn_rad: float | None = None
-    #: The speed run's model time (docs/planners.md#the-time-model), and the simulated
-    #: speed run's time over it.
+    #: The speed path's model time (docs/planners.md#the-time-model; its first turn free, as
+    #: the optimum's), and the simulated speed run's time over its model time from the
+    #: robot's heading when it started.
     speed_run_model_s: float | None = None
     speed_ratio: float | None = None
     #: What the proof optimised ("cells" or "time"); search + prove + return in the time
@@ -140,9 +141,10 @@ def read_summary(path: str | Path) -> RunResult:
         p = p / "summary.json"
     try:
         raw = msgspec.json.decode(p.read_bytes())
-        if isinstance(raw, dict) and "speed_bound_s" in raw:
-            # written before the time model: its bound (no acceleration) under its old name
-            raw.setdefault("speed_run_model_s", raw.pop("speed_bound_s"))
+        if isinstance(raw, dict):
+            # Written before the time model: a bound without acceleration, another figure
+            # than speed_run_model_s; left out rather than mixed with it.
+            raw.pop("speed_bound_s", None)
         return msgspec.convert(raw, type=RunResult)
     except OSError as e:
         raise MazebotError(f"{p}: cannot read: {e.strerror}") from e

@@ -15,6 +15,7 @@ from mazebot.common.timemodel import ModelLimits, fastest, path_s
 from mazebot.services.controller.metrics import cross_track, time_per_cell_s
 from mazebot.services.planner.competition import PHASES, prove_state, segments
 from mazebot.services.planner.explore import shortest_in
+from mazebot.services.planner.timeproof import prove_time_state
 
 
 @dataclass
@@ -128,7 +129,8 @@ def competition(rec: RunRecord, maze: Maze, known: Maze, goal: Event | None, *,
         phases[p] = {"moves": moves[p], "sim_s": round((nxt - starts[p]) / 1e9, 3),
                      "model_s": model}
     out: dict[str, Any] = {
-        "proven": prove_state(known, maze.start, maze.goals).proven,
+        "proven": (prove_time_state(known, maze.start, maze.goals, diagonal=diagonal).proven
+                   if objective == "time" else prove_state(known, maze.start, maze.goals).proven),
         "speed_path": [list(c) for c in speed],
         "speed_moves": max(len(speed) - 1, 0),
         "speed_run_s": phases["speed_run"]["sim_s"] if goal is not None and speed else 0.0,
@@ -141,11 +143,15 @@ def competition(rec: RunRecord, maze: Maze, known: Maze, goal: Event | None, *,
     if speed and "speed_run" in starts:
         odom = min(rec.odoms, key=lambda o: abs(o.stamp_ns - starts["speed_run"]),
                    default=None)
-        model = path_s(speed, LIMITS, yaw0_rad=odom.yaw_rad if odom else 0.0)
+        # The path's model time counts no first turn, as optimal_model_s; what the robot
+        # drove started with one, from its heading then: the ratio takes that one in.
+        model = path_s(speed, LIMITS)
+        driven_model = path_s(speed, LIMITS, yaw0_rad=odom.yaw_rad if odom else 0.0)
         length, turn = speed_path_m(maze, speed)
         out.update(speed_path_m=round(length, 3), speed_turn_rad=round(turn, 3),
                    speed_run_model_s=round(model, 3),
-                   speed_ratio=round(out["speed_run_s"] / model, 3) if model > 0 else 0.0)
+                   speed_ratio=(round(out["speed_run_s"] / driven_model, 3)
+                                if driven_model > 0 else 0.0))
     return out
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import sys
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -90,8 +89,8 @@ class ExploreResult(msgspec.Struct, frozen=True, kw_only=True):
     #: of what each drove (docs/planners.md#the-time-model).
     phases: dict[str, dict[str, float]] = msgspec.field(default_factory=dict)
     #: competition: what the proof optimised ("cells" or "time"), the speed path's model
-    #: time (from the heading the robot came home on), search + prove + return in the model,
-    #: and the time-optimal path's model time with the whole maze known.
+    #: time, search + prove + return in the model, and the time-optimal path's model time
+    #: with the whole maze known (both paths' first turn free: equal when it is optimal).
     objective: str = ""
     speed_run_model_s: float = 0.0
     search_model_s: float = 0.0
@@ -244,8 +243,6 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
         sense(true, known, cell, sensing)
     sp = comp.speed_path
     model = {p: round(path_s(driven[p], LIMITS), 3) for p in PHASES}
-    home = driven["return"][-2:] if len(driven["return"]) >= 2 else []
-    yaw0 = math.atan2(home[1][1] - home[0][1], home[1][0] - home[0][0]) if home else None
     # The cells proof and optimum are on 4-moves whatever the planner's moves; the time
     # proof on the speed run's moves.
     proven = (comp.proof.proven if objective == "time" and comp.proof is not None else
@@ -256,7 +253,7 @@ def compete(true: Maze, planner: Planner, *, sensing: Sensing = "cell",
                    speed_distance_cells=round(path_cost(sp), 6) if sp else 0.0,
                    phases={p: {"moves": n, "model_s": model[p]} for p, n in moves.items()},
                    objective=objective,
-                   speed_run_model_s=round(path_s(sp, LIMITS, yaw0_rad=yaw0), 3) if sp else 0.0,
+                   speed_run_model_s=round(path_s(sp, LIMITS), 3) if sp else 0.0,
                    search_model_s=round(sum(model[p] for p in PHASES[:3]), 3),
                    optimal_model_s=round(fastest(true, true.start, goals, LIMITS,
                                                  diagonal=planner.diagonal).time_s, 3))

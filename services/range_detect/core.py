@@ -63,6 +63,9 @@ class RangeDetector:
         #: The last map message and its version: a map that did not change is the same
         #: message again with the new stamp, not rebuilt from the grids every tick.
         self._wallmap: WallMap | None = None
+        #: Ray numbers 0 .. n_rays - 1, for the rays' angles (a scan of another length is
+        #: rejected before they are needed).
+        self._ray_index = np.arange(self.params.n_rays)
 
     # ----- input checks ----------------------------------------------------------------------
     def check(self, scan: LaserScan, odom: Odometry) -> np.ndarray:
@@ -73,9 +76,11 @@ class RangeDetector:
             raise RejectedInput("scan_length",
                                 f"scan has {n} rays, expected {self.params.n_rays}")
         ranges = np.asarray(scan.ranges_m, dtype=float)
-        if not np.all(np.isfinite(ranges)):
+        # The arrays' own all()/any(): np.all and np.any add a Python-level dispatch to
+        # every scan.
+        if not np.isfinite(ranges).all():
             raise RejectedInput("scan_nan", "scan has non-finite ranges")
-        if np.any(ranges < 0.0):
+        if (ranges < 0.0).any():
             raise RejectedInput("negative_range",
                                 f"scan has negative ranges (min {ranges.min():.3f} m)")
         if not 0.0 <= scan.range_min_m < scan.range_max_m or scan.angle_increment_rad == 0.0:
@@ -110,19 +115,18 @@ class RangeDetector:
         if not (sense_cell or use_lidar):
             return False
 
-        n = len(scan.ranges_m)
-        angles = odom.yaw_rad + scan.angle_min_rad + scan.angle_increment_rad * np.arange(n)
+        angles = odom.yaw_rad + scan.angle_min_rad + scan.angle_increment_rad * self._ray_index
         rays = lidar_mode.Rays.build(x, y, angles, ranges,
                                      range_min_m=scan.range_min_m,
                                      range_max_m=scan.range_max_m, free_tol_m=p.free_tol_m)
         w, h, s = self.map.width, self.map.height, self.map.cell_size_m
-        obs_h = np.zeros(self.map.h.shape)
-        obs_v = np.zeros(self.map.v.shape)
         if use_lidar:
             lh, lv = lidar_mode.observe(rays, w, h, s, p)
-            obs_h += lh
-            obs_v += lv
+            obs_h, obs_v = lh.astype(float), lv.astype(float)
             self._last_xy = (x, y)
+        else:
+            obs_h = np.zeros(self.map.h.shape)
+            obs_v = np.zeros(self.map.v.shape)
         if sense_cell:
             sides = cell_mode.sense_sides(rays, cell, s, p)
             for d, o in sides.items():
@@ -138,13 +142,16 @@ class RangeDetector:
     def _fuse(self, obs_h: np.ndarray, obs_v: np.ndarray) -> bool:
         p = self.params
         changed = False
+        # Ufuncs rather than np.clip, np.array_equal and masked assignment: the same values,
+        # without those functions' Python-level overhead on every integrated scan.
         for score, obs, grid in ((self._score_h, obs_h, self.map.h),
                                  (self._score_v, obs_v, self.map.v)):
-            np.clip(score + obs, -p.max_score, p.max_score, out=score)
-            new = grid.copy()
-            new[score >= p.decide_score] = WALL
-            new[score <= -p.decide_score] = OPEN
-            if not np.array_equal(new, grid):
+            np.add(score, obs, out=score)
+            np.maximum(score, -p.max_score, out=score)
+            np.minimum(score, p.max_score, out=score)
+            new = np.where(score >= p.decide_score, WALL,
+                           np.where(score <= -p.decide_score, OPEN, grid))
+            if (new != grid).any():
                 grid[...] = new
                 changed = True
         if changed:

@@ -10,8 +10,10 @@ For one scan (world-frame ray angles from the robot pose) and each edge of the g
   edge's centre line inside the same shrunk span: had the wall been there, the ray would
   have stopped on its face, before the centre line.
 
-Both are counted per edge with ``np.bincount`` over ray x grid-line arrays (no loop over
-edges), so a 360-ray scan of a 16 x 16 maze costs well under a millisecond. A scan's
+Both are counted per edge with one ``np.bincount`` over ray x grid-line arrays (no loop over
+edges), the horizontal and the vertical edges in the same array operations: at 360 rays a
+scan is a few dozen NumPy calls on arrays of a few thousand elements, so each call's fixed
+cost, not the arithmetic, is what a scan costs, and every call saved counts. A scan's
 observation of an edge is WALL (+1) when enough rays hit it and (almost) none pass it, OPEN
 (-1) for the converse, and none (0) when the scan did not see it or the rays disagree.
 """
@@ -61,73 +63,131 @@ class Rays:
         return cls(x_m, y_m, angles_rad, ranges_m, hit, np.maximum(free, 0.0), range_min_m)
 
 
-def evidence(rays: Rays, width: int, height: int, cell_size_m: float,
-             p: DetectorParams) -> Evidence:
-    """Hit and pass counts of every edge for one scan."""
+@dataclass(frozen=True)
+class _Families:
+    """Families of grid lines ``c = k`` (k = 0 .. ``line_n`` - 1, cell units), each line cut
+    into ``along_n`` edges along the other coordinate ``a``, seen from a sensor at (``a0``,
+    ``c0``) with ray directions ``da``, ``dc`` (one row of rays per family). Edge (k, i) of
+    family f is entry ``offset[f] + k * along_n[f] + i`` of the flat count vector."""
+
+    a0: tuple[float, ...]
+    c0: tuple[float, ...]
+    along_n: tuple[int, ...]
+    line_n: tuple[int, ...]
+    offset: tuple[int, ...]
+    da: np.ndarray
+    dc: np.ndarray
+
+
+def _counts(rays: Rays, width: int, height: int, cell_size_m: float,
+            p: DetectorParams) -> np.ndarray:
+    """Hit counts then pass counts of every edge for one scan, flat: the horizontal edges
+    (lines y = j, along x; ``(height + 1) * width``) then the vertical ones (lines x = i,
+    along y; ``(width + 1) * height``), each grid row-major by line."""
     s = cell_size_m
-    dx = np.cos(rays.angles_rad)
-    dy = np.sin(rays.angles_rad)
+    dirs = np.array((np.cos(rays.angles_rad), np.sin(rays.angles_rad)))  # rows dx, dy
     lo = p.end_margin_m / s
     hi = 1.0 - lo
     band = p.wall_thickness_m / 2.0 + p.hit_tol_m
+    n_h = (height + 1) * width
+    n = n_h + (width + 1) * height
+    x0, y0 = rays.x_m / s, rays.y_m / s
+    # Horizontal edges run along x (dx) and their lines are crossed along y (dy); vertical
+    # ones the other way round.
+    lines = _Families(a0=(x0, y0), c0=(y0, x0), along_n=(width, height),
+                      line_n=(height + 1, width + 1), offset=(0, n_h), da=dirs, dc=dirs[::-1])
 
-    # Hits: end points of returning rays, indexed straight into the edge grids.
+    # Hits: end points of returning rays (x, y rows), indexed straight into the edge grids.
     r = rays.ranges_m[rays.hit]
-    px = (rays.x_m + r * dx[rays.hit]) / s
-    py = (rays.y_m + r * dy[rays.hit]) / s
-    h_hits = _hits(px, py, along_n=width, line_n=height + 1, band=band / s, lo=lo, hi=hi)
-    v_hits = _hits(py, px, along_n=height, line_n=width + 1, band=band / s, lo=lo, hi=hi).T
-
-    # Passes: free parts of rays crossing each grid line (rays x lines).
-    start = rays.start_m / s
-    h_pass = _passes(rays.x_m / s, rays.y_m / s, dx, dy, start, rays.free_m / s,
-                     along_n=width, line_n=height + 1, lo=lo, hi=hi)
-    v_pass = _passes(rays.y_m / s, rays.x_m / s, dy, dx, start, rays.free_m / s,
-                     along_n=height, line_n=width + 1, lo=lo, hi=hi).T
-    return Evidence(h_hits, h_pass, v_hits, v_pass)
+    ends = (np.array(((rays.x_m,), (rays.y_m,))) + r * dirs[:, rays.hit]) / s
+    hits = _hit_index(ends, lines, band=band / s, lo=lo, hi=hi)
+    # Passes: free parts of rays crossing each grid line (lines x rays).
+    passes = _pass_index(lines, rays.start_m / s, rays.free_m / s, lo=lo, hi=hi, base=n)
+    return np.bincount(np.concatenate((hits, passes)), minlength=2 * n)
 
 
-def _hits(along: np.ndarray, across: np.ndarray, *, along_n: int, line_n: int, band: float,
-          lo: float, hi: float) -> np.ndarray:
-    """Counts (line_n, along_n) of points (in cell units) near a grid line, inside an edge's
-    shrunk span. ``across`` is the coordinate perpendicular to the lines."""
+def evidence(rays: Rays, width: int, height: int, cell_size_m: float,
+             p: DetectorParams) -> Evidence:
+    """Hit and pass counts of every edge for one scan."""
+    counts = _counts(rays, width, height, cell_size_m, p)
+    n_h = (height + 1) * width
+    n = n_h + (width + 1) * height
+    return Evidence(h_hits=counts[:n_h].reshape(height + 1, width),
+                    h_pass=counts[n:n + n_h].reshape(height + 1, width),
+                    v_hits=counts[n_h:n].reshape(width + 1, height).T,
+                    v_pass=counts[n + n_h:].reshape(width + 1, height).T)
+
+
+def _hit_index(ends: np.ndarray, lines: _Families, *, band: float, lo: float, hi: float
+               ) -> np.ndarray:
+    """The edge index of each end point (x, y rows, cell units) near a grid line and inside
+    an edge's shrunk span, every family's at once (for ``np.bincount``): family f takes its
+    along-coordinate from row f of ``ends`` and the one across its lines from the other."""
+    along, across = ends, ends[::-1]
     line = np.rint(across)
     idx = np.floor(along)
     frac = along - idx
-    ok = ((np.abs(across - line) <= band) & (line >= 0) & (line < line_n)
-          & (idx >= 0) & (idx < along_n) & (frac >= lo) & (frac <= hi))
-    flat = line[ok].astype(np.intp) * along_n + idx[ok].astype(np.intp)
-    return np.bincount(flat, minlength=line_n * along_n).reshape(line_n, along_n)
+    along_n = np.array(lines.along_n, dtype=float)[:, None]
+    ok = ((np.abs(across - line) <= band) & (line >= 0)
+          & (line < np.array(lines.line_n)[:, None]) & (idx >= 0) & (idx < along_n)
+          & (frac >= lo) & (frac <= hi))
+    return (np.array(lines.offset)[:, None] + line * along_n + idx)[ok].astype(np.intp)
+
+
+def _pass_index(lines: _Families, start: float, free: np.ndarray, *, lo: float, hi: float,
+                base: int = 0) -> np.ndarray:
+    """The edge index (plus ``base``) of each (line, ray) pair whose ray's free part
+    (``start`` to ``free``) crosses the line at an along-coordinate inside an edge's shrunk
+    span, all in cell units; one entry per crossing, for ``np.bincount``.
+
+    Every family's lines are the rows of one (lines x rays) array: lines are the rows
+    because NumPy broadcasts a per-line value (a column) along a long row at full speed, a
+    short row over many rows at a third of it. Only the distance along each ray to each
+    line is computed for every pair; the pairs whose free part reaches the line (about one
+    in ten in a maze) are picked out, and only they are tested against the edge spans. The
+    arithmetic of each pair is that of a plain ray by ray, line by line count."""
+    # A ray's free part reaches at most its length across the lines: lines farther from the
+    # sensor than the longest free part are never crossed, so they are left out of the
+    # arrays (in a 16 x 16 maze, half of them at the LDS-01's 3.5 m).
+    reach = float(free.max(initial=0.0))
+    spans = []
+    for f, (sensor_c, line_n) in enumerate(zip(lines.c0, lines.line_n, strict=True)):
+        k0 = max(0, math.floor(sensor_c - reach))
+        k1 = min(line_n - 1, math.ceil(sensor_c + reach))
+        if k1 >= k0:
+            spans.append((f, k0, k1 - k0 + 1))
+    if not spans:
+        return np.empty(0, dtype=np.intp)
+    family = np.repeat([f for f, _, _ in spans], [m for *_, m in spans])  # of each row
+    k = np.concatenate([np.arange(k0, k0 + m, dtype=float) for _, k0, m in spans])
+    c0, a0, along_n, offset = np.array(
+        (lines.c0, lines.a0, lines.along_n, lines.offset), dtype=float)[:, family]
+    dc = lines.dc[family]
+    with np.errstate(divide="ignore", invalid="ignore"):  # dc == 0: masked below
+        d = (k - c0)[:, None] / dc
+        pair = np.flatnonzero((d > start) & (d < free))
+    row, ray = np.divmod(pair, len(free))
+    a = a0[row] + d.ravel()[pair] * lines.da[family[row], ray]
+    idx = np.floor(a)
+    frac = a - idx
+    along_n = along_n[row]
+    # Rays (almost) parallel to the lines never cross one (where the division made their d
+    # inf or nan, the comparisons above were already false).
+    ok = ((np.abs(dc.ravel()[pair]) > 1e-9) & (idx >= 0) & (idx < along_n)
+          & (frac >= lo) & (frac <= hi))
+    return (base + offset[row] + k[row] * along_n + idx)[ok].astype(np.intp)
 
 
 def _passes(a0: float, c0: float, da: np.ndarray, dc: np.ndarray, start: float,
             free: np.ndarray, *,
             along_n: int, line_n: int, lo: float, hi: float) -> np.ndarray:
     """Counts (line_n, along_n) of rays whose free part (``start`` to ``free``) crosses the
-    line ``c = k`` at an along-coordinate inside an edge's shrunk span (all in cell units)."""
-    out = np.zeros((line_n, along_n), dtype=np.intp)
-    # A ray's free part reaches at most its length across the lines: lines farther from the
-    # sensor than the longest free part are never crossed, so they are left out of the
-    # (rays x lines) arrays (in a 16 x 16 maze, half of them at the LDS-01's 3.5 m).
-    reach = float(free.max(initial=0.0))
-    k0 = max(0, math.floor(c0 - reach))
-    k1 = min(line_n - 1, math.ceil(c0 + reach))
-    if k1 < k0:
-        return out
-    lines = np.arange(k0, k1 + 1, dtype=float)
-    # Rays (almost) parallel to the lines never cross one.
-    crossing = np.abs(dc) > 1e-9
-    d = (lines[None, :] - c0) / dc[crossing, None]
-    a = a0 + d * da[crossing, None]
-    idx = np.floor(a)
-    frac = a - idx
-    ok = ((d > start) & (d < free[crossing, None]) & (idx >= 0) & (idx < along_n)
-          & (frac >= lo) & (frac <= hi))
-    k = np.nonzero(ok)[1]
-    flat = k * along_n + idx[ok].astype(np.intp)
-    out[k0:k1 + 1] = np.bincount(flat, minlength=(k1 - k0 + 1) * along_n).reshape(
-        k1 - k0 + 1, along_n)
-    return out
+    line ``c = k`` at an along-coordinate inside an edge's shrunk span (all in cell units):
+    one family of lines through :func:`_pass_index`."""
+    one = _Families(a0=(a0,), c0=(c0,), along_n=(along_n,), line_n=(line_n,), offset=(0,),
+                    da=da[None], dc=dc[None])
+    flat = _pass_index(one, start, free, lo=lo, hi=hi)
+    return np.bincount(flat, minlength=line_n * along_n).reshape(line_n, along_n)
 
 
 def classify(hits: np.ndarray, passes: np.ndarray, p: DetectorParams) -> np.ndarray:
@@ -140,5 +200,9 @@ def classify(hits: np.ndarray, passes: np.ndarray, p: DetectorParams) -> np.ndar
 def observe(rays: Rays, width: int, height: int, cell_size_m: float,
             p: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
     """Observations (h, v) of every edge from one scan, see :func:`classify`."""
-    ev = evidence(rays, width, height, cell_size_m, p)
-    return classify(ev.h_hits, ev.h_pass, p), classify(ev.v_hits, ev.v_pass, p)
+    counts = _counts(rays, width, height, cell_size_m, p)
+    n_h = (height + 1) * width
+    n = n_h + (width + 1) * height
+    # Both grids classified at once, then cut apart (edge by edge the same as separately).
+    obs = classify(counts[:n], counts[n:], p)
+    return obs[:n_h].reshape(height + 1, width), obs[n_h:].reshape(width + 1, height).T
