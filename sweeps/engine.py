@@ -69,8 +69,17 @@ def run_sweep(spec: SweepSpec, *, out: Path | None = None, jobs: int | None = No
     executor: Executor = make_executor(jobs=jobs, dask=dask)
     store = R.Results(folder)
     have = {r.key: r for r in store.open(resume=resume)}
+    # The inputs of each session of the sweep, in order (a --resume may add runs).
+    sessions: list[Any] = []
+    if resume and (folder / "sweep.json").is_file():
+        try:
+            sessions = list(msgspec.json.decode((folder / "sweep.json").read_bytes())
+                            .get("sessions", []))
+        except (msgspec.DecodeError, AttributeError, TypeError):
+            sessions = []  # not ours to keep: the rows are the record
+    sessions.append({"spec": spec, "runs": len(runs), "resumed": len(have)})
     (folder / "sweep.json").write_text(msgspec.json.format(msgspec.json.encode(
-        {"spec": spec, "runs": len(runs)}), indent=2).decode() + "\n")
+        {"sessions": sessions}), indent=2).decode() + "\n")
     todo = [r for r in runs if r.key not in have]
     shown = Progress(len(runs), done=len(runs) - len(todo), mode=progress)
     new: dict[str, Row] = {}
