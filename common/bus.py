@@ -203,7 +203,9 @@ class BaseBus:
     def __init__(self, service: str, namespace: str) -> None:
         self.service = service
         self.ns = namespace
-        self.inbox: queue.Queue[Received] = queue.Queue()
+        #: A SimpleQueue: put and get in C, no Condition to notify, where queue.Queue took
+        #: tens of microseconds per message on the in-memory bus (a few per tick).
+        self.inbox: queue.SimpleQueue[Received] = queue.SimpleQueue()
         #: Rejected input by topic name, and by (key, reason).
         self.rejected: Counter[str] = Counter()
         self.rejected_by: Counter[tuple[str, str]] = Counter()

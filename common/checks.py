@@ -11,6 +11,7 @@ runtime; it never reaches a step.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import msgspec
@@ -49,6 +50,18 @@ class Bounds:
     def on_grid(self, cell: tuple[int, int]) -> bool:
         return not self.width or (0 <= cell[0] < self.width and 0 <= cell[1] < self.height)
 
+    def off_grid(self, cells: Iterable[tuple[int, int]]) -> tuple[int, int] | None:
+        """The first of ``cells`` off the grid, or None (all on it, or no maze known). One
+        loop with the bounds at hand, not a call per cell: every plan's whole path is
+        checked, every tick."""
+        if not self.width:
+            return None
+        w, h = self.width, self.height
+        for c in cells:
+            if not (0 <= c[0] < w and 0 <= c[1] < h):
+                return c
+        return None
+
 
 def problem(msg: msgspec.Struct, b: Bounds) -> str | None:
     """Why ``msg`` cannot describe this world, or None."""
@@ -65,7 +78,7 @@ def problem(msg: msgspec.Struct, b: Bounds) -> str | None:
     elif isinstance(msg, Plan):
         if not b.inside(msg.next_x_m, msg.next_y_m):
             return f"waypoint ({msg.next_x_m:.3g}, {msg.next_y_m:.3g}) m outside the maze"
-        bad = next((c for c in (msg.cell, msg.arrived, *msg.path) if not b.on_grid(c)), None)
+        bad = b.off_grid((msg.cell, msg.arrived, *msg.path))
         if bad is not None:
             return f"cell {bad} off the {b.width}x{b.height} grid"
     elif isinstance(msg, WallMap):
