@@ -89,3 +89,16 @@ def finish_along_the_corridor(stack: Any, outcome: str) -> dict[str, Any]:
     assert cells(s["traversed"]) == CORRIDOR
     return s
 
+
+
+def view_program_client(out: Path, *, timeout_s: float) -> Any:
+    """A Foxglove client on the view program of the stack running in ``out``, once the
+    program's log says where it serves (entered with ``with``)."""
+    from mazebot.services.launch.supervise import view_url_in_log
+    from mazebot.services.view.wsclient import FoxgloveClient
+    from tests.helpers import wait_until
+
+    log = out / "logs" / "view.log"
+    wait_until(lambda: view_url_in_log(log) != "", timeout_s=timeout_s,
+               what="the view program to say it serves")
+    return FoxgloveClient(view_url_in_log(log), open_timeout_s=timeout_s)

@@ -22,13 +22,17 @@ from mazebot.common.messages import Odometry, encode
 from mazebot.services.launch.config import load_stack_config
 from mazebot.services.launch.monitor import StackRun
 from mazebot.services.launch.summary import read_run, recordings, traversal
-from mazebot.services.launch.supervise import view_url_in_log
 from mazebot.services.recorder.foxglove import CHANNELS, channel_schema
 from mazebot.services.view.live import LiveView
 from mazebot.services.view.node import ViewConfig, cli, parse_listen, tls_files
 from mazebot.services.view.wsclient import FoxgloveClient
 from tests.helpers import free_port, wait_until
-from tests.stackcheck import REPORT_TRAVERSAL, corridor, finish_along_the_corridor
+from tests.stackcheck import (
+    REPORT_TRAVERSAL,
+    corridor,
+    finish_along_the_corridor,
+    view_program_client,
+)
 from tests.test_foxglove_channels import layout_topics
 from tests.test_foxglove_schemas import check_message
 
@@ -194,16 +198,13 @@ def test_the_view_program_joins_a_zenoh_stack_over_its_sampled_socket(tmp_path: 
     stack = StackRun(cfg, out, quiet=True)
     try:
         stack.start()
-        log = out / "logs" / "view.log"
-        wait_until(lambda: view_url_in_log(log) != "", timeout_s=WAIT_S,
-                   what="the view program to say it serves")
-        with FoxgloveClient(view_url_in_log(log), open_timeout_s=WAIT_S) as client:
+        with view_program_client(out, timeout_s=WAIT_S) as client:
             client.wait_channels(SCENE, timeout_s=WAIT_S)
         outcome = stack.watch()
     finally:
         stack.stop()
     finish_along_the_corridor(stack, outcome)
-    text = log.read_text()
+    text = (out / "logs" / "view.log").read_text()
     assert "unixsock-stream/" in (out / "supervisord.conf").read_text()
     m = re.search(r"samples per key: (.*)", text)
     assert m, text[-2000:]

@@ -30,12 +30,11 @@ from mazebot.services.launch.config import (
 )
 from mazebot.services.launch.monitor import StackRun
 from mazebot.services.launch.run import without_recorder
-from mazebot.services.launch.supervise import view_url_in_log
 from mazebot.services.view.live import LiveView
 from mazebot.services.view.node import build_parser, load
 from mazebot.services.view.wsclient import FoxgloveClient, WsMessage
 from tests.helpers import free_port, wait_until
-from tests.stackcheck import REPORT_TRAVERSAL, corridor
+from tests.stackcheck import REPORT_TRAVERSAL, corridor, view_program_client
 from tests.test_foxglove_schemas import check_message
 
 NS = "bot"
@@ -168,10 +167,7 @@ def test_on_zenoh_the_view_program_holds_the_simulator_until_a_client_subscribes
     stack = StackRun(cfg, out, quiet=True)
     try:
         stack.start()
-        log = out / "logs" / "view.log"
-        wait_until(lambda: view_url_in_log(log) != "", timeout_s=WAIT_S,
-                   what="the view program to say it serves")
-        with FoxgloveClient(view_url_in_log(log), open_timeout_s=WAIT_S) as client:
+        with view_program_client(out, timeout_s=WAIT_S) as client:
             client.wait_channels([f"{NS}/odom", f"{NS}/foxglove/tf"], timeout_s=WAIT_S)
             client.subscribe([f"{NS}/odom", f"{NS}/foxglove/tf"])
             first = {m.topic: m for m in client.messages(timeout_s=WAIT_S, limit=2)}

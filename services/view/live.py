@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections import Counter
 from dataclasses import dataclass
 
@@ -65,6 +66,10 @@ MAX_BATCH = 2000
 LATEST_RAW = frozenset({"odom", "scan", "obstacles", "planner", "cmd_vel", "recorder_ack"})
 LATEST_DERIVED = frozenset({"foxglove/tf", "foxglove/scan", "foxglove/trail",
                             "foxglove/status"})
+#: How long a client's subscriptions must have been still, and at most how long to wait for
+#: that, before a view awaited by the simulator says it is ready (s).
+SUBSCRIBE_QUIET_S = 0.25
+SUBSCRIBE_SETTLE_S = 2.0
 #: Derived channels whose last message a newly subscribed client is sent.
 LATCHED = ("foxglove/walls", "foxglove/plan", "foxglove/robot", "foxglove/trail")
 
@@ -85,6 +90,7 @@ class _Listener(ServerListener):
 
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         self.view.want_resend(channel.topic)
+        self.view.last_subscribe_t = time.monotonic()
         self.view.subscribed.set()
 
 
@@ -130,8 +136,10 @@ class LiveView:
         self._latest: dict[str, tuple[foxglove.Channel, bytes, int]] = {}
         #: Sampled channels (raw keys, derived names) whose first message has gone out.
         self._first_sent: set[str] = set()
-        #: Set once a client has subscribed to a channel (the server's thread sets it).
+        #: Set once a client has subscribed to a channel (the server's thread sets it), and
+        #: when it last subscribed to one.
         self.subscribed = threading.Event()
+        self.last_subscribe_t = 0.0
         self._scan_keys = {T.SCAN.key(namespace)}
         #: Scans skipped for a later one in the same batch.
         self.sampled = 0
@@ -158,8 +166,18 @@ class LiveView:
         so a message logged from then on reaches that client."""
         while not stop.is_set():
             if self.subscribed.wait(poll_s) and self.has_subscriber():
-                return True
-        return False
+                break
+        else:
+            return False
+        # A client subscribes to its channels one by one: the first tick waits until its
+        # subscriptions have come in (none for SUBSCRIBE_QUIET_S, at most
+        # SUBSCRIBE_SETTLE_S), or a channel it subscribed to last would miss tick 0.
+        first = time.monotonic()
+        while not stop.is_set() and time.monotonic() - first < SUBSCRIBE_SETTLE_S:
+            if time.monotonic() - self.last_subscribe_t >= SUBSCRIBE_QUIET_S:
+                break
+            stop.wait(poll_s)
+        return not stop.is_set()
 
     @property
     def port(self) -> int:
