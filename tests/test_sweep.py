@@ -8,8 +8,8 @@ import io
 import json
 import signal
 import subprocess
-import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -184,11 +184,7 @@ def test_killed_sweep_resumes_with_every_run_exactly_once(tmp_path: Path) -> Non
     proc = subprocess.Popen(cmd, env=python_env(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     results = out / RESULTS
-    deadline = time.monotonic() + 60
-    while not (results.exists() and results.read_bytes().count(b"\n") >= 5):
-        assert proc.poll() is None, "the sweep ended before it could be killed"
-        assert time.monotonic() < deadline, "waited 60 s for 5 rows in results.jsonl"
-        time.sleep(0.05)
+    _await_rows(proc, results, 5)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     wait_until(lambda: not _processes_naming(str(out)), timeout_s=10,
@@ -209,16 +205,22 @@ def test_killed_sweep_resumes_with_every_run_exactly_once(tmp_path: Path) -> Non
     proc = subprocess.Popen([*cmd[:-4], "--out", str(tmp_path / "int"), "--jobs", "1"],
                             env=python_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not ((tmp_path / "int" / RESULTS).exists()
-               and (tmp_path / "int" / RESULTS).read_bytes().count(b"\n") >= 2):
-        assert proc.poll() is None and time.monotonic() < deadline, "awaited 2 rows"
-        time.sleep(0.05)
+    _await_rows(proc, tmp_path / "int" / RESULTS, 2)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, (proc.returncode, stderr)
     assert "interrupted; --resume finishes it" in stderr
     assert (tmp_path / "int" / "summary.md").exists()
+
+
+def _await_rows(proc: subprocess.Popen[Any], results: Path, rows: int) -> None:
+    """Wait until the running sweep ``proc`` has written ``rows`` rows to ``results``
+    (failing at once if it ends first)."""
+    def written() -> bool:
+        assert proc.poll() is None, "the sweep ended before it could be stopped"
+        return results.exists() and results.read_bytes().count(b"\n") >= rows
+
+    wait_until(written, timeout_s=60, what=f"{rows} rows in {results.name}")
 
 
 def _processes_naming(text: str) -> list[int]:
