@@ -19,7 +19,7 @@ from typing import Any, Protocol
 
 from mazebot.common.errors import ConfigError
 
-from .runner import Row, error_text, run_one
+from .runner import Row, error_text, run_one, what_ran
 from .spec import RunSpec
 
 #: Runs handed to each worker ahead of the one it is doing.
@@ -27,9 +27,6 @@ AHEAD = 2
 #: The most runs in one task of a local pool, and of a Dask cluster.
 POOL_BATCH = 4
 DASK_BATCH = 8
-#: (Kept for the message) a run is given up when the worker died under it twice: once
-#: among others, once alone.
-MAX_CRASHES = 2
 
 
 class Executor(Protocol):
@@ -124,7 +121,7 @@ class ProcessPool:
         # Runs that were in a pool when a worker died, to run again one at a time (alone
         # in the pool: a death then is that run's own).
         suspects: list[RunSpec] = []
-        crashes: dict[str, int] = {}
+        suspected: set[str] = set()
         pool = self._pool()
         pending: dict[Future[list[Row]], list[RunSpec]] = {}
         try:
@@ -139,8 +136,8 @@ class ProcessPool:
                     else:
                         break
                     pending[pool.submit(run_batch, batch, executor=self.name)] = batch
-                    if len(batch) == 1 and batch[0].key in crashes:
-                        break
+                    if batch[0].key in suspected:
+                        break  # nothing beside it
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 broken: list[RunSpec] = []
                 for fut in done:
@@ -150,17 +147,16 @@ class ProcessPool:
                     except BrokenProcessPool:
                         broken += batch
                 if broken:
-                    alone = len(broken) == 1 and not pending and broken[0].key in crashes
+                    alone = len(broken) == 1 and not pending and broken[0].key in suspected
                     broken += [run for b in pending.values() for run in b]
                     pending.clear()
                     pool.shutdown(wait=True, cancel_futures=True)
                     pool = self._pool()
-                    for run in broken:
-                        if alone:  # it ran alone: the death was its own
-                            yield _crashed(run, self.name)
-                            continue
-                        crashes[run.key] = crashes.get(run.key, 0) + 1
-                        suspects.append(run)
+                    if alone:  # it ran alone: the death was its own
+                        yield _crashed(broken[0], self.name)
+                    else:
+                        suspected.update(run.key for run in broken)
+                        suspects += broken
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
@@ -249,28 +245,11 @@ def run_batch(runs: list[RunSpec], *, executor: str) -> list[Row]:
 
 def _crashed(run: RunSpec, executor: str, why: str = "") -> Row:
     """The failed row of a run whose worker died under it."""
-    return _failed_row(run, executor, why or f"the worker process died {MAX_CRASHES} times "
-                                             "while this run was in flight (a crash in "
-                                             "native code; or, from a script, a call of "
-                                             "mazebot.sweep not under if __name__ == "
-                                             "\"__main__\":, which every worker runs "
-                                             "again)")
-
-
-def _failed_row(run: RunSpec, executor: str, error: str) -> Row:
-    from .runner import provenance
-
-    version, commit = provenance()
-    m = run.maze
-    return Row(key=run.key, status="failed", error=error, maze=m.name, maze_path=m.path,
-               maze_sha256=m.sha256, maze_seed=m.seed, maze_braid=m.braid, width=m.width,
-               height=m.height, optimal_moves=None, planner=run.planner, planner_dist="",
-               planner_version="", sensing=run.sensing, task=run.task,
-               strategy=run.strategy if run.task == "competition" else "",
-               diagonal=run.diagonal, level=run.level, robots=run.robots,
-               bus=run.bus if run.level == "physics" else "", repeat=run.repeat,
-               outcome="failed", mazebot_version=version, git_commit=commit,
-               executor=executor)
+    error = why or ("the worker process died under this run, among others and then alone "
+                    "(a crash in native code; or, from a script, a call of mazebot.sweep "
+                    "not under if __name__ == \"__main__\":, which every worker runs again)")
+    return Row(status="failed", error=error, optimal_moves=None, outcome="failed",
+               **what_ran(run, executor=executor))
 
 
 def make_executor(*, jobs: int | None = None, dask: Any = None) -> Executor:

@@ -146,13 +146,13 @@ def _maze(ref: MazeRef) -> Maze:
     return ref.load()
 
 
-def run_one(run: RunSpec, *, executor: str = "") -> Row:
-    """Run ``run`` and return its row (a failed one for anything the run raised)."""
-    t0 = time.perf_counter()
+def what_ran(run: RunSpec, *, executor: str) -> dict[str, Any]:
+    """A row's fields of what ran and where: the maze's and the planner's provenance, the
+    run's settings, mazebot's version and commit, the executor and host."""
     version, commit = provenance()
     m = run.maze
     dist, dist_version = _distribution(run.planner)
-    base: dict[str, Any] = dict(
+    return dict(
         key=run.key, maze=m.name, maze_path=m.path, maze_sha256=m.sha256, maze_seed=m.seed,
         maze_braid=m.braid, width=m.width, height=m.height, planner=run.planner,
         planner_dist=dist, planner_version=dist_version, sensing=run.sensing, task=run.task,
@@ -160,6 +160,13 @@ def run_one(run: RunSpec, *, executor: str = "") -> Row:
         diagonal=run.diagonal, level=run.level, bus=run.bus if run.level == "physics" else "",
         repeat=run.repeat, robots=run.robots, mazebot_version=version, git_commit=commit,
         executor=executor, host=platform.node())
+
+
+def run_one(run: RunSpec, *, executor: str = "") -> Row:
+    """Run ``run`` and return its row (a failed one for anything the run raised)."""
+    t0 = time.perf_counter()
+    base = what_ran(run, executor=executor)
+    m = run.maze
     maze = None
     try:
         maze = _maze(m)
