@@ -24,6 +24,7 @@ from mazebot.common.bus import Interrupted, StopFlag, configure_logging
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.mazeio import check_maze_path, maze_file
 from mazebot.common.sensing import SENSING_MODES
+from mazebot.services.planner.competition import OBJECTIVE_HELP, OBJECTIVES
 
 from .config import (
     StackConfig,
@@ -230,9 +231,7 @@ def cli(argv: list[str]) -> int:
     p.add_argument("--task", choices=("reach", "competition"), default=None,
                    help="reach: stop at the goal (default); competition: search, prove the "
                         "shortest path, return to the start, speed run")
-    p.add_argument("--objective", choices=("cells", "time"), default=None,
-                   help="competition: prove and drive the path of fewest cells (default) or "
-                        "the fastest in the time model (docs/planners.md#the-time-model)")
+    p.add_argument("--objective", choices=OBJECTIVES, default=None, help=OBJECTIVE_HELP)
     p.add_argument("--sensing", choices=SENSING_MODES, default=None,
                    help="cell: the walls of the robot's cell (the seed's); lidar: also "
                         "those the scan sees down open corridors (default the stack's, cell)")

@@ -25,7 +25,7 @@ from mazebot.common.errors import MazebotError
 from mazebot.common.mazeio import check_maze_path, maze_file
 from mazebot.common.security import STACK_DIR
 from mazebot.common.sensing import SENSING_MODES
-from mazebot.services.planner.competition import TASKS
+from mazebot.services.planner.competition import OBJECTIVE_HELP, OBJECTIVES, TASKS
 from mazebot.services.view import view_line
 
 from .config import (
@@ -281,7 +281,7 @@ def cli_up(argv: list[str]) -> int:
     p.add_argument("--planner", default=None, help="a planner (mazebot run --help)")
     p.add_argument("--sensing", choices=SENSING_MODES, default=None)
     p.add_argument("--task", choices=TASKS, default=None)
-    p.add_argument("--objective", choices=("cells", "time"), default=None)
+    p.add_argument("--objective", choices=OBJECTIVES, default=None, help=OBJECTIVE_HELP)
     p.add_argument("--diagonal", action="store_true", default=None)
     p.add_argument("--until", choices=("goal", "forever"), default=None,
                    help="goal (default): once the run has ended, stop the programs (the "

@@ -52,6 +52,9 @@ Strategy = Literal["home", "line"]
 #: time model (docs/planners.md#the-time-model; :mod:`.timeproof`).
 Objective = Literal["cells", "time"]
 OBJECTIVES: tuple[Objective, ...] = get_args(Objective)
+#: ``--objective``'s help, the same on every command that takes it.
+OBJECTIVE_HELP = ("competition: prove and drive the path of fewest cells (default) or the "
+                  "fastest in the time model (docs/planners.md#the-time-model)")
 Task = Literal["reach", "competition"]
 TASKS: tuple[Task, ...] = get_args(Task)
 

@@ -39,6 +39,7 @@ from mazebot.common.timemodel import ModelLimits, fastest, path_s
 
 from .base import Planner
 from .competition import (
+    OBJECTIVE_HELP,
     OBJECTIVES,
     PHASES,
     TASKS,
@@ -360,9 +361,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=TASKS, default="reach",
                    help="reach: stop at the goal (default); competition: search, prove the "
                         "shortest path, return to the start, speed run")
-    p.add_argument("--objective", choices=OBJECTIVES, default="cells",
-                   help="competition: prove and drive the path of fewest cells (default) or "
-                        "the fastest one in the time model (docs/planners.md)")
+    p.add_argument("--objective", choices=OBJECTIVES, default="cells", help=OBJECTIVE_HELP)
     p.add_argument("--sensing", choices=SENSING_MODES, default="cell",
                    help="cell: the walls of the robot's cell (the seed's, default); lidar: "
                         "also those a LIDAR sees down open corridors, 3 cells")

@@ -37,7 +37,7 @@ from mazebot.common.service import (
 )
 from mazebot.common.threadctx import ThreadContext
 
-from .competition import OBJECTIVES, TASKS, Competition, Objective, Task
+from .competition import OBJECTIVE_HELP, OBJECTIVES, TASKS, Competition, Objective, Task
 from .registry import PLANNERS, make_planner
 from .tracker import Tracker
 
@@ -147,9 +147,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--arrive-tol-m", type=float, default=None)
     p.add_argument("--task", choices=TASKS, default=None,
                    help="reach: stop at the goal; competition: search, prove, return, speed run")
-    p.add_argument("--objective", choices=OBJECTIVES, default=None,
-                   help="competition: prove and drive the fewest cells or the fastest path "
-                        "in the time model")
+    p.add_argument("--objective", choices=OBJECTIVES, default=None, help=OBJECTIVE_HELP)
     add_mode_args(p)
     add_bus_args(p)
     return p
