@@ -42,7 +42,7 @@ from mazebot.common.sensing import Sensing, check_sensing
 
 from .base import Planner
 from .competition import prove_state, speed_path
-from .explore import PlannerFailed, planner_faults, sense
+from .explore import planner_faults, sense
 
 FleetTask = Literal["reach", "map", "competition"]
 FLEET_TASKS: tuple[FleetTask, ...] = get_args(FleetTask)
@@ -179,9 +179,6 @@ class Reservations:
     def enter(self, k: int) -> None:
         self.here[k] = self.next.pop(k)
 
-    def release_next(self, k: int) -> None:
-        self.next.pop(k, None)
-
 
 def _blocked_copy(known: Maze, cells: Sequence[Cell]) -> Maze:
     """``known`` with every edge into ``cells`` a wall: for a detour around other robots."""
@@ -251,7 +248,6 @@ class _Robot:
         self.waits = 0
         self.yields = 0
         self.stalled = False
-        self.stalled_at = -1
 
 
 def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing = "lidar",
@@ -321,10 +317,9 @@ def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing =
                 status = "no_path"
                 break
         # --- who goes where -------------------------------------------------------------
-        live = [r for r in robots if not r.stalled]
         for r in robots:
             if not r.stalled and stall.get(r.k) == rounds:
-                r.stalled, r.stalled_at = True, rounds
+                r.stalled = True
         live = [r for r in robots if not r.stalled]
         bodies = [r.cell for r in robots if r.stalled]
         plan_map = _blocked_copy(known, bodies) if bodies else known
@@ -519,10 +514,9 @@ def _move(live: list[_Robot], paths: dict[int, list[Cell]], res: Reservations,
         progress = False
         for k in sorted(pending):
             r = by_k[k]
-            holder = res.holder(pending[k])
-            if holder is not None and holder != k:
+            if not res.reserve(k, pending[k]):
                 continue
-            res.next[k] = pending.pop(k)
+            del pending[k]
             res.enter(k)
             r.cell = res.here[k]
             r.traversed.append(r.cell)
@@ -563,4 +557,4 @@ def _contacts(robots: list[_Robot]) -> int:
 
 
 __all__ = ["FleetResult", "RobotResult", "explore_fleet", "merge_walls", "start_cells",
-           "allocate", "PlannerFailed", "FLEET_TASKS"]
+           "allocate", "FLEET_TASKS"]
