@@ -23,6 +23,7 @@ from typing import IO, Any
 
 import msgspec
 
+from mazebot.common.atomic import write_whole
 from mazebot.common.errors import ConfigError
 from mazebot.common.figfile import save_figure
 
@@ -255,10 +256,7 @@ def moves_figure(rows: Sequence[Row], path: Path) -> None:
 
 
 def _write_text(path: Path, text: str) -> None:
-    """Written whole or not at all (a temporary file renamed over it)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_whole(path, text.encode())
 
 
 def write_tables(folder: Path, rows: Sequence[Row], summary: dict[str, Any], *,

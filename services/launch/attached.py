@@ -8,9 +8,7 @@ in the run folder, and exits; supervisord stays up for ``mazebot status`` until
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
-import os
 import sys
 import threading
 from collections.abc import Callable
@@ -19,6 +17,7 @@ from types import TracebackType
 
 import msgspec
 
+from mazebot.common.atomic import write_whole
 from mazebot.common.bus import BaseBus, configure_logging
 from mazebot.common.errors import ConfigError, MazebotError
 
@@ -56,13 +55,9 @@ class ProgressWriter:
                            cell=arrived[-1] if arrived else None, collisions=p.collisions)
 
     def write(self) -> None:
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
         try:
-            tmp.write_bytes(msgspec.json.encode(self.snapshot()))
-            os.replace(tmp, self.path)
+            write_whole(self.path, msgspec.json.encode(self.snapshot()))
         except OSError as e:
-            with contextlib.suppress(OSError):
-                tmp.unlink(missing_ok=True)  # no partial file left behind
             if not self._failed:
                 self._failed = True
                 log.warning("cannot write %s: %s (mazebot status shows less)", self.path,
