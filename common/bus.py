@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import signal
 import threading
@@ -114,25 +115,46 @@ class StopFlag:
     def __init__(self) -> None:
         self.event = threading.Event()
         self._count = 0
+        self._woken = False
 
     def install(self) -> StopFlag:
         if threading.current_thread() is threading.main_thread():
+            # A Python signal handler runs in the main thread only, between two bytecodes.
+            # The kernel may deliver the signal to any thread (zenoh's own included), and then
+            # a main thread blocked in Event.wait never runs the handler: the stop would wait
+            # for a second signal. The C-level handler writes the signal number to the wakeup
+            # pipe from whichever thread it lands on; a thread of its own sets the Event
+            # (outside signal context, so it never takes that Event's lock re-entrantly).
+            wake_r, wake_w = os.pipe()
+            os.set_blocking(wake_w, False)
+            threading.Thread(target=self._watch, args=(wake_r,), name="stop-signal",
+                             daemon=True).start()
             signal.signal(signal.SIGINT, self._handle)
             signal.signal(signal.SIGTERM, self._handle)
+            signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
             StopFlag.installed = self
         return self
 
     @property
     def signalled(self) -> bool:
         """Whether a signal (not only :meth:`set`) asked for the stop."""
-        return self._count > 0
+        return self._count > 0 or self._woken
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
+        # The first signal's Event is set by _watch; the second forces.
         self._count += 1
         if self._count > 1:
             raise KeyboardInterrupt(f"second signal {signum}: forced stop")
         log.info("signal %d: stopping", signum)
-        self.event.set()
+
+    def _watch(self, wake_r: int) -> None:
+        with os.fdopen(wake_r, "rb", buffering=0) as pipe:
+            got = pipe.read(1)
+        if got:
+            self._woken = True
+            if not self._count:  # the handler has not run: the main thread is busy in C
+                log.info("signal %d: stopping", got[0])
+            self.event.set()
 
     def is_set(self) -> bool:
         return self.event.is_set()

@@ -104,7 +104,11 @@ def main(argv: list[str] | None = None) -> int:
     from .pipes import quiet_broken_pipe
 
     # `mazebot ... | head`: the reader leaving is no error.
-    return quiet_broken_pipe(lambda: call(module, func, rest))
+    try:
+        return quiet_broken_pipe(lambda: call(module, func, rest))
+    except KeyboardInterrupt as e:  # Ctrl-C before a command's own handler, or a forced stop
+        print(f"mazebot {name}: interrupted{f' ({e})' if str(e) else ''}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

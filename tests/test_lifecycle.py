@@ -8,6 +8,7 @@ import os
 import select
 import signal
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -196,3 +197,29 @@ def test_run_folders_of_runs_started_in_the_same_second_differ(
         t.join(timeout=WAIT_S)
     assert len(got) == 8 and len(set(got)) == 8, got
     assert all(f.is_dir() and f.parent == Path("runs") for f in got)
+
+
+#: A process whose main thread waits on its StopFlag while the signal lands on another
+#: thread (the kernel may deliver a process-directed signal to any thread: zenoh's, say).
+SIGNAL_ON_ANOTHER_THREAD = """
+import logging, signal, threading
+logging.basicConfig(level=logging.INFO)
+from mazebot.common.bus import StopFlag
+stop = StopFlag().install()
+parked = threading.Event()
+other = threading.Thread(target=lambda: (parked.set(), threading.Event().wait(60)),
+                         daemon=True)
+other.start()
+parked.wait()
+signal.pthread_kill(other.ident, signal.SIGINT)
+print("stopped" if stop.wait(20) else "still waiting", flush=True)
+"""
+
+
+def test_a_signal_landing_on_another_thread_still_stops_the_waiting_main_thread() -> None:
+    """The main thread is blocked in a wait, where no Python signal handler runs until it
+    wakes: the stop comes through the wakeup pipe, not from the handler."""
+    out = subprocess.run([sys.executable, "-c", SIGNAL_ON_ANOTHER_THREAD], capture_output=True,
+                         text=True, timeout=WAIT_S)
+    assert out.stdout.strip() == "stopped", (out.stdout, out.stderr)
+    assert "signal 2: stopping" in out.stderr
