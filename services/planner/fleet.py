@@ -250,80 +250,92 @@ class _Robot:
         self.stalled = False
 
 
-def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing = "lidar",
-                  task: FleetTask = "map", starts: Sequence[Cell] | None = None,
-                  max_rounds: int | None = None,
-                  stall: dict[int, int] | None = None) -> FleetResult:
-    """Explore ``true`` with one robot per planner (see the module's doc). ``stall``:
-    robot index -> the round it stops at (a robot killed or stuck), for tests of the
-    release rule."""
-    check_sensing(sensing)
-    if task not in FLEET_TASKS:
-        raise ConfigError(f"--task: {task!r} is not one of {', '.join(FLEET_TASKS)}")
-    n = len(planners)
-    cells = list(starts) if starts is not None else start_cells(true, n)
-    if len(cells) != n:
-        raise ConfigError(f"--starts: {len(cells)} cells for {n} robots")
-    open_true = _open_known_cells(true, true.start)
-    for c in cells:
-        if c not in open_true:
-            raise ConfigError(f"--starts: ({c[0]},{c[1]}) cannot be reached from the start")
-    robots = [_Robot(k, c, p) for k, (c, p) in enumerate(zip(cells, planners, strict=True))]
-    stall = stall or {}
-    known = true.unknown_copy()
-    goals = tuple(true.goals)
-    limit = max_rounds if max_rounds is not None else 8 * true.width * true.height + 16
-    res = Reservations()
-    res.here = {r.k: r.cell for r in robots}
-    conflicts = head_on = contacts = 0
-    phase: str = "search" if task == "competition" else task
-    phases: dict[str, int] = {}
-    runner: _Robot | None = None
-    reacher = ""
-    spath: list[Cell] = []
-    status = "round_limit"
-    still = 0
-    visits: dict[tuple[tuple[Cell, ...], str, int], int] = {}
-    rounds = 0
-    optimal = G.shortest_path(true, true.start, goals, unknown_open=False)
-    reachable_edges = _edges_of(true, open_true)
-    for rounds in range(limit + 1):  # noqa: B007 - the last value is the rounds taken
-        for r in robots:
-            if r.stalled:
-                continue
-            seen = known.copy()
-            sense(true, seen, r.cell, sensing)
-            _, clash = merge_walls(known, seen)
-            conflicts += clash
-        # --- is the task done? ----------------------------------------------------------
+class FleetRounds:
+    """The fleet's decisions round by round, apart from the world that senses and moves:
+    the grid's :func:`explore_fleet` senses from the true maze and moves at once, the
+    physics fleet (``services.planner.fleetnode``) merges what each robot's range
+    detection published and drives the moves before the next round.
+
+    Each round: :meth:`merge` what every robot saw, then :meth:`decide`: it says whether
+    the run is over (the status) or which robots enter which cells this round
+    (:attr:`entered`; the reservations are taken for them). ``chain`` lets a robot enter a
+    cell another leaves in the same round (the grid's); in physics a robot enters only a
+    cell that was empty when the round began, so no robot drives into one still turning.
+    ``reachable_edges`` (the grid's, from the true maze) lets ``map`` end as soon as every
+    edge is known; without it ``map`` ends when no frontier is left."""
+
+    def __init__(self, known: Maze, planners: Sequence[Planner], cells: Sequence[Cell], *,
+                 task: FleetTask, reachable_edges: int | None = None, chain: bool = True,
+                 stall: dict[int, int] | None = None) -> None:
+        self.known = known
+        self.robots = [_Robot(k, c, p)
+                       for k, (c, p) in enumerate(zip(cells, planners, strict=True))]
+        self.task = task
+        self.reachable_edges = reachable_edges
+        self.chain = chain
+        self.stall = dict(stall or {})
+        self.start = known.start
+        self.goals = tuple(known.goals)
+        self.res = Reservations()
+        self.res.here = {r.k: r.cell for r in self.robots}
+        self.conflicts = self.head_on = self.contacts = 0
+        self.phase: str = "search" if task == "competition" else task
+        self.phases: dict[str, int] = {}
+        self.runner: _Robot | None = None
+        self.reacher = ""
+        self.spath: list[Cell] = []
+        self.rounds = 0
+        self.entered: dict[int, Cell] = {}
+        self._still = 0
+        self._visits: dict[tuple[tuple[Cell, ...], str, int], int] = {}
+
+    def merge(self, seen: Maze) -> None:
+        """One robot's observations into the shared map (conflicts counted)."""
+        _, clash = merge_walls(self.known, seen)
+        self.conflicts += clash
+
+    def lose(self, k: int) -> None:
+        """Robot ``k`` stopped (killed, stuck): its body stays in its cell, an obstacle
+        from now on, and its target goes to another robot."""
+        self.robots[k].stalled = True
+
+    def decide(self) -> str | None:
+        """This round's status when the run is over ("done", "no_path", "deadlock"), else
+        None with :attr:`entered` set; then the next round."""
+        rounds = self.rounds
+        self.entered = {}
+        known, robots, goals = self.known, self.robots, self.goals
+        phase = self.phase
+        # --- is the task done? --------------------------------------------------------------
         if phase == "reach":
             at_goal = [r for r in robots if r.cell in goals and not r.stalled]
             if at_goal:
-                reacher = at_goal[0].name
-                status = "done"
-                break
+                self.reacher = at_goal[0].name
+                return "done"
         elif phase == "map":
-            if _edges_known(known, true.start) >= reachable_edges or \
-                    not _frontier(known, _open_known_cells(known, true.start)):
-                status = "done"
-                break
+            reach = _open_known_cells(known, self.start)
+            if (self.reachable_edges is not None
+                    and _edges_known(known, self.start) >= self.reachable_edges) \
+                    or not _frontier(known, reach):
+                return "done"
         else:
-            phase, runner, spath, over = _competition_phase(
-                phase, robots, known, true, goals, runner, spath, phases, rounds)
+            phase, self.runner, self.spath, over = _competition_phase(
+                phase, robots, known, self.start, goals, self.runner, self.spath,
+                self.phases, rounds)
+            self.phase = phase
             if over:
-                status = "done"
-                break
+                return "done"
             if phase == "no_path":
-                status = "no_path"
-                break
-        # --- who goes where -------------------------------------------------------------
+                return "no_path"
+        # --- who goes where -----------------------------------------------------------------
         for r in robots:
-            if not r.stalled and stall.get(r.k) == rounds:
+            if not r.stalled and self.stall.get(r.k) == rounds:
                 r.stalled = True
         live = [r for r in robots if not r.stalled]
         bodies = [r.cell for r in robots if r.stalled]
         plan_map = _blocked_copy(known, bodies) if bodies else known
-        wants = _targets(phase, live, plan_map, known, true, goals, runner, spath)
+        runner, spath = self.runner, self.spath
+        wants = _targets(phase, live, plan_map, known, self.start, goals, runner, spath)
         paths: dict[int, list[Cell]] = {}
         for r in live:
             goal = wants.get(r.k)
@@ -341,33 +353,86 @@ def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing =
             if path and len(path) > 1:
                 paths[r.k] = path
         if phase in ("reach", "search") and not paths and live:
-            status = "no_path"
-            break
-        moved, h = _move(live, paths, res, plan_map)
-        head_on += h
-        contacts += _contacts(robots)
-        still = 0 if moved or not paths else still + 1
+            return "no_path"
+        before = {r.k: r.cell for r in live}
+        moved, h = _move(live, paths, self.res, plan_map, chain=self.chain)
+        self.entered = {r.k: r.cell for r in live if r.cell != before[r.k]}
+        self.head_on += h
+        self.contacts += _contacts(robots)
+        self._still = 0 if moved or not paths else self._still + 1
         # The same robots in the same cells, in the same phase, with nothing more known:
         # a third time is a loop (robots swinging to and fro), not progress.
         state = (tuple(r.cell for r in robots), phase, known.known_count())
         if moved:  # standing still is the other counter's
-            visits[state] = visits.get(state, 0) + 1
-        if still >= 4 or visits.get(state, 0) > LOOP_REPEATS:
-            status = "deadlock"
+            self._visits[state] = self._visits.get(state, 0) + 1
+        if self._still >= 4 or self._visits.get(state, 0) > LOOP_REPEATS:
+            return "deadlock"
+        self.rounds += 1
+        return None
+
+    def result(self, status: str, *, planner: str, sensing: str,
+               optimal_moves: int | None, reachable_edges: int) -> FleetResult:
+        per = [RobotResult(name=r.name, start=r.start, traversed=r.traversed,
+                           moves=len(r.traversed) - 1, waits=r.waits, yields=r.yields,
+                           stalled=r.stalled) for r in self.robots]
+        competition = self.task == "competition"
+        return FleetResult(
+            robots=len(self.robots), planner=planner, sensing=sensing, task=self.task,
+            status=status, done=status == "done", rounds=self.rounds,
+            moves=sum(p.moves for p in per), per_robot=per,
+            known_edges=self.known.known_count(), reachable_edges=reachable_edges,
+            conflicts=self.conflicts, head_on=self.head_on, robot_contacts=self.contacts,
+            optimal_moves=optimal_moves,
+            robot=self.runner.name if self.runner is not None else self.reacher,
+            proven=competition and status == "done",
+            speed_path=self.spath if competition else [],
+            speed_moves=max(len(self.spath) - 1, 0) if competition else 0,
+            phases=self.phases)
+
+
+def fleet_starts(true: Maze, n: int, starts: Sequence[Cell] | None) -> list[Cell]:
+    """The robots' start cells (``starts``, else :func:`start_cells`), each reachable."""
+    cells = list(starts) if starts is not None else start_cells(true, n)
+    if len(cells) != n:
+        raise ConfigError(f"--starts: {len(cells)} cells for {n} robots")
+    open_true = _open_known_cells(true, true.start)
+    for c in cells:
+        if c not in open_true:
+            raise ConfigError(f"--starts: ({c[0]},{c[1]}) cannot be reached from the start")
+    return cells
+
+
+def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing = "lidar",
+                  task: FleetTask = "map", starts: Sequence[Cell] | None = None,
+                  max_rounds: int | None = None,
+                  stall: dict[int, int] | None = None) -> FleetResult:
+    """Explore ``true`` with one robot per planner (see the module's doc). ``stall``:
+    robot index -> the round it stops at (a robot killed or stuck), for tests of the
+    release rule."""
+    check_sensing(sensing)
+    if task not in FLEET_TASKS:
+        raise ConfigError(f"--task: {task!r} is not one of {', '.join(FLEET_TASKS)}")
+    cells = fleet_starts(true, len(planners), starts)
+    reachable_edges = _edges_of(true, _open_known_cells(true, true.start))
+    fleet = FleetRounds(true.unknown_copy(), planners, cells, task=task,
+                        reachable_edges=reachable_edges, stall=stall)
+    limit = max_rounds if max_rounds is not None else 8 * true.width * true.height + 16
+    status = "round_limit"
+    while fleet.rounds <= limit:
+        for r in fleet.robots:
+            if not r.stalled:
+                seen = fleet.known.copy()
+                sense(true, seen, r.cell, sensing)
+                fleet.merge(seen)
+        over = fleet.decide()
+        if over is not None:
+            status = over
             break
-    per = [RobotResult(name=r.name, start=r.start, traversed=r.traversed,
-                       moves=len(r.traversed) - 1, waits=r.waits, yields=r.yields,
-                       stalled=r.stalled) for r in robots]
-    proven = task == "competition" and status == "done"
-    return FleetResult(
-        robots=n, planner=planners[0].name, sensing=sensing, task=task, status=status,
-        done=status == "done", rounds=rounds, moves=sum(p.moves for p in per), per_robot=per,
-        known_edges=known.known_count(), reachable_edges=reachable_edges,
-        conflicts=conflicts, head_on=head_on, robot_contacts=contacts,
-        optimal_moves=len(optimal) - 1 if optimal else None,
-        robot=runner.name if runner is not None else reacher, proven=proven,
-        speed_path=spath if task == "competition" else [],
-        speed_moves=max(len(spath) - 1, 0) if task == "competition" else 0, phases=phases)
+    fleet.rounds = min(fleet.rounds, limit)
+    optimal = G.shortest_path(true, true.start, tuple(true.goals), unknown_open=False)
+    return fleet.result(status, planner=planners[0].name, sensing=sensing,
+                        optimal_moves=len(optimal) - 1 if optimal else None,
+                        reachable_edges=reachable_edges)
 
 
 def _edges_of(maze: Maze, cells: set[Cell]) -> int:
@@ -382,7 +447,7 @@ def _edges_known(known: Maze, start: Cell) -> int:
                for e in {G.edge_index(c, d) for c in reach for d in G.DIRECTION_ORDER})
 
 
-def _competition_phase(phase: str, robots: list[_Robot], known: Maze, true: Maze,
+def _competition_phase(phase: str, robots: list[_Robot], known: Maze, start: Cell,
                        goals: tuple[Cell, ...], runner: _Robot | None, spath: list[Cell],
                        phases: dict[str, int], rounds: int
                        ) -> tuple[str, _Robot | None, list[Cell], bool]:
@@ -395,18 +460,18 @@ def _competition_phase(phase: str, robots: list[_Robot], known: Maze, true: Maze
             phases["search"] = rounds
             phase = "prove"
         elif phase == "prove":
-            proof = prove_state(known, true.start, goals)
+            proof = prove_state(known, start, goals)
             if proof.free_moves < 0:
                 return "no_path", runner, spath, False
             if not proof.proven:
                 break
             phases["prove"] = rounds - phases.get("search", 0)
-            spath = speed_path(known, true.start, goals) or []
+            spath = speed_path(known, start, goals) or []
             closed = Grid.from_maze(known, unknown_open=False)
-            back = closed.distances([true.start])
+            back = closed.distances([start])
             runner = min(live, key=lambda r: (back.get(r.cell, 1 << 30), r.k))
             phase = "return"
-        elif phase == "return" and runner is not None and runner.cell == true.start:
+        elif phase == "return" and runner is not None and runner.cell == start:
             phases["return"] = rounds - phases["search"] - phases["prove"]
             phase = "speed_run"
         elif phase == "speed_run" and runner is not None and runner.cell in goals:
@@ -417,7 +482,7 @@ def _competition_phase(phase: str, robots: list[_Robot], known: Maze, true: Maze
     return phase, runner, spath, False
 
 
-def _targets(phase: str, live: list[_Robot], plan_map: Maze, known: Maze, true: Maze,
+def _targets(phase: str, live: list[_Robot], plan_map: Maze, known: Maze, start: Cell,
              goals: tuple[Cell, ...], runner: _Robot | None, spath: list[Cell]
              ) -> dict[int, Cell]:
     """Where each robot heads this round (absent: it stays, or steps aside if asked)."""
@@ -430,23 +495,23 @@ def _targets(phase: str, live: list[_Robot], plan_map: Maze, known: Maze, true: 
                 out[r.k] = path[-1]
         if phase == "search" and len(live) > 1:
             # The others spread over the unknown instead of queueing behind robot 1.
-            front = _frontier(known, _open_known_cells(known, true.start))
+            front = _frontier(known, _open_known_cells(known, start))
             rest = allocate(plan_map, [r.cell for r in live[1:]], front)
             out.update({live[i + 1].k: t for i, t in rest.items()})
         return out
     if phase == "map":
-        front = _frontier(known, _open_known_cells(known, true.start))
+        front = _frontier(known, _open_known_cells(known, start))
         got = allocate(plan_map, [r.cell for r in live], front)
         return {live[i].k: t for i, t in got.items()}
     if phase == "prove":
-        proof = prove_state(known, true.start, goals)
+        proof = prove_state(known, start, goals)
         cand = list(dict.fromkeys(c for e in proof.candidates for c in e))
         got = allocate(plan_map, [r.cell for r in live], cand)
         return {live[i].k: t for i, t in got.items()}
     assert runner is not None
     # The runner goes home, then drives the proven path; every other robot parks off the
     # cells it will drive (the nearest free cell for each, over known-open edges).
-    target = true.start if phase == "return" else spath[-1]
+    target = start if phase == "return" else spath[-1]
     way = G.shortest_path(known, runner.cell, [target], unknown_open=False) or []
     keep = set(way) | set(spath)
     out = {runner.k: target}
@@ -466,9 +531,9 @@ def _targets(phase: str, live: list[_Robot], plan_map: Maze, known: Maze, true: 
 
 
 def _move(live: list[_Robot], paths: dict[int, list[Cell]], res: Reservations,
-          plan_map: Maze) -> tuple[bool, int]:
-    """One round of moves under the reservations. Returns (anyone moved, head-on
-    meetings)."""
+          plan_map: Maze, *, chain: bool = True) -> tuple[bool, int]:
+    """One round of moves under the reservations (``chain``: also into a cell another
+    robot leaves this round). Returns (anyone moved, head-on meetings)."""
     by_k = {r.k: r for r in live}
     want = {k: p[1] for k, p in paths.items()}
     head_on = 0
@@ -510,10 +575,13 @@ def _move(live: list[_Robot], paths: dict[int, list[Cell]], res: Reservations,
                 break
     moved = False
     pending = dict(want)
+    occupied = set(res.here.values())
     for _ in range(len(pending) + 1):  # a chain moves front first
         progress = False
         for k in sorted(pending):
             r = by_k[k]
+            if not chain and pending[k] in occupied:
+                continue
             if not res.reserve(k, pending[k]):
                 continue
             del pending[k]
@@ -556,5 +624,5 @@ def _contacts(robots: list[_Robot]) -> int:
     return len(cells) - len(set(cells))
 
 
-__all__ = ["FleetResult", "RobotResult", "explore_fleet", "merge_walls", "start_cells",
-           "allocate", "FLEET_TASKS"]
+__all__ = ["FleetResult", "FleetRounds", "RobotResult", "explore_fleet", "fleet_starts",
+           "merge_walls", "start_cells", "allocate", "FLEET_TASKS"]
