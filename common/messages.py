@@ -187,7 +187,7 @@ class VelocityCommand(msgspec.Struct, frozen=True, kw_only=True,
 
 
 EventKind = Literal["collision", "goal_reached", "no_path", "timeout", "info", "error",
-                    "phase"]
+                    "phase", "robot_contact"]
 
 
 class Event(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -3,6 +3,9 @@
 Time is the tick counter: tick k is at ``k * tick_ns`` simulation nanoseconds. A tick is
 ``substeps`` physics steps of ``1 / physics_hz``. Commands hold until replaced; the watchdog
 stops the wheels when no command was applied for ``watchdog_s`` of simulation time.
+
+The world's construction and one robot's bookkeeping (:class:`RobotState`) are functions and
+a class of their own, which :mod:`sim.fleet` builds its N-robot world from too.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from dataclasses import dataclass
 import pybullet as pb
 
 from mazebot.common.maze import Maze
-from mazebot.common.messages import Event, LaserScan, Odometry
+from mazebot.common.messages import Cell, Event, LaserScan, Odometry
 
 from .config import SimConfig
 from .lidar import Lidar
@@ -34,6 +37,8 @@ class Counters:
     collisions: int = 0
     watchdog_stops: int = 0
     scans: int = 0
+    #: Onsets of a contact with another robot (sim.fleet; a lone robot has none).
+    robot_contacts: int = 0
 
 
 def clamp_command(linear_mps: float, angular_radps: float, *, max_linear_mps: float,
@@ -54,6 +59,123 @@ def clamp_command(linear_mps: float, angular_radps: float, *, max_linear_mps: fl
     return out[0], out[1], cut
 
 
+# ----- the pieces Simulation and sim.fleet.FleetSimulation share ----------------------------
+def build_physics_world(client: int, maze: Maze, cfg: SimConfig) -> World:
+    """Reset ``client`` to an empty world with the physics settings of ``cfg``, then build the
+    floor and the walls of ``maze`` in it."""
+    pb.resetSimulation(physicsClientId=client)
+    pb.setGravity(0, 0, -cfg.gravity_mps2, physicsClientId=client)
+    pb.setPhysicsEngineParameter(fixedTimeStep=1.0 / cfg.physics_hz,
+                                 numSolverIterations=cfg.solver_iterations,
+                                 numSubSteps=0, deterministicOverlappingPairs=1,
+                                 physicsClientId=client)
+    return build_world(client, maze, thickness_m=cfg.wall_thickness_m,
+                       height_m=cfg.wall_height_m, wall_group=WALL_GROUP,
+                       floor_group=FLOOR_GROUP)
+
+
+def spawn_robot(client: int, maze: Maze, cell: Cell, cfg: SimConfig) -> tuple[Robot, Pose2D]:
+    """A robot at the centre of ``cell`` facing +x, and that pose."""
+    x, y = maze.cell_center(cell)
+    robot = Robot(client, x, y, 0.0, wheel_torque_nm=cfg.wheel_torque_nm, group=ROBOT_GROUP)
+    return robot, Pose2D(x, y, 0.0)
+
+
+def build_lidar_world(ray_client: int, world: World, maze: Maze, cfg: SimConfig) -> int:
+    """Reset ``ray_client`` to the walls of ``world`` alone (what the LIDAR casts against);
+    returns their body id there."""
+    pb.resetSimulation(physicsClientId=ray_client)
+    return build_ray_world(ray_client, world, maze, height_m=cfg.wall_height_m,
+                           wall_group=WALL_GROUP)
+
+
+def make_lidar(ray_client: int, cfg: SimConfig) -> Lidar:
+    """The LIDAR of ``cfg`` casting in ``ray_client``, its noise seeded with ``cfg.seed``."""
+    return Lidar(ray_client, rays=cfg.lidar_rays, range_min_m=cfg.lidar_range_min_m,
+                 range_max_m=cfg.lidar_range_max_m, noise_sigma_m=cfg.lidar_noise_sigma_m,
+                 height_m=cfg.lidar_height_m, seed=cfg.seed, hit_mask=WALL_GROUP)
+
+
+class RobotState:
+    """One robot of a physics world and what the simulator keeps of it: the command in force,
+    the watchdog, wheel odometry, wall contact and counters.
+
+    The world's owner steps the physics and calls :meth:`after_step` for each robot after
+    each physics step, so a robot behaves the same alone or in a fleet. ``name`` starts the
+    collision message (``"robot"`` for the lone robot).
+    """
+
+    def __init__(self, robot: Robot, start: Pose2D, cfg: SimConfig, *, name: str) -> None:
+        self.robot = robot
+        self.cfg = cfg
+        self.name = name
+        self.wheel_odom = WheelOdometry(start, robot.wheel_angles(),
+                                        radius_error=cfg.odom_wheel_radius_error,
+                                        separation_error=cfg.odom_wheel_separation_error)
+        self.counters = Counters()
+        self.command = (0.0, 0.0)
+        self.last_command_tick: int | None = None
+        self.stopped_by_watchdog = False
+        self.in_contact = False
+
+    def apply_command(self, linear_mps: float, angular_radps: float, *, tick: int) -> bool:
+        """Command the body velocity (m/s, rad/s) from tick ``tick`` on, limited to the
+        robot's maxima; returns True when the command was clamped (and counts it)."""
+        v, w, cut = clamp_command(linear_mps, angular_radps,
+                                  max_linear_mps=self.cfg.max_linear_mps,
+                                  max_angular_radps=self.cfg.max_angular_radps)
+        self.counters.commands += 1
+        if cut:
+            self.counters.clamped += 1
+        self.command = (v, w)
+        self.last_command_tick = tick
+        self.stopped_by_watchdog = False
+        self.robot.set_velocity(v, w)
+        return cut
+
+    def watchdog(self, tick: int) -> None:
+        """Stop the wheels when no command came for ``watchdog_s`` before tick ``tick``."""
+        last = self.last_command_tick
+        if last is None or self.stopped_by_watchdog:
+            return
+        if (tick - last) * self.cfg.tick_ns >= round(self.cfg.watchdog_s * 1e9):
+            self.robot.set_velocity(0.0, 0.0)
+            self.command = (0.0, 0.0)
+            self.stopped_by_watchdog = True
+            self.counters.watchdog_stops += 1
+
+    def after_step(self, walls_id: int, dt_s: float, *, wheel: bool) -> bool:
+        """Book one physics step of ``dt_s`` seconds: dead reckoning when ``wheel``, then the
+        wall contact. True at the onset of a contact with ``walls_id``."""
+        if wheel:
+            self.wheel_odom.update(self.robot.wheel_angles(), dt_s)
+        touching = bool(pb.getContactPoints(self.robot.body_id, walls_id,
+                                            physicsClientId=self.robot.client))
+        onset = touching and not self.in_contact
+        self.in_contact = touching
+        return onset
+
+    def collision_event(self, maze: Maze, stamp_ns: int) -> Event:
+        """The event of a wall contact onset during the tick stamped ``stamp_ns`` (counted)."""
+        self.counters.collisions += 1
+        p = self.robot.pose()
+        cell = maze.cell_at(p.x_m, p.y_m)
+        return Event(stamp_ns=stamp_ns, kind="collision", source="sim",
+                     message=f"{self.name} touched a wall at ({p.x_m:.3f}, {p.y_m:.3f}) m in "
+                             f"cell {cell}", x_m=p.x_m, y_m=p.y_m, cell=cell)
+
+    def odometry(self, stamp_ns: int) -> Odometry:
+        """Ground truth or wheel odometry (config ``odom``), stamped ``stamp_ns``."""
+        if self.cfg.odom == "wheel":
+            o = self.wheel_odom
+            return Odometry(stamp_ns=stamp_ns, x_m=o.x_m, y_m=o.y_m, yaw_rad=o.yaw_rad,
+                            v_mps=o.v_mps, w_radps=o.w_radps)
+        p = self.robot.pose()
+        v, w = self.robot.velocity()
+        return Odometry(stamp_ns=stamp_ns, x_m=p.x_m, y_m=p.y_m, yaw_rad=p.yaw_rad,
+                        v_mps=v, w_radps=w)
+
+
 class Simulation:
     """A maze world with one robot. Use as a context manager or call :meth:`close`."""
 
@@ -63,45 +185,19 @@ class Simulation:
         self.client = pb.connect(pb.DIRECT)
         #: The LIDAR's own client: the walls alone (sim.world.build_ray_world).
         self.ray_client = pb.connect(pb.DIRECT)
-        self.counters = Counters()
         self.tick = 0
         self.reset()
 
     # ----- lifecycle ----------------------------------------------------------------------
     def reset(self) -> None:
         """A fresh world, the robot at the centre of the start cell facing +x, tick 0."""
-        c = self.client
         cfg = self.cfg
-        pb.resetSimulation(physicsClientId=c)
-        pb.setGravity(0, 0, -cfg.gravity_mps2, physicsClientId=c)
-        pb.setPhysicsEngineParameter(fixedTimeStep=1.0 / cfg.physics_hz,
-                                     numSolverIterations=cfg.solver_iterations,
-                                     numSubSteps=0, deterministicOverlappingPairs=1,
-                                     physicsClientId=c)
-        self.world: World = build_world(c, self.maze, thickness_m=cfg.wall_thickness_m,
-                                        height_m=cfg.wall_height_m, wall_group=WALL_GROUP,
-                                        floor_group=FLOOR_GROUP)
-        x, y = self.maze.cell_center(self.maze.start)
-        self.robot = Robot(c, x, y, 0.0, wheel_torque_nm=cfg.wheel_torque_nm,
-                           group=ROBOT_GROUP)
-        pb.resetSimulation(physicsClientId=self.ray_client)
-        self.ray_walls_id = build_ray_world(self.ray_client, self.world, self.maze,
-                                            height_m=cfg.wall_height_m,
-                                            wall_group=WALL_GROUP)
-        self.lidar = Lidar(self.ray_client, rays=cfg.lidar_rays,
-                           range_min_m=cfg.lidar_range_min_m,
-                           range_max_m=cfg.lidar_range_max_m,
-                           noise_sigma_m=cfg.lidar_noise_sigma_m, height_m=cfg.lidar_height_m,
-                           seed=cfg.seed, hit_mask=WALL_GROUP)
-        self.wheel_odom = WheelOdometry(Pose2D(x, y, 0.0), self.robot.wheel_angles(),
-                                        radius_error=cfg.odom_wheel_radius_error,
-                                        separation_error=cfg.odom_wheel_separation_error)
+        self.world: World = build_physics_world(self.client, self.maze, cfg)
+        robot, start = spawn_robot(self.client, self.maze, self.maze.start, cfg)
+        self.ray_walls_id = build_lidar_world(self.ray_client, self.world, self.maze, cfg)
+        self.lidar = make_lidar(self.ray_client, cfg)
+        self._bot = RobotState(robot, start, cfg, name="robot")
         self.tick = 0
-        self.counters = Counters()
-        self.command = (0.0, 0.0)
-        self._last_command_tick: int | None = None
-        self._stopped_by_watchdog = False
-        self._in_contact = False
 
     def close(self) -> None:
         if self.client >= 0:
@@ -117,6 +213,28 @@ class Simulation:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    # ----- the robot's state (RobotState) -------------------------------------------------
+    @property
+    def robot(self) -> Robot:
+        return self._bot.robot
+
+    @property
+    def wheel_odom(self) -> WheelOdometry:
+        return self._bot.wheel_odom
+
+    @property
+    def counters(self) -> Counters:
+        return self._bot.counters
+
+    @property
+    def command(self) -> tuple[float, float]:
+        """The body velocity in force (m/s, rad/s), after clamping and the watchdog."""
+        return self._bot.command
+
+    @property
+    def in_contact(self) -> bool:
+        return self._bot.in_contact
+
     # ----- time ---------------------------------------------------------------------------
     @property
     def stamp_ns(self) -> int:
@@ -131,22 +249,13 @@ class Simulation:
     def apply_command(self, linear_mps: float, angular_radps: float) -> bool:
         """Command the body velocity (m/s, rad/s) from now on, limited to the robot's
         maxima; returns True when the command was clamped (and counts it)."""
-        v, w, cut = clamp_command(linear_mps, angular_radps,
-                                  max_linear_mps=self.cfg.max_linear_mps,
-                                  max_angular_radps=self.cfg.max_angular_radps)
-        self.counters.commands += 1
-        if cut:
-            self.counters.clamped += 1
-        self.command = (v, w)
-        self._last_command_tick = self.tick
-        self._stopped_by_watchdog = False
-        self.robot.set_velocity(v, w)
-        return cut
+        return self._bot.apply_command(linear_mps, angular_radps, tick=self.tick)
 
     def step_tick(self) -> list[Event]:
         """Advance one tick; returns the collision events (one per contact onset)."""
         cfg = self.cfg
-        self._watchdog()
+        bot = self._bot
+        bot.watchdog(self.tick)
         events: list[Event] = []
         dt = 1.0 / cfg.physics_hz
         # Dead reckoning only when it is what gets published: reading the wheel joints every
@@ -154,39 +263,12 @@ class Simulation:
         wheel = cfg.odom == "wheel"
         for _ in range(cfg.substeps):
             pb.stepSimulation(physicsClientId=self.client)
-            if wheel:
-                self.wheel_odom.update(self.robot.wheel_angles(), dt)
-            touching = bool(pb.getContactPoints(self.robot.body_id, self.world.walls_id,
-                                                physicsClientId=self.client))
-            if touching and not self._in_contact:
-                events.append(self._collision_event())
-            self._in_contact = touching
+            if bot.after_step(self.world.walls_id, dt, wheel=wheel):
+                # The stamp is the tick being simulated (the contact happens during it).
+                events.append(bot.collision_event(self.maze, self.stamp_ns))
         self.tick += 1
-        self.counters.ticks += 1
+        bot.counters.ticks += 1
         return events
-
-    def _watchdog(self) -> None:
-        last = self._last_command_tick
-        if last is None or self._stopped_by_watchdog:
-            return
-        if (self.tick - last) * self.cfg.tick_ns >= round(self.cfg.watchdog_s * 1e9):
-            self.robot.set_velocity(0.0, 0.0)
-            self.command = (0.0, 0.0)
-            self._stopped_by_watchdog = True
-            self.counters.watchdog_stops += 1
-
-    def _collision_event(self) -> Event:
-        self.counters.collisions += 1
-        p = self.robot.pose()
-        cell = self.maze.cell_at(p.x_m, p.y_m)
-        # The stamp is the tick being simulated (the contact happens during it).
-        return Event(stamp_ns=self.stamp_ns, kind="collision", source="sim",
-                     message=f"robot touched a wall at ({p.x_m:.3f}, {p.y_m:.3f}) m in cell "
-                             f"{cell}", x_m=p.x_m, y_m=p.y_m, cell=cell)
-
-    @property
-    def in_contact(self) -> bool:
-        return self._in_contact
 
     # ----- sensing ------------------------------------------------------------------------
     def true_pose(self) -> Pose2D:
@@ -194,14 +276,7 @@ class Simulation:
 
     def odometry(self) -> Odometry:
         """Odometry of the current tick: ground truth or wheel odometry (config ``odom``)."""
-        if self.cfg.odom == "wheel":
-            o = self.wheel_odom
-            return Odometry(stamp_ns=self.stamp_ns, x_m=o.x_m, y_m=o.y_m, yaw_rad=o.yaw_rad,
-                            v_mps=o.v_mps, w_radps=o.w_radps)
-        p = self.robot.pose()
-        v, w = self.robot.velocity()
-        return Odometry(stamp_ns=self.stamp_ns, x_m=p.x_m, y_m=p.y_m, yaw_rad=p.yaw_rad,
-                        v_mps=v, w_radps=w)
+        return self._bot.odometry(self.stamp_ns)
 
     def scan(self) -> LaserScan:
         """A LIDAR scan from the robot's true pose at the current tick."""

@@ -299,6 +299,15 @@ class FleetRounds:
         from now on, and its target goes to another robot."""
         self.robots[k].stalled = True
 
+    def take_back(self, k: int, cell: Cell) -> None:
+        """Robot ``k`` did not leave ``cell`` after all (a wall on the way): it holds that
+        cell again and its move is not counted."""
+        r = self.robots[k]
+        if r.cell != cell:
+            r.cell = cell
+            r.traversed.pop()
+            self.res.here[k] = cell
+
     def decide(self) -> str | None:
         """This round's status when the run is over ("done", "no_path", "deadlock"), else
         None with :attr:`entered` set; then the next round."""

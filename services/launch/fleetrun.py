@@ -1,0 +1,219 @@
+"""A fleet in physics, in one process (``mazebot run --robots N``, ``mazebot.run(...,
+robots=N)``): N robots in one pybullet world, each with its own range detection and
+controller under its own namespace (``bot1/``, ``bot2/``, ...), one coordinator
+(``services.planner.fleetdrive``) answering every robot's tick with its plan.
+
+Each robot's pipeline is the single robot's services from the pipeline table, on the
+in-memory bus under the robot's namespace, built by the same ``thread(ctx)`` as a single
+robot's stack; the simulator is one world shared by the robots' clocks
+(``sim.fleetclock``). The single-robot run is untouched by any of it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import msgspec
+
+from mazebot.common import grid as G
+from mazebot.common import pipeline as P
+from mazebot.common import topics as T
+from mazebot.common.bus import BaseBus, StopFlag
+from mazebot.common.config import deploy_path, load_config, override
+from mazebot.common.errors import ConfigError, MazebotError
+from mazebot.common.maze import Maze
+from mazebot.common.membus import MemoryBus, MemoryRouter
+from mazebot.common.messages import Cell, Odometry, WallMap
+from mazebot.common.node import ClockNode, Node, NodeSpec, ServiceCore, Tick
+from mazebot.services.planner.fleet import (
+    FLEET_TASKS,
+    FleetResult,
+    FleetTask,
+    _edges_of,
+    _open_known_cells,
+    fleet_starts,
+)
+from mazebot.services.planner.fleetdrive import FleetDrive
+from mazebot.services.planner.registry import make_planner
+
+from .config import StackConfig
+from .inproc import ThreadLauncher, _Context, _Worker
+
+log = logging.getLogger("mazebot.fleet")
+
+#: The services each robot runs of its own (the planner is the fleet's coordinator, the
+#: simulator the fleet's one world).
+ROBOT_SERVICES = ("range_detect", "controller")
+
+PLANNER_SPEC = NodeSpec(name="planner", trigger=T.ODOM, joined=(T.OBSTACLES,),
+                        outputs=(T.PLANNER, T.EVENTS))
+
+
+class RobotRun(msgspec.Struct, frozen=True, kw_only=True):
+    """One robot of a physics fleet run."""
+
+    name: str
+    start: Cell
+    moves: int
+    distance_m: float
+    collisions: int
+    robot_contacts: int
+    lost: bool
+
+
+class FleetRunResult(msgspec.Struct, frozen=True, kw_only=True):
+    """What a physics fleet run did: the rounds (as the grid's :class:`FleetResult`) and
+    each robot's body."""
+
+    robots: int
+    task: str
+    status: str
+    done: bool
+    sim_time_s: float
+    wall_s: float
+    rounds: int
+    per_robot: list[RobotRun]
+    collisions: int
+    robot_contacts: int
+    conflicts: int
+    retreats: int
+    lost: list[str]
+    fleet: FleetResult
+
+
+class _PlannerCore(ServiceCore):
+    """Robot ``k``'s planner: the coordinator's answer for its tick."""
+
+    spec = PLANNER_SPEC
+
+    def __init__(self, drive: FleetDrive, k: int, lock: threading.Lock,
+                 over: threading.Event) -> None:
+        self.drive, self.k, self.lock, self.over = drive, k, lock, over
+
+    def step(self, tick: Tick) -> list[msgspec.Struct]:
+        odom: Odometry = tick["odom"]
+        seen: WallMap | None = tick.get("obstacles")
+        with self.lock:
+            plan = self.drive.tick(self.k, odom, seen)
+            if self.drive.status:
+                self.over.set()
+        return [plan]
+
+
+def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str = "lidar",
+              task: FleetTask = "map", starts: Sequence[Cell] | None = None,
+              cfg: StackConfig | None = None, out: Path | None = None,
+              timeout_s: float = 600.0, lost_after_s: float = 60.0) -> FleetRunResult:
+    """Run a fleet of ``robots`` in physics on the in-memory bus until its task is done
+    (or no path, a deadlock, ``timeout_s`` of wall time)."""
+    from mazebot.sim.config import SimConfig
+    from mazebot.sim.fleet import FleetSimulation
+    from mazebot.sim.fleetclock import RobotClock, SharedWorld
+
+    if task not in FLEET_TASKS:
+        raise ConfigError(f"--task: {task!r} is not one of {', '.join(FLEET_TASKS)}")
+    cells = fleet_starts(maze, robots, starts)
+    base = cfg or StackConfig()
+    base = msgspec.structs.replace(base, sensing=sensing, planner=planner)
+    names = [f"bot{k + 1}" for k in range(robots)]
+    router = MemoryRouter()
+    first_stop, last_stop = StopFlag(), StopFlag()
+    over = threading.Event()
+    lock = threading.Lock()
+    drive = FleetDrive(maze, [make_planner(planner) for _ in names], cells, task=task,
+                       names=names, lost_after_s=lost_after_s)
+    sim_cfg = override(load_config(deploy_path("sim.toml"), SimConfig), mode="lockstep",
+                       scan_hz=base.scan_hz, odom=base.odom, max_sim_s=base.max_sim_s)
+    out = out or Path(".")
+    workers: list[_Worker] = []
+    t0 = time.perf_counter()
+    with FleetSimulation(maze, sim_cfg, cells, names=names) as sim:
+        world = SharedWorld(sim)
+        targets: list[tuple[str, Callable[[], int]]] = []
+        for k, ns in enumerate(names):
+            launcher = ThreadLauncher(msgspec.structs.replace(
+                base, namespace=ns, services=list(ROBOT_SERVICES)), out, maze)
+            launcher.router, launcher.first_stop, launcher.last_stop = \
+                router, first_stop, last_stop
+            for name in ROBOT_SERVICES:
+                ctx = _Context(launcher, P.find(name), log.info)
+                targets.append((f"{ns}/{name}",
+                                importlib.import_module(P.find(name).module).thread(ctx)))
+            pnode = Node(_PlannerCore(drive, k, lock, over),
+                         MemoryBus(router, "planner", namespace=ns), lockstep=True,
+                         announce=False)
+            targets.append((f"{ns}/planner", _loop(pnode.bus, pnode.run, first_stop)))
+            clock = ClockNode(RobotClock(world, k), MemoryBus(router, "sim", namespace=ns),
+                              lockstep=True, tick_s=sim_cfg.tick_s,
+                              resend_s=sim_cfg.resend_s,
+                              await_services=["range_detect", "planner", "controller"],
+                              await_timeout_s=30.0, max_sim_s=sim_cfg.max_sim_s,
+                              announce=False)
+            targets.append((f"{ns}/sim", _loop(clock.bus, clock.run, first_stop)))
+        for name, target in targets:
+            w = _Worker(name, target)
+            workers.append(w)
+            w.start()
+        try:
+            failed = _wait(over, workers, first_stop, timeout_s)
+        finally:
+            first_stop.set()
+            world.stop()
+            last_stop.set()
+            for w in workers:
+                w.join(timeout=30)
+        if failed is not None:
+            raise MazebotError(f"fleet run: {failed}")
+        wall = time.perf_counter() - t0
+        sim_s = sim.stamp_ns / 1e9
+        counters = list(sim.counters)
+    reachable = _edges_of(maze, _open_known_cells(maze, maze.start))
+    optimal = G.shortest_path(maze, maze.start, tuple(maze.goals), unknown_open=False)
+    fleet = drive.result(sensing=sensing, optimal_moves=len(optimal) - 1 if optimal else None,
+                         reachable_edges=reachable)
+    per = [RobotRun(name=r.name, start=r.start, moves=r.moves,
+                    distance_m=round(drive.robots[k].distance_m, 3),
+                    collisions=counters[k].collisions,
+                    robot_contacts=counters[k].robot_contacts, lost=drive.robots[k].lost)
+           for k, r in enumerate(fleet.per_robot)]
+    status = drive.status or ("timeout" if not over.is_set() else "running")
+    return FleetRunResult(
+        robots=robots, task=task, status=status, done=status == "done",
+        sim_time_s=round(sim_s, 3), wall_s=round(wall, 3), rounds=fleet.rounds,
+        per_robot=per, collisions=sum(p.collisions for p in per),
+        # each contact is one onset between two robots, counted by both
+        robot_contacts=sum(p.robot_contacts for p in per) // 2,
+        conflicts=len(drive.conflict_edges), retreats=drive.retreats, lost=drive.lost,
+        fleet=fleet)
+
+
+def _loop(bus: BaseBus, run: Callable[[StopFlag], int], stop: StopFlag
+          ) -> Callable[[], int]:
+    def target() -> int:
+        try:
+            return run(stop)
+        finally:
+            bus.close()
+
+    return target
+
+
+def _wait(over: threading.Event, workers: list[_Worker], stop: StopFlag,
+          timeout_s: float) -> str | None:
+    """Until the coordinator has an outcome, a service stopped (its failure), or the
+    timeout; polls the threads between waits on the outcome."""
+    deadline = time.monotonic() + timeout_s
+    while not over.wait(0.2):
+        for w in workers:
+            if not w.is_alive():
+                why = f"{type(w.error).__name__}: {w.error}" if w.error else f"exit {w.code}"
+                return f"{w.service} stopped: {why}"
+        if time.monotonic() > deadline:
+            log.warning("fleet run: no outcome within %.0f s", timeout_s)
+            return None
+    return None

@@ -1,0 +1,103 @@
+"""The fleet's clock: one :class:`~.fleet.FleetSimulation` world, one lockstep clock per
+robot, each under its robot's namespace (``bot1/odom``, ``bot2/odom``, ...).
+
+Each robot's clock is the single robot's :class:`~mazebot.common.node.ClockNode` (resend,
+stale commands, the awaited services of its namespace, all as for one robot). What is
+shared is the world: a robot's command for tick k is handed to :class:`SharedWorld`, and
+the world steps to k + 1 once every robot's command for k is in. The robot whose command
+completes the tick steps the world, under the world's lock (pybullet calls never overlap),
+and every clock then publishes its robot's tick k + 1.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+
+import msgspec
+
+from mazebot.common import topics as T
+from mazebot.common.messages import Event, VelocityCommand
+from mazebot.common.node import ClockCore, NodeSpec
+
+from .fleet import FleetSimulation
+
+SPEC = NodeSpec(name="sim", trigger=T.CMD_VEL, outputs=(T.SCAN, T.ODOM, T.EVENTS),
+                serves=(T.MAZE,))
+
+
+class SharedWorld:
+    """The fleet's world and the barrier of its ticks."""
+
+    def __init__(self, sim: FleetSimulation, *, wait_s: float = 30.0) -> None:
+        self.sim = sim
+        self.wait_s = wait_s
+        self._cond = threading.Condition()
+        self._commands: dict[int, VelocityCommand | None] = {}
+        self._events: list[Event] = []
+        self.stopped = False
+
+    def advance(self, k: int, command: VelocityCommand | None) -> list[Event]:
+        """Robot ``k``'s command for the current tick; returns once the world has stepped
+        (the collision and contact events of that step involving robot ``k``)."""
+        with self._cond:
+            tick = self.sim.tick
+            self._commands[k] = command
+            if len(self._commands) == self.sim.n:
+                for j, cmd in sorted(self._commands.items()):
+                    if cmd is not None:
+                        self.sim.apply_command(j, cmd.linear_mps, cmd.angular_radps)
+                self._commands = {}
+                self._events = self.sim.step_tick()
+                self._cond.notify_all()
+            elif not self._cond.wait_for(lambda: self.sim.tick != tick or self.stopped,
+                                         timeout=self.wait_s):
+                raise TimeoutError(f"{self.sim.names[k]}: the other robots' commands for "
+                                   f"tick {tick} did not come within {self.wait_s:g} s")
+            # Its own wall contacts ("botk touched a wall ...") and its contacts with
+            # another robot ("botj and botk touched ...").
+            name = self.sim.names[k]
+            return [e for e in self._events if name in e.message.split(" ")[:3]]
+
+    def stop(self) -> None:
+        with self._cond:
+            self.stopped = True
+            self._cond.notify_all()
+
+
+class RobotClock(ClockCore):
+    """Robot ``k``'s view of the shared world as its pipeline's clock: its scan (when one
+    is due) and odometry each tick."""
+
+    spec = SPEC
+
+    def __init__(self, world: SharedWorld, k: int) -> None:
+        self.world = world
+        self.k = k
+        self._info = world.sim.maze.to_info()
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.world.sim.stamp_ns
+
+    @property
+    def tick(self) -> int:
+        return self.world.sim.tick
+
+    def first(self) -> Sequence[msgspec.Struct]:
+        sim = self.world.sim
+        with self.world._cond:
+            if not sim.scan_due():
+                return [sim.odometry(self.k)]
+            odom = msgspec.structs.replace(sim.odometry(self.k), with_scan=True)
+            return [sim.scan(self.k), odom]
+
+    def advance(self, command: VelocityCommand | None) -> Sequence[msgspec.Struct]:
+        events = self.world.advance(self.k, command)
+        return [*events, *self.first()]
+
+    def state(self, q: T.Queryable) -> msgspec.Struct | None:
+        return self._info
+
+    def describe(self) -> str:
+        return f"{self.world.sim.names[self.k]} of {self.world.sim.n} in one world"
