@@ -11,6 +11,7 @@ and every clock then publishes its robot's tick k + 1.
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Sequence
 
@@ -22,19 +23,27 @@ from mazebot.common.node import ClockCore, NodeSpec
 
 from .fleet import FleetSimulation
 
+log = logging.getLogger("mazebot.sim")
+
 SPEC = NodeSpec(name="sim", trigger=T.CMD_VEL, outputs=(T.SCAN, T.ODOM, T.EVENTS),
                 serves=(T.MAZE,))
 
 
 class SharedWorld:
-    """The fleet's world and the barrier of its ticks."""
+    """The fleet's world and the barrier of its ticks.
 
-    def __init__(self, sim: FleetSimulation, *, wait_s: float = 30.0) -> None:
+    A robot whose command has not come while the others waited ``absent_s`` of wall time
+    for it (its controller or planner died) is **absent**: the world steps without it (its
+    watchdog stops it) and waits for it no more; its robot stays in the world, and the
+    coordinator's rule for a robot that does not arrive takes over."""
+
+    def __init__(self, sim: FleetSimulation, *, absent_s: float = 5.0) -> None:
         self.sim = sim
-        self.wait_s = wait_s
+        self.absent_s = absent_s
         self._cond = threading.Condition()
         self._commands: dict[int, VelocityCommand | None] = {}
         self._events: list[Event] = []
+        self.absent: set[int] = set()
         self.stopped = False
 
     def advance(self, k: int, command: VelocityCommand | None) -> list[Event]:
@@ -43,21 +52,32 @@ class SharedWorld:
         with self._cond:
             tick = self.sim.tick
             self._commands[k] = command
-            if len(self._commands) == self.sim.n:
-                for j, cmd in sorted(self._commands.items()):
-                    if cmd is not None:
-                        self.sim.apply_command(j, cmd.linear_mps, cmd.angular_radps)
-                self._commands = {}
-                self._events = self.sim.step_tick()
-                self._cond.notify_all()
-            elif not self._cond.wait_for(lambda: self.sim.tick != tick or self.stopped,
-                                         timeout=self.wait_s):
-                raise TimeoutError(f"{self.sim.names[k]}: the other robots' commands for "
-                                   f"tick {tick} did not come within {self.wait_s:g} s")
+            self.absent.discard(k)
+            everyone = set(range(self.sim.n))
+            while self.sim.tick == tick and not self.stopped:
+                if set(self._commands) >= everyone - self.absent:
+                    self._step()
+                    break
+                if self._cond.wait_for(lambda: self.sim.tick != tick or self.stopped,
+                                       timeout=self.absent_s):
+                    break
+                gone = everyone - set(self._commands) - self.absent
+                self.absent |= gone
+                log.warning("no command from %s for tick %d within %.1f s: stepping "
+                            "without it", ", ".join(self.sim.names[j] for j in sorted(gone)),
+                            tick, self.absent_s)
             # Its own wall contacts ("botk touched a wall ...") and its contacts with
             # another robot ("botj and botk touched ...").
             name = self.sim.names[k]
             return [e for e in self._events if name in e.message.split(" ")[:3]]
+
+    def _step(self) -> None:
+        for j, cmd in sorted(self._commands.items()):
+            if cmd is not None:
+                self.sim.apply_command(j, cmd.linear_mps, cmd.angular_radps)
+        self._commands = {}
+        self._events = self.sim.step_tick()
+        self._cond.notify_all()
 
     def stop(self) -> None:
         with self._cond:

@@ -92,12 +92,15 @@ class _PlannerCore(ServiceCore):
     spec = PLANNER_SPEC
 
     def __init__(self, drive: FleetDrive, k: int, lock: threading.Lock,
-                 over: threading.Event) -> None:
+                 over: threading.Event, *, halt_ns: int | None = None) -> None:
         self.drive, self.k, self.lock, self.over = drive, k, lock, over
+        self.halt_ns = halt_ns
 
     def step(self, tick: Tick) -> list[msgspec.Struct]:
         odom: Odometry = tick["odom"]
         seen: WallMap | None = tick.get("obstacles")
+        if self.halt_ns is not None and odom.stamp_ns >= self.halt_ns:
+            return []  # a planner that died: no answer from now on
         with self.lock:
             plan = self.drive.tick(self.k, odom, seen)
             if self.drive.status:
@@ -108,9 +111,13 @@ class _PlannerCore(ServiceCore):
 def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str = "lidar",
               task: FleetTask = "map", starts: Sequence[Cell] | None = None,
               cfg: StackConfig | None = None, out: Path | None = None,
-              timeout_s: float = 600.0, lost_after_s: float = 60.0) -> FleetRunResult:
+              timeout_s: float = 600.0, lost_after_s: float = 60.0,
+              halt: dict[str, float] | None = None, absent_s: float = 5.0) -> FleetRunResult:
     """Run a fleet of ``robots`` in physics on the in-memory bus until its task is done
-    (or no path, a deadlock, ``timeout_s`` of wall time)."""
+    (or no path, a deadlock, ``timeout_s`` of wall time). ``halt``: robot name -> the
+    simulated second its planner stops answering (a planner killed mid-run: the robot is
+    lost, the others finish the task); ``absent_s``: how long the world waits for a robot's
+    command before it steps without that robot (wall seconds)."""
     from mazebot.sim.config import SimConfig
     from mazebot.sim.fleet import FleetSimulation
     from mazebot.sim.fleetclock import RobotClock, SharedWorld
@@ -133,7 +140,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
     workers: list[_Worker] = []
     t0 = time.perf_counter()
     with FleetSimulation(maze, sim_cfg, cells, names=names) as sim:
-        world = SharedWorld(sim)
+        world = SharedWorld(sim, absent_s=absent_s)
         targets: list[tuple[str, Callable[[], int]]] = []
         for k, ns in enumerate(names):
             launcher = ThreadLauncher(msgspec.structs.replace(
@@ -144,7 +151,9 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                 ctx = _Context(launcher, P.find(name), log.info)
                 targets.append((f"{ns}/{name}",
                                 importlib.import_module(P.find(name).module).thread(ctx)))
-            pnode = Node(_PlannerCore(drive, k, lock, over),
+            halt_s = (halt or {}).get(ns)
+            pnode = Node(_PlannerCore(drive, k, lock, over,
+                                      halt_ns=None if halt_s is None else round(halt_s * 1e9)),
                          MemoryBus(router, "planner", namespace=ns), lockstep=True,
                          announce=False)
             targets.append((f"{ns}/planner", _loop(pnode.bus, pnode.run, first_stop)))

@@ -345,6 +345,10 @@ class FleetRounds:
         plan_map = _blocked_copy(known, bodies) if bodies else known
         runner, spath = self.runner, self.spath
         wants = _targets(phase, live, plan_map, known, self.start, goals, runner, spath)
+        if phase == "map" and live and not wants:
+            # What is still unknown lies behind a stopped robot's body: the live robots
+            # have mapped all they can reach (the result's known edges say how much).
+            return "done"
         paths: dict[int, list[Cell]] = {}
         for r in live:
             goal = wants.get(r.k)

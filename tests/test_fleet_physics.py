@@ -1,0 +1,73 @@
+"""A fleet in physics: robots in one pybullet world, each with its own range detection and
+controller under its own namespace, driven round by round by the coordinator; no contact,
+no wall touched, a head-on meeting in a corridor, a planner that dies mid-run."""
+
+from __future__ import annotations
+
+import pytest
+
+import mazebot
+from mazebot.common.errors import ConfigError
+from mazebot.common.mazeio import parse_ascii
+from mazebot.services.launch.fleetrun import run_fleet
+
+#: A corridor one robot wide with a side pocket (tests/test_fleet.py's): robots that meet
+#: head on resolve it by one stepping into the pocket.
+CORRIDOR = """\
+o---o---o---o---o---o
+|   |   |   |   |   |
+o---o---o   o---o---o
+| S               G |
+o---o---o---o---o---o
+"""
+
+
+def test_two_robots_map_a_maze_without_contact_or_collision() -> None:
+    maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
+    r = run_fleet(maze, robots=2, task="map", sensing="lidar", timeout_s=120)
+    assert r.done and r.status == "done", r.status
+    assert r.fleet.known_edges == r.fleet.reachable_edges, "every reachable edge known"
+    assert r.robot_contacts == 0 and r.collisions == 0, r.per_robot
+    assert [p.name for p in r.per_robot] == ["bot1", "bot2"]
+    assert all(p.moves > 0 and p.distance_m > 0.5 * p.moves for p in r.per_robot), \
+        "each robot drove its own moves in the world"
+    assert r.sim_time_s > 0 and r.rounds == r.fleet.rounds
+
+
+def test_robots_cross_in_a_one_wide_corridor_without_touching() -> None:
+    """bot2 finds the goal at the corridor's end; bot1, nearer the start, returns and runs
+    the proven path down the corridor while bot2 waits in the pocket, off its way."""
+    maze = parse_ascii(CORRIDOR)
+    r = run_fleet(maze, robots=2, task="competition", sensing="lidar",
+                  starts=[(1, 0), (3, 0)], timeout_s=120)
+    assert r.done and r.fleet.proven and r.fleet.robot == "bot1", r.status
+    bot1, bot2 = (p.traversed for p in r.fleet.per_robot)
+    assert bot1[-5:] == [(0, 0), (1, 0), (2, 0), (3, 0), (4, 0)], "bot1's speed run"
+    assert (4, 0) in bot2 and bot2[-1] == (2, 1), "bot2 went to the goal, then the pocket"
+    assert r.robot_contacts == 0 and r.collisions == 0, r.per_robot
+
+
+def test_a_planner_that_dies_mid_run_loses_its_robot_and_the_rest_finish() -> None:
+    maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
+    r = run_fleet(maze, robots=3, task="map", sensing="lidar", halt={"bot2": 5.0},
+                  lost_after_s=10.0, absent_s=0.5, timeout_s=120)
+    assert r.lost == ["bot2"] and [p.lost for p in r.per_robot] == [False, True, False]
+    assert r.done, r.status
+    assert r.robot_contacts == 0 and r.collisions == 0
+
+
+def test_a_competition_fleet_proves_the_optimum_and_one_robot_runs_it() -> None:
+    maze = mazebot.generate_maze(4, 4, seed=5, braid=0.3)
+    r = run_fleet(maze, robots=2, task="competition", sensing="lidar", timeout_s=120)
+    assert r.done and r.fleet.proven, r.status
+    assert r.fleet.speed_moves == r.fleet.optimal_moves
+    assert r.fleet.robot in ("bot1", "bot2")
+    assert r.robot_contacts == 0 and r.collisions == 0
+
+
+def test_bad_fleet_arguments_are_one_line_errors() -> None:
+    maze = mazebot.load_maze("seed")
+    with pytest.raises(ConfigError, match=r"--task: 'fly' is not one of"):
+        run_fleet(maze, robots=2, task="fly")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"--robots: 17 is not in 1\.\.16"):
+        run_fleet(maze, robots=17)
