@@ -27,6 +27,7 @@ if TYPE_CHECKING:
         planners,
         read_recording,
         run,
+        run_fleet,
         shipped_mazes,
         sweep,
     )
@@ -34,6 +35,7 @@ if TYPE_CHECKING:
     from mazebot.common.maze import Maze
     from mazebot.common.sensing import SENSING_MODES, Sensing
     from mazebot.services.launch.config import StackConfig
+    from mazebot.services.launch.fleetrun import FleetRunResult, RobotRun
     from mazebot.services.launch.result import RunFailed, RunResult, read_summary
     from mazebot.services.launch.supervise import LaunchError
     from mazebot.services.planner.base import Planner
@@ -46,7 +48,7 @@ if TYPE_CHECKING:
 _WHERE = {
     **dict.fromkeys(("run", "explore", "load_maze", "generate_maze", "planners",
                      "shipped_mazes", "read_recording", "Message", "sweep",
-                     "explore_fleet"), "mazebot.api"),
+                     "explore_fleet", "run_fleet"), "mazebot.api"),
     **dict.fromkeys(("MazebotError", "MazeFormatError", "ConfigError", "BagError"),
                     "mazebot.common.errors"),
     "Maze": "mazebot.common.maze",
@@ -60,16 +62,17 @@ _WHERE = {
     **dict.fromkeys(("ExploreResult", "PlannerFailed"), "mazebot.services.planner.explore"),
     "SweepResult": "mazebot.sweeps.engine",
     "FleetResult": "mazebot.services.planner.fleet",
+    **dict.fromkeys(("FleetRunResult", "RobotRun"), "mazebot.services.launch.fleetrun"),
     "Row": "mazebot.sweeps.runner",
 }
 
 __all__ = [
-    "SENSING_MODES", "BagError", "ConfigError", "ExploreResult", "FleetResult", "LaunchError",
-    "Maze",
+    "SENSING_MODES", "BagError", "ConfigError", "ExploreResult", "FleetResult",
+    "FleetRunResult", "LaunchError", "Maze", "RobotRun",
     "MazeFormatError", "MazebotError", "Message", "Planner", "PlannerFailed", "Row",
     "RunFailed", "RunResult", "Sensing", "StackConfig", "SweepResult", "__version__",
     "explore", "explore_fleet", "generate_maze", "load_maze", "planners", "read_recording",
-    "read_summary", "run", "shipped_mazes", "sweep",
+    "read_summary", "run", "run_fleet", "shipped_mazes", "sweep",
 ]
 assert set(__all__) == {"__version__", *_WHERE}, "every public name has its module"
 

@@ -24,6 +24,7 @@ from mazebot.services.planner.competition import OBJECTIVES, TASKS, Objective, S
 if TYPE_CHECKING:
     from mazebot.common.topics import Topic
     from mazebot.services.launch.config import StackConfig
+    from mazebot.services.launch.fleetrun import FleetRunResult
     from mazebot.services.launch.result import RunResult
     from mazebot.services.planner.base import Planner
     from mazebot.services.planner.explore import ExploreResult
@@ -140,6 +141,27 @@ def explore_fleet(maze: MazeLike | None = None, *, robots: int = 2, planner: str
         start_cells(true, robots)
     return fleet(true, [make_planner(planner) for _ in range(robots)], sensing=sensing,
                  task=task, starts=cells, max_rounds=max_rounds)
+
+
+def run_fleet(maze: MazeLike | None = None, *, robots: int = 2, planner: str = "dstar",
+              sensing: Sensing = "lidar", task: FleetTask = "map",
+              starts: Iterable[tuple[int, int]] | None = None, out: str | Path | None = None,
+              figures: bool = True, timeout_s: float = 600.0) -> FleetRunResult:
+    """``robots`` robots in one physics world, sharing one map, as ``mazebot run --robots
+    N`` (docs/fleet.md): each robot's range detection and controller under its own
+    namespace (``bot1/``, ...), one coordinator deciding each round's moves with
+    reservations, on the in-memory bus. ``task`` as :func:`explore_fleet`'s. With ``out``,
+    ``summary.json`` (the result) and (``figures``) ``run.png`` are written there. The
+    result has each robot's moves, distance, wall collisions and robot contacts, and the
+    rounds as :func:`explore_fleet` reports them."""
+    from mazebot.services.launch.fleetrun import run_fleet as fleet
+
+    check_sensing(sensing)
+    true = load_maze(maze)
+    cells = [(int(x), int(y)) for x, y in starts] if starts is not None else None
+    return fleet(true, robots=robots, planner=planner, sensing=sensing, task=task,
+                 starts=cells, out=None if out is None else Path(out), figures=figures,
+                 timeout_s=timeout_s)
 
 
 def run(maze: MazeLike | None = None, *, planner: str | None = None,

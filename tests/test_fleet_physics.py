@@ -4,6 +4,9 @@ no wall touched, a head-on meeting in a corridor, a planner that dies mid-run.""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import msgspec
 import pytest
 
 import mazebot
@@ -22,9 +25,10 @@ o---o---o---o---o---o
 """
 
 
-def test_two_robots_map_a_maze_without_contact_or_collision() -> None:
+def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> None:
     maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
-    r = run_fleet(maze, robots=2, task="map", sensing="lidar", timeout_s=120)
+    r = mazebot.run_fleet(maze, robots=2, task="map", sensing="lidar", timeout_s=120,
+                          out=tmp_path)
     assert r.done and r.status == "done", r.status
     assert r.fleet.known_edges == r.fleet.reachable_edges, "every reachable edge known"
     assert r.robot_contacts == 0 and r.collisions == 0, r.per_robot
@@ -32,6 +36,10 @@ def test_two_robots_map_a_maze_without_contact_or_collision() -> None:
     assert all(p.moves > 0 and p.distance_m > 0.5 * p.moves for p in r.per_robot), \
         "each robot drove its own moves in the world"
     assert r.sim_time_s > 0 and r.rounds == r.fleet.rounds
+    # summary.json is the result, field for field; run.png is drawn.
+    assert msgspec.json.decode((tmp_path / "summary.json").read_bytes(),
+                               type=mazebot.FleetRunResult) == r
+    assert (tmp_path / "run.png").stat().st_size > 10_000
 
 
 def test_robots_cross_in_a_one_wide_corridor_without_touching() -> None:

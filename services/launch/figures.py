@@ -85,3 +85,33 @@ def plot_run(maze: Maze, known: Maze | None, traversed: Sequence[Sequence[int]],
     if title:
         fig.suptitle(title)
     return save_figure(fig, out, dpi=90)
+
+
+#: One colour per robot of a fleet (matplotlib's tab10, then round again).
+FLEET_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
+                 "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
+
+
+def plot_fleet(maze: Maze, known: Maze | None, robots: Sequence[tuple[str, Sequence[Sequence[int]],
+               Sequence[tuple[float, float]]]], out: Path, *, title: str = "") -> Path:
+    """A fleet run's ``run.png``: the final shared map, and each robot's cells traversed and
+    odometry trail in its own colour (``robots``: name, cells, trail)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 7.5), constrained_layout=True)
+    _draw_maze(ax, maze, known)
+    for k, (name, cells, trail) in enumerate(robots):
+        colour = FLEET_COLOURS[k % len(FLEET_COLOURS)]
+        if trail:
+            ax.plot([p[0] for p in trail], [p[1] for p in trail], color=colour, lw=1,
+                    alpha=0.5, zorder=3)
+        _path(ax, maze, cells, color=colour, lw=2, marker="o", ms=3, alpha=0.8,
+              label=f"{name} ({max(len(cells) - 1, 0)} moves)")
+    ax.set_title("Each robot's path and trail (final shared map)")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=4, fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, out, dpi=90)

@@ -112,9 +112,11 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
               task: FleetTask = "map", starts: Sequence[Cell] | None = None,
               cfg: StackConfig | None = None, out: Path | None = None,
               timeout_s: float = 600.0, lost_after_s: float = 60.0,
-              halt: dict[str, float] | None = None, absent_s: float = 5.0) -> FleetRunResult:
+              halt: dict[str, float] | None = None, absent_s: float = 5.0,
+              figures: bool = True) -> FleetRunResult:
     """Run a fleet of ``robots`` in physics on the in-memory bus until its task is done
-    (or no path, a deadlock, ``timeout_s`` of wall time). ``halt``: robot name -> the
+    (or no path, a deadlock, ``timeout_s`` of wall time). With ``out``, ``summary.json``
+    (the result) and (``figures``) ``run.png`` are written there. ``halt``: robot name -> the
     simulated second its planner stops answering (a planner killed mid-run: the robot is
     lost, the others finish the task); ``absent_s``: how long the world waits for a robot's
     command before it steps without that robot (wall seconds)."""
@@ -136,7 +138,6 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                        names=names, lost_after_s=lost_after_s)
     sim_cfg = override(load_config(deploy_path("sim.toml"), SimConfig), mode="lockstep",
                        scan_hz=base.scan_hz, odom=base.odom, max_sim_s=base.max_sim_s)
-    out = out or Path(".")
     workers: list[_Worker] = []
     t0 = time.perf_counter()
     with FleetSimulation(maze, sim_cfg, cells, names=names) as sim:
@@ -144,7 +145,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
         targets: list[tuple[str, Callable[[], int]]] = []
         for k, ns in enumerate(names):
             launcher = ThreadLauncher(msgspec.structs.replace(
-                base, namespace=ns, services=list(ROBOT_SERVICES)), out, maze)
+                base, namespace=ns, services=list(ROBOT_SERVICES)), out or Path("."), maze)
             launcher.router, launcher.first_stop, launcher.last_stop = \
                 router, first_stop, last_stop
             for name in ROBOT_SERVICES:
@@ -191,7 +192,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                     robot_contacts=counters[k].robot_contacts, lost=drive.robots[k].lost)
            for k, r in enumerate(fleet.per_robot)]
     status = drive.status or ("timeout" if not over.is_set() else "running")
-    return FleetRunResult(
+    result = FleetRunResult(
         robots=robots, task=task, status=status, done=status == "done",
         sim_time_s=round(sim_s, 3), wall_s=round(wall, 3), rounds=fleet.rounds,
         per_robot=per, collisions=sum(p.collisions for p in per),
@@ -199,6 +200,46 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
         robot_contacts=sum(p.robot_contacts for p in per) // 2,
         conflicts=len(drive.conflict_edges), retreats=drive.retreats, lost=drive.lost,
         fleet=fleet)
+    if out is not None:
+        _write(result, drive, maze, out, figures=figures)
+    return result
+
+
+def _write(result: FleetRunResult, drive: FleetDrive, maze: Maze, out: Path, *,
+           figures: bool) -> None:
+    """``summary.json`` (the result) and, with ``figures``, ``run.png`` (each robot's path
+    and trail on the shared map) in ``out``."""
+    from mazebot.common.atomic import write_whole
+    from mazebot.common.figfile import FigureError
+
+    from .figures import plot_fleet
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_whole(out / "summary.json", msgspec.json.format(msgspec.json.encode(result)) + b"\n")
+    if not figures:
+        return
+    robots = [(p.name, p.traversed, drive.robots[k].trail)
+              for k, p in enumerate(result.fleet.per_robot)]
+    try:
+        plot_fleet(maze, drive.rounds.known, robots, out / "run.png",
+                   title=f"{result.robots} robots, {result.task}: {result.status} in "
+                         f"{result.rounds} rounds, {result.sim_time_s:g} s simulated")
+    except FigureError as e:
+        log.warning("%s", e)
+
+
+def report_fleet(r: FleetRunResult, *, maze: str) -> str:
+    """The lines ``mazebot run --robots N`` prints."""
+    lines = [f"fleet of {r.robots} on {maze}: {r.task} {r.status} in {r.rounds} rounds, "
+             f"{r.sim_time_s:g} s simulated ({r.wall_s:g} s wall); {r.robot_contacts} robot "
+             f"contacts, {r.collisions} wall collisions, {r.conflicts} map conflicts"]
+    for p in r.per_robot:
+        lines.append(f"  {p.name}: from {p.start}, {p.moves} moves, {p.distance_m:g} m"
+                     f"{', lost' if p.lost else ''}")
+    if r.task == "competition" and r.fleet.proven:
+        lines.append(f"  proven; {r.fleet.robot} ran the speed path: {r.fleet.speed_moves} "
+                     f"moves (optimal {r.fleet.optimal_moves})")
+    return "\n".join(lines)
 
 
 def _loop(bus: BaseBus, run: Callable[[StopFlag], int], stop: StopFlag

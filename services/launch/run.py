@@ -228,9 +228,16 @@ def cli(argv: list[str]) -> int:
                         + " (built-in and installed plugins; default the stack's, seed)")
     p.add_argument("--diagonal", action="store_true", default=None,
                    help="allow diagonal moves through known-open cells (cost sqrt 2)")
-    p.add_argument("--task", choices=("reach", "competition"), default=None,
+    p.add_argument("--task", choices=("reach", "competition", "map"), default=None,
                    help="reach: stop at the goal (default); competition: search, prove the "
-                        "shortest path, return to the start, speed run")
+                        "shortest path, return to the start, speed run; map (a fleet only): "
+                        "every edge reachable from the start known")
+    p.add_argument("--robots", type=int, default=None, metavar="N",
+                   help="a fleet of N robots in one world, sharing one map (docs/fleet.md; "
+                        "on the in-memory bus; default task map, planner dstar)")
+    p.add_argument("--starts", default=None, metavar="CELLS",
+                   help="with --robots: each robot's start cell, 'x,y;x,y;...' (default the "
+                        "maze's start, then the cells nearest to it)")
     p.add_argument("--objective", choices=OBJECTIVES, default=None, help=OBJECTIVE_HELP)
     p.add_argument("--sensing", choices=SENSING_MODES, default=None,
                    help="cell: the walls of the robot's cell (the seed's); lidar: also "
@@ -245,7 +252,7 @@ def cli(argv: list[str]) -> int:
                    help="router endpoint for this run (default: a free loopback port)")
     p.add_argument("--keep-going", action="store_true",
                    help="do not stop at the first collision")
-    p.add_argument("--bus", choices=("zenoh", "memory"), default="zenoh",
+    p.add_argument("--bus", choices=("zenoh", "memory"), default=None,
                    help="zenoh: every service a process under supervisord, through a router "
                         "(default); memory: the whole pipeline in this process, same results")
     p.add_argument("--view", action="store_true",
@@ -268,6 +275,11 @@ def cli(argv: list[str]) -> int:
     a = p.parse_args(argv)
     configure_logging(a.log_level)
     try:
+        if a.robots is not None or a.starts is not None:
+            return _fleet(a)
+        if a.task == "map":
+            raise MazebotError("--task map: a fleet's task (give --robots N)")
+        a.bus = a.bus or "zenoh"
         base = load_stack_config(a.config, config_dir=a.config_dir)
         if a.maze is not None:
             # A file, or a shipped maze's name; "no such file", or why it cannot be opened.
@@ -299,6 +311,44 @@ def cli(argv: list[str]) -> int:
     except MazebotError as e:
         print(f"mazebot run: error: {e}", file=sys.stderr)
         return EXIT_ERROR
+
+
+def _fleet(a: argparse.Namespace) -> int:
+    """``mazebot run --robots N``: a fleet in physics (services.launch.fleetrun)."""
+    from mazebot.common.mazeio import load_maze
+    from mazebot.services.planner.fleet import parse_starts
+    from mazebot.services.planner.registry import PLANNERS
+
+    from .fleetrun import report_fleet, run_fleet
+
+    if a.bus == "zenoh":
+        raise MazebotError("--robots: a fleet runs on the in-memory bus (--bus memory); "
+                           "its services as processes through a router are not built yet")
+    unsupported = [flag for flag, given in (
+        ("--view", a.view or a.view_port is not None or a.wait_for_client
+         or a.linger is not None), ("--diagonal", a.diagonal), ("--objective", a.objective),
+        ("--mode", a.mode), ("--router", a.router), ("--keep-going", a.keep_going)) if given]
+    if unsupported:
+        raise MazebotError(f"--robots: {', '.join(unsupported)} not supported for a fleet "
+                           "yet")
+    planner = a.planner or "dstar"
+    if planner not in PLANNERS:
+        raise MazebotError(f"--planner: unknown planner {planner!r}; known: "
+                           f"{', '.join(PLANNERS)}")
+    maze = load_maze(str(check_maze_path(maze_file(a.maze or "seed"), what="--maze")))
+    starts = parse_starts(a.starts, maze=maze) if a.starts is not None else None
+    robots = a.robots if a.robots is not None else len(starts or ())
+    if a.timeout is not None:
+        check_seconds(a.timeout, what="--timeout")
+    out = None if a.record == "none" else out_dir(a.out)
+    base = load_stack_config(a.config, config_dir=a.config_dir)
+    result = run_fleet(maze, robots=robots, planner=planner, sensing=a.sensing or "lidar",
+                       task=a.task or "map", starts=starts, cfg=base, out=out,
+                       timeout_s=a.timeout or base.timeout_s, figures=not a.no_figures)
+    print(report_fleet(result, maze=maze.name))
+    if out is not None:
+        print(f"summary: {out / 'summary.json'}")
+    return 0 if result.done else 1
 
 
 __all__ = ["run", "run_stack", "check_options", "report", "cli", "out_dir"]

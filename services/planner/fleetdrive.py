@@ -36,7 +36,6 @@ from mazebot.common.messages import (
     UNKNOWN,
     WALL,
     Cell,
-    Event,
     Odometry,
     Plan,
     PlanStatus,
@@ -45,6 +44,11 @@ from mazebot.common.messages import (
 
 from .base import Planner
 from .fleet import FleetResult, FleetRounds, FleetTask
+
+#: A trail point every this many 0.1 s ticks, at most TRAIL_MAX points per robot.
+TICK_NS = 100_000_000
+TRAIL_EVERY = 5
+TRAIL_MAX = 20_000
 
 
 @dataclass
@@ -64,7 +68,8 @@ class _Drive:
     lost: bool = False
     distance_m: float = 0.0
     last_xy: tuple[float, float] | None = None
-    events: list[Event] = field(default_factory=list)
+    #: Where it drove (odometry, every TRAIL_EVERY-th tick), for run.png.
+    trail: list[tuple[float, float]] = field(default_factory=list)
 
 
 class FleetDrive:
@@ -104,6 +109,8 @@ class FleetDrive:
         if r.last_xy is not None:
             r.distance_m += math.hypot(odom.x_m - r.last_xy[0], odom.y_m - r.last_xy[1])
         r.last_xy = (odom.x_m, odom.y_m)
+        if len(r.trail) < TRAIL_MAX and (odom.stamp_ns // TICK_NS) % TRAIL_EVERY == 0:
+            r.trail.append((round(odom.x_m, 3), round(odom.y_m, 3)))
         if not self.status:
             self._follow(k, odom)
             # The first round waits for every robot's first map, each next one for every
