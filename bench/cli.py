@@ -31,6 +31,8 @@ BENCHES: dict[str, tuple[str, str, str]] = {
                   "signal to exit while connecting, failing starts, mazebot down"),
     "recorder_throughput": ("mazebot.bench.recorder_throughput", "main",
                             "messages per second recorded without loss, MB per minute"),
+    "fleet": ("mazebot.bench.fleet", "main",
+              "a fleet in physics: contacts, collisions, rounds, a planner killed mid-run"),
     "security": ("mazebot.bench.security", "main",
                  "what the access-control list costs, and a hijacked run"),
 }

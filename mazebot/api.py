@@ -146,12 +146,14 @@ def explore_fleet(maze: MazeLike | None = None, *, robots: int = 2, planner: str
 def run_fleet(maze: MazeLike | None = None, *, robots: int = 2, planner: str = "dstar",
               sensing: Sensing = "lidar", task: FleetTask = "map",
               starts: Iterable[tuple[int, int]] | None = None, out: str | Path | None = None,
-              figures: bool = True, timeout_s: float = 600.0) -> FleetRunResult:
+              record: Record = "full", figures: bool = True,
+              timeout_s: float = 600.0) -> FleetRunResult:
     """``robots`` robots in one physics world, sharing one map, as ``mazebot run --robots
     N`` (docs/fleet.md): each robot's range detection and controller under its own
     namespace (``bot1/``, ...), one coordinator deciding each round's moves with
     reservations, on the in-memory bus. ``task`` as :func:`explore_fleet`'s. With ``out``,
-    ``summary.json`` (the result) and (``figures``) ``run.png`` are written there. The
+    ``summary.json`` (the result), (``figures``) ``run.png`` and (``record`` "full") every
+    robot's messages in one ``run.mcap`` are written there. The
     result has each robot's moves, distance, wall collisions and robot contacts, and the
     rounds as :func:`explore_fleet` reports them."""
     from mazebot.services.launch.fleetrun import run_fleet as fleet
@@ -161,7 +163,7 @@ def run_fleet(maze: MazeLike | None = None, *, robots: int = 2, planner: str = "
     cells = [(int(x), int(y)) for x, y in starts] if starts is not None else None
     return fleet(true, robots=robots, planner=planner, sensing=sensing, task=task,
                  starts=cells, out=None if out is None else Path(out), figures=figures,
-                 timeout_s=timeout_s)
+                 record=record, timeout_s=timeout_s)
 
 
 def run(maze: MazeLike | None = None, *, planner: str | None = None,

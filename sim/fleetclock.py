@@ -45,6 +45,16 @@ class SharedWorld:
         self._events: list[Event] = []
         self.absent: set[int] = set()
         self.stopped = False
+        self._ready: set[int] = set()
+
+    def ready(self, k: int, *, timeout_s: float = 60.0) -> None:
+        """Robot ``k``'s clock is about to publish tick 0: wait until every robot's is (each
+        clock awaits its own services first), so the robots' first ticks come together."""
+        with self._cond:
+            self._ready.add(k)
+            self._cond.notify_all()
+            self._cond.wait_for(lambda: len(self._ready) == self.sim.n or self.stopped,
+                                timeout=timeout_s)
 
     def advance(self, k: int, command: VelocityCommand | None) -> list[Event]:
         """Robot ``k``'s command for the current tick; returns once the world has stepped
@@ -106,6 +116,8 @@ class RobotClock(ClockCore):
 
     def first(self) -> Sequence[msgspec.Struct]:
         sim = self.world.sim
+        if sim.tick == 0:
+            self.world.ready(self.k)
         with self.world._cond:
             if not sim.scan_due():
                 return [sim.odometry(self.k)]

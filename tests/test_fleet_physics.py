@@ -28,7 +28,7 @@ o---o---o---o---o---o
 def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> None:
     maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
     r = mazebot.run_fleet(maze, robots=2, task="map", sensing="lidar", timeout_s=120,
-                          out=tmp_path)
+                          out=tmp_path, record="full")
     assert r.done and r.status == "done", r.status
     assert r.fleet.known_edges == r.fleet.reachable_edges, "every reachable edge known"
     assert r.robot_contacts == 0 and r.collisions == 0, r.per_robot
@@ -40,6 +40,32 @@ def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> N
     assert msgspec.json.decode((tmp_path / "summary.json").read_bytes(),
                                type=mazebot.FleetRunResult) == r
     assert (tmp_path / "run.png").stat().st_size > 10_000
+    # One recording holds every robot: each robot's odometry of every tick, once, and its
+    # planner's and controller's answers.
+    ticks: dict[str, list[int]] = {"bot1": [], "bot2": []}
+    answers: dict[str, int] = {"bot1": 0, "bot2": 0}
+    for m in mazebot.read_recording(tmp_path / "run.mcap"):
+        robot, _, what = m.key.partition("/")
+        if what == "odom":
+            ticks[robot].append(m.message.stamp_ns // 100_000_000)
+        elif what.startswith(("planner", "cmd_vel")):
+            answers[robot] += 1
+    for robot, seen in ticks.items():
+        # (a tick re-sent while the run stops is recorded again, as it was published)
+        assert seen == sorted(seen) and sorted(set(seen)) == list(range(len(set(seen)))), \
+            f"{robot}: every tick's odometry, in order"
+        assert len(set(seen)) >= r.sim_time_s * 10, robot
+        assert answers[robot] >= 2 * (len(set(seen)) - 2), f"{robot}: plans and commands"
+
+
+def test_a_fleet_run_is_the_same_run_every_time() -> None:
+    """The coordinator answers each tick of the fleet whole, in robot order, whatever order
+    the robots' threads bring it in."""
+    maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
+    runs = [run_fleet(maze, robots=2, task="map", sensing="lidar", timeout_s=120)
+            for _ in range(2)]
+    a, b = (msgspec.structs.replace(r, wall_s=0.0) for r in runs)
+    assert a == b
 
 
 def test_robots_cross_in_a_one_wide_corridor_without_touching() -> None:

@@ -28,7 +28,7 @@ from mazebot.common.config import deploy_path, load_config, override
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.maze import Maze
 from mazebot.common.membus import MemoryBus, MemoryRouter
-from mazebot.common.messages import Cell, Odometry, WallMap
+from mazebot.common.messages import Cell, Odometry, Plan, WallMap
 from mazebot.common.node import ClockNode, Node, NodeSpec, ServiceCore, Tick
 from mazebot.services.planner.fleet import (
     FLEET_TASKS,
@@ -43,6 +43,7 @@ from mazebot.services.planner.registry import make_planner
 
 from .config import StackConfig
 from .inproc import ThreadLauncher, _Context, _Worker
+from .result import Record
 
 log = logging.getLogger("mazebot.fleet")
 
@@ -86,26 +87,72 @@ class FleetRunResult(msgspec.Struct, frozen=True, kw_only=True):
     fleet: FleetResult
 
 
+class TickBarrier:
+    """Every robot's tick answered together, in robot order: the coordinator sees the
+    fleet's tick k whole, whatever order the robots' threads bring it in, so a run is the
+    same run every time. A robot whose tick has not come while the others waited
+    ``absent_s`` (its planner died) is not waited for again until it comes back."""
+
+    def __init__(self, drive: FleetDrive, n: int, *, absent_s: float, over: threading.Event,
+                 keep: int = 8) -> None:
+        self.drive, self.n, self.absent_s, self.over, self.keep = drive, n, absent_s, over, keep
+        self._cond = threading.Condition()
+        self._inputs: dict[int, dict[int, tuple[Odometry, WallMap | None]]] = {}
+        self._plans: dict[int, dict[int, Plan]] = {}
+        self.absent: set[int] = set()
+        self.stopped = False
+
+    def stop(self) -> None:
+        with self._cond:
+            self.stopped = True
+            self._cond.notify_all()
+
+    def answer(self, k: int, odom: Odometry, seen: WallMap | None) -> Plan:
+        stamp = odom.stamp_ns
+        with self._cond:
+            self.absent.discard(k)
+            if stamp not in self._plans:
+                self._inputs.setdefault(stamp, {})[k] = (odom, seen)
+            while stamp not in self._plans:
+                got = self._inputs[stamp]
+                if self.stopped or set(got) >= set(range(self.n)) - self.absent:
+                    self._answer_all(stamp)
+                    break
+                if not self._cond.wait_for(lambda: stamp in self._plans or self.stopped,
+                                           timeout=self.absent_s):
+                    gone = set(range(self.n)) - set(self._inputs[stamp]) - self.absent
+                    self.absent |= gone
+                    log.warning("no tick %d from %s within %.1f s: answering without it",
+                                stamp, ", ".join(self.drive.names[j] for j in sorted(gone)),
+                                self.absent_s)
+            plans = self._plans[stamp]
+            if k not in plans:  # it came back after its tick was answered without it
+                plans[k] = self.drive.tick(k, odom, seen)
+            return plans[k]
+
+    def _answer_all(self, stamp: int) -> None:
+        got = self._inputs.pop(stamp)
+        self._plans[stamp] = {j: self.drive.tick(j, *got[j]) for j in sorted(got)}
+        for old in sorted(self._plans)[:-self.keep]:
+            del self._plans[old]
+        if self.drive.status:
+            self.over.set()
+        self._cond.notify_all()
+
+
 class _PlannerCore(ServiceCore):
     """Robot ``k``'s planner: the coordinator's answer for its tick."""
 
     spec = PLANNER_SPEC
 
-    def __init__(self, drive: FleetDrive, k: int, lock: threading.Lock,
-                 over: threading.Event, *, halt_ns: int | None = None) -> None:
-        self.drive, self.k, self.lock, self.over = drive, k, lock, over
-        self.halt_ns = halt_ns
+    def __init__(self, barrier: TickBarrier, k: int, *, halt_ns: int | None = None) -> None:
+        self.barrier, self.k, self.halt_ns = barrier, k, halt_ns
 
     def step(self, tick: Tick) -> list[msgspec.Struct]:
         odom: Odometry = tick["odom"]
-        seen: WallMap | None = tick.get("obstacles")
         if self.halt_ns is not None and odom.stamp_ns >= self.halt_ns:
             return []  # a planner that died: no answer from now on
-        with self.lock:
-            plan = self.drive.tick(self.k, odom, seen)
-            if self.drive.status:
-                self.over.set()
-        return [plan]
+        return [self.barrier.answer(self.k, odom, tick.get("obstacles"))]
 
 
 def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str = "lidar",
@@ -113,10 +160,12 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
               cfg: StackConfig | None = None, out: Path | None = None,
               timeout_s: float = 600.0, lost_after_s: float = 60.0,
               halt: dict[str, float] | None = None, absent_s: float = 5.0,
-              figures: bool = True) -> FleetRunResult:
+              figures: bool = True, record: Record = "full") -> FleetRunResult:
     """Run a fleet of ``robots`` in physics on the in-memory bus until its task is done
     (or no path, a deadlock, ``timeout_s`` of wall time). With ``out``, ``summary.json``
-    (the result) and (``figures``) ``run.png`` are written there. ``halt``: robot name -> the
+    (the result) and (``figures``) ``run.png`` are written there, and with ``record``
+    "full" every message of every robot to ``run.mcap`` (one file, each robot's keys their
+    own channels); "none" writes nothing. ``halt``: robot name -> the
     simulated second its planner stops answering (a planner killed mid-run: the robot is
     lost, the others finish the task); ``absent_s``: how long the world waits for a robot's
     command before it steps without that robot (wall seconds)."""
@@ -133,16 +182,29 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
     router = MemoryRouter()
     first_stop, last_stop = StopFlag(), StopFlag()
     over = threading.Event()
-    lock = threading.Lock()
     drive = FleetDrive(maze, [make_planner(planner) for _ in names], cells, task=task,
                        names=names, lost_after_s=lost_after_s)
+    barrier = TickBarrier(drive, robots, absent_s=absent_s, over=over)
     sim_cfg = override(load_config(deploy_path("sim.toml"), SimConfig), mode="lockstep",
                        scan_hz=base.scan_hz, odom=base.odom, max_sim_s=base.max_sim_s)
     workers: list[_Worker] = []
+    if record == "none":
+        out = None
+    rec_stop = StopFlag()
+    recorder: _Worker | None = None
     t0 = time.perf_counter()
     with FleetSimulation(maze, sim_cfg, cells, names=names) as sim:
         world = SharedWorld(sim, absent_s=absent_s)
         targets: list[tuple[str, Callable[[], int]]] = []
+        if out is not None and record == "full":
+            from mazebot.services.recorder.fleetrec import fleet_recorder
+
+            # Subscribed now, before any clock: nothing published is missed.
+            recorder = _Worker("recorder", fleet_recorder(
+                router, names, out / "run.mcap", stop=rec_stop,
+                metadata={"maze": maze.name, "planner": planner, "sensing": sensing,
+                          "task": task, "mode": "lockstep"}))
+            recorder.start()
         for k, ns in enumerate(names):
             launcher = ThreadLauncher(msgspec.structs.replace(
                 base, namespace=ns, services=list(ROBOT_SERVICES)), out or Path("."), maze)
@@ -153,7 +215,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                 targets.append((f"{ns}/{name}",
                                 importlib.import_module(P.find(name).module).thread(ctx)))
             halt_s = (halt or {}).get(ns)
-            pnode = Node(_PlannerCore(drive, k, lock, over,
+            pnode = Node(_PlannerCore(barrier, k,
                                       halt_ns=None if halt_s is None else round(halt_s * 1e9)),
                          MemoryBus(router, "planner", namespace=ns), lockstep=True,
                          announce=False)
@@ -173,14 +235,23 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
             failed = _wait(over, workers, first_stop, timeout_s)
         finally:
             first_stop.set()
+            barrier.stop()
             world.stop()
             last_stop.set()
             for w in workers:
                 w.join(timeout=30)
+            # Last: it keeps every message the others published while they stopped.
+            rec_stop.set()
+            if recorder is not None:
+                recorder.join(timeout=60)
+        if recorder is not None and (recorder.error is not None or recorder.code):
+            failed = failed or f"recorder stopped: {recorder.error or f'exit {recorder.code}'}"
         if failed is not None:
             raise MazebotError(f"fleet run: {failed}")
         wall = time.perf_counter() - t0
-        sim_s = sim.stamp_ns / 1e9
+        # The run ends at the tick the coordinator saw its outcome (the world may have
+        # stepped on while the threads stopped).
+        sim_s = (drive.ended_ns if drive.ended_ns is not None else sim.stamp_ns) / 1e9
         counters = list(sim.counters)
     reachable = _edges_of(maze, _open_known_cells(maze, maze.start))
     optimal = G.shortest_path(maze, maze.start, tuple(maze.goals), unknown_open=False)

@@ -344,7 +344,8 @@ def _fleet(a: argparse.Namespace) -> int:
     base = load_stack_config(a.config, config_dir=a.config_dir)
     result = run_fleet(maze, robots=robots, planner=planner, sensing=a.sensing or "lidar",
                        task=a.task or "map", starts=starts, cfg=base, out=out,
-                       timeout_s=a.timeout or base.timeout_s, figures=not a.no_figures)
+                       timeout_s=a.timeout or base.timeout_s, figures=not a.no_figures,
+                       record=a.record)
     print(report_fleet(result, maze=maze.name))
     if out is not None:
         print(f"summary: {out / 'summary.json'}")

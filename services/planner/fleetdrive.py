@@ -97,6 +97,8 @@ class FleetDrive:
         #: silently: the shared map keeps what it had).
         self.conflict_edges: set[tuple[str, int, int]] = set()
         self.retreats = 0
+        #: The stamp of the tick the outcome came at.
+        self.ended_ns: int | None = None
 
     # ----- one robot's tick ---------------------------------------------------------------
     def tick(self, k: int, odom: Odometry, seen: WallMap | None) -> Plan:
@@ -118,6 +120,8 @@ class FleetDrive:
             if self._all_arrived(odom.stamp_ns) and \
                     all(d.seen is not None or d.lost for d in self.robots):
                 self._decide(odom.stamp_ns)
+                if self.status:
+                    self.ended_ns = odom.stamp_ns
         return self._plan(k, odom)
 
     def _follow(self, k: int, odom: Odometry) -> None:

@@ -308,20 +308,30 @@ def record(bus: BaseBus, cfg: RecorderConfig, out: Path, *,
         thread.join()
     if thread.error is not None:
         print(f"recorder: error: {thread.error!r}", flush=True)
-        try:  # finish what was written, so the file keeps its summary and index
-            writer.finish()
-        except Exception as e:  # noqa: BLE001 - the first error is the one reported
-            log.error("recorder: could not finish %s: %r", out, e)
+    line = finish_file(writer, thread, out)
+    if line is None:
         return 1
-    writer.finish()
-    total = sum(writer.counts.values())
-    line = (f"recorder stopped: {total} messages on {len(writer.channels)} channels, "
-            f"{sum(writer.rejected.values())} malformed, {out} ({out.stat().st_size} bytes)")
     if announce:
         print(line, flush=True)
     else:
         log.info("%s", line)
     return 0
+
+
+def finish_file(writer: BagWriter, thread: WriterThread, out: Path) -> str | None:
+    """Once ``thread`` has ended: the file's summary and index. Returns the line saying
+    what was recorded, or None when writing failed (the file is then finished up to the
+    error, if it can be)."""
+    if thread.error is not None:
+        try:  # finish what was written, so the file keeps its summary and index
+            writer.finish()
+        except Exception as e:  # noqa: BLE001 - the first error is the one reported
+            log.error("recorder: could not finish %s: %r", out, e)
+        return None
+    writer.finish()
+    total = sum(writer.counts.values())
+    return (f"recorder stopped: {total} messages on {len(writer.channels)} channels, "
+            f"{sum(writer.rejected.values())} malformed, {out} ({out.stat().st_size} bytes)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -146,7 +146,7 @@ class BagWriter:
     # ----- recording --------------------------------------------------------------------
     def record(self, key: str, payload: bytes) -> None:
         """One sample received on ``key``: written as is, Foxglove messages derived."""
-        topic = T.topic_for_key(key, self.namespace)
+        topic = self.topic_of(key)
         msg: Any = None
         stamp: int | None
         if topic is not None:
@@ -168,9 +168,14 @@ class BagWriter:
         if msg is not None and self.scene is not None and topic is not None:
             self._derive(lambda: self.scene.on_message(topic, msg), key)  # type: ignore[union-attr]
 
-    def record_maze(self, info: MazeInfo) -> None:
-        """The true maze (fetched from the simulator): its own channel and the scene."""
-        key = maze_key(self.namespace)
+    def topic_of(self, key: str) -> T.Topic | None:
+        """The registered topic of a received key; None: a schemaless channel."""
+        return T.topic_for_key(key, self.namespace)
+
+    def record_maze(self, info: MazeInfo, *, namespace: str | None = None) -> None:
+        """The true maze (fetched from the simulator): its own channel (under ``namespace``,
+        default the writer's) and the scene."""
+        key = maze_key(namespace or self.namespace)
         self._write(key, self._channel(key, MazeInfo, source="queryable"),
                     max(info.stamp_ns, 0), encode(info))
         if self.scene is not None:

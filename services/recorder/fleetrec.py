@@ -1,0 +1,166 @@
+"""One MCAP for a whole fleet on the in-memory bus: every robot's messages, each key on its
+own channel (``bot1/odom``, ``bot2/odom``, ...), written as the single robot's recorder
+writes them (:class:`~.writer.BagWriter`: the bytes as received, the registry's schemas,
+simulation-time stamps, malformed payloads recorded raw and counted), so ``mazebot bag
+info`` and :func:`mazebot.read_recording` read it as they read one robot's.
+
+:func:`fleet_recorder` subscribes when it is called, before any clock ticks, so nothing
+published from then on is missed; its thread target writes what arrives until the stop.
+
+No Foxglove scene: the scene is one robot's (its frames ``map -> odom -> base_link`` and
+its colours are fixed), and several robots' transforms on the same frames would draw one
+robot jumping between poses. Each robot's raw channels are all there.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import IO
+
+from mazebot.common import topics as T
+from mazebot.common.bus import StopFlag
+from mazebot.common.config import deploy_path, load_config
+from mazebot.common.errors import ConfigError, MazebotError
+from mazebot.common.membus import MemoryBus, MemoryRouter
+from mazebot.common.messages import MazeInfo
+
+from .node import _END, Pending, RecorderConfig, WriterThread, _fetch_maze, finish_file
+from .writer import BagWriter, Compression
+
+log = logging.getLogger("mazebot.recorder")
+
+#: Separates the namespaces in the recording's ``namespace`` metadata.
+NAMESPACE_SEPARATOR = ","
+
+
+def check_namespaces(namespaces: Sequence[str]) -> tuple[str, ...]:
+    """The robots' namespaces, checked: at least one, each key chunk non-empty and free of
+    wildcards, and none inside another (``bot`` and ``bot/arm`` would record ``bot/arm``'s
+    messages twice)."""
+    nss = tuple(namespaces)
+    if not nss:
+        raise ConfigError("fleet recorder: no namespace to record")
+    for ns in nss:
+        if any(not c or "*" in c or NAMESPACE_SEPARATOR in c for c in ns.split("/")):
+            raise ConfigError(f"fleet recorder: namespace {ns!r} is not a plain key "
+                              "(empty chunk, wildcard or comma)")
+    for i, a in enumerate(nss):
+        for j, b in enumerate(nss):
+            if i != j and (a == b or b.startswith(a + "/")):
+                raise ConfigError(f"fleet recorder: namespace {b!r} "
+                                  f"{'repeats' if a == b else 'is inside'} {a!r}")
+    return nss
+
+
+class FleetBagWriter(BagWriter):
+    """A :class:`BagWriter` for several robots: a key's topic is looked up under the
+    namespace it starts with, the true maze is recorded under every namespace (the robots
+    share one world), and no Foxglove scene is derived (see the module docstring). The
+    ``namespace`` metadata lists the namespaces, separated by commas."""
+
+    def __init__(self, out: str | Path | IO[bytes], *, namespaces: Sequence[str],
+                 metadata: Mapping[str, str] | None = None, chunk_size_bytes: int = 1 << 20,
+                 compression: Compression = "zstd", flush_interval_s: float = 0.5) -> None:
+        self.namespaces = check_namespaces(namespaces)
+        meta = {"robots": str(len(self.namespaces)), **(metadata or {})}
+        super().__init__(out, namespace=NAMESPACE_SEPARATOR.join(self.namespaces),
+                         metadata=meta, chunk_size_bytes=chunk_size_bytes,
+                         compression=compression, flush_interval_s=flush_interval_s,
+                         foxglove=False)
+
+    def namespace_of(self, key: str) -> str | None:
+        """The recorded namespace ``key`` is under, or None."""
+        return next((ns for ns in self.namespaces if key.startswith(ns + "/")), None)
+
+    def topic_of(self, key: str) -> T.Topic | None:
+        ns = self.namespace_of(key)
+        return None if ns is None else T.topic_for_key(key, ns)
+
+    def record_maze(self, info: MazeInfo, *, namespace: str | None = None) -> None:
+        for ns in (namespace,) if namespace else self.namespaces:
+            super().record_maze(info, namespace=ns)
+
+
+def fleet_recorder(router: MemoryRouter, namespaces: Sequence[str], path: Path, *,
+                   metadata: Mapping[str, str], stop: StopFlag,
+                   cfg: RecorderConfig | None = None) -> Callable[[], int]:
+    """Record every message published on ``router`` under any of ``namespaces`` to the
+    MCAP file ``path`` (replaced if it exists).
+
+    When called, it opens the file (its header and ``metadata`` written; a file that
+    cannot be written is a :class:`MazebotError` here, before anything runs), opens one
+    ``recorder`` session per namespace, subscribes it to ``<ns>/**`` and declares its
+    liveliness token (``<ns>/alive/recorder``). From then on every message is queued: call
+    it before starting the clocks. The returned thread target writes the queue (and the
+    true maze, once a simulator's queryable answers) until ``stop`` is set, then closes the
+    sessions, writes what is queued and the file's summary; it returns 0, or 1 when writing
+    failed (the file is finished up to the error). It returns early, with 1, on a write
+    error, so a caller watching its threads sees the failure. Always run it, even for a run
+    that failed to start (set ``stop`` first: it then finishes the file at once).
+
+    Set ``stop`` once the publishers have stopped (their threads joined): what is put
+    after the sessions close is not recorded. ``cfg``: chunking, compression and flushing
+    (default ``deploy/recorder.toml``); its Foxglove, priority, drain and acknowledgement
+    settings do not apply (no scene; one process; the bus delivers as it publishes; the
+    fleet's clocks wait for no acknowledgement), and ``ros2 = true`` is refused (MCAP only).
+    """
+    nss = check_namespaces(namespaces)
+    cfg = cfg or load_config(deploy_path("recorder.toml"), RecorderConfig)
+    if cfg.ros2:
+        raise ConfigError("fleet recorder: ros2 = true: a fleet is recorded to MCAP only")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        writer = FleetBagWriter(path, namespaces=nss, metadata=metadata,
+                                chunk_size_bytes=cfg.chunk_size_bytes,
+                                compression=cfg.compression,
+                                flush_interval_s=cfg.flush_interval_s)
+    except OSError as e:
+        raise MazebotError(f"{path}: cannot write the recording: {e.strerror or e}") from e
+    q = Pending()
+
+    def on_sample(key: str, data: bytes, _ts: int | None) -> None:
+        # Never blocks; the writer wakes every ``wake_every`` items or on its timeout
+        # (a wake-up per message would take the interpreter from the pipelines).
+        q.put((key, data))
+
+    buses = [MemoryBus(router, "recorder", namespace=ns) for ns in nss]
+    for bus in buses:
+        bus.subscribe_raw(T.all_topics_key(bus.ns), on_sample)
+        bus.declare_alive()
+
+    def target() -> int:
+        thread = WriterThread(writer, q)  # no acknowledgement: no fleet clock waits for one
+        fetch_stop = threading.Event()
+        fetcher = threading.Thread(target=_fetch_maze, name="maze-fetch", daemon=True,
+                                   args=(buses[0], q, fetch_stop, cfg.maze_retry_s))
+        try:
+            thread.start()
+            fetcher.start()
+            log.info("recorder: recording %s to %s",
+                     ", ".join(f"{ns}/*" for ns in nss), path)
+            while not stop.wait(0.2):
+                if not thread.is_alive():
+                    break  # writing failed: end now, the caller sees this thread stop
+            fetch_stop.set()
+            fetcher.join(timeout=cfg.maze_retry_s + 2.0)
+        finally:
+            # The sessions are closed: nothing more arrives. Write what is queued.
+            for bus in buses:
+                bus.close()
+            q.put((_END, None), wake=True)
+            if thread.is_alive():
+                thread.join()
+        line = finish_file(writer, thread, path)
+        if line is None:
+            log.error("recorder: writing %s failed: %r", path, thread.error)
+            return 1
+        log.info("%s", line)
+        return 0
+
+    return target
+
+
+__all__ = ["FleetBagWriter", "check_namespaces", "fleet_recorder"]
