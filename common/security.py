@@ -7,6 +7,11 @@ its own liveliness token. Routers that link hosts do so over mutual TLS with cer
 from a private CA. The table of rules is in ``docs/security.md``; :func:`roles` is its
 source.
 
+A fleet (robots ``bot1``, ``bot2``, ... each under its own namespace) has an identity per
+robot and service (``bot1-controller`` puts ``bot1/cmd_vel`` only), one simulator and one
+coordinator (``fleet``) speaking for every robot: :func:`fleet_roles`,
+:func:`write_fleet_secrets`.
+
 A *secrets folder* holds one stack's (or one deployment's) material, every file mode 0600:
 
 - ``users.txt``: the router's ``usrpwd`` dictionary (``user:password`` a line);
@@ -142,6 +147,104 @@ def full_access(ns: str = "**") -> Role:
     return Role(put=keys, receive=keys, serve=keys, fetch=keys, tokens=keys)
 
 
+# ----- a fleet -------------------------------------------------------------------------------
+#: The services a fleet runs once for all its robots, each with the identity it joins as:
+#: the one world (the simulator), the coordinator (every robot's planner), the one
+#: recording. Every other service of the table with an identity of its own runs per robot.
+FLEET_SHARED: dict[str, str] = {"sim": "sim", "recorder": "recorder"}
+#: Per-robot services that hear the whole fleet: each robot's planner is a replica of the
+#: fleet's decisions, fed every robot's inputs (services/planner/fleetnode.py); it still
+#: puts only under its own robot's namespace.
+FLEET_HEARS_ALL = ("planner",)
+#: The tools of a fleet (as in :func:`roles`, over every robot): the monitor, the read-only
+#: tools and the router's own identity. No ``replay`` or ``ros2``: a recording is replayed,
+#: and a ROS 2 bridge runs, for one robot's stack.
+FLEET_TOOLS = ("run", "observer", "router")
+#: Characters a robot name may not hold: it is a key chunk (no ``/``, no wildcard or
+#: selector character) and part of a user name (no ``:``); ``,`` separates the namespaces
+#: in a fleet recording's metadata.
+ROBOT_NAME_FORBIDDEN = "/*:$#?,"
+
+
+def check_robots(robots: Sequence[str]) -> tuple[str, ...]:
+    """A fleet's robot names (its namespaces, ``bot1``, ``bot2``, ...), checked: at least one,
+    each non-empty and without :data:`ROBOT_NAME_FORBIDDEN` or white space, none twice; else
+    a ConfigError naming the name."""
+    if isinstance(robots, str):  # a str is a sequence of one-letter names
+        raise ConfigError(f"fleet: robots {robots!r}: expected a list of robot names")
+    names = tuple(robots)
+    if not names:
+        raise ConfigError("fleet: no robot")
+    for name in names:
+        if not isinstance(name, str) or not name or any(
+                c in ROBOT_NAME_FORBIDDEN or c.isspace() for c in name):
+            raise ConfigError(f"fleet: robot name {name!r}: must be non-empty, without white "
+                              f"space or any of {' '.join(ROBOT_NAME_FORBIDDEN)}")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ConfigError(f"fleet: robot name {repeated[0]!r} given more than once")
+    return names
+
+
+def robot_services(services: Table = PIPELINE) -> tuple[Service, ...]:
+    """The services each robot of a fleet runs of its own: those of the table with an
+    identity of their own that the fleet does not share (:data:`FLEET_SHARED`)."""
+    return tuple(s for s in services if s.own_identity and s.name not in FLEET_SHARED)
+
+
+def robot_identity(robot: str, service: str) -> str:
+    """The identity robot ``robot``'s ``service`` joins a fleet's bus as."""
+    return f"{robot}-{service}"
+
+
+def _union(parts: Iterable[Role]) -> Role:
+    """Every key of every role (in order, each once)."""
+    got = list(parts)
+
+    def keys(attr: str) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(k for r in got for k in getattr(r, attr)))
+
+    return Role(put=keys("put"), receive=keys("receive"), serve=keys("serve"),
+                fetch=keys("fetch"), tokens=keys("tokens"))
+
+
+def fleet_roles(robots: Sequence[str], *, services: Table = PIPELINE) -> dict[str, Role]:
+    """The rules of each identity of a fleet whose robots are named (namespaced) ``robots``:
+
+    - ``<robot>-<service>`` for each robot and each of :func:`robot_services`: that
+      service's row under the robot's namespace only (``bot1-controller`` puts
+      ``bot1/cmd_vel``, never ``bot2/cmd_vel``); a service of :data:`FLEET_HEARS_ALL` (the
+      planner) also receives its inputs of every robot, and still puts only its own;
+    - each shared service (:data:`FLEET_SHARED`) as its fleet identity: its row under every
+      robot's namespace, and, when that identity is not the service's name, also its own
+      events and token;
+    - the tools (:data:`FLEET_TOOLS`): their rules of :func:`roles` under every robot's
+      namespace (``run`` and ``observer`` receive ``<robot>/**`` of each robot, nothing
+      outside the fleet).
+
+    A bad robot name is a ConfigError naming it (:func:`check_robots`)."""
+    names = check_robots(robots)
+    out: dict[str, Role] = {}
+    for robot in names:
+        for svc in robot_services(services):
+            role = service_role(robot, svc)
+            if svc.name in FLEET_HEARS_ALL:
+                role = _union([role, *(Role(receive=service_role(r, svc).receive)
+                                       for r in names)])
+            out[robot_identity(robot, svc.name)] = role
+    for svc in services:
+        ident = FLEET_SHARED.get(svc.name)
+        if ident is None or not svc.own_identity:
+            continue
+        own = () if ident == svc.name else tuple(
+            Role(put=(f"{r}/events/{ident}",), tokens=(f"{r}/alive/{ident}",)) for r in names)
+        out[ident] = _union([*(service_role(r, svc) for r in names), *own])
+    per_robot = [roles(r, services=services) for r in names]
+    for tool in FLEET_TOOLS:
+        out[tool] = _union(r[tool] for r in per_robot)
+    return out
+
+
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
 
@@ -156,31 +259,43 @@ def _rule(rid: str, messages: Sequence[str], flows: Sequence[str],
             "permission": "allow", "key_exprs": sorted(set(keys))}
 
 
-def acl_config(ns: str, identities: Mapping[str, Role], *,
+def acl_config(ns: str | Sequence[str], identities: Mapping[str, Role], *,
                hosts: Sequence[Host] = ()) -> dict[str, object]:
     """The router's ``access_control`` block: deny by default, allow each identity its role.
+
+    ``ns`` is the namespace (``*`` any one-chunk namespace, ``**`` any), or a fleet's
+    namespaces, one per robot: then the liveliness keys are each robot's ``<ns>/alive/**``,
+    and a subscriber may also be declared across the robots (``*/...``, e.g. the one
+    world's ``*/cmd_vel``) while what reaches it is still only what its role receives.
 
     Zenoh checks each message where it enters the router (ingress) and where it leaves it
     (egress): a put needs ``put`` ingress from the publisher and ``put`` egress towards the
     subscriber, whose ``declare_subscriber`` is itself checked on ingress; a query needs
     ``query`` ingress from the querier and egress towards the queryable, the reply
     ``reply`` ingress from the queryable and egress towards the querier."""
+    nss = (ns,) if isinstance(ns, str) else tuple(ns)
+    if not nss:
+        raise ConfigError("access control: no namespace")
     rules: list[dict[str, object]] = []
     subjects: list[dict[str, object]] = []
     policies: list[dict[str, object]] = []
-    alive = f"{ns}/alive/**" if ns != "**" else "**"
+    alive = [f"{n}/alive/**" if n != "**" else "**" for n in nss]
     rules.append(_rule("watch_liveliness", ["liveliness_query", "declare_liveliness_subscriber"],
-                       ["ingress"], [alive]))
+                       ["ingress"], alive))
     # A liveliness query is answered by the token holders as well as by the router: it
     # goes out to them and their replies come back.
     rules.append(_rule("see_liveliness", ["liveliness_token", "liveliness_query"],
-                       ["egress"], [alive]))
-    rules.append(_rule("answer_liveliness", ["reply"], ["ingress", "egress"], [alive]))
-    everything = everything_of(ns)
+                       ["egress"], alive))
+    rules.append(_rule("answer_liveliness", ["reply"], ["ingress", "egress"], alive))
+    # A declaration is allowed only by a rule that includes its whole key expression, so
+    # one across a fleet's robots needs the cross-robot pattern.
+    across = () if isinstance(ns, str) else (everything_of("*"),)
+    everything = tuple(everything_of(n) for n in nss)
     for h in hosts:
         # Another host's router: it carries its own clients' traffic (checked by its own
         # ACL) and forwards declarations both ways, so every message, in both flows.
-        rules.append(_rule(f"host_{h.name}", ALL_MESSAGES, ["ingress", "egress"], [everything]))
+        rules.append(_rule(f"host_{h.name}", ALL_MESSAGES, ["ingress", "egress"],
+                           everything + across))
         subjects.append({"id": f"subject_{h.name}", "cert_common_names": [h.name]})
         policies.append({"id": f"policy_{h.name}", "rules": [f"host_{h.name}"],
                          "subjects": [f"subject_{h.name}"]})
@@ -198,7 +313,8 @@ def acl_config(ns: str, identities: Mapping[str, Role], *,
         # runtime's one ordered subscriber per service is on <ns>/**. What reaches it is still
         # only what the role receives (put egress, checked per sample).
         add("subscribe", ["declare_subscriber"], ["ingress"],
-            role.receive + ((f"{ns}/*", f"{ns}/**") if role.receive else ()))
+            role.receive + (tuple(k for n in nss for k in (f"{n}/*", f"{n}/**")) + across
+                            if role.receive else ()))
         add("receive", ["put"], ["egress"], role.receive)
         add("serve", ["declare_queryable", "reply"], ["ingress"], role.serve)
         add("answer", ["query"], ["egress"], role.serve)
@@ -208,7 +324,7 @@ def acl_config(ns: str, identities: Mapping[str, Role], *,
         # A publisher (querier) learns from the router which subscribers (queryables) exist
         # and sends nothing when it knows none: it must be told of them, wildcards included.
         add("learn", ["declare_subscriber", "declare_queryable"], ["egress"],
-            (everything_of(ns),) + role.put + role.fetch)
+            everything + across + role.put + role.fetch)
         subjects.append({"id": f"subject_{name}", "usernames": [name]})
         policies.append({"id": f"policy_{name}", "rules": ids, "subjects": [f"subject_{name}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
@@ -242,11 +358,31 @@ def write_secrets(folder: Path, *, namespace: str, hosts: Sequence[Host] = (),
     driver), ``default`` names the identity whose credentials are also ``default.cred``;
     ``services`` is the pipeline whose services get identities and rules.
     With ``keep``, existing credentials are kept (adding hosts to a deployment)."""
+    idents = dict(roles(namespace, ros2_cmd_vel=ros2_cmd_vel, services=services))
+    idents.update(extra or {})
+    return _write_folder(folder, namespace, idents, hosts=hosts, default=default, keep=keep)
+
+
+def write_fleet_secrets(folder: Path, *, robots: Sequence[str],
+                        extra: Mapping[str, Role] | None = None, default: str | None = None,
+                        hosts: Sequence[Host] = (), keep: bool = False,
+                        services: Table = PIPELINE) -> Path:
+    """:func:`write_secrets` for a fleet: the identities and rules of :func:`fleet_roles`
+    for ``robots`` (their namespaces), the ACL over every robot's namespace. A bad robot
+    name is a ConfigError naming it."""
+    idents = dict(fleet_roles(robots, services=services))
+    idents.update(extra or {})
+    return _write_folder(folder, tuple(robots), idents, hosts=hosts, default=default,
+                         keep=keep)
+
+
+def _write_folder(folder: Path, ns: str | Sequence[str], idents: Mapping[str, Role], *,
+                  hosts: Sequence[Host], default: str | None, keep: bool) -> Path:
+    """The secrets folder of ``idents`` (and ``hosts``) over namespace(s) ``ns``: what
+    :func:`write_secrets` and :func:`write_fleet_secrets` both write."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True, mode=0o700)
     os.chmod(folder, 0o700)
-    idents = dict(roles(namespace, ros2_cmd_vel=ros2_cmd_vel, services=services))
-    idents.update(extra or {})
     names = [*idents, *(h.name for h in hosts if h.name not in idents)]
     lines = []
     for name in names:
@@ -263,7 +399,7 @@ def write_secrets(folder: Path, *, namespace: str, hosts: Sequence[Host] = (),
     if default is not None:
         _write_private(folder / "default.cred", credentials_file(folder, default).read_bytes())
     _write_private(folder / USERS_FILE, "".join(lines).encode())
-    acl = acl_config(namespace, idents, hosts=[h for h in hosts if h.name not in idents])
+    acl = acl_config(ns, idents, hosts=[h for h in hosts if h.name not in idents])
     _write_private(folder / ACL_FILE, json.dumps(acl, indent=1).encode())
     return folder
 

@@ -28,8 +28,8 @@ from mazebot.common.config import deploy_path, load_config, override
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.maze import Maze
 from mazebot.common.membus import MemoryBus, MemoryRouter
-from mazebot.common.messages import Cell, Odometry, Plan, WallMap
-from mazebot.common.node import ClockNode, Node, NodeSpec, ServiceCore, Tick
+from mazebot.common.messages import Cell
+from mazebot.common.node import ClockNode, NodeSpec
 from mazebot.services.planner.fleet import (
     FLEET_TASKS,
     FleetResult,
@@ -39,6 +39,7 @@ from mazebot.services.planner.fleet import (
     fleet_starts,
 )
 from mazebot.services.planner.fleetdrive import FleetDrive
+from mazebot.services.planner.fleetnode import FleetPlanner
 from mazebot.services.planner.registry import make_planner
 
 from .config import StackConfig
@@ -87,74 +88,6 @@ class FleetRunResult(msgspec.Struct, frozen=True, kw_only=True):
     fleet: FleetResult
 
 
-class TickBarrier:
-    """Every robot's tick answered together, in robot order: the coordinator sees the
-    fleet's tick k whole, whatever order the robots' threads bring it in, so a run is the
-    same run every time. A robot whose tick has not come while the others waited
-    ``absent_s`` (its planner died) is not waited for again until it comes back."""
-
-    def __init__(self, drive: FleetDrive, n: int, *, absent_s: float, over: threading.Event,
-                 keep: int = 8) -> None:
-        self.drive, self.n, self.absent_s, self.over, self.keep = drive, n, absent_s, over, keep
-        self._cond = threading.Condition()
-        self._inputs: dict[int, dict[int, tuple[Odometry, WallMap | None]]] = {}
-        self._plans: dict[int, dict[int, Plan]] = {}
-        self.absent: set[int] = set()
-        self.stopped = False
-
-    def stop(self) -> None:
-        with self._cond:
-            self.stopped = True
-            self._cond.notify_all()
-
-    def answer(self, k: int, odom: Odometry, seen: WallMap | None) -> Plan:
-        stamp = odom.stamp_ns
-        with self._cond:
-            self.absent.discard(k)
-            if stamp not in self._plans:
-                self._inputs.setdefault(stamp, {})[k] = (odom, seen)
-            while stamp not in self._plans:
-                got = self._inputs[stamp]
-                if self.stopped or set(got) >= set(range(self.n)) - self.absent:
-                    self._answer_all(stamp)
-                    break
-                if not self._cond.wait_for(lambda: stamp in self._plans or self.stopped,
-                                           timeout=self.absent_s):
-                    gone = set(range(self.n)) - set(self._inputs[stamp]) - self.absent
-                    self.absent |= gone
-                    log.warning("no tick %d from %s within %.1f s: answering without it",
-                                stamp, ", ".join(self.drive.names[j] for j in sorted(gone)),
-                                self.absent_s)
-            plans = self._plans[stamp]
-            if k not in plans:  # it came back after its tick was answered without it
-                plans[k] = self.drive.tick(k, odom, seen)
-            return plans[k]
-
-    def _answer_all(self, stamp: int) -> None:
-        got = self._inputs.pop(stamp)
-        self._plans[stamp] = {j: self.drive.tick(j, *got[j]) for j in sorted(got)}
-        for old in sorted(self._plans)[:-self.keep]:
-            del self._plans[old]
-        if self.drive.status:
-            self.over.set()
-        self._cond.notify_all()
-
-
-class _PlannerCore(ServiceCore):
-    """Robot ``k``'s planner: the coordinator's answer for its tick."""
-
-    spec = PLANNER_SPEC
-
-    def __init__(self, barrier: TickBarrier, k: int, *, halt_ns: int | None = None) -> None:
-        self.barrier, self.k, self.halt_ns = barrier, k, halt_ns
-
-    def step(self, tick: Tick) -> list[msgspec.Struct]:
-        odom: Odometry = tick["odom"]
-        if self.halt_ns is not None and odom.stamp_ns >= self.halt_ns:
-            return []  # a planner that died: no answer from now on
-        return [self.barrier.answer(self.k, odom, tick.get("obstacles"))]
-
-
 def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str = "lidar",
               task: FleetTask = "map", starts: Sequence[Cell] | None = None,
               cfg: StackConfig | None = None, out: Path | None = None,
@@ -181,10 +114,11 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
     names = [f"bot{k + 1}" for k in range(robots)]
     router = MemoryRouter()
     first_stop, last_stop = StopFlag(), StopFlag()
-    over = threading.Event()
-    drive = FleetDrive(maze, [make_planner(planner) for _ in names], cells, task=task,
-                       names=names, lost_after_s=lost_after_s)
-    barrier = TickBarrier(drive, robots, absent_s=absent_s, over=over)
+    # Every robot's planner is a replica of the fleet's decisions (services.planner.
+    # fleetnode); the first one's coordinator is the one the result is read from.
+    drives = [FleetDrive(maze, [make_planner(planner) for _ in names], cells, task=task,
+                         names=names, lost_after_s=lost_after_s) for _ in names]
+    drive = drives[0]
     sim_cfg = override(load_config(deploy_path("sim.toml"), SimConfig), mode="lockstep",
                        scan_hz=base.scan_hz, odom=base.odom, max_sim_s=base.max_sim_s)
     workers: list[_Worker] = []
@@ -196,6 +130,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
     with FleetSimulation(maze, sim_cfg, cells, names=names) as sim:
         world = SharedWorld(sim, absent_s=absent_s)
         targets: list[tuple[str, Callable[[], int]]] = []
+        replicas: list[FleetPlanner] = []
         if out is not None and record == "full":
             from mazebot.services.recorder.fleetrec import fleet_recorder
 
@@ -215,11 +150,11 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                 targets.append((f"{ns}/{name}",
                                 importlib.import_module(P.find(name).module).thread(ctx)))
             halt_s = (halt or {}).get(ns)
-            pnode = Node(_PlannerCore(barrier, k,
-                                      halt_ns=None if halt_s is None else round(halt_s * 1e9)),
-                         MemoryBus(router, "planner", namespace=ns), lockstep=True,
-                         announce=False)
-            targets.append((f"{ns}/planner", _loop(pnode.bus, pnode.run, first_stop)))
+            replica = FleetPlanner(MemoryBus(router, "planner", namespace=ns), drives[k], k,
+                                   absent_s=absent_s,
+                                   halt_ns=None if halt_s is None else round(halt_s * 1e9))
+            replicas.append(replica)
+            targets.append((f"{ns}/planner", _loop(replica.bus, replica.run, first_stop)))
             clock = ClockNode(RobotClock(world, k), MemoryBus(router, "sim", namespace=ns),
                               lockstep=True, tick_s=sim_cfg.tick_s,
                               resend_s=sim_cfg.resend_s,
@@ -232,10 +167,9 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
             workers.append(w)
             w.start()
         try:
-            failed = _wait(over, workers, first_stop, timeout_s)
+            failed = _wait(replicas[0].over, workers, first_stop, timeout_s)
         finally:
             first_stop.set()
-            barrier.stop()
             world.stop()
             last_stop.set()
             for w in workers:
@@ -262,7 +196,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                     collisions=counters[k].collisions,
                     robot_contacts=counters[k].robot_contacts, lost=drive.robots[k].lost)
            for k, r in enumerate(fleet.per_robot)]
-    status = drive.status or ("timeout" if not over.is_set() else "running")
+    status = drive.status or "timeout"
     result = FleetRunResult(
         robots=robots, task=task, status=status, done=status == "done",
         sim_time_s=round(sim_s, 3), wall_s=round(wall, 3), rounds=fleet.rounds,

@@ -1,0 +1,173 @@
+"""A fleet robot's planner on the bus: a **replica** of the fleet's decisions.
+
+Every robot's planner hears every robot's ``odom`` and ``obstacles`` (``bot1/odom``,
+``bot2/obstacles``, ...), and once it has the whole fleet's tick k it runs the fleet's
+coordinator (:class:`~.fleetdrive.FleetDrive`) on it, robot by robot in robot order, and
+publishes its own robot's plan. The coordinator is deterministic, and every replica is fed
+the same messages, so every replica takes the same decisions: the reservations are the same
+in each, no two robots are ever given one cell, and no message carries them. (A planner per
+robot merging what it hears, with nothing to agree on over the bus: the map merge, the
+allocation and the reservations are one computation, done N times.)
+
+A robot whose planner dies keeps being simulated and sensed: the others' replicas still get
+its ticks, see it stop moving, and lose it by the coordinator's rule. A robot whose inputs
+stop (its range detection died) is waited for ``absent_s`` of wall time per tick, then left
+out of the ticks until it comes back (the replicas may then differ in when; a fault case).
+
+A tick re-sent by the simulator (its inputs again, byte for byte) is answered with the plan
+already published for it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+
+import msgspec
+
+from mazebot.common import topics as T
+from mazebot.common.bus import BaseBus, StopFlag
+from mazebot.common.messages import Odometry, Plan, WallMap, decode
+
+from .fleetdrive import FleetDrive
+
+log = logging.getLogger("mazebot.planner")
+
+
+class FleetPlanner:
+    """Robot ``me``'s planner: subscribes on ``bus`` (a session under robot ``me``'s
+    namespace) to every robot's inputs and publishes ``me``'s plans."""
+
+    def __init__(self, bus: BaseBus, drive: FleetDrive, me: int, *, absent_s: float = 5.0,
+                 keep: int = 8, halt_ns: int | None = None) -> None:
+        self.bus = bus
+        self.drive = drive
+        self.me = me
+        self.names = list(drive.names)
+        self.n = len(self.names)
+        self.absent_s = absent_s
+        self.keep = keep
+        #: A planner that dies at this stamp (tests and benchmarks of the lost rule).
+        self.halt_ns = halt_ns
+        self._lock = threading.Lock()
+        self._inputs: dict[int, dict[int, list[Odometry | WallMap | None]]] = {}
+        self._first_seen: dict[int, float] = {}
+        self._plans: dict[int, Plan] = {}
+        self.absent: set[int] = set()
+        self.rejected: Counter[str] = Counter()
+        self.over = threading.Event()
+        self._pub = bus.publisher(T.PLANNER)
+        self._last_answered = -1
+
+    def start(self) -> None:
+        for j, ns in enumerate(self.names):
+            for slot, topic in ((0, T.ODOM), (1, T.OBSTACLES)):
+                self.bus.subscribe_raw(topic.key(ns), self._receiver(j, slot, topic))
+        self.bus.declare_alive()
+
+    def _receiver(self, j: int, slot: int, topic: T.Topic
+                  ) -> Callable[[str, bytes, int | None], None]:
+        def on_sample(key: str, data: bytes, _ts: int | None) -> None:
+            if len(data) > topic.max_bytes:
+                self._reject(key, f"{len(data)} bytes, over {topic.max_bytes}")
+                return
+            try:
+                msg = decode(data, topic.type)
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as e:
+                self._reject(key, str(e))
+                return
+            self._on_input(j, slot, msg)
+
+        return on_sample
+
+    def _reject(self, key: str, why: str) -> None:
+        self.rejected[key] += 1
+        if self.rejected[key] == 1:
+            log.warning("%s: dropped a malformed message on %s (%s); further ones are "
+                        "counted", self.names[self.me], key, why)
+
+    def _on_input(self, j: int, slot: int, msg: Odometry | WallMap) -> None:
+        stamp = msg.stamp_ns
+        with self._lock:
+            if stamp in self._plans:
+                if j == self.me and slot == 0:  # the tick re-sent: the same answer
+                    self._pub.put(self._plans[stamp])
+                return
+            if stamp <= self._last_answered:
+                return  # a tick answered without this robot: too late for it
+            self.absent.discard(j)
+            got = self._inputs.setdefault(stamp, {})
+            got.setdefault(j, [None, None])[slot] = msg
+            self._first_seen.setdefault(stamp, time.monotonic())
+            self._try(stamp)
+
+    def _complete(self, stamp: int) -> bool:
+        got = self._inputs.get(stamp, {})
+        return all(j in got and got[j][0] is not None and got[j][1] is not None
+                   for j in range(self.n) if j not in self.absent)
+
+    def _try(self, stamp: int) -> None:
+        # Ticks are answered in order: a later one waits for the earlier ones.
+        for s in sorted(self._inputs):
+            if s > stamp or not self._complete(s):
+                break
+            self._answer(s)
+
+    def _answer(self, stamp: int) -> None:
+        got = self._inputs.pop(stamp)
+        self._first_seen.pop(stamp, None)
+        plans: dict[int, Plan] = {}
+        for j in sorted(got):
+            odom, seen = got[j]
+            if isinstance(odom, Odometry):
+                plans[j] = self.drive.tick(j, odom, seen if isinstance(seen, WallMap) else None)
+        self._last_answered = stamp
+        mine = plans.get(self.me)
+        if self.drive.status:
+            self.over.set()
+        if mine is None or (self.halt_ns is not None and stamp >= self.halt_ns):
+            return
+        self._plans[stamp] = mine
+        for old in sorted(self._plans)[:-self.keep]:
+            del self._plans[old]
+        self._pub.put(mine)
+
+    def check_absent(self) -> None:
+        """Leave out of the oldest waiting tick the robots whose inputs have not come
+        within ``absent_s``."""
+        with self._lock:
+            if not self._inputs:
+                return
+            stamp = min(self._inputs)
+            if time.monotonic() - self._first_seen.get(stamp, time.monotonic()) \
+                    < self.absent_s:
+                return
+            got = self._inputs[stamp]
+            gone = {j for j in range(self.n) if j not in self.absent
+                    and (j not in got or None in got[j])}
+            if gone:
+                self.absent |= gone
+                log.warning("%s: no inputs of %s for tick %d within %.1f s: going on "
+                            "without", self.names[self.me],
+                            ", ".join(self.names[j] for j in sorted(gone)), stamp,
+                            self.absent_s)
+            self._try(stamp)
+
+    def run(self, stop: StopFlag) -> int:
+        """Until ``stop``: the inputs are handled as they come (in the bus's threads); this
+        loop only applies the absent rule."""
+        self.start()
+        while not stop.wait(min(0.2, self.absent_s / 2)):
+            self.check_absent()
+        return 0
+
+    def summary(self) -> str:
+        return (f"{self.names[self.me]} planner: {len(self._plans)} plans kept, "
+                f"{sum(self.rejected.values())} malformed")
+
+
+def names_of(robots: int) -> Sequence[str]:
+    return [f"bot{k + 1}" for k in range(robots)]
