@@ -40,6 +40,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
               "bus introspection: topic list, echo, hz (like ros2 topic)"),
     "ros2": ("mazebot.services.ros2.bridge", "cli",
              "bridge to ROS 2: observe the run, or drive a ROS 2 robot (docs/ros2.md)"),
+    "fleet": ("mazebot.services.launch.fleetzenoh", "cli",
+              "a fleet's own programs: fleet sim, fleet planner, fleet recorder"),
 }
 
 COMMANDS.update({s.name: (s.module, "cli", s.summary) for s in PIPELINE if s.command})
@@ -48,6 +50,9 @@ COMMANDS.update({s.name: (s.module, "cli", s.summary) for s in PIPELINE if s.com
 SUBCOMMANDS: dict[tuple[str, str], tuple[str, str]] = {
     ("bag", "export"): ("mazebot.services.ros2.bag", "cli"),
     ("bag", "reindex"): ("mazebot.services.ros2.bag", "reindex_cli"),
+    ("fleet", "sim"): ("mazebot.sim.fleetnode", "cli"),
+    ("fleet", "planner"): ("mazebot.services.planner.fleetnode", "cli"),
+    ("fleet", "recorder"): ("mazebot.services.recorder.fleetrec", "cli"),
 }
 
 

@@ -454,6 +454,10 @@ class Node(_Runtime):
         return 0
 
 
+#: What :meth:`ClockNode.wake` puts in its inbox: no topic of the bus.
+WAKE = T.Topic("wake", "", Event, "")
+
+
 class ClockCore(ServiceCore):
     """The clock owner's logic (the simulator): the messages of the current tick, and one
     step that applies a command (or none) and returns the next tick's messages."""
@@ -473,6 +477,12 @@ class ClockCore(ServiceCore):
     def advance(self, command: Any | None) -> Sequence[msgspec.Struct]:
         """Apply ``command``, advance one tick; the events and the new tick's messages."""
         raise NotImplementedError
+
+    def caught_up(self) -> Sequence[msgspec.Struct] | None:
+        """Lockstep, while no command came: the messages of a tick the clock's time moved on
+        to without its command (a fleet's world steps without a robot whose planner died),
+        else None (a single robot's time moves only with its command)."""
+        return None
 
 
 @dataclass
@@ -508,6 +518,10 @@ class ClockNode(_Runtime):
         self.acked_ns = -1
         self.clock_counters = ClockCounters()
         self._cached: list[tuple[TypedPublisher, bytes]] = []
+
+    def wake(self) -> None:
+        """Have the lockstep loop look at its clock now (:meth:`ClockCore.caught_up`)."""
+        self.bus.inbox.put((WAKE, None))
 
     def _done(self, stop: StopFlag) -> bool:
         if stop.is_set() or (self.max_ticks and self.clock.tick >= self.max_ticks):
@@ -576,6 +590,11 @@ class ClockNode(_Runtime):
         command: Any | None = None  # the current tick's, once it came
         waiting_ack = 0.0
         while not self._done(stop):
+            moved_on = self.clock.caught_up()
+            if moved_on:
+                self._emit(moved_on)
+                command = None
+                last_sent = time.monotonic()
             try:
                 topic, msg = self.bus.inbox.get(timeout=min(0.05, self.resend_s))
             except queue.Empty:
@@ -590,6 +609,8 @@ class ClockNode(_Runtime):
                         pub.put_raw(data)
                     self.clock_counters.resends += 1
                     last_sent = time.monotonic()
+                continue
+            if topic is WAKE:  # woken (wake()): the clock may have moved on
                 continue
             if self.ack is not None and topic is self.ack:
                 self.acked_ns = max(self.acked_ns, msg.stamp_ns)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import msgspec
 
@@ -46,6 +46,9 @@ class SharedWorld:
         self.absent: set[int] = set()
         self.stopped = False
         self._ready: set[int] = set()
+        #: Robot -> how to wake its clock (ClockNode.wake): a robot stepped without is
+        #: told at once, so its tick goes out without waiting for its clock's next poll.
+        self.wakers: dict[int, Callable[[], None]] = {}
 
     def ready(self, k: int, *, timeout_s: float = 60.0) -> None:
         """Robot ``k``'s clock is about to publish tick 0: wait until every robot's is (each
@@ -88,6 +91,10 @@ class SharedWorld:
         self._commands = {}
         self._events = self.sim.step_tick()
         self._cond.notify_all()
+        for j in self.absent:
+            waker = self.wakers.get(j)
+            if waker is not None:
+                waker()
 
     def stop(self) -> None:
         with self._cond:
@@ -105,6 +112,8 @@ class RobotClock(ClockCore):
         self.world = world
         self.k = k
         self._info = world.sim.maze.to_info()
+        #: The tick whose messages were published last.
+        self._sent = -1
 
     @property
     def stamp_ns(self) -> int:
@@ -119,6 +128,7 @@ class RobotClock(ClockCore):
         if sim.tick == 0:
             self.world.ready(self.k)
         with self.world._cond:
+            self._sent = sim.tick
             if not sim.scan_due():
                 return [sim.odometry(self.k)]
             odom = msgspec.structs.replace(sim.odometry(self.k), with_scan=True)
@@ -127,6 +137,14 @@ class RobotClock(ClockCore):
     def advance(self, command: VelocityCommand | None) -> Sequence[msgspec.Struct]:
         events = self.world.advance(self.k, command)
         return [*events, *self.first()]
+
+    def caught_up(self) -> Sequence[msgspec.Struct] | None:
+        """The world stepped without this robot (absent: no command came): its tick is
+        published all the same, so its sensing and the others' planners go on with it."""
+        with self.world._cond:
+            if self.k not in self.world.absent or self.world.sim.tick == self._sent:
+                return None
+        return self.first()
 
     def state(self, q: T.Queryable) -> msgspec.Struct | None:
         return self._info

@@ -44,7 +44,7 @@ from mazebot.services.planner.registry import make_planner
 
 from .config import StackConfig
 from .inproc import ThreadLauncher, _Context, _Worker
-from .result import Record
+from .result import BusName, Record
 
 log = logging.getLogger("mazebot.fleet")
 
@@ -93,15 +93,19 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
               cfg: StackConfig | None = None, out: Path | None = None,
               timeout_s: float = 600.0, lost_after_s: float = 60.0,
               halt: dict[str, float] | None = None, absent_s: float = 5.0,
-              figures: bool = True, record: Record = "full") -> FleetRunResult:
+              figures: bool = True, record: Record = "full", bus: BusName = "memory",
+              kill: dict[str, float] | None = None) -> FleetRunResult:
     """Run a fleet of ``robots`` in physics on the in-memory bus until its task is done
     (or no path, a deadlock, ``timeout_s`` of wall time). With ``out``, ``summary.json``
     (the result) and (``figures``) ``run.png`` are written there, and with ``record``
     "full" every message of every robot to ``run.mcap`` (one file, each robot's keys their
-    own channels); "none" writes nothing. ``halt``: robot name -> the
-    simulated second its planner stops answering (a planner killed mid-run: the robot is
-    lost, the others finish the task); ``absent_s``: how long the world waits for a robot's
-    command before it steps without that robot (wall seconds)."""
+    own channels); "none" writes nothing. ``bus`` "zenoh": every program a process under
+    supervisord through the run's authenticated router (``out`` then required; ``kill``:
+    robot name -> the simulated second its planner's process gets SIGKILL). ``halt``:
+    robot name -> the simulated second its planner stops answering (a planner killed
+    mid-run: the robot is lost, the others finish the task); ``absent_s``: how long the
+    world waits for a robot's command before it steps without that robot (wall
+    seconds)."""
     from mazebot.sim.config import SimConfig
     from mazebot.sim.fleet import FleetSimulation
     from mazebot.sim.fleetclock import RobotClock, SharedWorld
@@ -112,6 +116,13 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
     base = cfg or StackConfig()
     base = msgspec.structs.replace(base, sensing=sensing, planner=planner)
     names = [f"bot{k + 1}" for k in range(robots)]
+    if bus == "zenoh":
+        if out is None:
+            raise ConfigError("a fleet through zenoh needs a run folder (out)")
+        return _through_zenoh(maze, names, cells, planner=planner, sensing=sensing,
+                              task=task, cfg=base, out=out, timeout_s=timeout_s,
+                              lost_after_s=lost_after_s, absent_s=absent_s,
+                              record=record, figures=figures, kill=kill)
     router = MemoryRouter()
     first_stop, last_stop = StopFlag(), StopFlag()
     # Every robot's planner is a replica of the fleet's decisions (services.planner.
@@ -161,6 +172,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                               await_services=["range_detect", "planner", "controller"],
                               await_timeout_s=30.0, max_sim_s=sim_cfg.max_sim_s,
                               announce=False)
+            world.wakers[k] = clock.wake
             targets.append((f"{ns}/sim", _loop(clock.bus, clock.run, first_stop)))
         for name, target in targets:
             w = _Worker(name, target)
@@ -206,14 +218,16 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
         conflicts=len(drive.conflict_edges), retreats=drive.retreats, lost=drive.lost,
         fleet=fleet)
     if out is not None:
-        _write(result, drive, maze, out, figures=figures)
+        _write(result, maze, out, figures=figures, known=drive.rounds.known,
+               trails=[r.trail for r in drive.robots])
     return result
 
 
-def _write(result: FleetRunResult, drive: FleetDrive, maze: Maze, out: Path, *,
-           figures: bool) -> None:
-    """``summary.json`` (the result) and, with ``figures``, ``run.png`` (each robot's path
-    and trail on the shared map) in ``out``."""
+def _write(result: FleetRunResult, maze: Maze, out: Path, *, figures: bool,
+           known: Maze | None = None,
+           trails: Sequence[Sequence[tuple[float, float]]] | None = None) -> None:
+    """``summary.json`` (the result) and, with ``figures``, ``run.png`` (each robot's path,
+    and trail when known, on the shared map when known) in ``out``."""
     from mazebot.common.atomic import write_whole
     from mazebot.common.figfile import FigureError
 
@@ -223,14 +237,46 @@ def _write(result: FleetRunResult, drive: FleetDrive, maze: Maze, out: Path, *,
     write_whole(out / "summary.json", msgspec.json.format(msgspec.json.encode(result)) + b"\n")
     if not figures:
         return
-    robots = [(p.name, p.traversed, drive.robots[k].trail)
+    robots = [(p.name, p.traversed, trails[k] if trails else [])
               for k, p in enumerate(result.fleet.per_robot)]
     try:
-        plot_fleet(maze, drive.rounds.known, robots, out / "run.png",
+        plot_fleet(maze, known, robots, out / "run.png",
                    title=f"{result.robots} robots, {result.task}: {result.status} in "
                          f"{result.rounds} rounds, {result.sim_time_s:g} s simulated")
     except FigureError as e:
         log.warning("%s", e)
+
+
+def _through_zenoh(maze: Maze, names: list[str], cells: list[Cell], *, planner: str,
+                   sensing: str, task: FleetTask, cfg: StackConfig, out: Path,
+                   timeout_s: float, lost_after_s: float, absent_s: float, record: Record,
+                   figures: bool, kill: dict[str, float] | None) -> FleetRunResult:
+    from mazebot.services.planner.fleetnode import ReplicaResult
+    from mazebot.sim.fleetnode import SimCounters
+
+    from .fleetzenoh import run_fleet_zenoh
+
+    got, wall = run_fleet_zenoh(maze, names=names, starts=cells, planner=planner,
+                                sensing=sensing, task=task, cfg=cfg, out=out,
+                                timeout_s=timeout_s, lost_after_s=lost_after_s,
+                                absent_s=absent_s, record=record == "full", kill=kill)
+    rep = msgspec.convert(got["planner"], ReplicaResult)
+    sim = msgspec.convert(got["sim"], SimCounters)
+    fleet = rep.fleet
+    per = [RobotRun(name=r.name, start=r.start, moves=r.moves,
+                    distance_m=rep.distance_m[k], collisions=sim.collisions[k],
+                    robot_contacts=sim.robot_contacts[k], lost=r.name in rep.lost)
+           for k, r in enumerate(fleet.per_robot)]
+    status = rep.status or "timeout"
+    ended = rep.ended_ns if rep.ended_ns is not None else sim.stamp_ns
+    result = FleetRunResult(
+        robots=len(names), task=task, status=status, done=status == "done",
+        sim_time_s=round(ended / 1e9, 3), wall_s=round(wall, 3), rounds=fleet.rounds,
+        per_robot=per, collisions=sum(p.collisions for p in per),
+        robot_contacts=sum(p.robot_contacts for p in per) // 2, conflicts=rep.conflicts,
+        retreats=rep.retreats, lost=rep.lost, fleet=fleet)
+    _write(result, maze, out, figures=figures)
+    return result
 
 
 def report_fleet(r: FleetRunResult, *, maze: str) -> str:

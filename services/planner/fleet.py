@@ -305,7 +305,8 @@ class FleetRounds:
         r = self.robots[k]
         if r.cell != cell:
             r.cell = cell
-            r.traversed.pop()
+            if len(r.traversed) > 1 and r.traversed[-2] == cell:
+                r.traversed.pop()
             self.res.here[k] = cell
 
     def decide(self) -> str | None:

@@ -152,6 +152,10 @@ class FleetDrive:
             if now_ns - r.sent_ns > self.lost_after_ns:
                 r.lost = True
                 r.going = None
+                # Its body is where it stopped, not in the cell it was sent to.
+                if r.last_xy is not None:
+                    r.cell = self.maze_shape.cell_at(*r.last_xy)
+                    self.rounds.take_back(k, r.cell)
                 self.rounds.lose(k)
                 continue
             waiting = True

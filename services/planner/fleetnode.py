@@ -20,18 +20,23 @@ already published for it.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
+from pathlib import Path
 
 import msgspec
 
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, StopFlag
+from mazebot.common.errors import ConfigError
 from mazebot.common.messages import Odometry, Plan, WallMap, decode
+from mazebot.common.service import add_bus_args, bus_config, run_cli
 
+from .fleet import FLEET_TASKS, FleetResult
 from .fleetdrive import FleetDrive
 
 log = logging.getLogger("mazebot.planner")
@@ -169,5 +174,101 @@ class FleetPlanner:
                 f"{sum(self.rejected.values())} malformed")
 
 
-def names_of(robots: int) -> Sequence[str]:
-    return [f"bot{k + 1}" for k in range(robots)]
+class ReplicaResult(msgspec.Struct, frozen=True, kw_only=True):
+    """What one robot's planner (a replica) holds at its end: the fleet's rounds and what
+    its coordinator followed of every robot (``fleet-<robot>.json`` of a run folder)."""
+
+    robot: str
+    status: str
+    ended_ns: int | None
+    distance_m: list[float]
+    lost: list[str]
+    retreats: int
+    conflicts: int
+    fleet: FleetResult
+
+
+def replica_result(p: FleetPlanner, *, sensing: str, optimal_moves: int | None,
+                   reachable_edges: int) -> ReplicaResult:
+    d = p.drive
+    return ReplicaResult(
+        robot=p.names[p.me], status=d.status, ended_ns=d.ended_ns,
+        distance_m=[round(r.distance_m, 3) for r in d.robots], lost=d.lost,
+        retreats=d.retreats, conflicts=len(d.conflict_edges),
+        fleet=d.result(sensing=sensing, optimal_moves=optimal_moves,
+                       reachable_edges=reachable_edges))
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mazebot fleet planner",
+                                description=__doc__.split("\n\n")[0])
+    add_bus_args(p)
+    p.add_argument("--robot", required=True, help="this planner's robot (its namespace)")
+    p.add_argument("--robots", required=True, help="every robot's name, comma separated")
+    p.add_argument("--starts", required=True, help="every robot's start cell, 'x,y;x,y;...'")
+    p.add_argument("--maze", type=Path, required=True,
+                   help="maze file (its size, start and goals; walls come from obstacles)")
+    p.add_argument("--planner", default="dstar", help="each robot's planner")
+    p.add_argument("--sensing", default="lidar", help="for the result only")
+    p.add_argument("--task", choices=FLEET_TASKS, default="map")
+    p.add_argument("--lost-after-s", type=float, default=60.0, metavar="S",
+                   help="a robot not at its cell after S simulated seconds is lost")
+    p.add_argument("--absent-s", type=float, default=5.0, metavar="S")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE",
+                   help="write this replica's result here on exit (JSON)")
+    return p
+
+
+def _main(args: argparse.Namespace) -> int:
+    from mazebot.common import grid as G
+    from mazebot.common.atomic import write_whole
+    from mazebot.common.bus import Bus
+    from mazebot.common.mazeio import load_maze
+    from mazebot.common.messages import Event
+
+    from .fleet import _edges_of, _open_known_cells, parse_starts
+    from .registry import make_planner
+
+    names = [n for n in args.robots.split(",") if n]
+    if args.robot not in names:
+        raise ConfigError(f"--robot {args.robot}: not one of --robots {args.robots}")
+    me = names.index(args.robot)
+    maze = load_maze(args.maze, check_reachable=False)
+    starts = parse_starts(args.starts, maze=maze)
+    drive = FleetDrive(maze, [make_planner(args.planner) for _ in names], starts,
+                       task=args.task, names=names, lost_after_s=args.lost_after_s)
+    stop = StopFlag().install()
+    cfg = msgspec.structs.replace(bus_config(args), namespace=args.robot)
+    with Bus(cfg, "planner") as bus:
+        replica = FleetPlanner(bus, drive, me, absent_s=args.absent_s)
+        events = bus.publisher(T.EVENTS)
+
+        def announce() -> None:
+            replica.over.wait()
+            if stop.is_set():
+                return
+            msg = (f"fleet: {drive.status} in {drive.rounds.rounds} rounds"
+                   f"{f', lost {drive.lost}' if drive.lost else ''}")
+            log.info("%s", msg)
+            events.put(Event(stamp_ns=drive.ended_ns or 0, kind="info", source="planner",
+                             message=msg))
+
+        threading.Thread(target=announce, name="announce", daemon=True).start()
+        try:
+            replica.run(stop)
+        finally:
+            replica.over.set()
+            if args.out is not None:
+                optimal = G.shortest_path(maze, maze.start, tuple(maze.goals),
+                                          unknown_open=False)
+                result = replica_result(
+                    replica, sensing=args.sensing,
+                    optimal_moves=len(optimal) - 1 if optimal else None,
+                    reachable_edges=_edges_of(maze, _open_known_cells(maze, maze.start)))
+                write_whole(args.out, msgspec.json.encode(result))
+            print(replica.summary(), flush=True)
+    return 0
+
+
+def cli(argv: list[str] | None = None) -> int:
+    return run_cli("mazebot fleet planner", _main, parser(), argv)

@@ -14,18 +14,22 @@ robot jumping between poses. Each robot's raw channels are all there.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
+import msgspec
+
 from mazebot.common import topics as T
-from mazebot.common.bus import StopFlag
+from mazebot.common.bus import BaseBus, StopFlag
 from mazebot.common.config import deploy_path, load_config
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.membus import MemoryBus, MemoryRouter
 from mazebot.common.messages import MazeInfo
+from mazebot.common.service import add_bus_args, run_cli
 
 from .node import _END, Pending, RecorderConfig, WriterThread, _fetch_maze, finish_file
 from .writer import BagWriter, Compression
@@ -84,11 +88,13 @@ class FleetBagWriter(BagWriter):
             super().record_maze(info, namespace=ns)
 
 
-def fleet_recorder(router: MemoryRouter, namespaces: Sequence[str], path: Path, *,
+def fleet_recorder(router: MemoryRouter | Callable[[str], BaseBus],
+                   namespaces: Sequence[str], path: Path, *,
                    metadata: Mapping[str, str], stop: StopFlag,
                    cfg: RecorderConfig | None = None) -> Callable[[], int]:
     """Record every message published on ``router`` under any of ``namespaces`` to the
-    MCAP file ``path`` (replaced if it exists).
+    MCAP file ``path`` (replaced if it exists). ``router``: the in-memory bus, or a function
+    opening the recorder's session of a namespace (a zenoh :class:`Bus`).
 
     When called, it opens the file (its header and ``metadata`` written; a file that
     cannot be written is a :class:`MazebotError` here, before anything runs), opens one
@@ -126,7 +132,10 @@ def fleet_recorder(router: MemoryRouter, namespaces: Sequence[str], path: Path, 
         # (a wake-up per message would take the interpreter from the pipelines).
         q.put((key, data))
 
-    buses = [MemoryBus(router, "recorder", namespace=ns) for ns in nss]
+    opener: Callable[[str], BaseBus] = (
+        (lambda ns: MemoryBus(router, "recorder", namespace=ns))
+        if isinstance(router, MemoryRouter) else router)
+    buses = [opener(ns) for ns in nss]
     for bus in buses:
         bus.subscribe_raw(T.all_topics_key(bus.ns), on_sample)
         bus.declare_alive()
@@ -161,6 +170,51 @@ def fleet_recorder(router: MemoryRouter, namespaces: Sequence[str], path: Path, 
         return 0
 
     return target
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mazebot fleet recorder",
+                                description="record every robot of a fleet to one MCAP file")
+    add_bus_args(p)
+    p.add_argument("--robots", required=True, help="robot names, comma separated")
+    p.add_argument("--out", type=Path, required=True, help="the MCAP file")
+    p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
+                   help="metadata of the recording (repeatable)")
+    return p
+
+
+def _main(args: argparse.Namespace) -> int:
+    from mazebot.common.bus import Bus
+    from mazebot.common.service import bus_config
+
+    meta = {}
+    for item in args.meta:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--meta {item!r}: expected KEY=VALUE")
+        meta[key] = value
+    base = bus_config(args)
+    stop = StopFlag().install()
+    opened: list[Bus] = []
+
+    def session(ns: str) -> BaseBus:
+        bus = Bus(msgspec.structs.replace(base, namespace=ns), "recorder").__enter__()
+        opened.append(bus)
+        return bus
+
+    try:
+        target = fleet_recorder(session, [n for n in args.robots.split(",") if n], args.out,
+                                metadata=meta, stop=stop)
+    except BaseException:
+        for bus in opened:
+            bus.close()
+        raise
+    print(f"fleet recorder: recording to {args.out}", flush=True)
+    return target()
+
+
+def cli(argv: list[str] | None = None) -> int:
+    return run_cli("mazebot fleet recorder", _main, parser(), argv)
 
 
 __all__ = ["FleetBagWriter", "check_namespaces", "fleet_recorder"]

@@ -1,0 +1,232 @@
+"""A fleet through Zenoh: every program a process under supervisord, through the run's
+authenticated router (``mazebot run --robots N --bus zenoh``, ``run_fleet(...,
+bus="zenoh")``).
+
+The programs: the router (the fleet's ACL: :func:`~mazebot.common.security.fleet_roles`),
+``sim`` (``mazebot fleet sim``: one world, a clock per robot), ``recorder`` (``mazebot fleet
+recorder``: one MCAP), and for each robot ``botk-range_detect``, ``botk-controller`` (the
+single robot's programs under the robot's namespace and identity) and ``botk-planner``
+(``mazebot fleet planner``: a replica of the fleet's decisions). A robot's range detection
+and controller are restarted when they crash, as a single robot's; the simulator and the
+planners are not (a new world would start at tick 0; a new replica would not know the
+rounds so far): a planner that dies loses its robot, and the others finish the task.
+
+The run ends when a planner announces the fleet's outcome (``botk/events/planner``, "fleet:
+..."), the simulator exits, or the timeout. The result is read from what the programs write
+on exit: each planner's ``fleet-<robot>.json`` (the first one there) and the simulator's
+``fleet-sim.json``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import msgspec
+
+from mazebot.common import pipeline as P
+from mazebot.common import topics as T
+from mazebot.common.bus import Bus, BusConfig
+from mazebot.common.config import deploy_path
+from mazebot.common.maze import Maze
+from mazebot.common.messages import Cell, Event, Odometry
+
+from .config import (
+    BUS_CONFIG,
+    Program,
+    StackConfig,
+    StackPlan,
+    credentials_file,
+    secrets_folder,
+    stack_plan,
+)
+from .supervise import LaunchError, Supervisor
+
+log = logging.getLogger("mazebot.fleet")
+
+#: Fleet programs never restarted by the crash guard (see the module's doc).
+NEVER_RESTARTED = ("sim", "recorder")
+
+
+def fleet_plan(cfg: StackConfig, run_dir: Path, *, maze_file: Path, names: Sequence[str],
+               starts: Sequence[Cell], planner: str, sensing: str, task: str,
+               record: bool, lost_after_s: float, absent_s: float) -> StackPlan:
+    """The fleet's programs for ``run_dir`` (nothing is started or written)."""
+    # The router on a free loopback port, as a single robot's run's.
+    base = stack_plan(msgspec.structs.replace(cfg, services=["router"], router="auto"),
+                      run_dir)
+    router = next(p for p in base.programs if p.name == "router")
+    connect = base.connect
+    secrets = secrets_folder(cfg, run_dir)
+    conf_dir = cfg.config_folder()
+    robots = ",".join(names)
+    cells = ";".join(f"{x},{y}" for x, y in starts)
+    py = sys.executable
+
+    def bus_args(ns: str, identity: str) -> list[str]:
+        return ["--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
+                "--connect", connect, "--namespace", ns,
+                "--credentials", str(credentials_file(secrets, identity))]
+
+    awaited = ["range_detect", "planner", "controller", *(["recorder"] if record else [])]
+    programs = [router, Program("sim", [
+        py, "-m", P.CLI_MODULE, "fleet", "sim", *bus_args(names[0], "sim"),
+        "--config", str(deploy_path("sim.toml", config_dir=conf_dir)),
+        "--maze", str(maze_file), "--robots", robots, "--starts", cells,
+        "--absent-s", f"{absent_s:g}", "--summary", str(run_dir / "fleet-sim.json"),
+        "--await", *awaited], 40, True, startretries=0)]
+    if record:
+        programs.append(Program("recorder", [
+            py, "-m", P.CLI_MODULE, "fleet", "recorder", *bus_args(names[0], "recorder"),
+            "--robots", robots, "--out", str(run_dir / "run.mcap"),
+            "--meta", f"maze={maze_file}", "--meta", f"planner={planner}",
+            "--meta", f"sensing={sensing}", "--meta", f"task={task}"], 20, True,
+            startretries=0, stopwaitsecs=20))
+    for ns in names:
+        for name in ("range_detect", "controller"):
+            svc = P.find(name)
+            args = {"range_detect": ["--maze", str(maze_file), "--sensing", sensing,
+                                     "--mode", "lockstep"],
+                    "controller": ["--mode", "lockstep"]}[name]
+            programs.append(Program(f"{ns}-{name}", [
+                py, *svc.argv, "--config", str(deploy_path(svc.config, config_dir=conf_dir)),
+                *bus_args(ns, f"{ns}-{name}"), *args], 30, True))
+        programs.append(Program(f"{ns}-planner", [
+            py, "-m", P.CLI_MODULE, "fleet", "planner", *bus_args(ns, f"{ns}-planner"),
+            "--robot", ns, "--robots", robots, "--starts", cells, "--maze", str(maze_file),
+            "--planner", planner, "--sensing", sensing, "--task", task,
+            "--lost-after-s", f"{lost_after_s:g}", "--absent-s", f"{absent_s:g}",
+            "--out", str(run_dir / f"fleet-{ns}.json")], 30, True, startretries=0))
+    never = [*NEVER_RESTARTED, *(f"{ns}-planner" for ns in names)]
+    crashguard = [py, "-m", "mazebot.services.launch.crashguard",
+                  "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
+                  *(arg for name in never for arg in ("--exclude", name))]
+    return StackPlan(cfg, run_dir, base.router, programs, crashguard)
+
+
+def run_fleet_zenoh(maze: Maze, *, names: Sequence[str], starts: Sequence[Cell],
+                    planner: str, sensing: str, task: str, cfg: StackConfig, out: Path,
+                    timeout_s: float, lost_after_s: float, absent_s: float, record: bool,
+                    kill: dict[str, float] | None = None) -> tuple[dict[str, object], float]:
+    """Run the fleet's programs in ``out`` until the outcome; returns the first planner's
+    result and the simulator's counters (as decoded JSON) and the wall time. ``kill``:
+    robot name -> the simulated second its planner's process is killed (SIGKILL)."""
+    from mazebot.common.mazeio import save_maze
+    from mazebot.common.security import write_fleet_secrets
+
+    out = out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    maze_file = out / f"{maze.name or 'maze'}.txt"
+    save_maze(maze, maze_file)
+    plan = fleet_plan(cfg, out, maze_file=maze_file, names=names, starts=starts,
+                      planner=planner, sensing=sensing, task=task, record=record,
+                      lost_after_s=lost_after_s, absent_s=absent_s)
+    (out / "logs").mkdir(exist_ok=True)
+    write_fleet_secrets(plan.secrets, robots=list(names))
+    plan.conf_path.write_text(plan.supervisord_conf())
+    sup = Supervisor(out)
+    t0 = time.perf_counter()
+    sup.start(foreground=True)
+    try:
+        outcome = _watch(sup, plan, names, timeout_s=timeout_s, kill=kill or {})
+        log.info("fleet run: %s", outcome)
+    finally:
+        sup.shutdown()
+    wall = time.perf_counter() - t0
+    got: dict[str, object] = {}
+    for ns in names:
+        path = out / f"fleet-{ns}.json"
+        if path.exists():
+            got["planner"] = msgspec.json.decode(path.read_bytes())
+            break
+    sim = out / "fleet-sim.json"
+    if sim.exists():
+        got["sim"] = msgspec.json.decode(sim.read_bytes())
+    if "planner" not in got or "sim" not in got:
+        raise LaunchError(f"fleet run: no result from the planners or the simulator "
+                          f"(see {out / 'logs'})")
+    return got, wall
+
+
+def _watch(sup: Supervisor, plan: StackPlan, names: Sequence[str], *, timeout_s: float,
+           kill: dict[str, float]) -> str:
+    """Until a planner announces the outcome, the simulator exits, or the timeout."""
+    cred = str(plan.credentials("run"))
+    deadline = time.monotonic() + timeout_s
+    bus = _connect(sup, plan, names[0], cred, deadline)
+    got: queue.Queue[tuple[str, object]] = queue.Queue()
+    try:
+        for ns in names:
+            def on_event(key: str, data: bytes, _ts: int | None) -> None:
+                try:
+                    ev = msgspec.json.decode(data, type=Event)
+                except msgspec.MsgspecError:
+                    return
+                if ev.source == "planner" and ev.message.startswith("fleet: "):
+                    got.put(("outcome", ev.message))
+
+            bus.subscribe_raw(f"{ns}/events/**", on_event)
+        if kill:
+            def on_odom(key: str, data: bytes, _ts: int | None) -> None:
+                try:
+                    got.put(("odom", msgspec.json.decode(data, type=Odometry).stamp_ns))
+                except msgspec.MsgspecError:
+                    return
+
+            bus.subscribe_raw(T.ODOM.key(names[0]), on_odom)
+        pending = dict(kill)
+        while time.monotonic() < deadline:
+            try:
+                what, value = got.get(timeout=0.5)
+            except queue.Empty:
+                state = sup.process("sim")["statename"]
+                if state in ("EXITED", "FATAL", "STOPPED"):
+                    return f"the simulator stopped ({state}): {sup.last_log_line('sim')}"
+                continue
+            if what == "outcome":
+                return str(value)
+            for robot, at_s in list(pending.items()):
+                if isinstance(value, int) and value >= at_s * 1e9:
+                    pid = int(sup.process(f"{robot}-planner")["pid"])
+                    if pid > 0:
+                        os.kill(pid, signal.SIGKILL)
+                        log.warning("killed %s-planner (pid %d) at %.1f s simulated",
+                                    robot, pid, value / 1e9)
+                    del pending[robot]
+        return f"no outcome within {timeout_s:g} s"
+    finally:
+        bus.close()
+
+
+def _connect(sup: Supervisor, plan: StackPlan, ns: str, cred: str, deadline: float) -> Bus:
+    from mazebot.common.bus import NoRouterError
+
+    cfg = BusConfig(connect=[plan.connect], namespace=ns, credentials=cred)
+    while True:
+        try:
+            return Bus(cfg, "run", connect_timeout_s=0.5).__enter__()
+        except NoRouterError:
+            state = sup.process("router")["statename"]
+            if state in ("EXITED", "FATAL") or time.monotonic() > deadline:
+                raise LaunchError(f"fleet run: the router did not come up ({state}): "
+                                  f"{sup.last_log_line('router')}") from None
+
+
+def cli(argv: list[str]) -> int:
+    """``mazebot fleet`` alone: what its subcommands are."""
+    print("usage: mazebot fleet {sim,planner,recorder} ...\n\n"
+          "The programs of a fleet run through Zenoh (mazebot run --robots N --bus zenoh\n"
+          "starts them; docs/fleet.md):\n"
+          "  sim       one world, a lockstep clock per robot\n"
+          "  planner   one robot's planner: a replica of the fleet's decisions\n"
+          "  recorder  every robot to one MCAP file", file=sys.stderr)
+    return 2
+
+
+__all__ = ["fleet_plan", "run_fleet_zenoh"]

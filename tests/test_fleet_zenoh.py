@@ -1,0 +1,42 @@
+"""A fleet through Zenoh: every robot's range detection, controller and planner a process of
+its own under supervisord, with its own identity, through the run's authenticated router;
+one robot's planner killed (SIGKILL) mid-run."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import msgspec
+import pytest
+
+import mazebot
+from mazebot.services.launch.fleetrun import run_fleet
+
+
+@pytest.mark.system
+@pytest.mark.timeout(180)
+def test_a_fleet_of_processes_finishes_when_one_planner_is_killed(tmp_path: Path) -> None:
+    maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
+    r = run_fleet(maze, robots=3, task="map", sensing="lidar", bus="zenoh", out=tmp_path,
+                  kill={"bot2": 4.0}, lost_after_s=10.0, absent_s=1.0, timeout_s=150)
+    assert r.done, r.status
+    assert r.lost == ["bot2"] and [p.lost for p in r.per_robot] == [False, True, False]
+    assert r.robot_contacts == 0 and r.collisions == 0, r.per_robot
+    assert r.fleet.known_edges > 0
+    assert msgspec.json.decode((tmp_path / "summary.json").read_bytes(),
+                               type=mazebot.FleetRunResult) == r
+    # Each robot's services joined as themselves.
+    for robot in ("bot1", "bot2", "bot3"):
+        for svc in ("range_detect", "planner", "controller"):
+            assert (tmp_path / "secrets" / f"{robot}-{svc}.cred").exists()
+    # One recording with every robot, the killed planner's robot included: its world and
+    # sensing went on without its plans.
+    keys = Counter(m.key.split("/")[0] + "/" + m.key.split("/")[1]
+                   for m in mazebot.read_recording(tmp_path / "run.mcap"))
+    for robot in ("bot1", "bot2", "bot3"):
+        assert keys[f"{robot}/odom"] >= r.sim_time_s * 10 - 1, keys
+        assert keys[f"{robot}/obstacles"] >= r.sim_time_s * 10 - 2, keys
+    assert keys["bot1/planner"] >= r.sim_time_s * 10 - 2
+    assert keys["bot2/planner"] < keys["bot1/planner"] / 2, "bot2's planner was killed"
+    assert "killed" not in (tmp_path / "logs" / "sim.log").read_text()
