@@ -234,7 +234,7 @@ def cli(argv: list[str]) -> int:
                         "every edge reachable from the start known")
     p.add_argument("--robots", type=int, default=None, metavar="N",
                    help="a fleet of N robots in one world, sharing one map (docs/fleet.md; "
-                        "on the in-memory bus; default task map, planner dstar)")
+                        "default task map, planner dstar, sensing lidar)")
     p.add_argument("--starts", default=None, metavar="CELLS",
                    help="with --robots: each robot's start cell, 'x,y;x,y;...' (default the "
                         "maze's start, then the cells nearest to it)")
@@ -321,9 +321,6 @@ def _fleet(a: argparse.Namespace) -> int:
 
     from .fleetrun import report_fleet, run_fleet
 
-    if a.bus == "zenoh":
-        raise MazebotError("--robots: a fleet runs on the in-memory bus (--bus memory); "
-                           "its services as processes through a router are not built yet")
     unsupported = [flag for flag, given in (
         ("--view", a.view or a.view_port is not None or a.wait_for_client
          or a.linger is not None), ("--diagonal", a.diagonal), ("--objective", a.objective),
@@ -340,12 +337,16 @@ def _fleet(a: argparse.Namespace) -> int:
     robots = a.robots if a.robots is not None else len(starts or ())
     if a.timeout is not None:
         check_seconds(a.timeout, what="--timeout")
+    bus: BusName = "memory" if a.bus == "memory" else "zenoh"
+    if bus == "zenoh" and a.record == "none":
+        raise MazebotError("--record none: a fleet through zenoh keeps its programs' logs "
+                           "and results in a run folder (use --record summary)")
     out = None if a.record == "none" else out_dir(a.out)
     base = load_stack_config(a.config, config_dir=a.config_dir)
     result = run_fleet(maze, robots=robots, planner=planner, sensing=a.sensing or "lidar",
                        task=a.task or "map", starts=starts, cfg=base, out=out,
                        timeout_s=a.timeout or base.timeout_s, figures=not a.no_figures,
-                       record=a.record)
+                       record=a.record, bus=bus)
     print(report_fleet(result, maze=maze.name))
     if out is not None:
         print(f"summary: {out / 'summary.json'}")

@@ -33,7 +33,7 @@ import msgspec
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, StopFlag
 from mazebot.common.errors import ConfigError
-from mazebot.common.messages import Odometry, Plan, WallMap, decode
+from mazebot.common.messages import Event, Odometry, Plan, WallMap, decode
 from mazebot.common.service import add_bus_args, bus_config, run_cli
 
 from .fleet import FLEET_TASKS, FleetResult
@@ -65,6 +65,7 @@ class FleetPlanner:
         self.rejected: Counter[str] = Counter()
         self.over = threading.Event()
         self._pub = bus.publisher(T.PLANNER)
+        self._events = bus.publisher(T.EVENTS)
         self._last_answered = -1
 
     def start(self) -> None:
@@ -131,8 +132,14 @@ class FleetPlanner:
                 plans[j] = self.drive.tick(j, odom, seen if isinstance(seen, WallMap) else None)
         self._last_answered = stamp
         mine = plans.get(self.me)
-        if self.drive.status:
+        if self.drive.status and not self.over.is_set():
             self.over.set()
+            d = self.drive
+            msg = (f"fleet: {d.status} in {d.rounds.rounds} rounds"
+                   f"{f', lost {d.lost}' if d.lost else ''}")
+            log.info("%s: %s", self.names[self.me], msg)
+            self._events.put(Event(stamp_ns=stamp, kind="info", source=self.bus.service,
+                                   message=msg))
         if mine is None or (self.halt_ns is not None and stamp >= self.halt_ns):
             return
         self._plans[stamp] = mine
@@ -224,7 +231,6 @@ def _main(args: argparse.Namespace) -> int:
     from mazebot.common.atomic import write_whole
     from mazebot.common.bus import Bus
     from mazebot.common.mazeio import load_maze
-    from mazebot.common.messages import Event
 
     from .fleet import _edges_of, _open_known_cells, parse_starts
     from .registry import make_planner
@@ -241,19 +247,6 @@ def _main(args: argparse.Namespace) -> int:
     cfg = msgspec.structs.replace(bus_config(args), namespace=args.robot)
     with Bus(cfg, "planner") as bus:
         replica = FleetPlanner(bus, drive, me, absent_s=args.absent_s)
-        events = bus.publisher(T.EVENTS)
-
-        def announce() -> None:
-            replica.over.wait()
-            if stop.is_set():
-                return
-            msg = (f"fleet: {drive.status} in {drive.rounds.rounds} rounds"
-                   f"{f', lost {drive.lost}' if drive.lost else ''}")
-            log.info("%s", msg)
-            events.put(Event(stamp_ns=drive.ended_ns or 0, kind="info", source="planner",
-                             message=msg))
-
-        threading.Thread(target=announce, name="announce", daemon=True).start()
         try:
             replica.run(stop)
         finally:
