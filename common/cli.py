@@ -41,7 +41,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "ros2": ("mazebot.services.ros2.bridge", "cli",
              "bridge to ROS 2: observe the run, or drive a ROS 2 robot (docs/ros2.md)"),
     "fleet": ("mazebot.services.launch.fleetzenoh", "cli",
-              "a fleet's own programs: fleet sim, fleet planner, fleet recorder"),
+              "a fleet's programs (fleet sim, planner, recorder) and fleet replay"),
 }
 
 COMMANDS.update({s.name: (s.module, "cli", s.summary) for s in PIPELINE if s.command})
@@ -53,6 +53,7 @@ SUBCOMMANDS: dict[tuple[str, str], tuple[str, str]] = {
     ("fleet", "sim"): ("mazebot.sim.fleetnode", "cli"),
     ("fleet", "planner"): ("mazebot.services.planner.fleetnode", "cli"),
     ("fleet", "recorder"): ("mazebot.services.recorder.fleetrec", "cli"),
+    ("fleet", "replay"): ("mazebot.services.recorder.fleetreplay", "cli"),
 }
 
 

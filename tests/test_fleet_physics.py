@@ -10,9 +10,10 @@ import msgspec
 import pytest
 
 import mazebot
-from mazebot.common.errors import ConfigError
+from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.mazeio import parse_ascii
 from mazebot.services.launch.fleetrun import run_fleet
+from mazebot.services.recorder.fleetreplay import replay_fleet_planner
 
 #: A corridor one robot wide with a side pocket (tests/test_fleet.py's): robots that meet
 #: head on resolve it by one stepping into the pocket.
@@ -56,6 +57,13 @@ def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> N
             f"{robot}: every tick's odometry, in order"
         assert len(set(seen)) >= r.sim_time_s * 10, robot
         assert answers[robot] >= 2 * (len(set(seen)) - 2), f"{robot}: plans and commands"
+    # Replayed offline into a fresh replica of each robot's planner: the same plans, byte
+    # for byte.
+    for robot in ("bot1", "bot2"):
+        rep = replay_fleet_planner(tmp_path / "run.mcap", robot)
+        assert rep.same and rep.recorded > 100, rep
+    with pytest.raises(MazebotError, match=r"--robot bot9: not a robot of .*bot1, bot2"):
+        replay_fleet_planner(tmp_path / "run.mcap", "bot9")
 
 
 def test_a_fleet_run_is_the_same_run_every_time() -> None:

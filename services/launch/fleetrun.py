@@ -149,7 +149,8 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
             recorder = _Worker("recorder", fleet_recorder(
                 router, names, out / "run.mcap", stop=rec_stop,
                 metadata={"maze": maze.name, "planner": planner, "sensing": sensing,
-                          "task": task, "mode": "lockstep"}))
+                          "task": task, "mode": "lockstep",
+                          "starts": ";".join(f"{x},{y}" for x, y in cells)}))
             recorder.start()
         for k, ns in enumerate(names):
             launcher = ThreadLauncher(msgspec.structs.replace(

@@ -86,7 +86,8 @@ def fleet_plan(cfg: StackConfig, run_dir: Path, *, maze_file: Path, names: Seque
             py, "-m", P.CLI_MODULE, "fleet", "recorder", *bus_args(names[0], "recorder"),
             "--robots", robots, "--out", str(run_dir / "run.mcap"),
             "--meta", f"maze={maze_file}", "--meta", f"planner={planner}",
-            "--meta", f"sensing={sensing}", "--meta", f"task={task}"], 20, True,
+            "--meta", f"sensing={sensing}", "--meta", f"task={task}",
+            "--meta", f"starts={cells}", "--meta", "mode=lockstep"], 20, True,
             startretries=0, stopwaitsecs=20))
     for ns in names:
         for name in ("range_detect", "controller"):
@@ -220,12 +221,14 @@ def _connect(sup: Supervisor, plan: StackPlan, ns: str, cred: str, deadline: flo
 
 def cli(argv: list[str]) -> int:
     """``mazebot fleet`` alone: what its subcommands are."""
-    print("usage: mazebot fleet {sim,planner,recorder} ...\n\n"
+    print("usage: mazebot fleet {sim,planner,recorder,replay} ...\n\n"
           "The programs of a fleet run through Zenoh (mazebot run --robots N --bus zenoh\n"
           "starts them; docs/fleet.md):\n"
           "  sim       one world, a lockstep clock per robot\n"
           "  planner   one robot's planner: a replica of the fleet's decisions\n"
-          "  recorder  every robot to one MCAP file", file=sys.stderr)
+          "  recorder  every robot to one MCAP file\n"
+          "  replay    a fleet recording into one robot's planner, compared with its plans",
+          file=sys.stderr)
     return 2
 
 
