@@ -16,6 +16,10 @@ TurtleBot3's names and shape (docs/conventions.md):
 - ``base_scan``: the LIDAR, over the robot's centre, :data:`SCAN_HEIGHT_M` above the floor
   (where the simulator's rays start). Scans are drawn and exported in it.
 
+A fleet's robots share ``map`` and each has the rest of the tree under its namespace
+(:func:`robot_frame`: ``bot1/odom -> bot1/base_footprint -> ...``), so one scene holds
+every robot; one robot's frames have no prefix.
+
 Only the numbers of the fixed joints are here; ``sim/robot.py`` and ``sim.toml`` are not
 imported (they would load pybullet): a test keeps them equal.
 """
@@ -60,3 +64,15 @@ TREE: tuple[tuple[str, str], ...] = (
 
 #: Every frame, root first.
 FRAMES: tuple[str, ...] = (MAP, *(child for _, child in TREE))
+
+
+def robot_frame(frame: str, prefix: str = "") -> str:
+    """``frame`` of the robot whose frames are under ``prefix`` (a fleet's robot: its
+    namespace, ``bot1/odom``). ``map``, the world's, is shared; without a prefix (one robot)
+    a frame is its own name."""
+    return frame if not prefix or frame == MAP else f"{prefix}/{frame}"
+
+
+def robot_tree(prefix: str = "") -> tuple[tuple[str, str], ...]:
+    """:data:`TREE` with the robot's frames under ``prefix`` (see :func:`robot_frame`)."""
+    return tuple((robot_frame(p, prefix), robot_frame(c, prefix)) for p, c in TREE)

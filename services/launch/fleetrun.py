@@ -147,7 +147,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
 
             # Subscribed now, before any clock: nothing published is missed.
             recorder = _Worker("recorder", fleet_recorder(
-                router, names, out / "run.mcap", stop=rec_stop,
+                router, names, out / "run.mcap", stop=rec_stop, foxglove=True,
                 metadata={"maze": maze.name, "planner": planner, "sensing": sensing,
                           "task": task, "mode": "lockstep",
                           "starts": ";".join(f"{x},{y}" for x, y in cells)}))

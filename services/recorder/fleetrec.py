@@ -7,9 +7,10 @@ info`` and :func:`mazebot.read_recording` read it as they read one robot's.
 :func:`fleet_recorder` subscribes when it is called, before any clock ticks, so nothing
 published from then on is missed; its thread target writes what arrives until the stop.
 
-No Foxglove scene: the scene is one robot's (its frames ``map -> odom -> base_link`` and
-its colours are fixed), and several robots' transforms on the same frames would draw one
-robot jumping between poses. Each robot's raw channels are all there.
+With ``foxglove`` it also writes the fleet's Foxglove scene (:mod:`.fleetscene`): each
+robot's channels under its namespace (``bot1/foxglove/tf``, ...) with its frames under it
+(``map -> bot1/odom -> ...``) and its own colour, and the maze once
+(``fleet/foxglove/walls``). Without it, the raw channels only.
 """
 
 from __future__ import annotations
@@ -31,8 +32,10 @@ from mazebot.common.membus import MemoryBus, MemoryRouter
 from mazebot.common.messages import MazeInfo
 from mazebot.common.service import add_bus_args, run_cli
 
+from .fleetscene import FLEET_NAMESPACE, FleetScene
+from .foxglove import Derived, SceneConfig
 from .node import _END, Pending, RecorderConfig, WriterThread, _fetch_maze, finish_file
-from .writer import BagWriter, Compression
+from .writer import BagWriter, Compression, maze_key
 
 log = logging.getLogger("mazebot.recorder")
 
@@ -62,18 +65,23 @@ def check_namespaces(namespaces: Sequence[str]) -> tuple[str, ...]:
 class FleetBagWriter(BagWriter):
     """A :class:`BagWriter` for several robots: a key's topic is looked up under the
     namespace it starts with, the true maze is recorded under every namespace (the robots
-    share one world), and no Foxglove scene is derived (see the module docstring). The
-    ``namespace`` metadata lists the namespaces, separated by commas."""
+    share one world), and with ``foxglove`` the fleet's scene is derived (see the module
+    docstring; ``scene``: its look). The ``namespace`` metadata lists the namespaces,
+    separated by commas."""
 
     def __init__(self, out: str | Path | IO[bytes], *, namespaces: Sequence[str],
                  metadata: Mapping[str, str] | None = None, chunk_size_bytes: int = 1 << 20,
-                 compression: Compression = "zstd", flush_interval_s: float = 0.5) -> None:
+                 compression: Compression = "zstd", flush_interval_s: float = 0.5,
+                 foxglove: bool = False, scene: SceneConfig | None = None) -> None:
         self.namespaces = check_namespaces(namespaces)
         meta = {"robots": str(len(self.namespaces)), **(metadata or {})}
         super().__init__(out, namespace=NAMESPACE_SEPARATOR.join(self.namespaces),
                          metadata=meta, chunk_size_bytes=chunk_size_bytes,
                          compression=compression, flush_interval_s=flush_interval_s,
                          foxglove=False)
+        self.fleet_scene = FleetScene(self.namespaces, scene) if foxglove else None
+        #: The namespace the derived messages being written are under.
+        self._derived_ns = FLEET_NAMESPACE
 
     def namespace_of(self, key: str) -> str | None:
         """The recorded namespace ``key`` is under, or None."""
@@ -83,15 +91,39 @@ class FleetBagWriter(BagWriter):
         ns = self.namespace_of(key)
         return None if ns is None else T.topic_for_key(key, ns)
 
+    def record(self, key: str, payload: bytes) -> None:
+        fleet = self.fleet_scene
+        ns = self.namespace_of(key)
+        if fleet is None or ns is None:
+            super().record(key, payload)
+            return
+        # The base writer derives from ``self.scene``: the robot's scene for its own key,
+        # so the message is decoded once.
+        self.scene, self._derived_ns = fleet.robots[ns], ns
+        try:
+            super().record(key, payload)
+        finally:
+            self.scene, self._derived_ns = None, FLEET_NAMESPACE
+        self._derive(fleet.update_walls, key)
+
     def record_maze(self, info: MazeInfo, *, namespace: str | None = None) -> None:
         for ns in (namespace,) if namespace else self.namespaces:
             super().record_maze(info, namespace=ns)
+        fleet = self.fleet_scene
+        if fleet is not None:
+            self._derive(lambda: fleet.set_maze(info), maze_key(namespace or self.namespaces[0]))
+
+    def _derived(self, items: list[Derived]) -> None:
+        for d in items:
+            key = f"{self._derived_ns}/{d.channel}"
+            self._write(key, self._derived_channel(key, d.channel), d.stamp_ns, d.data)
 
 
 def fleet_recorder(router: MemoryRouter | Callable[[str], BaseBus],
                    namespaces: Sequence[str], path: Path, *,
                    metadata: Mapping[str, str], stop: StopFlag,
-                   cfg: RecorderConfig | None = None) -> Callable[[], int]:
+                   cfg: RecorderConfig | None = None,
+                   foxglove: bool = False) -> Callable[[], int]:
     """Record every message published on ``router`` under any of ``namespaces`` to the
     MCAP file ``path`` (replaced if it exists). ``router``: the in-memory bus, or a function
     opening the recorder's session of a namespace (a zenoh :class:`Bus`).
@@ -108,10 +140,12 @@ def fleet_recorder(router: MemoryRouter | Callable[[str], BaseBus],
     that failed to start (set ``stop`` first: it then finishes the file at once).
 
     Set ``stop`` once the publishers have stopped (their threads joined): what is put
-    after the sessions close is not recorded. ``cfg``: chunking, compression and flushing
-    (default ``deploy/recorder.toml``); its Foxglove, priority, drain and acknowledgement
-    settings do not apply (no scene; one process; the bus delivers as it publishes; the
-    fleet's clocks wait for no acknowledgement), and ``ros2 = true`` is refused (MCAP only).
+    after the sessions close is not recorded. ``foxglove``: also write the fleet's Foxglove
+    scene (see the module docstring), unless ``cfg.foxglove`` is false. ``cfg``: chunking,
+    compression, flushing and the scene's look (default ``deploy/recorder.toml``); its
+    priority, drain and acknowledgement settings do not apply (one process; the bus
+    delivers as it publishes; the fleet's clocks wait for no acknowledgement), and
+    ``ros2 = true`` is refused (MCAP only).
     """
     nss = check_namespaces(namespaces)
     cfg = cfg or load_config(deploy_path("recorder.toml"), RecorderConfig)
@@ -122,7 +156,8 @@ def fleet_recorder(router: MemoryRouter | Callable[[str], BaseBus],
         writer = FleetBagWriter(path, namespaces=nss, metadata=metadata,
                                 chunk_size_bytes=cfg.chunk_size_bytes,
                                 compression=cfg.compression,
-                                flush_interval_s=cfg.flush_interval_s)
+                                flush_interval_s=cfg.flush_interval_s,
+                                foxglove=foxglove and cfg.foxglove, scene=cfg.scene)
     except OSError as e:
         raise MazebotError(f"{path}: cannot write the recording: {e.strerror or e}") from e
     q = Pending()
@@ -180,6 +215,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="the MCAP file")
     p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                    help="metadata of the recording (repeatable)")
+    p.add_argument("--no-foxglove", action="store_true",
+                   help="record the bus channels only, no Foxglove scene")
     return p
 
 
@@ -204,7 +241,7 @@ def _main(args: argparse.Namespace) -> int:
 
     try:
         target = fleet_recorder(session, [n for n in args.robots.split(",") if n], args.out,
-                                metadata=meta, stop=stop)
+                                metadata=meta, stop=stop, foxglove=not args.no_foxglove)
     except BaseException:
         for bus in opened:
             bus.close()

@@ -31,6 +31,13 @@ Foxglove's schemas.
 - ``status`` (JSON, ``mazebot.RunStatus``): per plan, the plan's status, cells, moves so far,
   the cross-track error (the controller's metric: distance from the segment between the last
   two waypoints) and the controller's distance and heading errors, for plot and state panels.
+
+A robot of a fleet (:class:`FleetMember`) is drawn the same way with its frames under its
+namespace (``map -> bot1/odom -> bot1/base_footprint -> ...``, see
+:func:`mazebot.common.frames.robot_frame`), its body, plan and waypoint in its own colour,
+and the cells it holds (the plan's path: in a fleet, its cell and the next) as translucent
+squares in that colour on ``plan``; it draws no ``walls``, which the fleet draws once for
+every robot (:mod:`.fleetscene`).
 """
 
 from __future__ import annotations
@@ -148,6 +155,27 @@ COLORS: dict[str, tuple[float, float, float, float]] = {
     "heading": (1.0, 0.45, 0.0, 1.0),
 }
 
+RGBA = tuple[float, float, float, float]
+
+#: A fleet's robot colours, in order (matplotlib's tab10: blue, orange, green, red, purple,
+#: brown, pink, grey, olive, cyan); an eleventh robot takes the first again.
+PALETTE: tuple[RGBA, ...] = tuple(
+    (int(h[0:2], 16) / 255, int(h[2:4], 16) / 255, int(h[4:6], 16) / 255, 1.0)
+    for h in ("1f77b4", "ff7f0e", "2ca02c", "d62728", "9467bd", "8c564b", "e377c2",
+              "7f7f7f", "bcbd22", "17becf"))
+#: Opacity of the squares of the cells a fleet's robot holds.
+HELD_ALPHA = 0.35
+
+
+@dataclass(frozen=True)
+class FleetMember:
+    """One robot of several in one scene: its frames under ``prefix`` (its namespace) and
+    its ``colour`` (RGBA, 0..1)."""
+
+    prefix: str
+    colour: RGBA
+
+
 _LEVELS = {"collision": fm.LogLevel.Error, "error": fm.LogLevel.Error,
            "no_path": fm.LogLevel.Warning, "timeout": fm.LogLevel.Warning,
            "goal_reached": fm.LogLevel.Info, "info": fm.LogLevel.Info}
@@ -188,14 +216,20 @@ def _transform(t: fm.Timestamp, parent: str, child: str, x: float = 0.0, y: floa
                              rotation=fm.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
 
 
-def tree(odom: Odometry) -> list[fm.FrameTransform]:
+def tree(odom: Odometry, *, prefix: str = "") -> list[fm.FrameTransform]:
     """The frame tree at ``odom``'s tick: ``map -> odom`` the identity (the simulator's
     odometry is the true pose, in ``map``), ``odom -> base_footprint`` the odometry, then the
-    fixed joints (:data:`mazebot.common.frames.FIXED`)."""
+    fixed joints (:data:`mazebot.common.frames.FIXED`). ``prefix``: a fleet's robot's
+    namespace, its frames' prefix (:func:`mazebot.common.frames.robot_frame`)."""
     t = timestamp(odom.stamp_ns)
-    return [_transform(t, F.MAP, F.ODOM),
-            _transform(t, F.ODOM, F.BASE_FOOTPRINT, odom.x_m, odom.y_m, yaw=odom.yaw_rad),
-            *(_transform(t, j.parent, j.child, j.x_m, j.y_m, j.z_m) for j in F.FIXED)]
+
+    def f(frame: str) -> str:
+        return F.robot_frame(frame, prefix)
+
+    return [_transform(t, F.MAP, f(F.ODOM)),
+            _transform(t, f(F.ODOM), f(F.BASE_FOOTPRINT), odom.x_m, odom.y_m,
+                       yaw=odom.yaw_rad),
+            *(_transform(t, f(j.parent), f(j.child), j.x_m, j.y_m, j.z_m) for j in F.FIXED)]
 
 
 def wall_categories(truth: Maze | None, mapped: Maze | None
@@ -217,9 +251,11 @@ def wall_categories(truth: Maze | None, mapped: Maze | None
 
 
 def _box(x: float, y: float, z: float, sx: float, sy: float, sz: float,
-         color: str) -> fm.CubePrimitive:
+         color: str | RGBA) -> fm.CubePrimitive:
+    """A cube coloured ``color``: a name in :data:`COLORS` or RGBA."""
+    rgba = COLORS[color] if isinstance(color, str) else color
     return fm.CubePrimitive(pose=_pose(x, y, z), size=fm.Vector3(x=sx, y=sy, z=sz),
-                            color=_rgba(*COLORS[color]))
+                            color=_rgba(*rgba))
 
 
 # ----- the robot model -------------------------------------------------------------------------
@@ -235,10 +271,13 @@ def _origin(el: ET.Element | None) -> tuple[tuple[float, ...], tuple[float, ...]
     return _floats(o.get("xyz")), _floats(o.get("rpy"))
 
 
-def robot_primitives(urdf: str) -> tuple[list[fm.CylinderPrimitive], list[fm.SpherePrimitive]]:
+def robot_primitives(urdf: str, *, body: RGBA | None = None
+                     ) -> tuple[list[fm.CylinderPrimitive], list[fm.SpherePrimitive]]:
     """The visual (else collision) cylinders and spheres of a URDF's links, in its root
     link's frame: joint offsets one level deep from the root, as the burger's are (their
-    rpy is 0); each shape's own rpy is kept, which is how the wheels lie sideways."""
+    rpy is 0); each shape's own rpy is kept, which is how the wheels lie sideways.
+    ``body``: the colour of every link but the wheels (default :data:`COLORS`' robot)."""
+    colours = {"robot": body or COLORS["robot"], "wheel": COLORS["wheel"]}
     root = ET.fromstring(urdf)
     offsets: dict[str, tuple[float, ...]] = {}
     for j in root.iter("joint"):
@@ -261,11 +300,11 @@ def robot_primitives(urdf: str) -> tuple[list[fm.CylinderPrimitive], list[fm.Sph
                 d, h = 2 * float(cyl.get("radius", 0)), float(cyl.get("length", 0))
                 cylinders.append(fm.CylinderPrimitive(
                     pose=pose, size=fm.Vector3(x=d, y=d, z=h), bottom_scale=1.0,
-                    top_scale=1.0, color=_rgba(*COLORS[colour])))
+                    top_scale=1.0, color=_rgba(*colours[colour])))
             elif sph is not None:
                 d = 2 * float(sph.get("radius", 0))
                 spheres.append(fm.SpherePrimitive(pose=pose, size=fm.Vector3(x=d, y=d, z=d),
-                                                  color=_rgba(*COLORS[colour])))
+                                                  color=_rgba(*colours[colour])))
     return cylinders, spheres
 
 
@@ -277,14 +316,18 @@ def burger_urdf() -> str:
 class FoxgloveScene:
     """Turns bus messages into Foxglove messages (see the module docstring)."""
 
-    def __init__(self, cfg: SceneConfig | None = None, *, sampled: bool = False) -> None:
+    def __init__(self, cfg: SceneConfig | None = None, *, sampled: bool = False,
+                 member: FleetMember | None = None) -> None:
         self.cfg = cfg or SceneConfig()
         #: Odometry arrives sampled (a live view): an exploring plan whose tick's odometry
         #: was not seen gives no status, rather than one with a cross-track error of 0.
         self.sampled = sampled
+        #: One robot of a fleet (see the module docstring); None: the only robot.
+        self.member = member
         self.truth: Maze | None = None
         self.mapped: Maze | None = None
-        self._map_version: int | None = None
+        #: The version of the map last received (None: none yet).
+        self.map_version: int | None = None
         self._last_plan: tuple[object, ...] | None = None
         self._trail: list[fm.Pose] = []
         self._last_trail_xy: tuple[float, float] | None = None
@@ -295,11 +338,19 @@ class FoxgloveScene:
         self.moves = 0
         self.last_stamp_ns = 0
 
+    def _frame(self, frame: str) -> str:
+        return F.robot_frame(frame, self.member.prefix if self.member else "")
+
+    def _colour(self, name: str) -> RGBA:
+        """A robot's own colour (its body, plan and waypoint): a fleet member's, else
+        :data:`COLORS`' ``name``."""
+        return self.member.colour if self.member else COLORS[name]
+
     # ----- inputs -----------------------------------------------------------------------
     def set_maze(self, info: MazeInfo) -> list[Derived]:
         """The true maze arrived (simulator's queryable)."""
         self.truth = Maze.from_info(info)
-        return [self._walls(self.last_stamp_ns)]
+        return [] if self.member else [self.walls(self.last_stamp_ns)]
 
     def on_message(self, topic: T.Topic, msg: msgspec.Struct) -> list[Derived]:
         """One decoded bus message (of ``topic.type``) -> the Foxglove messages it yields."""
@@ -321,18 +372,21 @@ class FoxgloveScene:
 
     def robot(self, stamp_ns: int) -> Derived:
         """The robot model (``foxglove/robot``)."""
-        cylinders, spheres = robot_primitives(burger_urdf())
+        cylinders, spheres = robot_primitives(
+            burger_urdf(), body=self.member.colour if self.member else None)
         arrow = fm.ArrowPrimitive(pose=_pose(0.0, 0.0, 0.16), shaft_length=0.12,
                                   shaft_diameter=0.02, head_length=0.05, head_diameter=0.05,
                                   color=_rgba(*COLORS["heading"]))
-        entity = fm.SceneEntity(timestamp=timestamp(stamp_ns), frame_id=F.BASE_LINK,
+        entity = fm.SceneEntity(timestamp=timestamp(stamp_ns),
+                                frame_id=self._frame(F.BASE_LINK),
                                 id="robot", frame_locked=True, cylinders=cylinders,
                                 spheres=spheres, arrows=[arrow],
                                 metadata=[fm.KeyValuePair(key="model", value="burger.urdf")])
         return Derived("foxglove/robot", stamp_ns, fm.SceneUpdate(entities=[entity]).encode())
 
     # ----- conversions ------------------------------------------------------------------
-    def _walls(self, stamp_ns: int) -> Derived:
+    def walls(self, stamp_ns: int) -> Derived:
+        """The walls (``foxglove/walls``) of the true maze as :attr:`mapped` knows them."""
         c = self.cfg
         ref = self.truth or self.mapped
         entities: list[fm.SceneEntity] = []
@@ -360,12 +414,12 @@ class FoxgloveScene:
         if self.mapped is None or (self.mapped.width, self.mapped.height) != (msg.width,
                                                                               msg.height):
             self.mapped = Maze.from_wallmap(msg)
-            self._map_version = None
-        if msg.version == self._map_version:
+            self.map_version = None
+        if msg.version == self.map_version:
             return []
         self.mapped.update_from_wallmap(msg)
-        self._map_version = msg.version
-        return [self._walls(msg.stamp_ns)]
+        self.map_version = msg.version
+        return [] if self.member else [self.walls(msg.stamp_ns)]
 
     def _plan(self, msg: Plan) -> list[Derived]:
         status = self._status(msg)
@@ -380,21 +434,37 @@ class FoxgloveScene:
         points = [fm.Point3(x=(i + 0.5) * s, y=(j + 0.5) * s, z=0.03) for i, j in msg.path]
         lines = [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=_pose(),
                                   thickness=c.path_thickness_m, scale_invariant=False,
-                                  points=points, color=_rgba(*COLORS["path"]))
+                                  points=points, color=_rgba(*self._colour("path")))
                  ] if points else []
         d = c.waypoint_diameter_m
         sphere = fm.SpherePrimitive(pose=_pose(msg.next_x_m, msg.next_y_m, d / 2),
                                     size=fm.Vector3(x=d, y=d, z=d),
-                                    color=_rgba(*COLORS["waypoint"]))
+                                    color=_rgba(*self._colour("waypoint")))
         entity = fm.SceneEntity(
             timestamp=timestamp(msg.stamp_ns), frame_id=F.MAP, id="plan", lines=lines,
             spheres=[sphere],
             metadata=[fm.KeyValuePair(key="status", value=msg.status),
                       fm.KeyValuePair(key="planner", value=msg.planner),
                       fm.KeyValuePair(key="path_cells", value=str(len(msg.path)))])
+        entities = [entity]
+        if self.member is not None:
+            entities.append(self._held(msg, s))
         out.append(Derived("foxglove/plan", msg.stamp_ns,
-                           fm.SceneUpdate(entities=[entity]).encode()))
+                           fm.SceneUpdate(entities=entities).encode()))
         return out
+
+    def _held(self, msg: Plan, s: float) -> fm.SceneEntity:
+        """A fleet's robot's cells (its plan's path: the cell it is in and the one it
+        reserved next), squares on the floor in its translucent colour, over the start and
+        goal tiles."""
+        assert self.member is not None
+        r, g, b, _ = self.member.colour
+        cubes = [_box((i + 0.5) * s, (j + 0.5) * s, 0.015, s * 0.8, s * 0.8, 0.01,
+                      (r, g, b, HELD_ALPHA)) for i, j in msg.path]
+        return fm.SceneEntity(
+            timestamp=timestamp(msg.stamp_ns), frame_id=F.MAP, id="held", cubes=cubes,
+            metadata=[fm.KeyValuePair(key="robot", value=self.member.prefix),
+                      fm.KeyValuePair(key="cells", value=str(len(cubes)))])
 
     def _status(self, msg: Plan) -> Derived | None:
         arrived = tuple(msg.arrived)
@@ -426,7 +496,8 @@ class FoxgloveScene:
         t = timestamp(msg.stamp_ns)
         q = _quat(0.0, 0.0, msg.yaw_rad)
         out = [Derived("foxglove/tf", msg.stamp_ns,
-                       fm.FrameTransforms(transforms=tree(msg)).encode())]
+                       fm.FrameTransforms(transforms=tree(
+                           msg, prefix=self.member.prefix if self.member else "")).encode())]
         if self._odom_count == 0:
             out.append(self.robot(msg.stamp_ns))
         c = self.cfg
@@ -448,7 +519,7 @@ class FoxgloveScene:
         rmax = msg.range_max_m
         ranges = [r if r <= rmax else math.inf for r in msg.ranges_m]
         return Derived("foxglove/scan", msg.stamp_ns, fm.LaserScan(
-            timestamp=timestamp(msg.stamp_ns), frame_id=F.SCAN, pose=_pose(),
+            timestamp=timestamp(msg.stamp_ns), frame_id=self._frame(F.SCAN), pose=_pose(),
             start_angle=msg.angle_min_rad, end_angle=end, ranges=ranges,
             intensities=[]).encode())
 
