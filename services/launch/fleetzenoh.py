@@ -220,7 +220,8 @@ def _connect(sup: Supervisor, plan: StackPlan, ns: str, cred: str, deadline: flo
 
 
 def cli(argv: list[str]) -> int:
-    """``mazebot fleet`` alone: what its subcommands are."""
+    """``mazebot fleet`` alone: what its subcommands are (``--help``: exit 0)."""
+    wanted = bool(argv) and argv[0] in ("-h", "--help")
     print("usage: mazebot fleet {sim,planner,recorder,replay} ...\n\n"
           "The programs of a fleet run through Zenoh (mazebot run --robots N --bus zenoh\n"
           "starts them; docs/fleet.md):\n"
@@ -228,8 +229,8 @@ def cli(argv: list[str]) -> int:
           "  planner   one robot's planner: a replica of the fleet's decisions\n"
           "  recorder  every robot to one MCAP file\n"
           "  replay    a fleet recording into one robot's planner, compared with its plans",
-          file=sys.stderr)
-    return 2
+          file=sys.stdout if wanted else sys.stderr)
+    return 0 if wanted else 2
 
 
 __all__ = ["fleet_plan", "run_fleet_zenoh"]

@@ -106,6 +106,8 @@ class StackRun:
                              cells=self.maze.width * self.maze.height, t0=lambda: self.t0)
         self._odom: Odometry | None = None
         self._goal_claim: Event | None = None
+        #: The newest plan's stamp (the goal's tick's plan may come after its event).
+        self._plan_ns = -1
         #: Wall instants of the first and the last odometry seen: the stepping's span.
         self.first_tick_t: float | None = None
         self.last_tick_t = 0.0
@@ -176,16 +178,9 @@ class StackRun:
             self.live.on_message(msg, max(len(p.arrived) - 1, 0))
             self._keep(msg)
             if isinstance(msg, Plan):
-                p.status, p.phase = msg.status, msg.phase or p.phase
-                cell = (int(msg.arrived[0]), int(msg.arrived[1]))
-                if not p.arrived or p.arrived[-1] != cell:
-                    p.arrived.append(cell)
-                    if not self.live.enabled:
-                        self._say(f"  t_sim={p.sim_s:7.1f}s  cell {cell}  moves "
-                                  f"{len(p.arrived) - 1}  plan "
-                                  f"{len(msg.path) - 1 if msg.path else '-'} to go")
-                    if until_arrived is not None and len(p.arrived) >= until_arrived:
-                        return ""
+                if self._on_plan(msg) and until_arrived is not None and \
+                        len(p.arrived) >= until_arrived:
+                    return ""
             elif isinstance(msg, Odometry):
                 # Simulated time is the simulator's clock alone (its odometry), never a
                 # stamp another service put on its message.
@@ -252,14 +247,31 @@ class StackRun:
         return ServiceFailure(event.source, f"failed twice on the same error, a bug (not "
                               f"retried): {what}", self.launcher.log_of(event.source))
 
+    def _on_plan(self, msg: Plan) -> bool:
+        """A plan into the progress (status, phase, the cells arrived at); True when it
+        arrived at a new cell."""
+        p = self.progress
+        self._plan_ns = max(self._plan_ns, msg.stamp_ns)
+        p.status, p.phase = msg.status, msg.phase or p.phase
+        cell = (int(msg.arrived[0]), int(msg.arrived[1]))
+        if p.arrived and p.arrived[-1] == cell:
+            return False
+        p.arrived.append(cell)
+        if not self.live.enabled:
+            self._say(f"  t_sim={p.sim_s:7.1f}s  cell {cell}  moves "
+                      f"{len(p.arrived) - 1}  plan "
+                      f"{len(msg.path) - 1 if msg.path else '-'} to go")
+        return True
+
     def _drain_plans(self, stamp_ns: int, *, timeout_s: float = 5.0) -> None:
-        """With nothing recorded: keep what is still on its way until the plan of the goal's
-        tick is in (each key has its own subscriber through a router, so the goal event
-        can come before that tick's plan); at most ``timeout_s``."""
-        if self.seen is None or self.bus is None:
+        """Take what is still on its way until the plan of the goal's tick is in (each key
+        has its own subscriber through a router, so the goal event can come before that
+        tick's plan): the progress (and, with nothing recorded, the summary) ends with the
+        goal's cell; at most ``timeout_s``."""
+        if self.bus is None:
             return
         deadline = time.monotonic() + timeout_s
-        while not (self.seen.plans and self.seen.plans[-1].stamp_ns >= stamp_ns):
+        while self._plan_ns < stamp_ns:
             left = deadline - time.monotonic()
             if left <= 0:
                 log.warning("the plan of the goal's tick (stamp %d) did not arrive within "
@@ -271,6 +283,8 @@ class StackRun:
             except queue.Empty:
                 continue
             self._keep(msg)
+            if isinstance(msg, Plan):
+                self._on_plan(msg)
 
     def _next(self, *, timeout_s: float) -> object:
         """The next message the monitor believes: an odometry that continues the simulator's
