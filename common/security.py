@@ -611,10 +611,13 @@ class CertAuthority:
 
 def make_deployment(folder: Path, *, names: Sequence[str], namespace: str = "bot",
                     san: Mapping[str, Sequence[str]] | None = None, ca: Path | None = None,
-                    ros2_cmd_vel: bool = False) -> list[Path]:
+                    ros2_cmd_vel: bool = False,
+                    robots: Sequence[str] | None = None) -> list[Path]:
     """A deployment's secrets folder: a CA (or ``ca`` reused), a certificate per name (the
     hosts whose routers link over TLS), credentials for every identity and host (existing
-    ones kept), the dictionary and the ACL. Returns the certificates written."""
+    ones kept), the dictionary and the ACL; with ``robots``, a fleet's
+    (:func:`fleet_roles`) instead of one robot's under ``namespace``. Returns the
+    certificates written."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True, mode=0o700)
     authority = CertAuthority.load_or_create(folder, ca=ca)
@@ -622,8 +625,11 @@ def make_deployment(folder: Path, *, names: Sequence[str], namespace: str = "bot
     hosts = [Host(n, tuple((san or {}).get(n, ()))) for n in names]
     known = [Host(p.stem) for p in folder.glob("*.pem")
              if p.name != CA_CERT and p.stem not in names]
-    write_secrets(folder, namespace=namespace, hosts=[*known, *hosts], keep=True,
-                  ros2_cmd_vel=ros2_cmd_vel)
+    if robots:
+        write_fleet_secrets(folder, robots=robots, hosts=[*known, *hosts], keep=True)
+    else:
+        write_secrets(folder, namespace=namespace, hosts=[*known, *hosts], keep=True,
+                      ros2_cmd_vel=ros2_cmd_vel)
     return pems
 
 
@@ -646,6 +652,9 @@ def cli_certs(argv: list[str] | None = None) -> int:
     p.add_argument("--namespace", default="bot", help="the robot namespace the ACL covers")
     p.add_argument("--ros2-cmd-vel", action="store_true",
                    help="let the ros2 identity put cmd_vel (a real robot driven through ROS 2)")
+    p.add_argument("--robots", default=None, metavar="NAMES",
+                   help="a fleet's deployment: its robots, comma separated (bot1,bot2): an "
+                        "identity per robot service, the fleet's ACL (docs/fleet.md)")
     a = p.parse_args(argv)
     san: dict[str, list[str]] = {}
     try:
@@ -655,12 +664,13 @@ def cli_certs(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--san {item!r}: expected NAME=ADDR[,ADDR] with NAME one "
                                   f"of --names")
             san.setdefault(name, []).extend(x for x in addrs.split(",") if x)
+        robots = [r for r in a.robots.split(",") if r] if a.robots is not None else None
         pems = make_deployment(a.out, names=a.names, namespace=a.namespace, san=san, ca=a.ca,
-                               ros2_cmd_vel=a.ros2_cmd_vel)
+                               ros2_cmd_vel=a.ros2_cmd_vel, robots=robots)
     except (ConfigError, OSError) as e:
         print(f"mazebot certs: error: {e}", file=sys.stderr)
         return 2
     print(f"wrote {a.out}: CA {a.out / CA_CERT}, certificates "
-          f"{', '.join(p.name for p in pems)}, credentials and ACL for namespace "
-          f"{a.namespace}")
+          f"{', '.join(p.name for p in pems)}, credentials and ACL for "
+          + (f"the fleet {a.robots}" if a.robots else f"namespace {a.namespace}"))
     return 0
