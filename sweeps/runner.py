@@ -240,11 +240,32 @@ def _fleet(run: RunSpec, maze: Any) -> dict[str, Any]:
     return out
 
 
+def _physics_fleet(run: RunSpec, maze: Any) -> dict[str, Any]:
+    from mazebot.services.launch.fleetrun import run_fleet
+
+    r = run_fleet(maze, robots=run.robots, planner=run.planner, sensing=run.sensing,
+                  task=run.task, out=Path(run.out) if run.out else None, record=run.record,
+                  figures=run.figures, bus=run.bus, timeout_s=run.timeout_s or 600.0)
+    f = r.fleet
+    out: dict[str, Any] = dict(
+        outcome="reached" if r.done else r.status, reached=r.done, moves=f.moves,
+        optimal_moves=f.optimal_moves, rounds=r.rounds, head_on=f.head_on,
+        robot_contacts=r.robot_contacts, conflicts=r.conflicts,
+        sim_time_s=round(r.sim_time_s, 3), collisions=r.collisions,
+        realtime_factor=round(r.sim_time_s / r.wall_s, 3) if r.wall_s > 0 else None,
+        out=str(Path(run.out).relative_to(Path(run.out).parents[1])) if run.out else "")
+    if run.task == "competition":
+        out.update(proven=f.proven, speed_moves=f.speed_moves)
+    return out
+
+
 def _physics(run: RunSpec, maze: Any) -> dict[str, Any]:
     import mazebot
 
     if run.out:
         os.makedirs(run.out, exist_ok=True)
+    if run.robots > 1 or run.task == "map":
+        return _physics_fleet(run, maze)
     task: Task = "competition" if run.task == "competition" else "reach"  # checked: no map
     r = mazebot.run(maze, planner=run.planner, sensing=run.sensing, task=task,
                     objective=run.objective,

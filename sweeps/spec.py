@@ -257,8 +257,6 @@ def check(spec: SweepSpec) -> None:
         raise ConfigError("--objective: a fleet proves the fewest cells only")
     if spec.level == "physics" and set(spec.strategies) != {"home"}:
         raise ConfigError("--strategy: the physics stack proves with the home strategy only")
-    if spec.level == "physics" and (spec.robots != [1] or "map" in spec.tasks):
-        raise ConfigError("--robots/--task map: fleets run at the grid level only")
     if (max(spec.robots) > 1 or "map" in spec.tasks) and True in spec.diagonal:
         raise ConfigError("--diagonal: a fleet moves on the four neighbours only")
     if spec.repeat < 1:

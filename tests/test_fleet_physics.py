@@ -113,3 +113,14 @@ def test_bad_fleet_arguments_are_one_line_errors() -> None:
         run_fleet(maze, robots=2, task="fly")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match=r"--robots: 17 is not in 1\.\.16"):
         run_fleet(maze, robots=17)
+
+
+def test_a_physics_sweep_runs_fleets(tmp_path: Path) -> None:
+    result = mazebot.sweep(generate="4x4", seeds="3", braid=0.3, robots=[2], tasks=["map"],
+                           level="physics", out=tmp_path / "sw", jobs=1)
+    [row] = result.rows
+    assert row.key.endswith("/dstar-x2/lidar/map/orth/physics-memory/0"), row.key
+    assert row.reached and row.rounds and row.robot_contacts == 0 and row.collisions == 0, row
+    assert row.sim_time_s and row.sim_time_s > 0
+    # --record summary (a physics sweep's default): the fleet's summary.json in its folder
+    assert (tmp_path / "sw" / row.out / "summary.json").exists()
