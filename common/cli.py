@@ -16,7 +16,7 @@ from .pipeline import PIPELINE
 #: own name (common.pipeline), added below.
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "run": ("mazebot.services.launch.run", "cli", "run the whole stack on a maze (the main job)"),
-    "up": ("mazebot.services.launch.supervise", "cli_up", "start the stack under supervisord"),
+    "up": ("mazebot.services.launch.upcli", "cli", "start the stack under supervisord"),
     "status": ("mazebot.services.launch.supervise", "cli_status",
                "supervisor states and live services"),
     "down": ("mazebot.services.launch.supervise", "cli_down", "stop the stack"),
@@ -54,6 +54,7 @@ SUBCOMMANDS: dict[tuple[str, str], tuple[str, str]] = {
     ("fleet", "planner"): ("mazebot.services.planner.fleetnode", "cli"),
     ("fleet", "recorder"): ("mazebot.services.recorder.fleetrec", "cli"),
     ("fleet", "replay"): ("mazebot.services.recorder.fleetreplay", "cli"),
+    ("fleet", "monitor"): ("mazebot.services.launch.fleetzenoh", "monitor_cli"),
 }
 
 

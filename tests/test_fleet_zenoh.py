@@ -11,7 +11,10 @@ import msgspec
 import pytest
 
 import mazebot
+from mazebot.common.cli import main
 from mazebot.services.launch.fleetrun import run_fleet
+from mazebot.services.launch.supervise import Supervisor
+from tests.helpers import wait_until
 
 
 @pytest.mark.system
@@ -40,3 +43,32 @@ def test_a_fleet_of_processes_finishes_when_one_planner_is_killed(tmp_path: Path
     assert keys["bot1/planner"] >= r.sim_time_s * 10 - 2
     assert keys["bot2/planner"] < keys["bot1/planner"] / 2, "bot2's planner was killed"
     assert "killed" not in (tmp_path / "logs" / "sim.log").read_text()
+
+
+@pytest.mark.system
+@pytest.mark.timeout(180)
+def test_up_runs_a_fleet_ends_it_with_its_run_and_status_says_how_it_went(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    maze = tmp_path / "maze.txt"
+    maze.write_text("o---o---o---o\n|         G |\no   o---o   o\n| S         |\n"
+                    "o---o---o---o\n")
+    run_dir = tmp_path / "fleet"
+    assert main(["up", "--robots", "2", "--task", "map", "--maze", str(maze),
+                 "--run-dir", str(run_dir)]) == 0, capsys.readouterr().err
+    sup = Supervisor(run_dir)
+    try:
+        def ended() -> bool:
+            return all(p["statename"] not in ("RUNNING", "STARTING") for p in sup.processes())
+
+        wait_until(ended, timeout_s=150, what="the fleet's programs to stop at the run's end")
+        r = msgspec.json.decode((run_dir / "summary.json").read_bytes(),
+                                type=mazebot.FleetRunResult)
+        assert r.done and r.robot_contacts == 0 and r.collisions == 0, r
+        states = {p["name"]: (p["statename"], p["exitstatus"]) for p in sup.processes()}
+        assert states["monitor"] == ("EXITED", 0), states
+        capsys.readouterr()
+        assert main(["status", "--run-dir", str(run_dir)]) == 0
+        out = capsys.readouterr().out
+        assert "run (fleet of 2): map done in" in out and "0 robot contacts" in out, out
+    finally:
+        assert main(["down", "--run-dir", str(run_dir)]) == 0

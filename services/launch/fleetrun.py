@@ -32,7 +32,6 @@ from mazebot.common.messages import Cell
 from mazebot.common.node import ClockNode, NodeSpec
 from mazebot.services.planner.fleet import (
     FLEET_TASKS,
-    FleetResult,
     FleetTask,
     _edges_of,
     _open_known_cells,
@@ -43,6 +42,7 @@ from mazebot.services.planner.fleetnode import FleetPlanner
 from mazebot.services.planner.registry import make_planner
 
 from .config import StackConfig
+from .fleetresult import FleetRunResult, RobotRun, write_result
 from .inproc import ThreadLauncher, _Context, _Worker
 from .result import BusName, Record
 
@@ -54,38 +54,6 @@ ROBOT_SERVICES = ("range_detect", "controller")
 
 PLANNER_SPEC = NodeSpec(name="planner", trigger=T.ODOM, joined=(T.OBSTACLES,),
                         outputs=(T.PLANNER, T.EVENTS))
-
-
-class RobotRun(msgspec.Struct, frozen=True, kw_only=True):
-    """One robot of a physics fleet run."""
-
-    name: str
-    start: Cell
-    moves: int
-    distance_m: float
-    collisions: int
-    robot_contacts: int
-    lost: bool
-
-
-class FleetRunResult(msgspec.Struct, frozen=True, kw_only=True):
-    """What a physics fleet run did: the rounds (as the grid's :class:`FleetResult`) and
-    each robot's body."""
-
-    robots: int
-    task: str
-    status: str
-    done: bool
-    sim_time_s: float
-    wall_s: float
-    rounds: int
-    per_robot: list[RobotRun]
-    collisions: int
-    robot_contacts: int
-    conflicts: int
-    retreats: int
-    lost: list[str]
-    fleet: FleetResult
 
 
 def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str = "lidar",
@@ -219,79 +187,23 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
         conflicts=len(drive.conflict_edges), retreats=drive.retreats, lost=drive.lost,
         fleet=fleet)
     if out is not None:
-        _write(result, maze, out, figures=figures, known=drive.rounds.known,
+        write_result(result, maze, out, figures=figures, known=drive.rounds.known,
                trails=[r.trail for r in drive.robots])
     return result
-
-
-def _write(result: FleetRunResult, maze: Maze, out: Path, *, figures: bool,
-           known: Maze | None = None,
-           trails: Sequence[Sequence[tuple[float, float]]] | None = None) -> None:
-    """``summary.json`` (the result) and, with ``figures``, ``run.png`` (each robot's path,
-    and trail when known, on the shared map when known) in ``out``."""
-    from mazebot.common.atomic import write_whole
-    from mazebot.common.figfile import FigureError
-
-    from .figures import plot_fleet
-
-    out.mkdir(parents=True, exist_ok=True)
-    write_whole(out / "summary.json", msgspec.json.format(msgspec.json.encode(result)) + b"\n")
-    if not figures:
-        return
-    robots = [(p.name, p.traversed, trails[k] if trails else [])
-              for k, p in enumerate(result.fleet.per_robot)]
-    try:
-        plot_fleet(maze, known, robots, out / "run.png",
-                   title=f"{result.robots} robots, {result.task}: {result.status} in "
-                         f"{result.rounds} rounds, {result.sim_time_s:g} s simulated")
-    except FigureError as e:
-        log.warning("%s", e)
 
 
 def _through_zenoh(maze: Maze, names: list[str], cells: list[Cell], *, planner: str,
                    sensing: str, task: FleetTask, cfg: StackConfig, out: Path,
                    timeout_s: float, lost_after_s: float, absent_s: float, record: Record,
                    figures: bool, kill: dict[str, float] | None) -> FleetRunResult:
-    from mazebot.services.planner.fleetnode import ReplicaResult
-    from mazebot.sim.fleetnode import SimCounters
-
     from .fleetzenoh import run_fleet_zenoh
 
-    got, wall = run_fleet_zenoh(maze, names=names, starts=cells, planner=planner,
-                                sensing=sensing, task=task, cfg=cfg, out=out,
-                                timeout_s=timeout_s, lost_after_s=lost_after_s,
-                                absent_s=absent_s, record=record == "full", kill=kill)
-    rep = msgspec.convert(got["planner"], ReplicaResult)
-    sim = msgspec.convert(got["sim"], SimCounters)
-    fleet = rep.fleet
-    per = [RobotRun(name=r.name, start=r.start, moves=r.moves,
-                    distance_m=rep.distance_m[k], collisions=sim.collisions[k],
-                    robot_contacts=sim.robot_contacts[k], lost=r.name in rep.lost)
-           for k, r in enumerate(fleet.per_robot)]
-    status = rep.status or "timeout"
-    ended = rep.ended_ns if rep.ended_ns is not None else sim.stamp_ns
-    result = FleetRunResult(
-        robots=len(names), task=task, status=status, done=status == "done",
-        sim_time_s=round(ended / 1e9, 3), wall_s=round(wall, 3), rounds=fleet.rounds,
-        per_robot=per, collisions=sum(p.collisions for p in per),
-        robot_contacts=sum(p.robot_contacts for p in per) // 2, conflicts=rep.conflicts,
-        retreats=rep.retreats, lost=rep.lost, fleet=fleet)
-    _write(result, maze, out, figures=figures)
+    result = run_fleet_zenoh(maze, names=names, starts=cells, planner=planner,
+                             sensing=sensing, task=task, cfg=cfg, out=out,
+                             timeout_s=timeout_s, lost_after_s=lost_after_s,
+                             absent_s=absent_s, record=record == "full", kill=kill)
+    write_result(result, maze, out, figures=figures)
     return result
-
-
-def report_fleet(r: FleetRunResult, *, maze: str) -> str:
-    """The lines ``mazebot run --robots N`` prints."""
-    lines = [f"fleet of {r.robots} on {maze}: {r.task} {r.status} in {r.rounds} rounds, "
-             f"{r.sim_time_s:g} s simulated ({r.wall_s:g} s wall); {r.robot_contacts} robot "
-             f"contacts, {r.collisions} wall collisions, {r.conflicts} map conflicts"]
-    for p in r.per_robot:
-        lines.append(f"  {p.name}: from {p.start}, {p.moves} moves, {p.distance_m:g} m"
-                     f"{', lost' if p.lost else ''}")
-    if r.task == "competition" and r.fleet.proven:
-        lines.append(f"  proven; {r.fleet.robot} ran the speed path: {r.fleet.speed_moves} "
-                     f"moves (optimal {r.fleet.optimal_moves})")
-    return "\n".join(lines)
 
 
 def _loop(bus: BaseBus, run: Callable[[StopFlag], int], stop: StopFlag

@@ -19,6 +19,7 @@ on exit: each planner's ``fleet-<robot>.json`` (the first one there) and the sim
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import queue
@@ -34,6 +35,7 @@ from mazebot.common import pipeline as P
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.config import deploy_path
+from mazebot.common.errors import MazebotError
 from mazebot.common.maze import Maze
 from mazebot.common.messages import Cell, Event, Odometry
 
@@ -46,6 +48,7 @@ from .config import (
     secrets_folder,
     stack_plan,
 )
+from .fleetresult import FleetRunResult, from_programs
 from .supervise import LaunchError, Supervisor
 
 log = logging.getLogger("mazebot.fleet")
@@ -111,35 +114,76 @@ def fleet_plan(cfg: StackConfig, run_dir: Path, *, maze_file: Path, names: Seque
     return StackPlan(cfg, run_dir, base.router, programs, crashguard)
 
 
-def run_fleet_zenoh(maze: Maze, *, names: Sequence[str], starts: Sequence[Cell],
-                    planner: str, sensing: str, task: str, cfg: StackConfig, out: Path,
-                    timeout_s: float, lost_after_s: float, absent_s: float, record: bool,
-                    kill: dict[str, float] | None = None) -> tuple[dict[str, object], float]:
-    """Run the fleet's programs in ``out`` until the outcome; returns the first planner's
-    result and the simulator's counters (as decoded JSON) and the wall time. ``kill``:
-    robot name -> the simulated second its planner's process is killed (SIGKILL)."""
+#: The run folder's record of the fleet it runs, for the monitor of ``mazebot up``.
+LAYOUT_FILE = "fleet.json"
+
+
+class FleetLayout(msgspec.Struct, frozen=True, kw_only=True):
+    """What a fleet run folder runs (``fleet.json``)."""
+
+    names: list[str]
+    task: str
+    connect: str
+    timeout_s: float
+
+
+def prepare_fleet(maze: Maze, *, names: Sequence[str], starts: Sequence[Cell],
+                  planner: str, sensing: str, task: str, cfg: StackConfig, out: Path,
+                  lost_after_s: float, absent_s: float, record: bool,
+                  monitor: bool = False) -> StackPlan:
+    """Write the fleet's run folder: the maze, the programs' supervisord config, fresh
+    fleet credentials (or the deployment's), ``fleet.json``. With ``monitor``, also the
+    program that follows the run and ends it (``mazebot up --robots``)."""
     from mazebot.common.mazeio import save_maze
     from mazebot.common.security import write_fleet_secrets
 
-    out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     maze_file = out / f"{maze.name or 'maze'}.txt"
     save_maze(maze, maze_file)
     plan = fleet_plan(cfg, out, maze_file=maze_file, names=names, starts=starts,
                       planner=planner, sensing=sensing, task=task, record=record,
                       lost_after_s=lost_after_s, absent_s=absent_s)
+    if monitor:
+        plan.programs.append(Program("monitor", [
+            sys.executable, "-m", P.CLI_MODULE, "fleet", "monitor", "--run-dir", str(out)],
+            60, True, startretries=0))
     (out / "logs").mkdir(exist_ok=True)
-    write_fleet_secrets(plan.secrets, robots=list(names))
+    if not cfg.secrets:
+        write_fleet_secrets(plan.secrets, robots=list(names))
     plan.conf_path.write_text(plan.supervisord_conf())
+    (out / LAYOUT_FILE).write_bytes(msgspec.json.encode(FleetLayout(
+        names=list(names), task=task, connect=plan.connect, timeout_s=cfg.timeout_s)))
+    for old in ("summary.json", "run.mcap", "fleet-sim.json",
+                *(f"fleet-{ns}.json" for ns in names)):  # an earlier run's
+        (out / old).unlink(missing_ok=True)
+    return plan
+
+
+def run_fleet_zenoh(maze: Maze, *, names: Sequence[str], starts: Sequence[Cell],
+                    planner: str, sensing: str, task: str, cfg: StackConfig, out: Path,
+                    timeout_s: float, lost_after_s: float, absent_s: float, record: bool,
+                    kill: dict[str, float] | None = None) -> FleetRunResult:
+    """Run the fleet's programs in ``out`` until the outcome, then stop them; the result
+    from what they wrote. ``kill``: robot name -> the simulated second its planner's
+    process is killed (SIGKILL)."""
+    out = out.resolve()
+    plan = prepare_fleet(maze, names=names, starts=starts, planner=planner, sensing=sensing,
+                         task=task, cfg=cfg, out=out, lost_after_s=lost_after_s,
+                         absent_s=absent_s, record=record)
     sup = Supervisor(out)
     t0 = time.perf_counter()
     sup.start(foreground=True)
     try:
-        outcome = _watch(sup, plan, names, timeout_s=timeout_s, kill=kill or {})
+        outcome = _watch(sup, plan.connect, str(plan.credentials("run")), names,
+                         timeout_s=timeout_s, kill=kill or {})
         log.info("fleet run: %s", outcome)
     finally:
         sup.shutdown()
-    wall = time.perf_counter() - t0
+    return collect(out, names, task=task, wall_s=time.perf_counter() - t0)
+
+
+def collect(out: Path, names: Sequence[str], *, task: str, wall_s: float) -> FleetRunResult:
+    """The run's result from what its programs wrote on exit (the first planner's)."""
     got: dict[str, object] = {}
     for ns in names:
         path = out / f"fleet-{ns}.json"
@@ -152,15 +196,54 @@ def run_fleet_zenoh(maze: Maze, *, names: Sequence[str], starts: Sequence[Cell],
     if "planner" not in got or "sim" not in got:
         raise LaunchError(f"fleet run: no result from the planners or the simulator "
                           f"(see {out / 'logs'})")
-    return got, wall
+    return from_programs(got["planner"], got["sim"], task=task, wall_s=wall_s)
 
 
-def _watch(sup: Supervisor, plan: StackPlan, names: Sequence[str], *, timeout_s: float,
-           kill: dict[str, float]) -> str:
+def monitor_cli(argv: list[str]) -> int:
+    """``mazebot fleet monitor --run-dir D``: the program that follows a fleet ``mazebot up``
+    started, stops the other programs at the run's end and writes ``summary.json``."""
+    import argparse
+
+    from mazebot.common.bus import configure_logging
+
+    from .fleetresult import report_fleet, write_result
+
+    p = argparse.ArgumentParser(prog="mazebot fleet monitor", description=monitor_cli.__doc__)
+    p.add_argument("--run-dir", type=Path, required=True)
+    a = p.parse_args(argv)
+    configure_logging("INFO")
+    run_dir = a.run_dir.resolve()
+    try:
+        layout = msgspec.json.decode((run_dir / LAYOUT_FILE).read_bytes(), type=FleetLayout)
+    except (OSError, msgspec.MsgspecError) as e:
+        print(f"mazebot fleet monitor: error: {run_dir / LAYOUT_FILE}: {e}", file=sys.stderr)
+        return 2
+    sup = Supervisor(run_dir)
+    t0 = time.perf_counter()
+    outcome = _watch(sup, layout.connect, str(credentials_file(run_dir / "secrets", "run")),
+                     layout.names, timeout_s=layout.timeout_s, kill={})
+    print(f"fleet run: {outcome}", flush=True)
+    sup.stop_stages(exclude=("monitor",))
+    try:
+        result = collect(run_dir, layout.names, task=layout.task,
+                         wall_s=time.perf_counter() - t0)
+    except LaunchError as e:
+        print(f"mazebot fleet monitor: error: {e}", file=sys.stderr)
+        return 1
+    maze = next((f for f in run_dir.glob("*.txt")), None)
+    if maze is not None:
+        from mazebot.common.mazeio import load_maze
+
+        write_result(result, load_maze(maze, check_reachable=False), run_dir, figures=True)
+    print(report_fleet(result, maze=maze.stem if maze else "?"), flush=True)
+    return 0 if result.done else 1
+
+
+def _watch(sup: Supervisor, connect: str, cred: str, names: Sequence[str], *,
+           timeout_s: float, kill: dict[str, float]) -> str:
     """Until a planner announces the outcome, the simulator exits, or the timeout."""
-    cred = str(plan.credentials("run"))
     deadline = time.monotonic() + timeout_s
-    bus = _connect(sup, plan, names[0], cred, deadline)
+    bus = _connect(sup, connect, names[0], cred, deadline)
     got: queue.Queue[tuple[str, object]] = queue.Queue()
     try:
         for ns in names:
@@ -205,10 +288,10 @@ def _watch(sup: Supervisor, plan: StackPlan, names: Sequence[str], *, timeout_s:
         bus.close()
 
 
-def _connect(sup: Supervisor, plan: StackPlan, ns: str, cred: str, deadline: float) -> Bus:
+def _connect(sup: Supervisor, connect: str, ns: str, cred: str, deadline: float) -> Bus:
     from mazebot.common.bus import NoRouterError
 
-    cfg = BusConfig(connect=[plan.connect], namespace=ns, credentials=cred)
+    cfg = BusConfig(connect=[connect], namespace=ns, credentials=cred)
     while True:
         try:
             return Bus(cfg, "run", connect_timeout_s=0.5).__enter__()
@@ -219,18 +302,79 @@ def _connect(sup: Supervisor, plan: StackPlan, ns: str, cred: str, deadline: flo
                                   f"{sup.last_log_line('router')}") from None
 
 
+def up_fleet(a: argparse.Namespace) -> int:
+    """``mazebot up --robots N``: a fleet's programs under supervisord, daemonised; with
+    ``--until goal`` (the default) its monitor program ends them with the run. A bad flag or
+    file is one line, exit 2."""
+    try:
+        return _up_fleet(a)
+    except MazebotError as e:
+        print(f"mazebot up: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _up_fleet(a: argparse.Namespace) -> int:
+    from mazebot.common.mazeio import check_maze_path, load_maze, maze_file
+    from mazebot.services.planner.fleet import FLEET_TASKS, fleet_starts, parse_starts
+
+    from .config import load_stack_config
+    from .preflight import check_listen_free
+    from .supervise import free_run_dir, print_graph
+
+    unsupported = [f for f, given in (("--services", a.services), ("--diagonal", a.diagonal),
+                                      ("--objective", a.objective)) if given]
+    if unsupported:
+        raise LaunchError(f"--robots: {', '.join(unsupported)} not supported for a fleet "
+                          "yet")
+    task = a.task or "map"
+    if task not in FLEET_TASKS:
+        raise LaunchError(f"--task {task}: not a fleet's task ({', '.join(FLEET_TASKS)})")
+    base = load_stack_config(a.config, config_dir=a.config_dir)
+    maze = load_maze(check_maze_path(maze_file(a.maze), what="--maze") if a.maze
+                     else base.maze_path(), check_reachable=False)
+    starts = parse_starts(a.starts, maze=maze) if a.starts is not None else None
+    robots = a.robots if a.robots is not None else len(starts or ())
+    cells = fleet_starts(maze, robots, starts)
+    names = [f"bot{k + 1}" for k in range(robots)]
+    run_dir = a.run_dir.resolve()
+    until = a.until or "goal"
+    plan = prepare_fleet(maze, names=names, starts=cells, planner=a.planner or "dstar",
+                         sensing=a.sensing or "lidar", task=task, cfg=base, out=run_dir,
+                         lost_after_s=60.0, absent_s=5.0, record=True,
+                         monitor=until == "goal")
+    if a.print:
+        print_graph(plan)
+        return 0
+    sup = free_run_dir(run_dir, given=a.run_dir)
+    check_listen_free(plan.router, what="router")
+    (run_dir / "router.endpoint").write_text(plan.connect + "\n")
+    sup.start(foreground=False)
+    programs = [p.name for p in plan.programs]
+    try:
+        sup.wait_running([n for n in programs if n != "monitor"], timeout_s=30)
+    except LaunchError:
+        sup.shutdown()  # do not leave half a fleet running
+        raise
+    print(f"fleet up: {len(names)} robots ({', '.join(names)}), {len(programs)} programs; "
+          f"logs in {run_dir / 'logs'}; supervisorctl -c {plan.conf_path} status")
+    if until == "goal":
+        print(f"it stops once the run has ended (--until goal): {run_dir / 'summary.json'}")
+    return 0
+
+
 def cli(argv: list[str]) -> int:
     """``mazebot fleet`` alone: what its subcommands are (``--help``: exit 0)."""
     wanted = bool(argv) and argv[0] in ("-h", "--help")
-    print("usage: mazebot fleet {sim,planner,recorder,replay} ...\n\n"
+    print("usage: mazebot fleet {sim,planner,recorder,replay,monitor} ...\n\n"
           "The programs of a fleet run through Zenoh (mazebot run --robots N --bus zenoh\n"
           "starts them; docs/fleet.md):\n"
           "  sim       one world, a lockstep clock per robot\n"
           "  planner   one robot's planner: a replica of the fleet's decisions\n"
           "  recorder  every robot to one MCAP file\n"
-          "  replay    a fleet recording into one robot's planner, compared with its plans",
+          "  replay    a fleet recording into one robot's planner, compared with its plans\n"
+          "  monitor   follow a fleet mazebot up started, and end it with its run",
           file=sys.stdout if wanted else sys.stderr)
     return 0 if wanted else 2
 
 
-__all__ = ["fleet_plan", "run_fleet_zenoh"]
+__all__ = ["fleet_plan", "prepare_fleet", "run_fleet_zenoh", "collect", "monitor_cli"]

@@ -319,7 +319,8 @@ def _fleet(a: argparse.Namespace) -> int:
     from mazebot.services.planner.fleet import parse_starts
     from mazebot.services.planner.registry import PLANNERS
 
-    from .fleetrun import report_fleet, run_fleet
+    from .fleetresult import report_fleet
+    from .fleetrun import run_fleet
 
     unsupported = [flag for flag, given in (
         ("--view", a.view or a.view_port is not None or a.wait_for_client

@@ -264,7 +264,8 @@ def _stop_with_parent() -> None:
         pass
 
 
-def cli_up(argv: list[str]) -> int:
+def up_parser() -> argparse.ArgumentParser:
+    """``mazebot up``'s flags (services.launch.upcli: a fleet with ``--robots``)."""
     p = argparse.ArgumentParser(prog="mazebot up", description="start the stack under "
                                 "supervisord (daemonised)")
     p.add_argument("--config", type=Path, default=None, help="stack TOML (deploy/stack.toml)")
@@ -280,14 +281,24 @@ def cli_up(argv: list[str]) -> int:
     p.add_argument("--maze", default=None, help="maze file (default: the stack config's)")
     p.add_argument("--planner", default=None, help="a planner (mazebot run --help)")
     p.add_argument("--sensing", choices=SENSING_MODES, default=None)
-    p.add_argument("--task", choices=TASKS, default=None)
+    p.add_argument("--task", choices=(*TASKS, "map"), default=None,
+                   help="reach, competition; map: a fleet's (--robots)")
     p.add_argument("--objective", choices=OBJECTIVES, default=None, help=OBJECTIVE_HELP)
     p.add_argument("--diagonal", action="store_true", default=None)
     p.add_argument("--until", choices=("goal", "forever"), default=None,
                    help="goal (default): once the run has ended, stop the programs (the "
                         "recording complete, summary.json written) and keep supervisord up "
                         "for mazebot status; forever: keep the stack running")
-    a = p.parse_args(argv)
+    p.add_argument("--robots", type=int, default=None, metavar="N",
+                   help="a fleet of N robots sharing one map (docs/fleet.md; --task map, "
+                        "reach or competition)")
+    p.add_argument("--starts", default=None, metavar="CELLS",
+                   help="with --robots: each robot's start cell, 'x,y;x,y;...'")
+    return p
+
+
+def up_single(a: argparse.Namespace) -> int:
+    """``mazebot up`` of one robot's stack."""
     try:
         if a.maze is not None:
             # A file, or a shipped maze's name; "no such file", or why it cannot be opened.
@@ -306,20 +317,7 @@ def cli_up(argv: list[str]) -> int:
         if a.print:
             print_graph(plan)
             return 0
-        sup = Supervisor(run_dir)
-        if sup.socket.exists():
-            try:
-                sup.rpc().supervisor.getState()
-                raise LaunchError(f"a stack is already up in {run_dir} (mazebot down "
-                                  f"--run-dir {a.run_dir})")
-            except (OSError, xmlrpc.client.Fault):
-                pass  # a stale socket of a supervisord that is gone
-        sid = supervisord_session(run_dir)
-        left = session_processes(sid, sup.socket) if sid is not None else []
-        if left:
-            raise LaunchError(f"processes of an earlier stack in {run_dir} still run: "
-                              f"{', '.join(map(str, left))} (mazebot down --run-dir "
-                              f"{a.run_dir} stops them)")
+        sup = free_run_dir(run_dir, given=a.run_dir)
         if "router" in cfg.services:
             check_listen_free(plan.router, what="router")
         check_maze(cfg.maze_path(), what="maze")
@@ -347,6 +345,26 @@ def cli_up(argv: list[str]) -> int:
     except MazebotError as e:
         print(f"mazebot up: error: {e}", file=sys.stderr)
         return 2
+
+
+def free_run_dir(run_dir: Path, *, given: Path) -> Supervisor:
+    """The run folder's supervisor, once no stack is up there and no process of an earlier
+    one is left (else a LaunchError saying how to stop it)."""
+    sup = Supervisor(run_dir)
+    if sup.socket.exists():
+        try:
+            sup.rpc().supervisor.getState()
+            raise LaunchError(f"a stack is already up in {run_dir} (mazebot down "
+                              f"--run-dir {given})")
+        except (OSError, xmlrpc.client.Fault):
+            pass  # a stale socket of a supervisord that is gone
+    sid = supervisord_session(run_dir)
+    left = session_processes(sid, sup.socket) if sid is not None else []
+    if left:
+        raise LaunchError(f"processes of an earlier stack in {run_dir} still run: "
+                          f"{', '.join(map(str, left))} (mazebot down --run-dir "
+                          f"{given} stops them)")
+    return sup
 
 
 #: The line ``mazebot view`` prints once it serves (services.view.node.serve).
@@ -431,13 +449,33 @@ def run_lines(run_dir: Path) -> list[str]:
     recording's size."""
     lines = []
     summary = run_dir / "summary.json"
-    if summary.exists():
+    fleet = (run_dir / "fleet.json").exists()
+    if summary.exists() and fleet:
+        from .fleetresult import read_fleet_summary
+
+        try:
+            f = read_fleet_summary(summary)
+        except MazebotError as e:
+            lines.append(f"run: {e}")
+        else:
+            robots = ", ".join(f"{p.name} {p.moves} moves{' (lost)' if p.lost else ''}"
+                               for p in f.per_robot)
+            lines.append(f"run (fleet of {f.robots}): {f.task} {f.status} in {f.rounds} "
+                         f"rounds, {f.sim_time_s:.1f} s simulated; {robots}; "
+                         f"{f.robot_contacts} robot contacts, {f.collisions} wall collisions")
+    elif summary.exists():
         from .result import read_summary
 
-        s = read_summary(summary)
-        phase = f", phases {', '.join(s.phases)}" if s.phases else ""
-        lines.append(f"run: {s.outcome}: {s.moves} moves, {s.sim_time_s:.1f} s simulated"
-                     f"{phase}; {s.message}")
+        try:
+            s = read_summary(summary)
+        except MazebotError as e:
+            lines.append(f"run: {e}")
+        else:
+            phase = f", phases {', '.join(s.phases)}" if s.phases else ""
+            lines.append(f"run: {s.outcome}: {s.moves} moves, {s.sim_time_s:.1f} s "
+                         f"simulated{phase}; {s.message}")
+    elif fleet:
+        lines.append("run (fleet): going on (no outcome yet)")
     elif (run_dir / "stack.json").exists():
         lines.append(progress_line(run_dir / PROGRESS_FILE)
                      or "run: going on (no outcome yet)")
