@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Self
 
 import pybullet as pb
 
@@ -176,7 +177,29 @@ class RobotState:
                         v_mps=v, w_radps=w)
 
 
-class Simulation:
+class TwoClients:
+    """A world's two pybullet clients (the physics and the LIDAR's walls-only one), closed
+    once; the simulators are context managers over them."""
+
+    client: int
+    ray_client: int
+
+    def close(self) -> None:
+        if self.client >= 0:
+            pb.disconnect(physicsClientId=self.client)
+            self.client = -1
+        if self.ray_client >= 0:
+            pb.disconnect(physicsClientId=self.ray_client)
+            self.ray_client = -1
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Simulation(TwoClients):
     """A maze world with one robot. Use as a context manager or call :meth:`close`."""
 
     def __init__(self, maze: Maze, cfg: SimConfig) -> None:
@@ -198,20 +221,6 @@ class Simulation:
         self.lidar = make_lidar(self.ray_client, cfg)
         self._bot = RobotState(robot, start, cfg, name="robot")
         self.tick = 0
-
-    def close(self) -> None:
-        if self.client >= 0:
-            pb.disconnect(physicsClientId=self.client)
-            self.client = -1
-        if self.ray_client >= 0:
-            pb.disconnect(physicsClientId=self.ray_client)
-            self.ray_client = -1
-
-    def __enter__(self) -> Simulation:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ----- the robot's state (RobotState) -------------------------------------------------
     @property

@@ -25,6 +25,7 @@ from .config import SimConfig
 from .core import (
     Counters,
     RobotState,
+    TwoClients,
     build_lidar_world,
     build_physics_world,
     make_lidar,
@@ -58,7 +59,7 @@ def check_starts(maze: Maze, starts: Sequence[Cell]) -> list[Cell]:
     return cells
 
 
-class FleetSimulation:
+class FleetSimulation(TwoClients):
     """A maze world with ``len(starts)`` robots, each at the centre of its start cell facing
     +x. Use as a context manager or call :meth:`close`.
 
@@ -112,21 +113,6 @@ class FleetSimulation:
         self.counters: list[Counters] = [b.counters for b in self._bots]
         self._pairs = list(combinations(range(self.n), 2))
         self._pair_contact = [False] * len(self._pairs)
-
-    # ----- lifecycle ----------------------------------------------------------------------
-    def close(self) -> None:
-        if self.client >= 0:
-            pb.disconnect(physicsClientId=self.client)
-            self.client = -1
-        if self.ray_client >= 0:
-            pb.disconnect(physicsClientId=self.ray_client)
-            self.ray_client = -1
-
-    def __enter__(self) -> FleetSimulation:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ----- time ---------------------------------------------------------------------------
     @property

@@ -14,16 +14,7 @@ from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.mazeio import parse_ascii
 from mazebot.services.launch.fleetrun import run_fleet
 from mazebot.services.recorder.fleetreplay import replay_fleet_planner
-
-#: A corridor one robot wide with a side pocket (tests/test_fleet.py's): robots that meet
-#: head on resolve it by one stepping into the pocket.
-CORRIDOR = """\
-o---o---o---o---o---o
-|   |   |   |   |   |
-o---o---o   o---o---o
-| S               G |
-o---o---o---o---o---o
-"""
+from tests.test_fleet import CORRIDOR
 
 
 def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> None:

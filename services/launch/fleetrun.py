@@ -23,7 +23,7 @@ import msgspec
 from mazebot.common import grid as G
 from mazebot.common import pipeline as P
 from mazebot.common import topics as T
-from mazebot.common.bus import BaseBus, StopFlag
+from mazebot.common.bus import StopFlag
 from mazebot.common.config import deploy_path, load_config, override
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.maze import Maze
@@ -43,7 +43,7 @@ from mazebot.services.planner.registry import make_planner
 
 from .config import StackConfig
 from .fleetresult import FleetRunResult, RobotRun, write_result
-from .inproc import ThreadLauncher, _Context, _Worker
+from .inproc import ThreadLauncher, _Context, _Worker, run_until
 from .result import BusName, Record
 
 log = logging.getLogger("mazebot.fleet")
@@ -134,7 +134,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                                    absent_s=absent_s,
                                    halt_ns=None if halt_s is None else round(halt_s * 1e9))
             replicas.append(replica)
-            targets.append((f"{ns}/planner", _loop(replica.bus, replica.run, first_stop)))
+            targets.append((f"{ns}/planner", run_until(replica.bus, replica.run, first_stop)))
             clock = ClockNode(RobotClock(world, k), MemoryBus(router, "sim", namespace=ns),
                               lockstep=True, tick_s=sim_cfg.tick_s,
                               resend_s=sim_cfg.resend_s,
@@ -142,7 +142,7 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                               await_timeout_s=30.0, max_sim_s=sim_cfg.max_sim_s,
                               announce=False)
             world.wakers[k] = clock.wake
-            targets.append((f"{ns}/sim", _loop(clock.bus, clock.run, first_stop)))
+            targets.append((f"{ns}/sim", run_until(clock.bus, clock.run, first_stop)))
         for name, target in targets:
             w = _Worker(name, target)
             workers.append(w)
@@ -204,17 +204,6 @@ def _through_zenoh(maze: Maze, names: list[str], cells: list[Cell], *, planner: 
                              absent_s=absent_s, record=record == "full", kill=kill)
     write_result(result, maze, out, figures=figures)
     return result
-
-
-def _loop(bus: BaseBus, run: Callable[[StopFlag], int], stop: StopFlag
-          ) -> Callable[[], int]:
-    def target() -> int:
-        try:
-            return run(stop)
-        finally:
-            bus.close()
-
-    return target
 
 
 def _wait(over: threading.Event, workers: list[_Worker], stop: StopFlag,

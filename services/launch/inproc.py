@@ -55,6 +55,18 @@ class _Worker(threading.Thread):
             log.exception("%s failed", self.service)
 
 
+def run_until(bus: BaseBus, run: Callable[[StopFlag], int], stop: StopFlag
+              ) -> Callable[[], int]:
+    """A thread's target running ``run`` until ``stop``, closing ``bus`` after."""
+    def target() -> int:
+        try:
+            return run(stop)
+        finally:
+            bus.close()
+
+    return target
+
+
 class _Context:
     """One service's :class:`~mazebot.common.pipeline.ThreadContext`."""
 
@@ -79,15 +91,7 @@ class _Context:
         return deploy_path(self.service.config, config_dir=self._launcher.config_dir)
 
     def loop(self, bus: BaseBus, run: Callable[[StopFlag], int]) -> Callable[[], int]:
-        stop = self.stop
-
-        def target() -> int:
-            try:
-                return run(stop)
-            finally:
-                bus.close()
-
-        return target
+        return run_until(bus, run, self.stop)
 
     def say(self, text: str) -> None:
         self._say(text)

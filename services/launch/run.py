@@ -25,6 +25,7 @@ from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.mazeio import check_maze_path, maze_file
 from mazebot.common.sensing import SENSING_MODES
 from mazebot.services.planner.competition import OBJECTIVE_HELP, OBJECTIVES
+from mazebot.services.planner.fleet import add_fleet_args
 
 from .config import (
     StackConfig,
@@ -232,12 +233,9 @@ def cli(argv: list[str]) -> int:
                    help="reach: stop at the goal (default); competition: search, prove the "
                         "shortest path, return to the start, speed run; map (a fleet only): "
                         "every edge reachable from the start known")
-    p.add_argument("--robots", type=int, default=None, metavar="N",
-                   help="a fleet of N robots in one world, sharing one map (docs/fleet.md; "
-                        "default task map, planner dstar, sensing lidar)")
-    p.add_argument("--starts", default=None, metavar="CELLS",
-                   help="with --robots: each robot's start cell, 'x,y;x,y;...' (default the "
-                        "maze's start, then the cells nearest to it)")
+    add_fleet_args(p, robots_help="a fleet of N robots in one world, sharing one map "
+                                  "(docs/fleet.md; default task map, planner dstar, sensing "
+                                  "lidar)")
     p.add_argument("--objective", choices=OBJECTIVES, default=None, help=OBJECTIVE_HELP)
     p.add_argument("--sensing", choices=SENSING_MODES, default=None,
                    help="cell: the walls of the robot's cell (the seed's); lidar: also "

@@ -26,6 +26,7 @@ from mazebot.common.mazeio import check_maze_path, maze_file
 from mazebot.common.security import STACK_DIR
 from mazebot.common.sensing import SENSING_MODES
 from mazebot.services.planner.competition import OBJECTIVE_HELP, OBJECTIVES, TASKS
+from mazebot.services.planner.fleet import add_fleet_args
 from mazebot.services.view import view_line
 
 from .config import (
@@ -289,11 +290,8 @@ def up_parser() -> argparse.ArgumentParser:
                    help="goal (default): once the run has ended, stop the programs (the "
                         "recording complete, summary.json written) and keep supervisord up "
                         "for mazebot status; forever: keep the stack running")
-    p.add_argument("--robots", type=int, default=None, metavar="N",
-                   help="a fleet of N robots sharing one map (docs/fleet.md; --task map, "
-                        "reach or competition)")
-    p.add_argument("--starts", default=None, metavar="CELLS",
-                   help="with --robots: each robot's start cell, 'x,y;x,y;...'")
+    add_fleet_args(p, robots_help="a fleet of N robots sharing one map (docs/fleet.md; "
+                                  "--task map, reach or competition)")
     return p
 
 

@@ -13,7 +13,14 @@ from mazebot.common.mazeio import load_maze, maze_file
 
 from . import explore as single
 from .explore import PlannerFailed, check_explore_size
-from .fleet import FLEET_TASKS, MAX_ROBOTS, FleetResult, explore_fleet, parse_starts
+from .fleet import (
+    FLEET_TASKS,
+    MAX_ROBOTS,
+    FleetResult,
+    add_fleet_args,
+    explore_fleet,
+    parse_starts,
+)
 from .registry import make_planner
 
 
@@ -24,12 +31,10 @@ def parser() -> argparse.ArgumentParser:
             action.choices = FLEET_TASKS
             action.help = (f"{action.help}; map (a fleet's task): until every edge reachable "
                            "from the start is known")
-    p.add_argument("--robots", type=int, default=1, metavar="N",
-                   help=f"robots exploring together, sharing one map (1 to {MAX_ROBOTS}; "
-                        "docs/fleet.md); more than 1, or --task map, prints rounds")
-    p.add_argument("--starts", default=None, metavar="X,Y;X,Y",
-                   help="the robots' start cells (default: the maze's start, then the cells "
-                        "nearest to it)")
+    add_fleet_args(p, default=1,
+                   robots_help=f"robots exploring together, sharing one map (1 to "
+                               f"{MAX_ROBOTS}; docs/fleet.md); more than 1, or --task map, "
+                               "prints rounds")
     return p
 
 

@@ -27,6 +27,7 @@ round its cell is an obstacle the others plan around, and its target goes to ano
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Sequence
 from typing import Literal, get_args
 
@@ -131,6 +132,15 @@ def start_cells(true: Maze, n: int) -> list[Cell]:
         raise ConfigError(f"--robots: {n} robots but only {len(order)} cells reachable "
                           "from the start")
     return order[:n]
+
+
+def add_fleet_args(p: argparse.ArgumentParser, *, robots_help: str,
+                   default: int | None = None) -> None:
+    """``--robots N`` and ``--starts CELLS``, for every command that runs a fleet."""
+    p.add_argument("--robots", type=int, default=default, metavar="N", help=robots_help)
+    p.add_argument("--starts", default=None, metavar="X,Y;X,Y",
+                   help="each robot's start cell (default: the maze's start, then the cells "
+                        "nearest to it; docs/fleet.md)")
 
 
 def parse_starts(text: str, *, maze: Maze) -> list[Cell]:
