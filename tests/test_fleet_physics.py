@@ -57,16 +57,6 @@ def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> N
         replay_fleet_planner(tmp_path / "run.mcap", "bot9")
 
 
-def test_a_fleet_run_is_the_same_run_every_time() -> None:
-    """The coordinator answers each tick of the fleet whole, in robot order, whatever order
-    the robots' threads bring it in."""
-    maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
-    runs = [run_fleet(maze, robots=2, task="map", sensing="lidar", timeout_s=120)
-            for _ in range(2)]
-    a, b = (msgspec.structs.replace(r, wall_s=0.0) for r in runs)
-    assert a == b
-
-
 def test_robots_cross_in_a_one_wide_corridor_without_touching() -> None:
     """bot2 finds the goal at the corridor's end; bot1, nearer the start, returns and runs
     the proven path down the corridor while bot2 waits in the pocket, off its way."""
@@ -106,10 +96,22 @@ def test_bad_fleet_arguments_are_one_line_errors() -> None:
         run_fleet(maze, robots=17)
 
 
-def test_a_physics_sweep_runs_fleets(tmp_path: Path) -> None:
+def test_a_physics_sweep_runs_fleets_and_a_fleet_run_is_the_same_run_every_time(
+        tmp_path: Path) -> None:
+    """The sweep's run of a maze and a run of it here: the same run (the replicas answer
+    each tick of the fleet whole, in robot order, whatever order the robots' threads bring
+    it in)."""
     result = mazebot.sweep(generate="4x4", seeds="3", braid=0.3, robots=[2], tasks=["map"],
                            level="physics", out=tmp_path / "sw", jobs=1)
     [row] = result.rows
+    again = run_fleet(mazebot.generate_maze(4, 4, seed=3, braid=0.3), robots=2, task="map",
+                      sensing="lidar", timeout_s=120)
+    assert (row.rounds, row.moves, row.sim_time_s, row.conflicts) == \
+        (again.rounds, again.fleet.moves, again.sim_time_s, again.conflicts)
+    summary = msgspec.json.decode((tmp_path / "sw" / row.out / "summary.json").read_bytes(),
+                                  type=mazebot.FleetRunResult)
+    assert msgspec.structs.replace(summary, wall_s=0.0) == \
+        msgspec.structs.replace(again, wall_s=0.0)
     assert row.key.endswith("/dstar-x2/lidar/map/orth/physics-memory/0"), row.key
     assert row.reached and row.rounds and row.robot_contacts == 0 and row.collisions == 0, row
     assert row.sim_time_s and row.sim_time_s > 0
