@@ -4,6 +4,7 @@ no wall touched, a head-on meeting in a corridor, a planner that dies mid-run.""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import msgspec
@@ -12,6 +13,7 @@ import pytest
 import mazebot
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.mazeio import parse_ascii
+from mazebot.common.recording import read_bag
 from mazebot.services.launch.fleetrun import run_fleet
 from mazebot.services.recorder.fleetreplay import replay_fleet_planner
 from tests.test_fleet import CORRIDOR
@@ -32,6 +34,12 @@ def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> N
     assert msgspec.json.decode((tmp_path / "summary.json").read_bytes(),
                                type=mazebot.FleetRunResult) == r
     assert (tmp_path / "run.png").stat().st_size > 10_000
+    # Its Foxglove layout names only channels the recording has: the maze, each robot's.
+    layout = json.loads((tmp_path / "foxglove-layout.json").read_text())
+    channels = {c.topic for c in read_bag(tmp_path / "run.mcap").channels.values()}
+    shown = set(layout["configById"]["3D!maze"]["topics"])
+    assert {"bot1/foxglove/robot", "bot2/foxglove/scan", "fleet/foxglove/walls"} <= shown
+    assert shown <= channels, shown - channels
     # One recording holds every robot: each robot's odometry of every tick, once, and its
     # planner's and controller's answers.
     ticks: dict[str, list[int]] = {"bot1": [], "bot2": []}

@@ -5,6 +5,7 @@ and the files and lines made of it."""
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,6 +19,9 @@ from mazebot.common.messages import Cell
 from mazebot.services.planner.fleet import FleetResult
 
 log = logging.getLogger("mazebot.fleet")
+
+#: The Foxglove layout of a recorded fleet run, beside its ``run.mcap``.
+LAYOUT_NAME = "foxglove-layout.json"
 
 
 class RobotRun(msgspec.Struct, frozen=True, kw_only=True):
@@ -94,6 +98,11 @@ def write_result(result: FleetRunResult, maze: Maze, out: Path, *, figures: bool
 
     out.mkdir(parents=True, exist_ok=True)
     write_whole(out / "summary.json", msgspec.json.format(msgspec.json.encode(result)) + b"\n")
+    if (out / "run.mcap").exists():
+        from mazebot.services.recorder.fleetlayout import fleet_layout
+
+        layout = fleet_layout([p.name for p in result.per_robot])
+        write_whole(out / LAYOUT_NAME, json.dumps(layout, indent=1).encode() + b"\n")
     if not figures:
         return
     robots = [(p.name, p.traversed, trails[k] if trails else [])
