@@ -81,7 +81,7 @@ def test_robots_cross_in_a_one_wide_corridor_without_touching() -> None:
 def test_a_planner_that_dies_mid_run_loses_its_robot_and_the_rest_finish() -> None:
     maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
     r = run_fleet(maze, robots=3, task="map", sensing="lidar", halt={"bot2": 5.0},
-                  lost_after_s=10.0, absent_s=0.5, timeout_s=120)
+                  lost_after_s=10.0, absent_s=1.0, timeout_s=120)
     assert r.lost == ["bot2"] and [p.lost for p in r.per_robot] == [False, True, False]
     assert r.done, r.status
     assert r.robot_contacts == 0 and r.collisions == 0

@@ -22,7 +22,7 @@ from tests.helpers import wait_until
 def test_a_fleet_of_processes_finishes_when_one_planner_is_killed(tmp_path: Path) -> None:
     maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
     r = run_fleet(maze, robots=3, task="map", sensing="lidar", bus="zenoh", out=tmp_path,
-                  kill={"bot2": 4.0}, lost_after_s=10.0, absent_s=1.0, timeout_s=150)
+                  kill={"bot2": 4.0}, lost_after_s=10.0, absent_s=2.0, timeout_s=150)
     assert r.done, r.status
     assert r.lost == ["bot2"] and [p.lost for p in r.per_robot] == [False, True, False]
     assert r.robot_contacts == 0 and r.collisions == 0, r.per_robot

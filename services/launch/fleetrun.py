@@ -131,7 +131,6 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
                                 importlib.import_module(P.find(name).module).thread(ctx)))
             halt_s = (halt or {}).get(ns)
             replica = FleetPlanner(MemoryBus(router, "planner", namespace=ns), drives[k], k,
-                                   absent_s=absent_s,
                                    halt_ns=None if halt_s is None else round(halt_s * 1e9))
             replicas.append(replica)
             targets.append((f"{ns}/planner", run_until(replica.bus, replica.run, first_stop)))

@@ -105,7 +105,7 @@ def fleet_plan(cfg: StackConfig, run_dir: Path, *, maze_file: Path, names: Seque
             py, "-m", P.CLI_MODULE, "fleet", "planner", *bus_args(ns, f"{ns}-planner"),
             "--robot", ns, "--robots", robots, "--starts", cells, "--maze", str(maze_file),
             "--planner", planner, "--sensing", sensing, "--task", task,
-            "--lost-after-s", f"{lost_after_s:g}", "--absent-s", f"{absent_s:g}",
+            "--lost-after-s", f"{lost_after_s:g}",
             "--out", str(run_dir / f"fleet-{ns}.json")], 30, True, startretries=0))
     never = [*NEVER_RESTARTED, *(f"{ns}-planner" for ns in names)]
     crashguard = [py, "-m", "mazebot.services.launch.crashguard",

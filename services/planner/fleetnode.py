@@ -11,8 +11,10 @@ allocation and the reservations are one computation, done N times.)
 
 A robot whose planner dies keeps being simulated and sensed: the others' replicas still get
 its ticks, see it stop moving, and lose it by the coordinator's rule. A robot whose inputs
-stop (its range detection died) is waited for ``absent_s`` of wall time per tick, then left
-out of the ticks until it comes back (the replicas may then differ in when; a fault case).
+stop (its range detection died and was not restarted) is waited for ``absent_s`` of wall
+time (30 s: longer than a restart takes), then left out of the ticks until it comes back
+(the replicas may then differ in when: a fault case). A replica never leaves its own robot
+out: it waits for its own pipeline.
 
 A tick re-sent by the simulator (its inputs again, byte for byte) is answered with the plan
 already published for it.
@@ -46,7 +48,7 @@ class FleetPlanner:
     """Robot ``me``'s planner: subscribes on ``bus`` (a session under robot ``me``'s
     namespace) to every robot's inputs and publishes ``me``'s plans."""
 
-    def __init__(self, bus: BaseBus, drive: FleetDrive, me: int, *, absent_s: float = 5.0,
+    def __init__(self, bus: BaseBus, drive: FleetDrive, me: int, *, absent_s: float = 30.0,
                  keep: int = 8, halt_ns: int | None = None) -> None:
         self.bus = bus
         self.drive = drive
@@ -158,7 +160,7 @@ class FleetPlanner:
                     < self.absent_s:
                 return
             got = self._inputs[stamp]
-            gone = {j for j in range(self.n) if j not in self.absent
+            gone = {j for j in range(self.n) if j not in self.absent and j != self.me
                     and (j not in got or None in got[j])}
             if gone:
                 self.absent |= gone
@@ -220,7 +222,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=FLEET_TASKS, default="map")
     p.add_argument("--lost-after-s", type=float, default=60.0, metavar="S",
                    help="a robot not at its cell after S simulated seconds is lost")
-    p.add_argument("--absent-s", type=float, default=5.0, metavar="S")
+    p.add_argument("--absent-s", type=float, default=30.0, metavar="S",
+                   help="go on without a robot whose inputs have not come within S seconds")
     p.add_argument("--out", type=Path, default=None, metavar="FILE",
                    help="write this replica's result here on exit (JSON)")
     return p
