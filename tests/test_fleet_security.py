@@ -182,6 +182,16 @@ def until(got: Got, wanted: tuple[str, bytes], *, what: str) -> list[tuple[str, 
     raise AssertionError(f"{what}: not among the first 100 samples {seen[:5]}...")
 
 
+def forged_never_arrives(got: Got, forged: Any, marker: Any, marker_key: str) -> None:
+    """``forged`` puts a sample its session may not put, then ``marker`` (the same session,
+    its own key): one session's samples arrive in order, so a forged one that got through
+    would come before the marker."""
+    forged.put(b"forged")
+    marker.put(b"marker")
+    assert until(got, (marker_key, b"marker"), what="the marker") == [(marker_key, b"marker")]
+    assert got.empty(), got.get()
+
+
 @pytest.mark.system
 @pytest.mark.timeout(60)
 def test_a_robots_controller_drives_only_its_own_robot(fleet_router: str,
@@ -202,13 +212,8 @@ def test_a_robots_controller_drives_only_its_own_robot(fleet_router: str,
         # Robot 2's key is one the simulator hears (from robot 2's controller) ...
         own2.put(b"bot2 own")
         assert get_from(got, timeout_s=10, what="bot2's own command") == (key2, b"bot2 own")
-        # ... but not from robot 1's: one session's samples arrive in order, so a forged
-        # command that got through would come before the marker.
-        forged.put(b"forged by bot1")
-        own1.put(b"bot1 marker")
-        assert until(got, (key1, b"bot1 marker"), what="bot1's marker") \
-            == [(key1, b"bot1 marker")]
-        assert got.empty(), got.get()
+        # ... but not from robot 1's.
+        forged_never_arrives(got, forged, own1, key1)
 
 
 @pytest.mark.system
@@ -227,11 +232,7 @@ def test_a_robots_range_detect_cannot_put_another_robots_obstacles(
         own1, own2, forged = publisher(rd1, key1), publisher(rd2, key2), publisher(rd2, key1)
         own1.put(b"bot1 own")
         assert get_from(got, timeout_s=10, what="bot1's own map") == (key1, b"bot1 own")
-        forged.put(b"forged by bot2")
-        own2.put(b"bot2 marker")
-        assert until(got, (key2, b"bot2 marker"), what="bot2's marker") \
-            == [(key2, b"bot2 marker")]
-        assert got.empty(), got.get()
+        forged_never_arrives(got, forged, own2, key2)
 
 
 @pytest.mark.system
