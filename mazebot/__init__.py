@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from mazebot.common.maze import Maze
     from mazebot.common.sensing import SENSING_MODES, Sensing
     from mazebot.services.launch.config import StackConfig
-    from mazebot.services.launch.fleetrun import FleetRunResult, RobotRun
+    from mazebot.services.launch.fleetresult import FleetRunResult, RobotRun
     from mazebot.services.launch.result import RunFailed, RunResult, read_summary
     from mazebot.services.launch.supervise import LaunchError
     from mazebot.services.planner.base import Planner
@@ -62,7 +62,7 @@ _WHERE = {
     **dict.fromkeys(("ExploreResult", "PlannerFailed"), "mazebot.services.planner.explore"),
     "SweepResult": "mazebot.sweeps.engine",
     "FleetResult": "mazebot.services.planner.fleet",
-    **dict.fromkeys(("FleetRunResult", "RobotRun"), "mazebot.services.launch.fleetrun"),
+    **dict.fromkeys(("FleetRunResult", "RobotRun"), "mazebot.services.launch.fleetresult"),
     "Row": "mazebot.sweeps.runner",
 }
 

@@ -24,7 +24,7 @@ from mazebot.services.planner.competition import OBJECTIVES, TASKS, Objective, S
 if TYPE_CHECKING:
     from mazebot.common.topics import Topic
     from mazebot.services.launch.config import StackConfig
-    from mazebot.services.launch.fleetrun import FleetRunResult
+    from mazebot.services.launch.fleetresult import FleetRunResult
     from mazebot.services.launch.result import RunResult
     from mazebot.services.planner.base import Planner
     from mazebot.services.planner.explore import ExploreResult
