@@ -479,9 +479,10 @@ class ClockCore(ServiceCore):
         raise NotImplementedError
 
     def caught_up(self) -> Sequence[msgspec.Struct] | None:
-        """Lockstep, while no command came: the messages of a tick the clock's time moved on
-        to without its command (a fleet's world steps without a robot whose planner died),
-        else None (a single robot's time moves only with its command)."""
+        """Lockstep, when :meth:`ClockNode.wake` woke the loop: the messages of a tick the
+        clock's time moved on to without its command (a fleet's world steps without a robot
+        whose planner died), else None (a single robot's time moves only with its
+        command)."""
         return None
 
 
@@ -590,11 +591,6 @@ class ClockNode(_Runtime):
         command: Any | None = None  # the current tick's, once it came
         waiting_ack = 0.0
         while not self._done(stop):
-            moved_on = self.clock.caught_up()
-            if moved_on:
-                self._emit(moved_on)
-                command = None
-                last_sent = time.monotonic()
             try:
                 topic, msg = self.bus.inbox.get(timeout=min(0.05, self.resend_s))
             except queue.Empty:
@@ -610,7 +606,12 @@ class ClockNode(_Runtime):
                     self.clock_counters.resends += 1
                     last_sent = time.monotonic()
                 continue
-            if topic is WAKE:  # woken (wake()): the clock may have moved on
+            if topic is WAKE:  # woken (wake()): the clock may have moved on without it
+                moved_on = self.clock.caught_up()
+                if moved_on:
+                    self._emit(moved_on)
+                    command = None
+                    last_sent = time.monotonic()
                 continue
             if self.ack is not None and topic is self.ack:
                 self.acked_ns = max(self.acked_ns, msg.stamp_ns)
