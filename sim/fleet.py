@@ -113,6 +113,8 @@ class FleetSimulation(TwoClients):
         self.counters: list[Counters] = [b.counters for b in self._bots]
         self._pairs = list(combinations(range(self.n), 2))
         self._pair_contact = [False] * len(self._pairs)
+        #: The last tick's events of each robot (its wall contacts, its robot contacts).
+        self.events_of: list[list[Event]] = [[] for _ in range(self.n)]
 
     # ----- time ---------------------------------------------------------------------------
     @property
@@ -133,27 +135,34 @@ class FleetSimulation(TwoClients):
     def step_tick(self) -> list[Event]:
         """Advance one tick (``substeps`` steps of the one world, each robot's watchdog
         first); returns the events of the contact onsets, wall contacts before robot pairs
-        within a physics step, both in robot order."""
+        within a physics step, both in robot order (and each robot's in
+        :attr:`events_of`)."""
         cfg = self.cfg
         for bot in self._bots:
             bot.watchdog(self.tick)
         events: list[Event] = []
+        self.events_of = [[] for _ in range(self.n)]
         dt = 1.0 / cfg.physics_hz
         wheel = cfg.odom == "wheel"
         walls_id = self.world.walls_id
         for _ in range(cfg.substeps):
             pb.stepSimulation(physicsClientId=self.client)
-            for bot in self._bots:
+            for k, bot in enumerate(self._bots):
                 if bot.after_step(walls_id, dt, wheel=wheel):
                     # The stamp is the tick being simulated (the contact happens during it).
-                    events.append(bot.collision_event(self.maze, self.stamp_ns))
+                    ev = bot.collision_event(self.maze, self.stamp_ns)
+                    events.append(ev)
+                    self.events_of[k].append(ev)
             for p, (a, b) in enumerate(self._pairs):
                 points = pb.getContactPoints(self._bots[a].robot.body_id,
                                              self._bots[b].robot.body_id,
                                              physicsClientId=self.client)
                 touching = bool(points)
                 if touching and not self._pair_contact[p]:
-                    events.append(self._contact_event(a, b, points[0]))
+                    ev = self._contact_event(a, b, points[0])
+                    events.append(ev)
+                    self.events_of[a].append(ev)
+                    self.events_of[b].append(ev)
                 self._pair_contact[p] = touching
         self.tick += 1
         for bot in self._bots:

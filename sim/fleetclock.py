@@ -42,7 +42,6 @@ class SharedWorld:
         self.absent_s = absent_s
         self._cond = threading.Condition()
         self._commands: dict[int, VelocityCommand | None] = {}
-        self._events: list[Event] = []
         self.absent: set[int] = set()
         self.stopped = False
         self._ready: set[int] = set()
@@ -79,17 +78,14 @@ class SharedWorld:
                 log.warning("no command from %s for tick %d within %.1f s: stepping "
                             "without it", ", ".join(self.sim.names[j] for j in sorted(gone)),
                             tick, self.absent_s)
-            # Its own wall contacts ("botk touched a wall ...") and its contacts with
-            # another robot ("botj and botk touched ...").
-            name = self.sim.names[k]
-            return [e for e in self._events if name in e.message.split(" ")[:3]]
+            return list(self.sim.events_of[k])
 
     def _step(self) -> None:
         for j, cmd in sorted(self._commands.items()):
             if cmd is not None:
                 self.sim.apply_command(j, cmd.linear_mps, cmd.angular_radps)
         self._commands = {}
-        self._events = self.sim.step_tick()
+        self.sim.step_tick()
         self._cond.notify_all()
         for j in self.absent:
             waker = self.wakers.get(j)

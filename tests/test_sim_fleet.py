@@ -69,6 +69,8 @@ def test_robots_driven_head_on_touch_once() -> None:
             new = drive(f, [(0.1, 0.0), (-0.1, 0.0)], 1)
             if new and not events:
                 at_onset = [f.true_pose(k).x_m for k in range(2)]
+                # A contact is the event of both robots.
+                assert f.events_of == [new, new]
             events += new
         gap = f.true_pose(1).x_m - f.true_pose(0).x_m
     assert [e.kind for e in events] == ["robot_contact"], [e.message for e in events]
@@ -86,7 +88,11 @@ def test_a_robot_driven_into_a_wall_is_a_collision_of_that_robot_only() -> None:
     with FleetSimulation(corridor(4), SimConfig(), [(0, 0), (2, 0)],
                          names=["red", "blue"]) as f:
         # red backwards into the west wall, 0.37 m behind it; blue stands.
-        events = drive(f, [(-0.2, 0.0), (0.0, 0.0)], 40)
+        events: list[Event] = []
+        for _ in range(40):
+            new = drive(f, [(-0.2, 0.0), (0.0, 0.0)], 1)
+            assert f.events_of == [new, []], "a wall contact is its robot's event only"
+            events += new
         assert f.in_contact(0) and not f.in_contact(1)
     assert 1 <= len(events) <= 2 and {e.kind for e in events} == {"collision"}
     assert all(e.message.startswith("red touched a wall at ") and "blue" not in e.message
