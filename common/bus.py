@@ -280,16 +280,17 @@ class BaseBus:
         raise NotImplementedError
 
     # ----- built on the primitives ---------------------------------------------------------
-    def subscribe(self, topic: T.Topic, callback: Callable[[T.Topic, Any], None] | None = None
-                  ) -> None:
-        """Subscribe to a topic; decoded messages go to ``callback`` (called in the bus's
+    def subscribe(self, topic: T.Topic, callback: Callable[[T.Topic, Any], None] | None = None,
+                  *, namespace: str | None = None) -> None:
+        """Subscribe to a topic (of ``namespace``, default this session's: a fleet's robot
+        hears the others'); decoded messages go to ``callback`` (called in the bus's
         thread: it must not block; it may publish) or, by default, to :attr:`inbox`.
 
         Each subscriber has its own delivery thread: messages of *different* topics
         subscribed this way may reach the inbox out of publication order. Use
         :meth:`subscribe_many` when that order matters."""
         deliver = callback or self._to_inbox
-        self.subscribe_raw(topic.key(self.ns),
+        self.subscribe_raw(topic.key(self.ns if namespace is None else namespace),
                            lambda key, data, _ts: self._deliver(topic, key, data, deliver))
 
     def subscribe_many(self, wanted: Iterable[T.Topic], *, ordered: bool = True,

@@ -141,3 +141,31 @@ def test_a_sweep_takes_fleet_sizes(tmp_path: object) -> None:
     assert "gen-8x8-s1-b0.3/dstar-x2/lidar/map/orth/grid/0" in keys, keys
     assert all(r.rounds and r.robot_contacts == 0 and r.reached for r in result.rows)
     assert {g["robots"] for g in result.groups} == {1, 2}
+
+
+def test_a_replica_drops_a_malformed_input_at_the_bus_edge_and_goes_on() -> None:
+    """A fleet planner hears every robot: a payload on another robot's key that does not
+    decode is counted and dropped by the bus, as any service's input; the tick is answered
+    once the well-formed inputs are in."""
+    from mazebot.common import topics as T
+    from mazebot.common.membus import MemoryBus, MemoryRouter
+    from mazebot.common.messages import Odometry, encode
+    from mazebot.services.planner.fleetdrive import FleetDrive
+    from mazebot.services.planner.fleetnode import FleetPlanner
+
+    maze = parse_ascii(CORRIDOR)
+    starts = [(0, 0), (4, 0)]
+    router = MemoryRouter()
+    bus = MemoryBus(router, "planner", namespace="bot1")
+    plans: list[bytes] = []
+    bus.subscribe_raw(T.PLANNER.key("bot1"), lambda _k, data, _ts: plans.append(data))
+    replica = FleetPlanner(bus, FleetDrive(maze, _dstars(2), starts, task="map"), 0)
+    replica.start()
+    router.put(T.ODOM.key("bot2"), b'{"stamp_ns": "not a stamp"}')
+    assert bus.rejected["odom"] == 1 and not plans
+    for k, (ns, cell) in enumerate(zip(("bot1", "bot2"), starts, strict=True)):
+        x, y = maze.cell_center(cell)
+        router.put(T.ODOM.key(ns), encode(Odometry(stamp_ns=0, x_m=x, y_m=y, yaw_rad=0.0)))
+        router.put(T.OBSTACLES.key(ns), encode(maze.unknown_copy().to_wallmap(
+            stamp_ns=0, version=k)))
+    assert len(plans) == 1, "tick 0 answered once both robots' inputs came"

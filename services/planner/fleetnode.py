@@ -26,16 +26,16 @@ import argparse
 import logging
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import msgspec
 
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, StopFlag
 from mazebot.common.errors import ConfigError
-from mazebot.common.messages import Event, Odometry, Plan, WallMap, decode
+from mazebot.common.messages import Event, Odometry, Plan, WallMap
 from mazebot.common.service import add_bus_args, bus_config, run_cli
 
 from .fleet import FLEET_TASKS, FleetResult
@@ -64,38 +64,24 @@ class FleetPlanner:
         self._first_seen: dict[int, float] = {}
         self._plans: dict[int, Plan] = {}
         self.absent: set[int] = set()
-        self.rejected: Counter[str] = Counter()
         self.over = threading.Event()
         self._pub = bus.publisher(T.PLANNER)
         self._events = bus.publisher(T.EVENTS)
         self._last_answered = -1
 
     def start(self) -> None:
+        # Decoded and checked at the bus's edge, as every service's inputs: a malformed
+        # message is logged, counted (bus.rejected) and dropped there.
         for j, ns in enumerate(self.names):
             for slot, topic in ((0, T.ODOM), (1, T.OBSTACLES)):
-                self.bus.subscribe_raw(topic.key(ns), self._receiver(j, slot, topic))
+                self.bus.subscribe(topic, self._receiver(j, slot), namespace=ns)
         self.bus.declare_alive()
 
-    def _receiver(self, j: int, slot: int, topic: T.Topic
-                  ) -> Callable[[str, bytes, int | None], None]:
-        def on_sample(key: str, data: bytes, _ts: int | None) -> None:
-            if len(data) > topic.max_bytes:
-                self._reject(key, f"{len(data)} bytes, over {topic.max_bytes}")
-                return
-            try:
-                msg = decode(data, topic.type)
-            except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as e:
-                self._reject(key, str(e))
-                return
+    def _receiver(self, j: int, slot: int) -> Callable[[T.Topic, Any], None]:
+        def on_message(_topic: T.Topic, msg: Any) -> None:
             self._on_input(j, slot, msg)
 
-        return on_sample
-
-    def _reject(self, key: str, why: str) -> None:
-        self.rejected[key] += 1
-        if self.rejected[key] == 1:
-            log.warning("%s: dropped a malformed message on %s (%s); further ones are "
-                        "counted", self.names[self.me], key, why)
+        return on_message
 
     def _on_input(self, j: int, slot: int, msg: Odometry | WallMap) -> None:
         stamp = msg.stamp_ns
@@ -180,7 +166,7 @@ class FleetPlanner:
 
     def summary(self) -> str:
         return (f"{self.names[self.me]} planner: {len(self._plans)} plans kept, "
-                f"{sum(self.rejected.values())} malformed")
+                f"{sum(self.bus.rejected.values())} malformed")
 
 
 class ReplicaResult(msgspec.Struct, frozen=True, kw_only=True):
