@@ -107,18 +107,29 @@ class FleetResult(msgspec.Struct, frozen=True, kw_only=True):
     phases: dict[str, int] = msgspec.field(default_factory=dict)
 
 
-def merge_walls(shared: Maze, seen: Maze) -> tuple[int, int]:
+def merge_walls(shared: Maze, seen: Maze, *,
+                clashes: set[tuple[str, int, int]] | None = None) -> tuple[int, int]:
     """Merge one robot's observations into the shared map: an edge ``seen`` knows and
     ``shared`` does not is copied; one both know differently is a **conflict**, counted and
-    left as ``shared`` has it. Returns (edges changed, conflicts)."""
+    left as ``shared`` has it (and, given ``clashes``, added to it as ("h" or "v", row,
+    column)). Returns (edges changed, conflicts)."""
     changed = conflicts = 0
-    for mine, theirs in ((shared.h, seen.h), (shared.v, seen.v)):
+    for name, mine, theirs in (("h", shared.h, seen.h), ("v", shared.v, seen.v)):
         known = theirs != UNKNOWN
         new = known & (mine == UNKNOWN)
-        conflicts += int(np.count_nonzero(known & (mine != UNKNOWN) & (mine != theirs)))
+        clash = known & (mine != UNKNOWN) & (mine != theirs)
+        conflicts += int(np.count_nonzero(clash))
+        if clashes is not None:
+            clashes.update((name, int(j), int(i)) for j, i in zip(*np.nonzero(clash),
+                                                                   strict=True))
         changed += int(np.count_nonzero(new))
         mine[new] = theirs[new]
     return changed, conflicts
+
+
+def round_limit(maze: Maze) -> int:
+    """The rounds a fleet may take on ``maze`` before it ends as "round_limit"."""
+    return 8 * maze.width * maze.height + 16
 
 
 def start_cells(true: Maze, n: int) -> list[Cell]:
@@ -299,9 +310,10 @@ class FleetRounds:
         self._still = 0
         self._visits: dict[tuple[tuple[Cell, ...], str, int], int] = {}
 
-    def merge(self, seen: Maze) -> None:
-        """One robot's observations into the shared map (conflicts counted)."""
-        _, clash = merge_walls(self.known, seen)
+    def merge(self, seen: Maze, *, clashes: set[tuple[str, int, int]] | None = None) -> None:
+        """One robot's observations into the shared map (conflicts counted; ``clashes``
+        as :func:`merge_walls`'s)."""
+        _, clash = merge_walls(self.known, seen, clashes=clashes)
         self.conflicts += clash
 
     def lose(self, k: int) -> None:
@@ -440,7 +452,7 @@ def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing =
     reachable_edges = _edges_of(true, _open_known_cells(true, true.start))
     fleet = FleetRounds(true.unknown_copy(), planners, cells, task=task,
                         reachable_edges=reachable_edges, stall=stall)
-    limit = max_rounds if max_rounds is not None else 8 * true.width * true.height + 16
+    limit = max_rounds if max_rounds is not None else round_limit(true)
     status = "round_limit"
     while fleet.rounds <= limit:
         for r in fleet.robots:

@@ -28,12 +28,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from mazebot.common import grid as G
 from mazebot.common.maze import Maze
 from mazebot.common.messages import (
-    UNKNOWN,
     WALL,
     Cell,
     Odometry,
@@ -43,7 +40,7 @@ from mazebot.common.messages import (
 )
 
 from .base import Planner
-from .fleet import FleetResult, FleetRounds, FleetTask
+from .fleet import FleetResult, FleetRounds, FleetTask, round_limit
 
 #: A trail point every this many 0.1 s ticks, at most TRAIL_MAX points per robot.
 TICK_NS = 100_000_000
@@ -63,8 +60,9 @@ class _Drive:
     arrived: Cell | None = None
     #: Simulated time it was sent (for the lost rule), ns.
     sent_ns: int = 0
-    last_ns: int = -1
-    seen: WallMap | None = None
+    #: Its range detection's map (the last version received), as a maze.
+    seen: Maze | None = None
+    seen_version: int = -1
     lost: bool = False
     distance_m: float = 0.0
     last_xy: tuple[float, float] | None = None
@@ -88,8 +86,7 @@ class FleetDrive:
         self.robots = [_Drive(self.names[k], c) for k, c in enumerate(starts)]
         self.arrive_tol_m = arrive_tol_m
         self.lost_after_ns = round(lost_after_s * 1e9)
-        self.max_rounds = (max_rounds if max_rounds is not None
-                           else 8 * maze.width * maze.height + 16)
+        self.max_rounds = max_rounds if max_rounds is not None else round_limit(maze)
         #: "" while running, then the fleet's status ("done", "no_path", "deadlock",
         #: "round_limit").
         self.status = ""
@@ -105,9 +102,11 @@ class FleetDrive:
         """Robot ``k``'s plan for its odometry's tick (``seen``: its range detection's map
         of that tick, if any)."""
         r = self.robots[k]
-        r.last_ns = odom.stamp_ns
-        if seen is not None:
-            r.seen = seen
+        if seen is not None and (r.seen is None or seen.version != r.seen_version):
+            # Parsed once per version: the arrival and merge rules read it every tick.
+            r.seen = r.seen or self.maze_shape.copy()
+            r.seen.update_from_wallmap(seen)
+            r.seen_version = seen.version
         if r.last_xy is not None:
             r.distance_m += math.hypot(odom.x_m - r.last_xy[0], odom.y_m - r.last_xy[1])
         r.last_xy = (odom.x_m, odom.y_m)
@@ -137,9 +136,7 @@ class FleetDrive:
         elif r.going is not None and r.seen is not None and \
                 self.maze_shape.cell_at(odom.x_m, odom.y_m) == r.cell:
             # Still in its cell: a wall its own map now has on the way takes the move back.
-            mine = self.maze_shape.copy()
-            mine.update_from_wallmap(r.seen)
-            if mine.wall(r.cell, G.direction_of(r.cell, r.going)) == WALL:
+            if r.seen.wall(r.cell, G.direction_of(r.cell, r.going)) == WALL:
                 self.rounds.take_back(k, r.cell)
                 r.going = None
                 self.retreats += 1
@@ -162,17 +159,9 @@ class FleetDrive:
         return not waiting
 
     def _merge(self) -> None:
-        shared = self.rounds.known
         for r in self.robots:
-            if r.seen is None or r.lost:
-                continue
-            mine = self.maze_shape.copy()
-            mine.update_from_wallmap(r.seen)
-            for name, ours, theirs in (("h", shared.h, mine.h), ("v", shared.v, mine.v)):
-                clash = (theirs != UNKNOWN) & (ours != UNKNOWN) & (ours != theirs)
-                for j, i in zip(*np.nonzero(clash), strict=True):
-                    self.conflict_edges.add((name, int(j), int(i)))
-            self.rounds.merge(mine)
+            if r.seen is not None and not r.lost:
+                self.rounds.merge(r.seen, clashes=self.conflict_edges)
 
     def _decide(self, now_ns: int) -> None:
         self._merge()
