@@ -28,6 +28,7 @@ from typing import Protocol
 
 import numpy as np
 
+from .errors import ConfigError
 from .messages import OPEN, UNKNOWN, WALL, Cell
 
 #: An edge of the wall map: ("h", j, i) south edge of cell (i, j), ("v", j, i) west edge.
@@ -45,6 +46,19 @@ SQRT2 = math.sqrt(2.0)
 
 #: Allowed moves from a cell with their costs, in expansion order.
 Moves = Callable[[Cell], Iterable[tuple[Cell, float]]]
+
+
+def parse_cells(text: str, *, what: str = "--starts") -> list[Cell]:
+    """Cells written ``"x,y;x,y"`` (spaces allowed); a part that is not two integers is a
+    ConfigError naming ``what`` and the part."""
+    cells: list[Cell] = []
+    for part in (p.strip() for p in text.split(";") if p.strip()):
+        try:
+            x, y = (int(v) for v in part.split(","))
+        except ValueError:
+            raise ConfigError(f"{what}: {part!r} is not a cell x,y") from None
+        cells.append((x, y))
+    return cells
 
 
 def step(cell: Cell, direction: str) -> Cell:

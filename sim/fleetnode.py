@@ -19,7 +19,7 @@ import msgspec
 from mazebot.common.atomic import write_whole
 from mazebot.common.bus import Bus, StopFlag
 from mazebot.common.config import override
-from mazebot.common.messages import Cell
+from mazebot.common.grid import parse_cells
 from mazebot.common.node import ClockNode
 from mazebot.common.service import add_bus_args, bus_config, run_cli, service_config
 
@@ -36,14 +36,6 @@ class SimCounters(msgspec.Struct, frozen=True, kw_only=True):
     stamp_ns: int
     collisions: list[int]
     robot_contacts: list[int]
-
-
-def parse_cells(text: str) -> list[Cell]:
-    out: list[Cell] = []
-    for part in (p for p in text.split(";") if p.strip()):
-        x, y = (int(v) for v in part.split(","))
-        out.append((x, y))
-    return out
 
 
 def parser() -> argparse.ArgumentParser:
@@ -73,7 +65,7 @@ def _main(args: argparse.Namespace) -> int:
     maze = load_maze(args.maze, check_reachable=False)
     check_maze_size(maze.width, maze.height, source=f"--maze {maze.source}")
     names = [n for n in args.robots.split(",") if n]
-    starts = parse_cells(args.starts)
+    starts = parse_cells(args.starts)  # checked against the maze by FleetSimulation
     base = bus_config(args)
     stop = StopFlag().install()
     buses = [Bus(msgspec.structs.replace(base, namespace=ns), "sim") for ns in names]

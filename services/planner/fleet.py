@@ -157,11 +157,7 @@ def add_fleet_args(p: argparse.ArgumentParser, *, robots_help: str,
 def parse_starts(text: str, *, maze: Maze) -> list[Cell]:
     """``--starts "0,0;0,1"``: one cell per robot, inside the maze, each once."""
     cells: list[Cell] = []
-    for part in (p.strip() for p in text.split(";") if p.strip()):
-        try:
-            x, y = (int(v) for v in part.split(","))
-        except ValueError:
-            raise ConfigError(f"--starts: {part!r} is not a cell x,y") from None
+    for x, y in G.parse_cells(text, what="--starts"):
         if not maze.in_bounds((x, y)):
             raise ConfigError(f"--starts: ({x},{y}) is outside the {maze.width}x"
                               f"{maze.height} maze")
