@@ -22,7 +22,7 @@ from mazebot.common import security as S
 from mazebot.common import topics as T
 from mazebot.common.bus import Bus, BusConfig
 from mazebot.common.errors import ConfigError
-from mazebot.services.launch.fleetrun import ROBOT_SERVICES
+from mazebot.services.launch.fleetresult import ROBOT_SERVICES
 from tests.helpers import free_port, get_from, mazebot_cmd, start_process
 
 ROBOTS = ("bot1", "bot2")

@@ -15,6 +15,7 @@ import math
 import re
 import shlex
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
@@ -336,15 +337,10 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
     }
 
     def command(svc: P.Service) -> list[str]:
-        argv = [sys.executable, *svc.argv]
-        if svc.bus:
-            if svc.config:
-                argv += ["--config", str(deploy_path(svc.config, config_dir=conf_dir))]
-            argv += ["--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
-                     "--connect", thinned_via if svc.thinned else connect,
-                     "--namespace", cfg.namespace,
-                     "--credentials", str(credentials_file(secrets, svc.bus_identity))]
-        return argv + fill(svc.args, values, service=svc.name)
+        return service_argv(svc, values, conf_dir=conf_dir,
+                            connect=thinned_via if svc.thinned else connect,
+                            namespace=cfg.namespace,
+                            credentials=credentials_file(secrets, svc.bus_identity))
 
     programs = [Program(svc.name, command(svc), svc.priority, svc.name in cfg.services,
                         # never restarted: a new simulator starts again at tick 0
@@ -359,12 +355,40 @@ def stack_plan(cfg: StackConfig, run_dir: Path, *,
         programs.append(Program(MONITOR, [sys.executable, "-m", P.CLI_MODULE, MONITOR,
                                           "--run-dir", str(run_dir)], 60, True,
                                 startretries=0))
-    crashguard = [sys.executable, "-m", "mazebot.services.launch.crashguard",
-                  "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
-                  # --exclude takes one program a time (repeated).
-                  *(arg for name in (*P.never_restarted(table), *([MONITOR] if monitor else []))
-                    for arg in ("--exclude", name))]
+    crashguard = crashguard_argv(cfg, [*P.never_restarted(table),
+                                       *([MONITOR] if monitor else [])])
     return StackPlan(cfg, run_dir, router, programs, crashguard, table=tuple(table))
+
+
+def bus_argv(*, conf_dir: Path | None, connect: str, namespace: str,
+             credentials: Path) -> list[str]:
+    """The flags a program joins the bus with: the bus config, the router it dials, its
+    namespace and its credentials file."""
+    return ["--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
+            "--connect", connect, "--namespace", namespace, "--credentials", str(credentials)]
+
+
+def service_argv(svc: P.Service, values: dict[str, str | list[str]], *,
+                 conf_dir: Path | None, connect: str, namespace: str,
+                 credentials: Path) -> list[str]:
+    """A service's command line: its module, its config file and the bus flags (when it has
+    a bus session), then its own arguments filled from ``values``."""
+    argv = [sys.executable, *svc.argv]
+    if svc.bus:
+        if svc.config:
+            argv += ["--config", str(deploy_path(svc.config, config_dir=conf_dir))]
+        argv += bus_argv(conf_dir=conf_dir, connect=connect, namespace=namespace,
+                         credentials=credentials)
+    return argv + fill(svc.args, values, service=svc.name)
+
+
+def crashguard_argv(cfg: StackConfig, never: Sequence[str]) -> list[str]:
+    """The crash guard's command line: restarts after the stack's delay, up to its limit,
+    none of the programs ``never``."""
+    return [sys.executable, "-m", "mazebot.services.launch.crashguard",
+            "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
+            # --exclude takes one program a time (repeated).
+            *(arg for name in never for arg in ("--exclude", name))]
 
 
 def planner_flags(cfg: StackConfig) -> list[str]:

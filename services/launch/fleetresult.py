@@ -20,6 +20,11 @@ from mazebot.services.planner.fleet import FleetResult
 
 log = logging.getLogger("mazebot.fleet")
 
+#: The services each robot runs from their rows of the pipeline table, as a single robot
+#: does (its planner is a replica of the fleet's decisions, the simulator the fleet's one
+#: world).
+ROBOT_SERVICES = ("range_detect", "controller")
+
 #: The Foxglove layout of a recorded fleet run, beside its ``run.mcap``.
 LAYOUT_NAME = "foxglove-layout.json"
 

@@ -42,15 +42,12 @@ from mazebot.services.planner.fleetnode import FleetPlanner
 from mazebot.services.planner.registry import make_planner
 
 from .config import StackConfig
-from .fleetresult import FleetRunResult, RobotRun, write_result
+from .fleetresult import ROBOT_SERVICES, FleetRunResult, RobotRun, write_result
 from .inproc import ThreadLauncher, _Context, _Worker, run_until
 from .result import BusName, Record
 
 log = logging.getLogger("mazebot.fleet")
 
-#: The services each robot runs of its own (the planner is the fleet's coordinator, the
-#: simulator the fleet's one world).
-ROBOT_SERVICES = ("range_detect", "controller")
 
 PLANNER_SPEC = NodeSpec(name="planner", trigger=T.ODOM, joined=(T.OBSTACLES,),
                         outputs=(T.PLANNER, T.EVENTS))

@@ -40,15 +40,17 @@ from mazebot.common.maze import Maze
 from mazebot.common.messages import Cell, Event, Odometry
 
 from .config import (
-    BUS_CONFIG,
     Program,
     StackConfig,
     StackPlan,
+    bus_argv,
+    crashguard_argv,
     credentials_file,
     secrets_folder,
+    service_argv,
     stack_plan,
 )
-from .fleetresult import FleetRunResult, from_programs
+from .fleetresult import ROBOT_SERVICES, FleetRunResult, from_programs
 from .supervise import LaunchError, Supervisor
 
 log = logging.getLogger("mazebot.fleet")
@@ -73,9 +75,13 @@ def fleet_plan(cfg: StackConfig, run_dir: Path, *, maze_file: Path, names: Seque
     py = sys.executable
 
     def bus_args(ns: str, identity: str) -> list[str]:
-        return ["--bus-config", str(deploy_path(BUS_CONFIG, config_dir=conf_dir)),
-                "--connect", connect, "--namespace", ns,
-                "--credentials", str(credentials_file(secrets, identity))]
+        return bus_argv(conf_dir=conf_dir, connect=connect, namespace=ns,
+                        credentials=credentials_file(secrets, identity))
+
+    # Each robot's range detection and controller: the single robot's programs, from their
+    # rows of the table, under the robot's namespace and identity.
+    values: dict[str, str | list[str]] = {"maze": str(maze_file), "sensing": sensing,
+                                          "mode": "lockstep"}
 
     awaited = ["range_detect", "planner", "controller", *(["recorder"] if record else [])]
     programs = [router, Program("sim", [
@@ -93,24 +99,17 @@ def fleet_plan(cfg: StackConfig, run_dir: Path, *, maze_file: Path, names: Seque
             "--meta", f"starts={cells}", "--meta", "mode=lockstep"], 20, True,
             startretries=0, stopwaitsecs=20))
     for ns in names:
-        for name in ("range_detect", "controller"):
-            svc = P.find(name)
-            args = {"range_detect": ["--maze", str(maze_file), "--sensing", sensing,
-                                     "--mode", "lockstep"],
-                    "controller": ["--mode", "lockstep"]}[name]
-            programs.append(Program(f"{ns}-{name}", [
-                py, *svc.argv, "--config", str(deploy_path(svc.config, config_dir=conf_dir)),
-                *bus_args(ns, f"{ns}-{name}"), *args], 30, True))
+        for name in ROBOT_SERVICES:
+            programs.append(Program(f"{ns}-{name}", service_argv(
+                P.find(name), values, conf_dir=conf_dir, connect=connect, namespace=ns,
+                credentials=credentials_file(secrets, f"{ns}-{name}")), 30, True))
         programs.append(Program(f"{ns}-planner", [
             py, "-m", P.CLI_MODULE, "fleet", "planner", *bus_args(ns, f"{ns}-planner"),
             "--robot", ns, "--robots", robots, "--starts", cells, "--maze", str(maze_file),
             "--planner", planner, "--sensing", sensing, "--task", task,
             "--lost-after-s", f"{lost_after_s:g}",
             "--out", str(run_dir / f"fleet-{ns}.json")], 30, True, startretries=0))
-    never = [*NEVER_RESTARTED, *(f"{ns}-planner" for ns in names)]
-    crashguard = [py, "-m", "mazebot.services.launch.crashguard",
-                  "--delay", f"{cfg.restart_delay_s:g}", "--limit", str(cfg.restart_limit),
-                  *(arg for name in never for arg in ("--exclude", name))]
+    crashguard = crashguard_argv(cfg, [*NEVER_RESTARTED, *(f"{ns}-planner" for ns in names)])
     return StackPlan(cfg, run_dir, base.router, programs, crashguard)
 
 
