@@ -20,7 +20,6 @@ from pathlib import Path
 
 import msgspec
 
-from mazebot.common import grid as G
 from mazebot.common import pipeline as P
 from mazebot.common import topics as T
 from mazebot.common.bus import StopFlag
@@ -33,9 +32,8 @@ from mazebot.common.node import ClockNode, NodeSpec
 from mazebot.services.planner.fleet import (
     FLEET_TASKS,
     FleetTask,
-    _edges_of,
-    _open_known_cells,
     fleet_starts,
+    maze_figures,
 )
 from mazebot.services.planner.fleetdrive import FleetDrive
 from mazebot.services.planner.fleetnode import FleetPlanner
@@ -164,10 +162,9 @@ def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str =
         # stepped on while the threads stopped).
         sim_s = (drive.ended_ns if drive.ended_ns is not None else sim.stamp_ns) / 1e9
         counters = list(sim.counters)
-    reachable = _edges_of(maze, _open_known_cells(maze, maze.start))
-    optimal = G.shortest_path(maze, maze.start, tuple(maze.goals), unknown_open=False)
-    fleet = drive.result(sensing=sensing, optimal_moves=len(optimal) - 1 if optimal else None,
-                         reachable_edges=reachable)
+    optimal_moves, reachable_edges = maze_figures(maze)
+    fleet = drive.result(sensing=sensing, optimal_moves=optimal_moves,
+                         reachable_edges=reachable_edges)
     per = [RobotRun(name=r.name, start=r.start, moves=r.moves,
                     distance_m=round(drive.robots[k].distance_m, 3),
                     collisions=counters[k].collisions,

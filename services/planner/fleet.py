@@ -445,7 +445,7 @@ def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing =
     if task not in FLEET_TASKS:
         raise ConfigError(f"--task: {task!r} is not one of {', '.join(FLEET_TASKS)}")
     cells = fleet_starts(true, len(planners), starts)
-    reachable_edges = _edges_of(true, _open_known_cells(true, true.start))
+    optimal_moves, reachable_edges = maze_figures(true)
     fleet = FleetRounds(true.unknown_copy(), planners, cells, task=task,
                         reachable_edges=reachable_edges, stall=stall)
     limit = max_rounds if max_rounds is not None else round_limit(true)
@@ -461,10 +461,16 @@ def explore_fleet(true: Maze, planners: Sequence[Planner], *, sensing: Sensing =
             status = over
             break
     fleet.rounds = min(fleet.rounds, limit)
-    optimal = G.shortest_path(true, true.start, tuple(true.goals), unknown_open=False)
     return fleet.result(status, planner=planners[0].name, sensing=sensing,
-                        optimal_moves=len(optimal) - 1 if optimal else None,
-                        reachable_edges=reachable_edges)
+                        optimal_moves=optimal_moves, reachable_edges=reachable_edges)
+
+
+def maze_figures(true: Maze) -> tuple[int | None, int]:
+    """What a fleet's result says of the true maze: its optimal moves (None: no path) and
+    the edges reachable from its start."""
+    optimal = G.shortest_path(true, true.start, tuple(true.goals), unknown_open=False)
+    return (len(optimal) - 1 if optimal else None,
+            _edges_of(true, _open_known_cells(true, true.start)))
 
 
 def _edges_of(maze: Maze, cells: set[Cell]) -> int:
@@ -657,4 +663,5 @@ def _contacts(robots: list[_Robot]) -> int:
 
 
 __all__ = ["FleetResult", "FleetRounds", "RobotResult", "explore_fleet", "fleet_starts",
+           "maze_figures",
            "merge_walls", "start_cells", "allocate", "FLEET_TASKS"]

@@ -216,12 +216,11 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from mazebot.common import grid as G
     from mazebot.common.atomic import write_whole
     from mazebot.common.bus import Bus
     from mazebot.common.mazeio import load_maze
 
-    from .fleet import _edges_of, _open_known_cells, parse_starts
+    from .fleet import maze_figures, parse_starts
     from .registry import make_planner
 
     names = [n for n in args.robots.split(",") if n]
@@ -241,12 +240,10 @@ def _main(args: argparse.Namespace) -> int:
         finally:
             replica.over.set()
             if args.out is not None:
-                optimal = G.shortest_path(maze, maze.start, tuple(maze.goals),
-                                          unknown_open=False)
-                result = replica_result(
-                    replica, sensing=args.sensing,
-                    optimal_moves=len(optimal) - 1 if optimal else None,
-                    reachable_edges=_edges_of(maze, _open_known_cells(maze, maze.start)))
+                optimal_moves, reachable_edges = maze_figures(maze)
+                result = replica_result(replica, sensing=args.sensing,
+                                        optimal_moves=optimal_moves,
+                                        reachable_edges=reachable_edges)
                 write_whole(args.out, msgspec.json.encode(result))
             print(replica.summary(), flush=True)
     return 0
