@@ -102,6 +102,10 @@ class FleetDrive:
         """Robot ``k``'s plan for its odometry's tick (``seen``: its range detection's map
         of that tick, if any)."""
         r = self.robots[k]
+        if self.status:
+            # Over: the ticks still answered while the run stops (as many as the timing of
+            # the stop lets through) change nothing in its result.
+            return self._plan(k, odom)
         if seen is not None and (r.seen is None or seen.version != r.seen_version):
             # Parsed once per version: the arrival and merge rules read it every tick.
             r.seen = r.seen or self.maze_shape.copy()
@@ -112,15 +116,14 @@ class FleetDrive:
         r.last_xy = (odom.x_m, odom.y_m)
         if len(r.trail) < TRAIL_MAX and (odom.stamp_ns // TICK_NS) % TRAIL_EVERY == 0:
             r.trail.append((round(odom.x_m, 3), round(odom.y_m, 3)))
-        if not self.status:
-            self._follow(k, odom)
-            # The first round waits for every robot's first map, each next one for every
-            # robot sent somewhere to get there.
-            if self._all_arrived(odom.stamp_ns) and \
-                    all(d.seen is not None or d.lost for d in self.robots):
-                self._decide(odom.stamp_ns)
-                if self.status:
-                    self.ended_ns = odom.stamp_ns
+        self._follow(k, odom)
+        # The first round waits for every robot's first map, each next one for every robot
+        # sent somewhere to get there.
+        if self._all_arrived(odom.stamp_ns) and \
+                all(d.seen is not None or d.lost for d in self.robots):
+            self._decide(odom.stamp_ns)
+            if self.status:
+                self.ended_ns = odom.stamp_ns
         return self._plan(k, odom)
 
     def _follow(self, k: int, odom: Odometry) -> None:
