@@ -178,7 +178,8 @@ def test_fail_fast_stops_at_the_first_failed_run(tmp_path: Path,
 
 def test_killed_sweep_resumes_with_every_run_exactly_once(tmp_path: Path) -> None:
     out = tmp_path / "sw"
-    cmd = mazebot_cmd("sweep", "--generate", "8x8", "--seeds", "1-60", "--braid", "0.3",
+    # 16x16 runs (tens of ms each), so the kill after 5 rows finds the sweep running.
+    cmd = mazebot_cmd("sweep", "--generate", "16x16", "--seeds", "1-40", "--braid", "0.3",
                       "--planners", "dstar,astar", "--task", "competition", "--jobs", "2",
                       "--out", str(out), "--progress", "quiet")
     proc = subprocess.Popen(cmd, env=python_env(), stdout=subprocess.DEVNULL,
@@ -190,19 +191,23 @@ def test_killed_sweep_resumes_with_every_run_exactly_once(tmp_path: Path) -> Non
     wait_until(lambda: not _processes_naming(str(out)), timeout_s=10,
                what="the killed sweep's worker processes to end with it")
     with results.open("ab") as f:  # a row cut short by the kill
-        f.write(b'{"key":"gen-8x8-s1-b0.3/dst')
+        f.write(b'{"key":"gen-16x16-s1-b0.3/dst')
     before, _ = read_rows(results)
-    assert 5 <= len(before) < 120, len(before)
+    assert 5 <= len(before) < 80, len(before)
     again = subprocess.run([*cmd, "--resume"], env=python_env(), capture_output=True,
                            text=True, timeout=240)
     assert again.returncode == 0, again.stderr
     rows, size = read_rows(results)
     assert size == results.stat().st_size, "no partial line is left"
     keys = [r.key for r in rows]
-    assert len(keys) == len(set(keys)) == 120, (len(keys), len(set(keys)))
+    assert len(keys) == len(set(keys)) == 80, (len(keys), len(set(keys)))
     assert f"({len(before)} resumed)" in again.stdout, again.stdout
-    # Ctrl-C: the rows so far and the tables, exit 130.
-    proc = subprocess.Popen([*cmd[:-4], "--out", str(tmp_path / "int"), "--jobs", "1"],
+    # Ctrl-C: the rows so far and the tables, exit 130. A sweep far longer than the wait for
+    # its first rows (4000 16x16 runs: minutes), so that the signal finds it running.
+    big = mazebot_cmd("sweep", "--generate", "16x16", "--seeds", "1-2000", "--braid", "0.3",
+                      "--planners", "dstar,astar", "--task", "competition",
+                      "--progress", "quiet")
+    proc = subprocess.Popen([*big, "--out", str(tmp_path / "int"), "--jobs", "1"],
                             env=python_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     _await_rows(proc, tmp_path / "int" / RESULTS, 2)
