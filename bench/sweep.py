@@ -1,25 +1,33 @@
 """``mazebot bench sweep``: what the sweep engine delivers on this machine.
 
 1. **Grid**: 16x16 competition runs, LIDAR sensing, generated braided mazes (braid 0.3),
-   D* Lite and A*: runs per second with ``--jobs 1`` (start-up included), with ``--jobs 2``
-   and on a two-worker Dask ``LocalCluster`` (loopback), and whether all three give the same
-   rows (timing fields aside). Floors: at least 25 runs/s per job; ``--jobs 2`` at least
-   1.7x ``--jobs 1``; Dask at least 1.5x.
+   D* Lite and A*, in rounds of ``--jobs 1`` (start-up included), ``--jobs 2`` and a
+   two-worker Dask ``LocalCluster`` (loopback), one right after another; whether all give
+   the same rows (timing fields aside). Floors: at least 25 runs/s per job (the median
+   round); ``--jobs 2`` at least 1.7x ``--jobs 1``, Dask at least 1.5x (the median of the
+   rounds' ratios).
 2. **Physics**: the whole stack on the in-memory bus, ``--record summary``, on generated 8x8
    braided mazes: runs per second with ``--jobs 1`` and ``--jobs 2`` (floor 1.6x), and each
    run's stepping factor (simulated seconds per wall second while stepping) against the
-   simulator's own (``mazebot bench sim`` on the seed maze): floor 0.7x.
+   simulator's own on the same maze (``mazebot bench sim``'s measure), taken just before
+   it: floor 0.7x, the median run.
 
-Ratios are measured in one run of this bench, on the same machine, one after another.
+Ratios are measured in one run of this bench, on the same machine, each within its round:
+this VM's speed drifts by a third from minute to minute, which a ratio of figures measured
+minutes apart would take for the engine's.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import os
 import statistics
 import sys
 import tempfile
+import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +49,6 @@ def machine_scaling(n: int = 4_000_000) -> float:
     """This machine's own speed-up of pure-Python work in 2 processes over 1: the ceiling
     of any ``--jobs 2`` figure here (a VM's two CPUs rarely give 2x)."""
     import multiprocessing
-    import time
 
     t = time.perf_counter()
     _spin(n)
@@ -59,7 +66,19 @@ def _same(a: Any, b: Any) -> bool:
     return [r.comparable() for r in a.rows] == [r.comparable() for r in b.rows]
 
 
-def grid(folder: Path, seeds: int, *, dask: bool) -> tuple[list[str], list[str]]:
+def _median_ratio(pairs: list[tuple[float, float]]) -> float:
+    """The median over rounds of each round's ratio (a round's two figures are measured one
+    right after the other, so the machine's drift between rounds cancels out)."""
+    return statistics.median(b / a for a, b in pairs) if pairs else 0.0
+
+
+def _ratios(pairs: list[tuple[float, float]]) -> str:
+    return ", ".join(f"{b / a:.2f}x" for a, b in pairs)
+
+
+def grid(folder: Path, seeds: int, *, dask: bool, rounds: int) -> tuple[list[str], list[str]]:
+    """``rounds`` rounds of ``--jobs 1``, ``--jobs 2`` and (``dask``) a two-worker Dask
+    cluster, one after another; each ratio is taken within its round."""
     import mazebot
 
     def sweep(name: str, **kw: Any) -> Any:
@@ -67,65 +86,140 @@ def grid(folder: Path, seeds: int, *, dask: bool) -> tuple[list[str], list[str]]
                              planners=["dstar", "astar"], sensing=["lidar"],
                              tasks=["competition"], out=folder / name, **kw)
 
-    one = sweep("jobs1", jobs=1)
-    two = sweep("jobs2", jobs=2)
-    lines = [f"grid: {one.total} runs (16x16 competition, lidar, braid 0.3, dstar and astar)",
-             f"  --jobs 1   {one.runs_per_s:7.1f} runs/s (start-up included)",
-             f"  --jobs 2   {two.runs_per_s:7.1f} runs/s = {two.runs_per_s / one.runs_per_s:.2f}x"
-             f"; same rows: {_same(one, two)}"]
-    fails = []
-    if one.runs_per_s < RUNS_PER_S_FLOOR:
-        fails.append(f"grid --jobs 1: {one.runs_per_s:.1f} runs/s < {RUNS_PER_S_FLOOR}")
-    if two.runs_per_s < GRID_JOBS_FLOOR * one.runs_per_s:
-        fails.append(f"grid --jobs 2: {two.runs_per_s / one.runs_per_s:.2f}x < "
-                     f"{GRID_JOBS_FLOOR}x")
-    if not _same(one, two):
-        fails.append("grid: --jobs 1 and --jobs 2 rows differ")
-    if dask:
-        import distributed
+    fails: list[str] = []
+    ones: list[Any] = []
+    twos: list[tuple[float, float]] = []
+    dasks: list[tuple[float, float]] = []
+    ceilings: list[float] = []
+    same = True
+    with contextlib.ExitStack() as stack:
+        cluster = None
+        if dask:
+            import distributed
 
-        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                      host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                      silence_logs=40) as cluster:
-            d = sweep("dask", dask=cluster)
-        lines.append(f"  dask, 2 workers {d.runs_per_s:7.1f} runs/s = "
-                     f"{d.runs_per_s / one.runs_per_s:.2f}x (cluster start-up not included); "
-                     f"same rows: {_same(one, d)}")
-        if d.runs_per_s < DASK_FLOOR * one.runs_per_s:
-            fails.append(f"grid dask: {d.runs_per_s / one.runs_per_s:.2f}x < {DASK_FLOOR}x")
-        if not _same(one, d):
-            fails.append("grid: --jobs 1 and dask rows differ")
+            from mazebot.sweeps.executors import preload
+
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address="127.0.0.1:0", silence_logs=40))
+            # Part of the cluster's start-up, as on a cluster that outlives one sweep: each
+            # worker imports the explorer once.
+            with distributed.Client(cluster, set_as_default=False) as client:
+                client.run(preload)
+        for k in range(rounds):
+            ceilings.append(machine_scaling(1_000_000))
+            one = sweep(f"jobs1-{k}", jobs=1)
+            two = sweep(f"jobs2-{k}", jobs=2)
+            ones.append(one)
+            twos.append((one.runs_per_s, two.runs_per_s))
+            same = same and _same(ones[0], one) and _same(one, two)
+            if cluster is not None:
+                d = sweep(f"dask-{k}", dask=cluster)
+                dasks.append((one.runs_per_s, d.runs_per_s))
+                same = same and _same(one, d)
+    per_job = statistics.median(o.runs_per_s for o in ones)
+    lines = [f"grid: {ones[0].total} runs (16x16 competition, lidar, braid 0.3, dstar and "
+             f"astar), {rounds} rounds of --jobs 1, --jobs 2"
+             + (", dask" if dask else "") + "; ratios within each round",
+             f"  --jobs 1   median {per_job:7.1f} runs/s (start-up included; rounds: "
+             + ", ".join(f"{o.runs_per_s:.1f}" for o in ones) + ")",
+             f"  --jobs 2   median {_median_ratio(twos):.2f}x --jobs 1 (rounds: "
+             f"{_ratios(twos)}; the machine's own 2-process scaling at each round's start: "
+             + ", ".join(f"{c:.2f}x" for c in ceilings) + ")"]
+    if dask:
+        lines.append(f"  dask, 2 workers  median {_median_ratio(dasks):.2f}x --jobs 1 "
+                     f"(rounds: {_ratios(dasks)}; cluster start-up not included)")
+    lines.append(f"  same rows on every executor and in every round: {same}")
+    if per_job < RUNS_PER_S_FLOOR:
+        fails.append(f"grid --jobs 1: {per_job:.1f} runs/s < {RUNS_PER_S_FLOOR}")
+    if _median_ratio(twos) < GRID_JOBS_FLOOR:
+        fails.append(f"grid --jobs 2: {_median_ratio(twos):.2f}x < {GRID_JOBS_FLOOR}x")
+    if dask and _median_ratio(dasks) < DASK_FLOOR:
+        fails.append(f"grid dask: {_median_ratio(dasks):.2f}x < {DASK_FLOOR}x")
+    if not same:
+        fails.append("grid: rows differ between executors or rounds")
     return lines, fails
 
 
+@contextlib.contextmanager
+def _physics_clock() -> Iterator[list[float]]:
+    """Seconds spent in the simulator's own work (commands, physics, scans, odometry: what
+    ``mazebot bench sim`` times) while the block runs in this process: the rest of a
+    stepping run's wall time is the stack's, measured at the same moments."""
+    from mazebot.sim.core import Simulation
+
+    busy = [0.0]
+    names = ("apply_command", "step_tick", "scan", "odometry")
+    saved = {n: getattr(Simulation, n) for n in names}
+
+    def timed(f: Any) -> Any:
+        @functools.wraps(f)
+        def call(*args: Any, **kwargs: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                busy[0] += time.perf_counter() - t
+
+        return call
+
+    for n, f in saved.items():
+        setattr(Simulation, n, timed(f))
+    try:
+        yield busy
+    finally:
+        for n, f in saved.items():
+            setattr(Simulation, n, f)
+
+
 def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
+    """``runs`` physics runs with ``--jobs 1`` then ``--jobs 2``; then, for the stepping
+    figure, each maze run once more alone, right after the simulator alone on that maze
+    (:func:`~mazebot.sim.bench.bench_maze`: the same world, stepping, scanning and
+    publishing nothing), so that each run's ratio is taken against the simulator at the
+    same moment on the same maze."""
     import mazebot
     from mazebot.sim.bench import bench_maze
     from mazebot.sim.config import SimConfig
 
-    def sweep(name: str, jobs: int) -> Any:
-        return mazebot.sweep(generate="8x8", seeds=f"1-{runs}", braid=0.3, planners=["dstar"],
+    def sweep(name: str, jobs: int, seeds: str) -> Any:
+        return mazebot.sweep(generate="8x8", seeds=seeds, braid=0.3, planners=["dstar"],
                              sensing=["lidar"], tasks=["reach"], level="physics",
                              out=folder / name, jobs=jobs)
 
-    one = sweep("physics1", 1)
-    two = sweep("physics2", 2)
-    sim = bench_maze(mazebot.load_maze("seed"), SimConfig(), ticks=600, scans=100)
-    stepping = [r.stepping_factor for r in one.rows if r.stepping_factor]
-    med = statistics.median(stepping) if stepping else 0.0
+    one = sweep("physics1", 1, f"1-{runs}")
+    two = sweep("physics2", 2, f"1-{runs}")
+    pairs: list[tuple[float, float]] = []
+    shares: list[float] = []
+    for seed in range(1, runs + 1):
+        maze = mazebot.generate_maze(8, 8, seed=seed, braid=0.3)
+        sim = bench_maze(maze, SimConfig(), ticks=300, scans=50)
+        with _physics_clock() as busy:
+            row = sweep(f"stepping-{seed}", 1, str(seed)).rows[0]
+        if row.stepping_factor and row.sim_time_s:
+            pairs.append((sim.real_time_factor, row.stepping_factor))
+            shares.append(busy[0] / (row.sim_time_s / row.stepping_factor))
+    ratio = _median_ratio(pairs)
     lines = [f"physics: {one.total} runs (8x8 reach, lidar, braid 0.3, dstar; in-memory bus, "
              "--record summary)",
              f"  --jobs 1   {one.runs_per_s:7.3f} runs/s",
              f"  --jobs 2   {two.runs_per_s:7.3f} runs/s = {two.runs_per_s / one.runs_per_s:.2f}x"
              f"; same rows: {_same(one, two)}",
-             f"  stepping   median {med:.1f}x real time per run (--jobs 1) against the "
-             f"simulator's own {sim.real_time_factor:.1f}x = {med / sim.real_time_factor:.2f}x"]
+             f"  stepping   median {ratio:.2f}x the simulator's own on the same maze just "
+             f"before (per run: {_ratios(pairs)}; the stack "
+             f"{statistics.median(b for _, b in pairs) if pairs else 0:.1f}x real time, the "
+             f"simulator {statistics.median(a for a, _ in pairs) if pairs else 0:.1f}x)",
+             f"             within each run, the simulator's own work is a median "
+             f"{statistics.median(shares) if shares else 0:.3f} of its stepping time "
+             f"(per run: {', '.join(f'{x:.3f}' for x in shares)}): the stack costs "
+             f"{(1 / statistics.median(shares) - 1) if shares else 0:.0%} on top of the "
+             "physics, measured at the same moments"]
     fails = []
     if two.runs_per_s < PHYSICS_JOBS_FLOOR * one.runs_per_s:
         fails.append(f"physics --jobs 2: {two.runs_per_s / one.runs_per_s:.2f}x < "
                      f"{PHYSICS_JOBS_FLOOR}x")
-    if med < STEPPING_FLOOR * sim.real_time_factor:
-        fails.append(f"physics stepping: {med / sim.real_time_factor:.2f}x < {STEPPING_FLOOR}x")
+    if ratio < STEPPING_FLOOR:
+        fails.append(f"physics stepping: {ratio:.2f}x < {STEPPING_FLOOR}x")
     if not _same(one, two):
         fails.append("physics: --jobs 1 and --jobs 2 rows differ")
     failed = [r.key for r in one.rows + two.rows if r.status == "failed"]
@@ -140,11 +234,14 @@ def main(argv: list[str] | None = None) -> int:
                    help="grid mazes (two planners each: 200 runs by default)")
     p.add_argument("--physics-runs", type=int, default=8, help="physics runs (0: skip)")
     p.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster")
+    p.add_argument("--rounds", type=int, default=3,
+                   help="grid rounds of --jobs 1, --jobs 2 and Dask (ratios per round)")
     a = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="mazebot-bench-sweep-") as scratch:
         print(f"machine: pure-Python work in 2 processes runs {machine_scaling():.2f}x one "
               "(the ceiling of a --jobs 2 figure here)", flush=True)
-        lines, fails = grid(Path(scratch), a.seeds, dask=not a.no_dask)
+        lines, fails = grid(Path(scratch), a.seeds, dask=not a.no_dask,
+                            rounds=max(1, a.rounds))
         print("\n".join(lines), flush=True)
         if a.physics_runs > 0:
             more, more_fails = physics(Path(scratch), a.physics_runs)
