@@ -375,3 +375,29 @@ def test_module_roles_become_files_a_reader_can_open() -> None:
     assert plain("see :mod:`mazebot.common.security` and :func:`mazebot.run`, "
                  ":func:`mazebot.common.security.roles`, :meth:`~.recording.Bag.read`") == \
         "see common/security.py and mazebot.run, roles, read"
+
+
+@pytest.mark.timeout(60)
+def test_a_goal_event_that_overtakes_the_odometry_still_ends_the_run(tmp_path: Path) -> None:
+    """On a loaded machine the monitor (not in the lockstep loop) falls behind, and the
+    planner's events, at a higher priority than odometry and each key on its own subscriber,
+    overtake ticks of odometry still on their way: the goal event of the last tick arrives
+    while the monitor's clock is 1.5 s behind it. It waits for the clock, and ends the run
+    at the goal, nothing ignored (dropped, the run went on to its time limit)."""
+    stack, router = _stack(tmp_path, "overtaken", record="summary")
+    stack.start()
+    buses: dict[str, MemoryBus] = {}
+    messages = corridor_run()
+    late_odom = [m for m in messages if m[1] is T.ODOM and m[2].stamp_ns > 15 * TICK_NS]
+    for service, topic, msg in [m for m in messages if not any(m is o for o in late_odom)] \
+            + late_odom:
+        bus = buses.setdefault(service, MemoryBus(router, service, namespace="bot"))
+        bus.publisher(topic).put(msg)
+    try:
+        outcome = stack.watch()
+    finally:
+        stack.stop()
+    assert outcome == "reached", stack.progress.message
+    assert stack.progress.sim_s == pytest.approx(3.0)
+    assert stack.progress.ignored_messages == 0
+    assert stack.finish(figures=False).moves == 3

@@ -9,6 +9,7 @@ in-memory bus): the outcome rules live here once.
 
 from __future__ import annotations
 
+import heapq
 import logging
 import queue
 import re
@@ -42,6 +43,9 @@ if TYPE_CHECKING:
 log = logging.getLogger("mazebot.run")
 
 #: The tick's time in a step error's text ("planner: step failed at t=3.1s: ValueError: x").
+#: Plans and events held for the simulator's clock to reach them (:meth:`StackRun._next`):
+#: a thousand is a hundred seconds of plans at 10 Hz, far more than a monitor falls behind.
+MAX_AHEAD = 1024
 _STEP_FAILED = re.compile(r"^\S+: step failed at t=[-\d.e+]+s: ")
 
 
@@ -119,6 +123,10 @@ class StackRun:
         #: believed and not yet acted on (a held-back odometry comes out with its next).
         self.clock = SimClock()
         self._pending: deque[object] = deque()
+        #: Plans and events stamped ahead of the simulator's clock here, in stamp order (see
+        #: :meth:`_next`), at most :data:`MAX_AHEAD`.
+        self._ahead: list[tuple[int, int, Plan | Event]] = []
+        self._ahead_seq = 0
 
     @property
     def bus_name(self) -> BusName:
@@ -289,9 +297,18 @@ class StackRun:
     def _next(self, *, timeout_s: float) -> object:
         """The next message the monitor believes: an odometry that continues the simulator's
         clock (:class:`~.summary.SimClock`; a held-back jump comes out with the odometry that
-        confirms it), a plan or an event not stamped ahead of that clock, anything else as it
-        came. Raises ``queue.Empty`` when nothing arrived within ``timeout_s``, or what
-        arrived is not believed (the caller's checks run before the next wait)."""
+        confirms it), a plan or an event once that clock is within
+        :data:`~.summary.AHEAD_NS` of its stamp, anything else as it came. Raises
+        ``queue.Empty`` when nothing arrived within ``timeout_s``, or what arrived is not
+        believed yet (the caller's checks run before the next wait).
+
+        A plan or an event stamped further ahead waits for the clock rather than being
+        dropped: each key has its own subscriber, events travel at a higher priority than
+        odometry, and this monitor is not in the lockstep loop, so when it falls behind
+        (a loaded machine) the planner's goal event overtakes ten ticks of odometry still on
+        their way to it; dropped, it would leave the run going to its time limit. One
+        stamped ahead of every tick the simulator makes (forged) never comes out, and cannot
+        end a run: the goal is believed only with the simulator's pose in a goal cell."""
         if not self._pending:
             assert self.bus is not None
             _topic, msg = self.bus.inbox.get(timeout=timeout_s)
@@ -300,19 +317,34 @@ class StackRun:
                 self._pending.extend(self.clock.offer(msg))
                 if self.clock.ignored > ignored:  # a held-back one the clock did not follow
                     self._ignored(self.clock.dropped_ns)
-            elif not isinstance(msg, Plan | Event) or self._plausible(msg.stamp_ns):
+                self._release_ahead()
+            elif isinstance(msg, Plan | Event) and \
+                    msg.stamp_ns > self.clock.now_ns + AHEAD_NS:
+                self._hold_ahead(msg)
+            else:
                 self._pending.append(msg)
             if not self._pending:
                 raise queue.Empty
         return self._pending.popleft()
 
-    def _plausible(self, stamp_ns: int) -> bool:
-        """A stamp within :data:`~.summary.AHEAD_NS` of the simulator's clock (a message of a
-        tick to come is refused, as the services refuse it); else counted and False."""
-        if stamp_ns <= self.clock.now_ns + AHEAD_NS:
-            return True
-        self._ignored(stamp_ns)
-        return False
+    def _hold_ahead(self, msg: Plan | Event) -> None:
+        """Keep ``msg`` until the clock reaches it; past :data:`MAX_AHEAD` held, the one
+        stamped furthest ahead is counted and dropped (memory stays bounded whatever a
+        sender stamps)."""
+        self._ahead_seq += 1
+        heapq.heappush(self._ahead, (msg.stamp_ns, self._ahead_seq, msg))
+        if len(self._ahead) > MAX_AHEAD:
+            furthest = max(self._ahead)
+            self._ahead.remove(furthest)
+            heapq.heapify(self._ahead)
+            self._ignored(furthest[0])
+
+    def _release_ahead(self) -> None:
+        """The held plans and events the clock has now reached, in stamp order, after the
+        odometry that moved it."""
+        limit = self.clock.now_ns + AHEAD_NS
+        while self._ahead and self._ahead[0][0] <= limit:
+            self._pending.append(heapq.heappop(self._ahead)[2])
 
     def _ignored(self, stamp_ns: int) -> None:
         self.progress.ignored_messages += 1
@@ -345,6 +377,11 @@ class StackRun:
         return False
 
     def _end(self, outcome: str, message: str) -> str:
+        # What waited for a tick the run never reached was stamped ahead of every tick the
+        # simulator made: not believed.
+        for stamp_ns, _, _ in sorted(self._ahead):
+            self._ignored(stamp_ns)
+        self._ahead.clear()
         self.live.newline()
         self.progress.outcome, self.progress.message = outcome, message
         if not self.progress.goal_wall_s:
