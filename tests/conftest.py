@@ -21,6 +21,24 @@ from mazebot.common.bus import Bus, BusConfig
 from tests.helpers import Proc, free_port, mazebot_cmd, start_process
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--slow", action="store_true",
+                     help="also run the tests marked slow (whole stacks of processes under "
+                          "supervisord, long physics runs: a few minutes more; CI runs "
+                          "them all)")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The quick suite leaves the tests marked slow out, unless asked for with --slow or
+    chosen with a -m expression of one's own (``-m slow`` runs only them)."""
+    if config.getoption("--slow") or config.getoption("markexpr"):
+        return
+    slow = [item for item in items if item.get_closest_marker("slow") is not None]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if item.get_closest_marker("slow") is None]
+
+
 @pytest.fixture(scope="session", autouse=True)
 def secrets(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """This worker's secrets folder, named by $MAZEBOT_SECRETS for the whole session."""

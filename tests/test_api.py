@@ -84,6 +84,7 @@ def test_bad_arguments_name_what_is_wrong(tmp_path: Path) -> None:
         mazebot.explore("seed", sensing="sonar")  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_the_python_example_of_the_readme_and_docs_api_prints_what_it_says(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The example both pages show (the same text), run as it is: the physics run on the
@@ -102,6 +103,7 @@ def test_the_python_example_of_the_readme_and_docs_api_prints_what_it_says(
     assert list(tmp_path.iterdir()) == [], "record='none' wrote files"
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(120)
 def test_a_service_that_dies_for_good_raises_run_failed_naming_it(tmp_path: Path) -> None:
@@ -156,7 +158,7 @@ def _install_broken_plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
 
 @pytest.mark.system
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("bus", ["memory", "zenoh"])
+@pytest.mark.parametrize("bus", ["memory", pytest.param("zenoh", marks=pytest.mark.slow)])
 def test_a_planner_that_raises_every_time_ends_the_run_at_once_naming_it(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, bus: str) -> None:
     """Not retried until the timeout: the second identical failure ends the run (the

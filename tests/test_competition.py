@@ -171,6 +171,7 @@ o---o---o---o---o
 """
 
 
+@pytest.mark.slow
 def test_physics_competition_run_is_proven_without_contact_and_speed_runs_the_optimum(
         tmp_path: Path) -> None:
     maze_file = tmp_path / "small.txt"

@@ -87,6 +87,7 @@ def test_two_robots_meeting_head_on_in_the_whole_run_finish_with_no_contact() ->
     assert r.done and r.robot_contacts == 0, r
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [2, 4])
 def test_a_fleet_maps_in_fewer_rounds_and_proves_the_optimum(n: int) -> None:
     mazes = [mazebot.generate_maze(12, 12, seed=s, braid=0.3) for s in range(4)]

@@ -33,6 +33,7 @@ def procs() -> Iterator[list[Proc]]:
         p.stop()
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_two_robots_services_on_two_hosts_map_the_maze_together(
         two_hosts: tuple[str, str, str, str], tmp_path: Path,  # noqa: F811

@@ -19,6 +19,7 @@ from mazebot.services.recorder.fleetreplay import replay_fleet_planner
 from tests.test_fleet import CORRIDOR
 
 
+@pytest.mark.slow
 def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> None:
     maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
     r = mazebot.run_fleet(maze, robots=2, task="map", sensing="lidar", timeout_s=120,
@@ -65,6 +66,7 @@ def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> N
         replay_fleet_planner(tmp_path / "run.mcap", "bot9")
 
 
+@pytest.mark.slow
 def test_robots_cross_in_a_one_wide_corridor_without_touching() -> None:
     """bot2 finds the goal at the corridor's end; bot1, nearer the start, returns and runs
     the proven path down the corridor while bot2 waits in the pocket, off its way."""
@@ -78,6 +80,7 @@ def test_robots_cross_in_a_one_wide_corridor_without_touching() -> None:
     assert r.robot_contacts == 0 and r.collisions == 0, r.per_robot
 
 
+@pytest.mark.slow
 def test_a_planner_that_dies_mid_run_loses_its_robot_and_the_rest_finish() -> None:
     maze = mazebot.generate_maze(4, 4, seed=3, braid=0.3)
     r = run_fleet(maze, robots=3, task="map", sensing="lidar", halt={"bot2": 5.0},
@@ -87,6 +90,7 @@ def test_a_planner_that_dies_mid_run_loses_its_robot_and_the_rest_finish() -> No
     assert r.robot_contacts == 0 and r.collisions == 0
 
 
+@pytest.mark.slow
 def test_a_competition_fleet_proves_the_optimum_and_one_robot_runs_it() -> None:
     maze = mazebot.generate_maze(4, 4, seed=5, braid=0.3)
     r = run_fleet(maze, robots=2, task="competition", sensing="lidar", timeout_s=120)
@@ -104,6 +108,7 @@ def test_bad_fleet_arguments_are_one_line_errors() -> None:
         run_fleet(maze, robots=17)
 
 
+@pytest.mark.slow
 def test_a_physics_sweep_runs_fleets_and_a_fleet_run_is_the_same_run_every_time(
         tmp_path: Path) -> None:
     """The sweep's run of a maze and a run of it here: the same run (the replicas answer

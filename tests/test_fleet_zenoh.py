@@ -17,6 +17,7 @@ from mazebot.services.launch.supervise import Supervisor
 from tests.helpers import wait_until
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(180)
 def test_a_fleet_of_processes_finishes_when_one_planner_is_killed(tmp_path: Path) -> None:
@@ -45,6 +46,7 @@ def test_a_fleet_of_processes_finishes_when_one_planner_is_killed(tmp_path: Path
     assert "killed" not in (tmp_path / "logs" / "sim.log").read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(180)
 def test_up_runs_a_fleet_ends_it_with_its_run_and_status_says_how_it_went(

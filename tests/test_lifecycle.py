@@ -38,6 +38,7 @@ SERVICES = [
 ]
 
 
+@pytest.mark.slow
 def test_every_service_stops_on_a_signal_while_still_connecting(tmp_path: Path) -> None:
     """No router listens on the port: each service is still waiting for its first session
     (it has said so) when it is signalled, and exits 0, saying it stopped while connecting.
@@ -123,6 +124,7 @@ def _gone(pids: list[int], timeout_s: float) -> list[int]:
             os.close(fd)
 
 
+@pytest.mark.slow
 def test_down_stops_the_orphans_of_a_killed_supervisord(tmp_path: Path,
                                                          capsys: pytest.CaptureFixture[str],
                                                          monkeypatch: pytest.MonkeyPatch

@@ -62,6 +62,7 @@ def _in(ns: str, *cmd: str, timeout: float,
                           capture_output=True, text=True, env=env, timeout=timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_sim_on_one_host_the_rest_on_another_reach_the_goal(
         two_hosts: tuple[str, str, str, str], tmp_path: Path) -> None:

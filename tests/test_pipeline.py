@@ -104,7 +104,10 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Callable[[str, st
 # ----- both buses, the same run --------------------------------------------------------------
 @pytest.mark.system
 @pytest.mark.timeout(320)
-@pytest.mark.parametrize("variant", list(VARIANTS))
+@pytest.mark.parametrize("variant", [
+    # The default run (the report's) stays in the quick suite: the main job end to end,
+    # through a real router, supervisord, pybullet and an MCAP file read back.
+    "seed/cell", pytest.param("dstar/lidar", marks=pytest.mark.slow)])
 def test_memory_and_zenoh_pipelines_give_the_same_run(runs: Callable[[str, str], Run],
                                                       variant: str) -> None:
     zen, mem = runs("zenoh", variant), runs("memory", variant)
@@ -152,6 +155,7 @@ def test_default_run_reproduces_the_report(runs: Callable[[str, str], Run]) -> N
     assert (out / "supervisord.conf").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(320)
 def test_dstar_lidar_run_needs_18_moves_and_maps_more_than_it_visits(
@@ -165,6 +169,7 @@ def test_dstar_lidar_run_needs_18_moves_and_maps_more_than_it_visits(
     assert known_edges(run.out) > len({e for c in visited for e in cell_edges(c)})
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(200)
 def test_the_memory_recording_replays_into_the_planner_identically(
@@ -179,6 +184,7 @@ def test_the_memory_recording_replays_into_the_planner_identically(
 
 
 # ----- what the pipeline decides, on the memory bus -------------------------------------------
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_lidar_run_with_astar_needs_at_most_20_moves(tmp_path: Path) -> None:
     outcome, stack, s = memory_run(tmp_path / "astar", planner="astar", sensing="lidar")
@@ -187,6 +193,7 @@ def test_lidar_run_with_astar_needs_at_most_20_moves(tmp_path: Path) -> None:
     assert wrong_known_edges(stack.out) == 0
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_diagonal_moves_through_known_cells_cut_the_run_without_touching_a_wall(
         tmp_path: Path) -> None:
@@ -223,6 +230,7 @@ def test_a_run_past_its_timeout_stops_cleanly_and_fails(tmp_path: Path) -> None:
     assert read_bag(tmp_path / "short" / "run.mcap").complete, "the recording was finished"
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_realtime_run_steps_on_the_wall_clock(tmp_path: Path) -> None:
     maze = tmp_path / "corridor.txt"

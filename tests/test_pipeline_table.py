@@ -40,7 +40,7 @@ def test_the_toy_service_gets_its_rules_from_its_row() -> None:
 
 @pytest.mark.system
 @pytest.mark.timeout(240)
-@pytest.mark.parametrize("bus", ["memory", "zenoh"])
+@pytest.mark.parametrize("bus", ["memory", pytest.param("zenoh", marks=pytest.mark.slow)])
 def test_a_service_declared_only_in_a_table_runs_through_either_bus(tmp_path: Path,
                                                                     bus: str) -> None:
     cfg = _corridor_cfg(tmp_path, [*ALL_SERVICES, "toy"])

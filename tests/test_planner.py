@@ -53,6 +53,7 @@ def test_lidar_sensing_reaches_the_seed_goal_in_at_most_20_moves(name: str) -> N
     assert r.optimal_moves == 18
 
 
+@pytest.mark.slow
 def test_lidar_beats_seed_cell_sensing_on_generated_braided_mazes() -> None:
     # The headline comparison: 50 braided 16x16 mazes (`mazebot bench planner --explore 50` too).
     mazes = [generate(16, 16, seed=s, braid=0.5) for s in range(50)]

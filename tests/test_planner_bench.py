@@ -24,6 +24,7 @@ def test_baseline_bfs_is_a_shortest_path_like_the_seed_planner() -> None:
         assert len(base) == len(seed) and base[0] == cell and base[-1] in true.goals
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_bench_cli_prints_timings_and_meets_the_16x16_floor(
         capsys: pytest.CaptureFixture[str]) -> None:

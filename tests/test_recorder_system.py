@@ -40,6 +40,7 @@ def _start_recorder(bus: Bus, service: Any, out: Path, *extra: str) -> Any:
     return rec
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(90)
 def test_recorder_records_every_message_of_a_lockstep_run(bus: Bus, service: Any,
@@ -104,6 +105,7 @@ def test_recorder_records_every_message_of_a_lockstep_run(bus: Bus, service: Any
     assert counts[f"{NS}/foxglove/log"] == sent[pubs["events"].key]
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(90)
 def test_sigkill_loses_at_most_the_last_second(bus: Bus, service: Any, tmp_path: Path) -> None:

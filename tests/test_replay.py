@@ -156,6 +156,7 @@ def test_lockstep_replay_waits_for_the_live_answer_and_resends(router: str,
     assert "re-sending" in proc.log_text()
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(90)
 def test_lockstep_replay_stops_waiting_for_answers_nobody_gives(router: str,
@@ -185,6 +186,7 @@ def test_replay_rejects_a_bag_without_bus_messages(tmp_path: Path) -> None:
         replay(read_bag(tmp_path / "e.mcap"), BusConfig(), progress=False)
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(60)
 def test_replay_to_a_dead_endpoint_fails_in_bounded_time_naming_it(tmp_path: Path) -> None:

@@ -220,6 +220,7 @@ def _differing_fields(stdout: str) -> set[str]:
     return set(m[1].split(", "))
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(150)
 def test_replay_into_the_recorded_planner_reproduces_every_plan(
@@ -312,6 +313,7 @@ def _fails_fast(done: subprocess.CompletedProcess[str], elapsed: float,
     assert elapsed < 20, f"took {elapsed:.1f} s"
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(60)
 def test_replay_into_planner_at_a_dead_endpoint_fails_naming_it(tmp_path: Path) -> None:

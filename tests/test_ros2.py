@@ -124,6 +124,7 @@ def yaw(q: Any) -> float:
     return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
 
 
+@pytest.mark.slow
 def test_export_reads_back_with_rosbags_standard_types_counts_and_values(
         run_dir: Path, exported: Path) -> None:
     out = exported
@@ -215,6 +216,7 @@ def test_export_reads_back_with_rosbags_standard_types_counts_and_values(
     assert any(lg.msg.startswith("goal_reached") and lg.level == 20 for lg in logs)
 
 
+@pytest.mark.slow
 def test_recorder_ros2_writes_the_same_bag_as_the_export(run_dir: Path, exported: Path,
                                                          tmp_path: Path) -> None:
     from mazebot.common.config import load_config

@@ -171,6 +171,7 @@ def test_two_lockstep_runs_give_identical_odometry(bus: Bus,
     assert runs[0][0][-1].x_m != runs[0][0][0].x_m
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_watchdog_stops_the_robot_in_realtime(driver: Driver,
                                               service: Callable[..., Any]) -> None:

@@ -45,6 +45,7 @@ def wait_restarted(sup: Supervisor, killed: dict[str, int]) -> dict[str, int]:
     return {name: sup.process(name)["pid"] for name in killed}
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(320)
 def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goal(
@@ -96,6 +97,7 @@ def test_services_killed_mid_run_are_restarted_and_the_run_still_reaches_the_goa
     assert "restarting in 1 s (1/5)" in guard_log, guard_log
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(120)
 def test_a_killed_run_leaves_no_process_behind_and_its_recording_finished(
@@ -120,6 +122,7 @@ def test_a_killed_run_leaves_no_process_behind_and_its_recording_finished(
     assert_clean_stop(out)
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(120)
 def test_a_killed_simulator_fails_the_run_naming_it(tmp_path: Path) -> None:
@@ -158,6 +161,7 @@ def test_run_refuses_a_folder_holding_an_earlier_run(tmp_path: Path) -> None:
     assert f"--out {tmp_path}: holds an earlier run (run.mcap)" in proc.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(200)
 def test_a_killed_recorder_loses_at_most_a_second_and_the_run_says_so(tmp_path: Path) -> None:

@@ -109,6 +109,7 @@ def test_one_process_and_a_pool_give_the_same_rows_and_every_table(tmp_path: Pat
     assert len(csv_lines) == 11 and csv_lines[0].startswith("key,status,error,maze,")
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_gives_the_same_rows(tmp_path: Path) -> None:
     distributed = pytest.importorskip("distributed")
     local = _grid(tmp_path / "local", jobs=1)
@@ -176,6 +177,7 @@ def test_fail_fast_stops_at_the_first_failed_run(tmp_path: Path,
     assert result.rows[-1].status == "failed" and result.done < result.total
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes_with_every_run_exactly_once(tmp_path: Path) -> None:
     out = tmp_path / "sw"
     # 16x16 runs (tens of ms each), so the kill after 5 rows finds the sweep running.
@@ -267,6 +269,7 @@ def test_plain_progress_lines_when_not_a_terminal(monkeypatch: pytest.MonkeyPatc
     assert lines[-1].startswith("sweep: 3/4 runs, 1 failed, "), lines
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(180)
 def test_a_physics_sweep_keeps_summaries_and_fails_one_row_for_a_broken_planner(

@@ -45,6 +45,7 @@ def running_sim(router: str, service: Any, tmp_path: Path) -> str:
     return router
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(120)
 def test_list_echo_and_hz_against_a_running_simulator(

@@ -14,6 +14,7 @@ from mazebot.services.launch.supervise import Supervisor
 from tests.helpers import free_port, wait_until
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(180)
 def test_up_runs_the_job_stops_at_its_end_and_status_says_how_it_went(
@@ -51,6 +52,7 @@ def test_up_runs_the_job_stops_at_its_end_and_status_says_how_it_went(
         assert main(["down"]) == 0, capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(120)
 def test_under_up_a_planner_that_raises_ends_the_run_and_status_names_it(

@@ -182,6 +182,7 @@ def test_a_sampled_scene_gives_no_status_for_a_plan_whose_odometry_it_missed() -
     assert status["moves"] == 1 and status["cross_track_m"] != 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(120)
 def test_the_view_program_joins_a_zenoh_stack_over_its_sampled_socket(tmp_path: Path

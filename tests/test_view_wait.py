@@ -73,6 +73,7 @@ def stamp(m: WsMessage) -> int:
     return int(json.loads(m.data)["stamp_ns"])
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_a_client_joining_later_sees_the_whole_run_and_the_view_lingers(tmp_path: Path
                                                                          ) -> None:
@@ -151,6 +152,7 @@ def test_a_client_joining_later_sees_the_whole_run_and_the_view_lingers(tmp_path
         FoxgloveClient(view.url, open_timeout_s=5.0)
 
 
+@pytest.mark.slow
 @pytest.mark.system
 @pytest.mark.timeout(120)
 def test_on_zenoh_the_view_program_holds_the_simulator_until_a_client_subscribes(
