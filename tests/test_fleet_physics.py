@@ -61,7 +61,8 @@ def test_two_robots_map_a_maze_without_contact_or_collision(tmp_path: Path) -> N
     # for byte.
     for robot in ("bot1", "bot2"):
         rep = replay_fleet_planner(tmp_path / "run.mcap", robot)
-        assert rep.same and rep.recorded > 100, rep
+        # (the last tick may be answered after the recorder stopped: at most that one)
+        assert rep.same and rep.recorded > 100 and rep.beyond_recording <= 1, rep
     with pytest.raises(MazebotError, match=r"--robot bot9: not a robot of .*bot1, bot2"):
         replay_fleet_planner(tmp_path / "run.mcap", "bot9")
 

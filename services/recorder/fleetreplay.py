@@ -38,6 +38,9 @@ class FleetReplay(msgspec.Struct, frozen=True, kw_only=True):
     matched: int
     #: The stamp (ns) of the first plan that differs, if any.
     first_difference_ns: int | None = None
+    #: Replayed plans of ticks after the last recorded plan (a run's last tick, answered
+    #: while the recorder stopped): nothing recorded to compare them with.
+    beyond_recording: int = 0
 
     @property
     def same(self) -> bool:
@@ -87,6 +90,11 @@ def replay_fleet_planner(path: str | Path, robot: str, *,
     # A tick re-sent in the run was answered again with the same bytes: compare the
     # distinct answers, in order.
     rec, rep = _distinct(recorded), _distinct(replayed)
+    beyond = 0
+    if rec:
+        last = decode(rec[-1], T.PLANNER.type).stamp_ns
+        kept = [p for p in rep if decode(p, T.PLANNER.type).stamp_ns <= last]
+        beyond, rep = len(rep) - len(kept), kept
     matched = 0
     first = None
     for a, b in zip(rec, rep, strict=False):
@@ -95,7 +103,7 @@ def replay_fleet_planner(path: str | Path, robot: str, *,
             break
         matched += 1
     return FleetReplay(robot=robot, recorded=len(rec), replayed=len(rep), matched=matched,
-                       first_difference_ns=first)
+                       first_difference_ns=first, beyond_recording=beyond)
 
 
 def _distinct(seq: list[bytes]) -> list[bytes]:
@@ -120,7 +128,9 @@ def cli(argv: list[str] | None = None) -> int:
         print(f"mazebot fleet replay: error: {e}", file=sys.stderr)
         return 2
     print(f"{r.robot}: {r.matched} of {r.recorded} recorded plans replayed identically "
-          f"({r.replayed} replayed)"
+          f"({r.replayed} replayed"
+          + (f", and {r.beyond_recording} of ticks after the recording's last plan"
+             if r.beyond_recording else "") + ")"
           + (f"; first difference at {r.first_difference_ns / 1e9:.1f} s"
              if r.first_difference_ns is not None else ""))
     return 0 if r.same else 1
