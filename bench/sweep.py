@@ -76,6 +76,33 @@ def _ratios(pairs: list[tuple[float, float]]) -> str:
     return ", ".join(f"{b / a:.2f}x" for a, b in pairs)
 
 
+def _half_sweep(folder: str, seeds: str) -> float:
+    """One ``--jobs 1`` sweep of the grid workload on some of its mazes, in a process of its
+    own (modules imported before the clock starts): its runs/s."""
+    import mazebot
+    from mazebot.sweeps.executors import preload
+
+    preload()
+    return mazebot.sweep(generate="16x16", seeds=seeds, braid=0.3, planners=["dstar", "astar"],
+                         sensing=["lidar"], tasks=["competition"], out=folder,
+                         jobs=1).runs_per_s
+
+
+def two_alone(folder: Path, seeds: int) -> float:
+    """Runs/s of two independent ``--jobs 1`` sweeps at once, each on half the mazes, in two
+    processes started beforehand: what two processes of this workload get out of this
+    machine at this moment, the ceiling of any two-worker executor."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    half = seeds // 2
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(_spin, [1000, 1000]))  # both started before the sweeps
+        rates = pool.map(_half_sweep, [str(folder / "a"), str(folder / "b")],
+                         [f"1-{half}", f"{half + 1}-{seeds}"])
+        return sum(rates)
+
+
 def grid(folder: Path, seeds: int, *, dask: bool, rounds: int) -> tuple[list[str], list[str]]:
     """``rounds`` rounds of ``--jobs 1``, ``--jobs 2`` and (``dask``) a two-worker Dask
     cluster, one after another; each ratio is taken within its round."""
@@ -91,6 +118,7 @@ def grid(folder: Path, seeds: int, *, dask: bool, rounds: int) -> tuple[list[str
     twos: list[tuple[float, float]] = []
     dasks: list[tuple[float, float]] = []
     ceilings: list[float] = []
+    alone: list[tuple[float, float]] = []
     same = True
     with contextlib.ExitStack() as stack:
         cluster = None
@@ -112,6 +140,7 @@ def grid(folder: Path, seeds: int, *, dask: bool, rounds: int) -> tuple[list[str
             two = sweep(f"jobs2-{k}", jobs=2)
             ones.append(one)
             twos.append((one.runs_per_s, two.runs_per_s))
+            alone.append((one.runs_per_s, two_alone(folder / f"alone-{k}", seeds)))
             same = same and _same(ones[0], one) and _same(one, two)
             if cluster is not None:
                 d = sweep(f"dask-{k}", dask=cluster)
@@ -124,8 +153,12 @@ def grid(folder: Path, seeds: int, *, dask: bool, rounds: int) -> tuple[list[str
              f"  --jobs 1   median {per_job:7.1f} runs/s (start-up included; rounds: "
              + ", ".join(f"{o.runs_per_s:.1f}" for o in ones) + ")",
              f"  --jobs 2   median {_median_ratio(twos):.2f}x --jobs 1 (rounds: "
-             f"{_ratios(twos)}; the machine's own 2-process scaling at each round's start: "
-             + ", ".join(f"{c:.2f}x" for c in ceilings) + ")"]
+             f"{_ratios(twos)})",
+             f"             two independent --jobs 1 sweeps at once, half the mazes each: "
+             f"median {_median_ratio(alone):.2f}x (rounds: {_ratios(alone)}), the ceiling "
+             "of any two workers here",
+             "             the machine's pure-Python 2-process scaling at each round's "
+             "start: " + ", ".join(f"{c:.2f}x" for c in ceilings)]
     if dask:
         lines.append(f"  dask, 2 workers  median {_median_ratio(dasks):.2f}x --jobs 1 "
                      f"(rounds: {_ratios(dasks)}; cluster start-up not included)")
