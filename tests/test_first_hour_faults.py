@@ -162,14 +162,14 @@ def _stack(tmp_path: Path, name: str, *, record: str) -> tuple[StackRun, MemoryR
     return stack, router
 
 
-def live_run(tmp_path: Path, name: str, forged: Published | None) -> tuple[str, StackRun,
-                                                                              RunResult]:
-    """The monitor following ``corridor_run`` live, nothing recorded (it summarises what
-    it saw)."""
+def live_run(tmp_path: Path, name: str, forged: Published | None, *,
+             messages: list[Published] | None = None) -> tuple[str, StackRun, RunResult]:
+    """The monitor following ``corridor_run`` (or ``messages``, in that order) live, nothing
+    recorded (it summarises what it saw)."""
     stack, router = _stack(tmp_path, name, record="summary")
     stack.start()
     buses: dict[str, MemoryBus] = {}
-    for service, topic, msg in corridor_run(forged):
+    for service, topic, msg in corridor_run(forged) if messages is None else messages:
         bus = buses.setdefault(service, MemoryBus(router, service, namespace="bot"))
         bus.publisher(topic).put(msg)
     try:
@@ -384,20 +384,12 @@ def test_a_goal_event_that_overtakes_the_odometry_still_ends_the_run(tmp_path: P
     overtake ticks of odometry still on their way: the goal event of the last tick arrives
     while the monitor's clock is 1.5 s behind it. It waits for the clock, and ends the run
     at the goal, nothing ignored (dropped, the run went on to its time limit)."""
-    stack, router = _stack(tmp_path, "overtaken", record="summary")
-    stack.start()
-    buses: dict[str, MemoryBus] = {}
     messages = corridor_run()
     late_odom = [m for m in messages if m[1] is T.ODOM and m[2].stamp_ns > 15 * TICK_NS]
-    for service, topic, msg in [m for m in messages if not any(m is o for o in late_odom)] \
-            + late_odom:
-        bus = buses.setdefault(service, MemoryBus(router, service, namespace="bot"))
-        bus.publisher(topic).put(msg)
-    try:
-        outcome = stack.watch()
-    finally:
-        stack.stop()
+    early = [m for m in messages if not any(m is o for o in late_odom)]
+    outcome, stack, result = live_run(tmp_path, "overtaken", None,
+                                      messages=early + late_odom)
     assert outcome == "reached", stack.progress.message
     assert stack.progress.sim_s == pytest.approx(3.0)
     assert stack.progress.ignored_messages == 0
-    assert stack.finish(figures=False).moves == 3
+    assert result.moves == 3
