@@ -114,10 +114,10 @@ class ProcessPool:
                                    mp_context=multiprocessing.get_context(method))
 
     def rows(self, runs: Sequence[RunSpec]) -> Generator[Row, None, None]:
-        # A few runs per task when there are many (fewer wake-ups of this process, which
-        # shares the CPUs with the workers), one when they are few (an even spread).
-        size = max(1, min(POOL_BATCH, len(runs) // (self.jobs * 8)))
-        todo = [list(runs[i:i + size]) for i in range(0, len(runs), size)][::-1]
+        # A few runs per task while many are left (fewer wake-ups of this process, which
+        # shares the CPUs with the workers), one at a time towards the end: no worker sits
+        # idle while another finishes a batch (guided scheduling, :func:`next_batch`).
+        left = list(runs)[::-1]
         # Runs that were in a pool when a worker died, to run again one at a time (alone
         # in the pool: a death then is that run's own).
         suspects: list[RunSpec] = []
@@ -125,14 +125,14 @@ class ProcessPool:
         pool = self._pool()
         pending: dict[Future[list[Row]], list[RunSpec]] = {}
         try:
-            while ((todo or suspects) and not self._stopped) or pending:
-                while not self._stopped and (suspects or todo):
+            while ((left or suspects) and not self._stopped) or pending:
+                while not self._stopped and (suspects or left):
                     if suspects:
                         if pending:
                             break  # a suspect runs alone
                         batch = [suspects.pop()]
                     elif len(pending) < self.jobs * (AHEAD + 1):
-                        batch = todo.pop()
+                        batch = next_batch(left, self.jobs, POOL_BATCH)
                     else:
                         break
                     pending[pool.submit(run_batch, batch, executor=self.name)] = batch
@@ -200,21 +200,20 @@ class DaskCluster:
         from distributed import as_completed
 
         # A task per few runs: a grid run takes tens of milliseconds, and the scheduler's
-        # work per task (on this host, beside the workers on a small cluster) is not free.
+        # work per task (on this host, beside the workers on a small cluster) is not free;
+        # fewer towards the end (:func:`next_batch`).
         workers = self.workers()
-        size = max(1, min(DASK_BATCH, len(runs) // (workers * 4)))
-        batches = [list(runs[i:i + size]) for i in range(0, len(runs), size)]
-        todo = list(reversed(batches))
+        left = list(runs)[::-1]
         window = workers * (AHEAD + 1)
         futures: dict[Any, list[RunSpec]] = {}
 
         def submit() -> Any:
-            batch = todo.pop()
+            batch = next_batch(left, workers, DASK_BATCH)
             fut = self.client.submit(run_batch, batch, executor=self.name, pure=False)
             futures[fut] = batch
             return fut
 
-        first = [submit() for _ in range(min(window, len(todo)))]
+        first = [submit() for _ in range(window) if left]
         if not first:
             return
         ac = as_completed(first, loop=self.client.loop)
@@ -226,7 +225,7 @@ class DaskCluster:
                 except Exception as e:  # noqa: BLE001 - a worker lost, KilledWorker, ...
                     rows = [_crashed(run, self.name, error_text(e)) for run in batch]
                 yield from rows
-                if todo and not self._stopped:
+                if left and not self._stopped:
                     ac.add(submit())
         finally:
             for fut in futures:
@@ -236,6 +235,16 @@ class DaskCluster:
 
     def stop(self) -> None:
         self._stopped = True
+
+
+def next_batch(left: list[RunSpec], workers: int, most: int) -> list[RunSpec]:
+    """The next runs to hand out, taken from the end of ``left`` (the run list reversed):
+    a share of what is left per worker, at most ``most`` and at least one, so batches
+    shrink as the sweep nears its end and the workers finish together."""
+    size = max(1, min(most, len(left) // (workers * 4)))
+    batch = left[-size:][::-1]
+    del left[-size:]
+    return batch
 
 
 def run_batch(runs: list[RunSpec], *, executor: str) -> list[Row]:
