@@ -323,3 +323,17 @@ def test_a_worker_that_dies_fails_only_its_own_runs(monkeypatch: pytest.MonkeyPa
     assert sorted(r.key for r in rows) == sorted(r.key for r in runs), "every run once"
     failed = sorted(r.maze_seed for r in rows if r.status == "failed")
     assert failed == [5, 30], failed
+
+
+def test_batches_shrink_to_single_runs_as_the_run_list_empties() -> None:
+    from mazebot.sweeps.executors import next_batch
+
+    runs = [f"r{i}" for i in range(200)]
+    left = runs[::-1]
+    batches = []
+    while left:
+        batches.append(next_batch(left, 2, 4))  # type: ignore[arg-type]
+    assert [r for b in batches for r in b] == runs, "every run once, in run-list order"
+    sizes = [len(b) for b in batches]
+    assert sizes[0] == 4 and sizes == sorted(sizes, reverse=True), sizes
+    assert sizes[-8:] == [1] * 8, "the last runs go one at a time"
