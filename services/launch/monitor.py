@@ -42,10 +42,10 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("mazebot.run")
 
-#: The tick's time in a step error's text ("planner: step failed at t=3.1s: ValueError: x").
 #: Plans and events held for the simulator's clock to reach them (:meth:`StackRun._next`):
 #: a thousand is a hundred seconds of plans at 10 Hz, far more than a monitor falls behind.
 MAX_AHEAD = 1024
+#: The tick's time in a step error's text ("planner: step failed at t=3.1s: ValueError: x").
 _STEP_FAILED = re.compile(r"^\S+: step failed at t=[-\d.e+]+s: ")
 
 
