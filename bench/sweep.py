@@ -1,16 +1,19 @@
 """``mazebot bench sweep``: what the sweep engine delivers on this machine.
 
 1. **Grid**: 16x16 competition runs, LIDAR sensing, generated braided mazes (braid 0.3),
-   D* Lite and A*, in rounds of ``--jobs 1`` (start-up included), ``--jobs 2`` and a
-   two-worker Dask ``LocalCluster`` (loopback), one right after another; whether all give
-   the same rows (timing fields aside). Floors: at least 25 runs/s per job (the median
-   round); ``--jobs 2`` at least 1.7x ``--jobs 1``, Dask at least 1.5x (the median of the
-   rounds' ratios).
+   D* Lite and A*, in rounds of ``--jobs 1`` (start-up included), ``--jobs 2`` and two
+   independent ``--jobs 1`` sweeps at once (the ceiling of two workers), one right after
+   another; whether they give the same rows (timing fields aside). Floors: at least 25
+   runs/s per job (the median round); ``--jobs 2`` at least 1.7x ``--jobs 1`` (the median of
+   the rounds' ratios).
 2. **Physics**: the whole stack on the in-memory bus, ``--record summary``, on generated 8x8
    braided mazes: runs per second with ``--jobs 1`` and ``--jobs 2`` (floor 1.6x), and each
    run's stepping factor (simulated seconds per wall second while stepping) against the
    simulator's own on the same maze (``mazebot bench sim``'s measure), taken just before
-   it: floor 0.7x, the median run.
+   and just after it: floor 0.7x, the median run.
+3. **Dask**: rounds of ``--jobs 1`` and a two-worker Dask ``LocalCluster`` (loopback):
+   floor 1.5x, the same rows. Last: the cluster's threads stay in this process, and would
+   make the local pools spawn their workers instead of forking them.
 
 Ratios are measured in one run of this bench, on the same machine, each within its round:
 this VM's speed drifts by a third from minute to minute, which a ratio of figures measured
@@ -103,53 +106,45 @@ def two_alone(folder: Path, seeds: int) -> float:
         return sum(rates)
 
 
-def grid(folder: Path, seeds: int, *, dask: bool, rounds: int) -> tuple[list[str], list[str]]:
-    """``rounds`` rounds of ``--jobs 1``, ``--jobs 2`` and (``dask``) a two-worker Dask
-    cluster, one after another; each ratio is taken within its round."""
+def _grid_sweep(folder: Path, seeds: int, name: str, **kw: Any) -> Any:
     import mazebot
 
+    return mazebot.sweep(generate="16x16", seeds=f"1-{seeds}", braid=0.3,
+                         planners=["dstar", "astar"], sensing=["lidar"],
+                         tasks=["competition"], out=folder / name, **kw)
+
+
+def grid(folder: Path, seeds: int, *, rounds: int) -> tuple[list[str], list[str], Any]:
+    """``rounds`` rounds of ``--jobs 1``, ``--jobs 2`` and two independent ``--jobs 1``
+    sweeps at once, one after another; each ratio is taken within its round. Also returns
+    the first round's ``--jobs 1`` result, for :func:`dask_rounds` to compare rows with."""
+    from mazebot.sweeps.executors import start_method
+
     def sweep(name: str, **kw: Any) -> Any:
-        return mazebot.sweep(generate="16x16", seeds=f"1-{seeds}", braid=0.3,
-                             planners=["dstar", "astar"], sensing=["lidar"],
-                             tasks=["competition"], out=folder / name, **kw)
+        return _grid_sweep(folder, seeds, name, **kw)
 
     fails: list[str] = []
     ones: list[Any] = []
     twos: list[tuple[float, float]] = []
-    dasks: list[tuple[float, float]] = []
     ceilings: list[float] = []
     alone: list[tuple[float, float]] = []
-    same = True
-    with contextlib.ExitStack() as stack:
-        cluster = None
-        if dask:
-            import distributed
-
-            from mazebot.sweeps.executors import preload
-
-            cluster = stack.enter_context(distributed.LocalCluster(
-                n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address="127.0.0.1:0", silence_logs=40))
-            # Part of the cluster's start-up, as on a cluster that outlives one sweep: each
-            # worker imports the explorer once.
-            with distributed.Client(cluster, set_as_default=False) as client:
-                client.run(preload)
-        for k in range(rounds):
-            ceilings.append(machine_scaling(1_000_000))
-            one = sweep(f"jobs1-{k}", jobs=1)
-            two = sweep(f"jobs2-{k}", jobs=2)
-            ones.append(one)
-            twos.append((one.runs_per_s, two.runs_per_s))
-            alone.append((one.runs_per_s, two_alone(folder / f"alone-{k}", seeds)))
-            same = same and _same(ones[0], one) and _same(one, two)
-            if cluster is not None:
-                d = sweep(f"dask-{k}", dask=cluster)
-                dasks.append((one.runs_per_s, d.runs_per_s))
-                same = same and _same(one, d)
+    methods: set[str] = set()
+    for k in range(rounds):
+        ceilings.append(machine_scaling(1_000_000))
+        one = sweep(f"jobs1-{k}", jobs=1)
+        methods.add(start_method())
+        two = sweep(f"jobs2-{k}", jobs=2)
+        ones.append(one)
+        twos.append((one.runs_per_s, two.runs_per_s))
+        alone.append((one.runs_per_s, two_alone(folder / f"alone-{k}", seeds)))
+        same = (k == 0 or _same(ones[0], one)) and _same(one, two)
+        if not same:
+            fails.append(f"grid: rows differ between --jobs 1 and 2 in round {k + 1}")
+    same = not any(f.startswith("grid: rows differ") for f in fails)
     per_job = statistics.median(o.runs_per_s for o in ones)
     lines = [f"grid: {ones[0].total} runs (16x16 competition, lidar, braid 0.3, dstar and "
-             f"astar), {rounds} rounds of --jobs 1, --jobs 2"
-             + (", dask" if dask else "") + "; ratios within each round",
+             f"astar), {rounds} rounds of --jobs 1, --jobs 2 (workers started by "
+             f"{' and '.join(sorted(methods))}); ratios within each round",
              f"  --jobs 1   median {per_job:7.1f} runs/s (start-up included; rounds: "
              + ", ".join(f"{o.runs_per_s:.1f}" for o in ones) + ")",
              f"  --jobs 2   median {_median_ratio(twos):.2f}x --jobs 1 (rounds: "
@@ -159,18 +154,49 @@ def grid(folder: Path, seeds: int, *, dask: bool, rounds: int) -> tuple[list[str
              "of any two workers here",
              "             the machine's pure-Python 2-process scaling at each round's "
              "start: " + ", ".join(f"{c:.2f}x" for c in ceilings)]
-    if dask:
-        lines.append(f"  dask, 2 workers  median {_median_ratio(dasks):.2f}x --jobs 1 "
-                     f"(rounds: {_ratios(dasks)}; cluster start-up not included)")
-    lines.append(f"  same rows on every executor and in every round: {same}")
+    lines.append(f"  same rows with --jobs 1 and 2, in every round: {same}")
     if per_job < RUNS_PER_S_FLOOR:
         fails.append(f"grid --jobs 1: {per_job:.1f} runs/s < {RUNS_PER_S_FLOOR}")
     if _median_ratio(twos) < GRID_JOBS_FLOOR:
         fails.append(f"grid --jobs 2: {_median_ratio(twos):.2f}x < {GRID_JOBS_FLOOR}x")
-    if dask and _median_ratio(dasks) < DASK_FLOOR:
+
+    return lines, fails, ones[0]
+
+
+def dask_rounds(folder: Path, seeds: int, *, rounds: int, reference: Any
+                ) -> tuple[list[str], list[str]]:
+    """``rounds`` rounds of ``--jobs 1`` and a two-worker Dask ``LocalCluster``. Last in the
+    bench: a cluster leaves threads behind in this process, and from a process with other
+    threads a local pool's workers are spawned, not forked (each then imports mazebot
+    inside the timed sweep, as a user's threaded script would see)."""
+    import distributed
+
+    from mazebot.sweeps.executors import preload
+
+    def sweep(name: str, **kw: Any) -> Any:
+        return _grid_sweep(folder, seeds, name, **kw)
+
+    fails: list[str] = []
+    dasks: list[tuple[float, float]] = []
+    with distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address="127.0.0.1:0", silence_logs=40) as cluster:
+        # Part of the cluster's start-up, as on a cluster that outlives one sweep: each
+        # worker imports the explorer once.
+        with distributed.Client(cluster, set_as_default=False) as client:
+            client.run(preload)
+        for k in range(rounds):
+            one = sweep(f"dask-jobs1-{k}", jobs=1)
+            d = sweep(f"dask-{k}", dask=cluster)
+            dasks.append((one.runs_per_s, d.runs_per_s))
+            if not (_same(reference, one) and _same(one, d)):
+                fails.append(f"grid: rows differ between --jobs 1 and Dask in round {k + 1}")
+    lines = [f"dask: {rounds} rounds of --jobs 1 and a two-worker LocalCluster (cluster "
+             "start-up not included)",
+             f"  dask       median {_median_ratio(dasks):.2f}x --jobs 1 (rounds: "
+             f"{_ratios(dasks)}); same rows: {not fails}"]
+    if _median_ratio(dasks) < DASK_FLOOR:
         fails.append(f"grid dask: {_median_ratio(dasks):.2f}x < {DASK_FLOOR}x")
-    if not same:
-        fails.append("grid: rows differ between executors or rounds")
     return lines, fails
 
 
@@ -207,10 +233,10 @@ def _physics_clock() -> Iterator[list[float]]:
 
 def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
     """``runs`` physics runs with ``--jobs 1`` then ``--jobs 2``; then, for the stepping
-    figure, each maze run once more alone, right after the simulator alone on that maze
-    (:func:`~mazebot.sim.bench.bench_maze`: the same world, stepping, scanning and
+    figure, each maze run once more alone, between two runs of the simulator alone on that
+    maze (:func:`~mazebot.sim.bench.bench_maze`: the same world, stepping, scanning and
     publishing nothing), so that each run's ratio is taken against the simulator at the
-    same moment on the same maze."""
+    same moments on the same maze."""
     import mazebot
     from mazebot.sim.bench import bench_maze
     from mazebot.sim.config import SimConfig
@@ -226,11 +252,14 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
     shares: list[float] = []
     for seed in range(1, runs + 1):
         maze = mazebot.generate_maze(8, 8, seed=seed, braid=0.3)
-        sim = bench_maze(maze, SimConfig(), ticks=300, scans=50)
+        before = bench_maze(maze, SimConfig(), ticks=300, scans=50)
         with _physics_clock() as busy:
             row = sweep(f"stepping-{seed}", 1, str(seed)).rows[0]
+        after = bench_maze(maze, SimConfig(), ticks=300, scans=50)
+        # The simulator alone just before and just after the run: its mean time per tick.
+        sim_rtf = 2.0 / (1.0 / before.real_time_factor + 1.0 / after.real_time_factor)
         if row.stepping_factor and row.sim_time_s:
-            pairs.append((sim.real_time_factor, row.stepping_factor))
+            pairs.append((sim_rtf, row.stepping_factor))
             shares.append(busy[0] / (row.sim_time_s / row.stepping_factor))
     ratio = _median_ratio(pairs)
     lines = [f"physics: {one.total} runs (8x8 reach, lidar, braid 0.3, dstar; in-memory bus, "
@@ -239,7 +268,7 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
              f"  --jobs 2   {two.runs_per_s:7.3f} runs/s = {two.runs_per_s / one.runs_per_s:.2f}x"
              f"; same rows: {_same(one, two)}",
              f"  stepping   median {ratio:.2f}x the simulator's own on the same maze just "
-             f"before (per run: {_ratios(pairs)}; the stack "
+             f"before and after (per run: {_ratios(pairs)}; the stack "
              f"{statistics.median(b for _, b in pairs) if pairs else 0:.1f}x real time, the "
              f"simulator {statistics.median(a for a, _ in pairs) if pairs else 0:.1f}x)",
              f"             within each run, the simulator's own work is a median "
@@ -273,11 +302,15 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="mazebot-bench-sweep-") as scratch:
         print(f"machine: pure-Python work in 2 processes runs {machine_scaling():.2f}x one "
               "(the ceiling of a --jobs 2 figure here)", flush=True)
-        lines, fails = grid(Path(scratch), a.seeds, dask=not a.no_dask,
-                            rounds=max(1, a.rounds))
+        lines, fails, reference = grid(Path(scratch), a.seeds, rounds=max(1, a.rounds))
         print("\n".join(lines), flush=True)
         if a.physics_runs > 0:
             more, more_fails = physics(Path(scratch), a.physics_runs)
+            print("\n".join(more), flush=True)
+            fails += more_fails
+        if not a.no_dask:
+            more, more_fails = dask_rounds(Path(scratch), a.seeds, rounds=max(1, a.rounds),
+                                           reference=reference)
             print("\n".join(more), flush=True)
             fails += more_fails
     print(f"load average (1 min) at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
