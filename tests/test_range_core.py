@@ -115,6 +115,7 @@ def test_rotating_in_place_does_not_change_the_map(mode: str) -> None:
         assert det.version == before[2]
 
 
+@pytest.mark.slow
 def test_rotating_at_every_cell_centre_gives_the_same_map() -> None:
     """Turning in place at each centre of the path changes nothing compared with not turning
     (turning poses come from path_poses itself; here every centre gets an extra full turn)."""

@@ -149,6 +149,7 @@ def test_driving_into_a_wall_publishes_a_collision(driver: Driver,
     assert 15 * TICK_NS <= ev.stamp_ns <= 25 * TICK_NS
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(90)
 def test_two_lockstep_runs_give_identical_odometry(bus: Bus,
                                                    service: Callable[..., Any]) -> None:

@@ -93,8 +93,9 @@ def test_a_grid_competition_reports_its_model_times() -> None:
 
 
 @pytest.mark.parametrize("diagonal", [False, True])
-@pytest.mark.parametrize(("size", "braid"), [(8, 0.0), (8, 0.5), (16, 0.0), (16, 0.3),
-                                             (32, 0.0), (32, 0.5)])
+@pytest.mark.parametrize(("size", "braid"), [
+    (8, 0.0), (8, 0.5), (16, 0.0), (16, 0.3),
+    pytest.param(32, 0.0, marks=pytest.mark.slow), pytest.param(32, 0.5, marks=pytest.mark.slow)])
 def test_the_time_objective_proves_and_drives_the_fastest_path(size: int, braid: float,
                                                                diagonal: bool) -> None:
     for seed in range(2 if size < 32 else 1):
