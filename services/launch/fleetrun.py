@@ -21,14 +21,13 @@ from pathlib import Path
 import msgspec
 
 from mazebot.common import pipeline as P
-from mazebot.common import topics as T
 from mazebot.common.bus import StopFlag
 from mazebot.common.config import deploy_path, load_config, override
 from mazebot.common.errors import ConfigError, MazebotError
 from mazebot.common.maze import Maze
 from mazebot.common.membus import MemoryBus, MemoryRouter
 from mazebot.common.messages import Cell
-from mazebot.common.node import ClockNode, NodeSpec
+from mazebot.common.node import ClockNode
 from mazebot.services.planner.fleet import (
     FLEET_TASKS,
     FleetTask,
@@ -45,10 +44,6 @@ from .inproc import ThreadLauncher, _Context, _Worker, run_until
 from .result import BusName, Record
 
 log = logging.getLogger("mazebot.fleet")
-
-
-PLANNER_SPEC = NodeSpec(name="planner", trigger=T.ODOM, joined=(T.OBSTACLES,),
-                        outputs=(T.PLANNER, T.EVENTS))
 
 
 def run_fleet(maze: Maze, *, robots: int, planner: str = "dstar", sensing: str = "lidar",
