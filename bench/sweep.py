@@ -49,8 +49,9 @@ def _spin(n: int) -> int:
 
 
 def machine_scaling(n: int = 4_000_000) -> float:
-    """This machine's own speed-up of pure-Python work in 2 processes over 1: the ceiling
-    of any ``--jobs 2`` figure here (a VM's two CPUs rarely give 2x)."""
+    """This machine's own speed-up of pure-Python arithmetic in 2 processes over 1 (a VM's
+    two CPUs rarely give 2x): a first look; the grid rounds measure the ceiling for the
+    sweep's own workload (:func:`two_alone`)."""
     import multiprocessing
 
     t = time.perf_counter()
@@ -126,21 +127,17 @@ def grid(folder: Path, seeds: int, *, rounds: int) -> tuple[list[str], list[str]
     fails: list[str] = []
     ones: list[Any] = []
     twos: list[tuple[float, float]] = []
-    ceilings: list[float] = []
     alone: list[tuple[float, float]] = []
     methods: set[str] = set()
     for k in range(rounds):
-        ceilings.append(machine_scaling(1_000_000))
         one = sweep(f"jobs1-{k}", jobs=1)
         methods.add(start_method())
         two = sweep(f"jobs2-{k}", jobs=2)
         ones.append(one)
         twos.append((one.runs_per_s, two.runs_per_s))
         alone.append((one.runs_per_s, two_alone(folder / f"alone-{k}", seeds)))
-        same = (k == 0 or _same(ones[0], one)) and _same(one, two)
-        if not same:
+        if not (_same(ones[0], one) and _same(one, two)):
             fails.append(f"grid: rows differ between --jobs 1 and 2 in round {k + 1}")
-    same = not any(f.startswith("grid: rows differ") for f in fails)
     per_job = statistics.median(o.runs_per_s for o in ones)
     lines = [f"grid: {ones[0].total} runs (16x16 competition, lidar, braid 0.3, dstar and "
              f"astar), {rounds} rounds of --jobs 1, --jobs 2 (workers started by "
@@ -152,9 +149,7 @@ def grid(folder: Path, seeds: int, *, rounds: int) -> tuple[list[str], list[str]
              f"             two independent --jobs 1 sweeps at once, half the mazes each: "
              f"median {_median_ratio(alone):.2f}x (rounds: {_ratios(alone)}), the ceiling "
              "of any two workers here",
-             "             the machine's pure-Python 2-process scaling at each round's "
-             "start: " + ", ".join(f"{c:.2f}x" for c in ceilings)]
-    lines.append(f"  same rows with --jobs 1 and 2, in every round: {same}")
+             f"  same rows with --jobs 1 and 2, in every round: {not fails}"]
     if per_job < RUNS_PER_S_FLOOR:
         fails.append(f"grid --jobs 1: {per_job:.1f} runs/s < {RUNS_PER_S_FLOOR}")
     if _median_ratio(twos) < GRID_JOBS_FLOOR:
@@ -301,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="mazebot-bench-sweep-") as scratch:
         print(f"machine: pure-Python work in 2 processes runs {machine_scaling():.2f}x one "
-              "(the ceiling of a --jobs 2 figure here)", flush=True)
+              "(a first look; each grid round measures the ceiling for its workload)", flush=True)
         lines, fails, reference = grid(Path(scratch), a.seeds, rounds=max(1, a.rounds))
         print("\n".join(lines), flush=True)
         if a.physics_runs > 0:
