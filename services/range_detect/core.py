@@ -27,6 +27,7 @@ from mazebot.common.messages import OPEN, UNKNOWN, WALL, Cell, LaserScan, Odomet
 from mazebot.common.sensing import SENSING_MODES, Sensing
 
 from . import cell as cell_mode
+from . import kernel
 from . import lidar as lidar_mode
 from .params import DetectorParams
 
@@ -141,6 +142,17 @@ class RangeDetector:
 
     def _fuse(self, obs_h: np.ndarray, obs_v: np.ndarray) -> bool:
         p = self.params
+        # The compiled fusion where lidar sensing has loaded the kernels (cell sensing
+        # integrates a scan only at cell centres: not worth importing a compiler for).
+        k = kernel.kernels() if self.mode == "lidar" else None
+        if k is not None:
+            changed = bool(k.fuse(self._score_h, obs_h, self.map.h, p.decide_score,
+                                  p.max_score, WALL, OPEN))
+            changed = bool(k.fuse(self._score_v, obs_v, self.map.v, p.decide_score,
+                                  p.max_score, WALL, OPEN)) or changed
+            if changed:
+                self.version += 1
+            return changed
         changed = False
         # Ufuncs rather than np.clip, np.array_equal and masked assignment: the same values,
         # without those functions' Python-level overhead on every integrated scan.
