@@ -39,13 +39,13 @@ def _rays(synth: ScanSynth, x: float, y: float, yaw: float, p: DetectorParams) -
                         range_max_m=sp.range_max_m, free_tol_m=p.free_tol_m)
 
 
-def _kernel_counts(k: kernel.Kernels, rays: L.Rays, maze: Maze, p: DetectorParams
-                   ) -> np.ndarray:
+def _kernel_counts(k: kernel.Kernels, rays: L.Rays, maze: Maze, p: DetectorParams,
+                   spec: ScanSpec) -> np.ndarray:
     w, h = maze.width, maze.height
     out = np.zeros(2 * ((h + 1) * w + (w + 1) * h), dtype=np.int64)
     k.counts(rays.x_m, rays.y_m, maze.cell_size_m, np.cos(rays.angles_rad),
-             np.sin(rays.angles_rad), rays.ranges_m, rays.hit, rays.free_m, rays.start_m, w,
-             h, p.wall_thickness_m / 2.0 + p.hit_tol_m, p.end_margin_m, out)
+             np.sin(rays.angles_rad), rays.ranges_m, spec.range_min_m, spec.range_max_m,
+             p.free_tol_m, w, h, p.wall_thickness_m / 2.0 + p.hit_tol_m, p.end_margin_m, out)
     return out
 
 
@@ -73,10 +73,13 @@ def test_the_kernel_counts_and_observes_every_edge_as_the_numpy_reference(
             yaw = float(rng.uniform(-math.pi, math.pi))
         rays = _rays(synth, float(x), float(y), yaw, p)
         ref = L._counts(rays, size, size, cell_m, p)
-        got = _kernel_counts(compiled, rays, maze, p)
+        got = _kernel_counts(compiled, rays, maze, p, spec)
         assert np.array_equal(got, ref), f"counts differ at pose ({x}, {y}, {yaw})"
-        for a, b in zip(L.observe(rays, size, size, cell_m, p),
-                        L.observe(rays, size, size, cell_m, p, compiled=False), strict=True):
+        args = (rays.x_m, rays.y_m, rays.angles_rad, rays.ranges_m)
+        kw = {"range_min_m": spec.range_min_m, "range_max_m": spec.range_max_m,
+              "width": size, "height": size, "cell_size_m": cell_m, "p": p}
+        for a, b in zip(L.observe_scan(*args, **kw),
+                        L.observe_scan(*args, **kw, compiled=False), strict=True):
             assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
         seen += int(ref.sum() > 0)
     assert seen >= 55, "the scans reached hardly any edge: the comparison proved little"

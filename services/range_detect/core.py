@@ -77,13 +77,13 @@ class RangeDetector:
             raise RejectedInput("scan_length",
                                 f"scan has {n} rays, expected {self.params.n_rays}")
         ranges = np.asarray(scan.ranges_m, dtype=float)
-        # The arrays' own all()/any(): np.all and np.any add a Python-level dispatch to
-        # every scan.
-        if not np.isfinite(ranges).all():
+        # The least and the greatest range say it all, in two calls: a NaN anywhere makes
+        # both NaN, an infinity makes one of them infinite.
+        least, most = float(ranges.min()), float(ranges.max())
+        if not (math.isfinite(least) and math.isfinite(most)):
             raise RejectedInput("scan_nan", "scan has non-finite ranges")
-        if (ranges < 0.0).any():
-            raise RejectedInput("negative_range",
-                                f"scan has negative ranges (min {ranges.min():.3f} m)")
+        if least < 0.0:
+            raise RejectedInput("negative_range", f"scan has negative ranges (min {least:.3f} m)")
         if not 0.0 <= scan.range_min_m < scan.range_max_m or scan.angle_increment_rad == 0.0:
             raise RejectedInput("scan_limits",
                                 f"scan limits range_min {scan.range_min_m} m, range_max "
@@ -117,18 +117,19 @@ class RangeDetector:
             return False
 
         angles = odom.yaw_rad + scan.angle_min_rad + scan.angle_increment_rad * self._ray_index
-        rays = lidar_mode.Rays.build(x, y, angles, ranges,
-                                     range_min_m=scan.range_min_m,
-                                     range_max_m=scan.range_max_m, free_tol_m=p.free_tol_m)
         w, h, s = self.map.width, self.map.height, self.map.cell_size_m
         if use_lidar:
-            lh, lv = lidar_mode.observe(rays, w, h, s, p)
+            lh, lv = lidar_mode.observe_scan(x, y, angles, ranges, range_min_m=scan.range_min_m,
+                                             range_max_m=scan.range_max_m, width=w, height=h,
+                                             cell_size_m=s, p=p)
             obs_h, obs_v = lh.astype(float), lv.astype(float)
             self._last_xy = (x, y)
         else:
             obs_h = np.zeros(self.map.h.shape)
             obs_v = np.zeros(self.map.v.shape)
         if sense_cell:
+            rays = lidar_mode.Rays.build(x, y, angles, ranges, range_min_m=scan.range_min_m,
+                                         range_max_m=scan.range_max_m, free_tol_m=p.free_tol_m)
             sides = cell_mode.sense_sides(rays, cell, s, p)
             for d, o in sides.items():
                 if o == 0 or d in self._visit_seen:

@@ -36,11 +36,13 @@ JIT_ENV = "MAZEBOT_JIT"
 
 
 def _counts(x_m: float, y_m: float, s: float, dx: np.ndarray, dy: np.ndarray,
-            ranges: np.ndarray, hit: np.ndarray, free_m: np.ndarray, start_m: float,
+            ranges: np.ndarray, range_min_m: float, range_max_m: float, free_tol_m: float,
             width: int, height: int, band_m: float, end_margin_m: float,
             out: np.ndarray) -> None:
     """Add one scan's hit counts then pass counts of every edge to ``out`` (length 2 n, the
-    flat layout of :func:`.lidar._counts`); arithmetic as there (see its docstring)."""
+    flat layout of :func:`.lidar._counts`): each ray's return and free length as
+    :meth:`.lidar.Rays.build` has them (rays sensed from ``range_min_m`` on), the counts as
+    :func:`.lidar._counts`, operation for operation."""
     n_h = (height + 1) * width
     n = n_h + (width + 1) * height
     lo = end_margin_m / s
@@ -48,13 +50,23 @@ def _counts(x_m: float, y_m: float, s: float, dx: np.ndarray, dy: np.ndarray,
     band = band_m / s
     x0 = x_m / s
     y0 = y_m / s
-    start = start_m / s
+    start = range_min_m / s
     rays = dx.shape[0]
+    hit = np.empty(rays, dtype=np.bool_)
+    free_s = np.empty(rays)
     reach = 0.0
     for r in range(rays):
-        f = free_m[r] / s
-        if f > reach:
-            reach = f
+        v = ranges[r]
+        hit[r] = v >= range_min_m and v <= range_max_m
+        if hit[r]:
+            free = v - free_tol_m
+        elif v > range_max_m:  # no return: free all the way
+            free = range_max_m - free_tol_m
+        else:
+            free = 0.0
+        free_s[r] = max(free, 0.0) / s
+        if free_s[r] > reach:
+            reach = free_s[r]
     for fam in range(2):
         if fam == 0:  # horizontal edges: lines y = k, along x
             a0, c0, along_n, line_n, offset = x0, y0, width, height + 1, 0
@@ -80,7 +92,7 @@ def _counts(x_m: float, y_m: float, s: float, dx: np.ndarray, dy: np.ndarray,
                     out[offset + int(line) * along_n + idx] += 1
             if abs(dc) <= 1e-9:  # (almost) parallel to the lines: crosses none
                 continue
-            free = free_m[r] / s
+            free = free_s[r]
             for k in range(k0, k1 + 1):
                 d = (k - c0) / dc
                 if d > start and d < free:
@@ -92,15 +104,15 @@ def _counts(x_m: float, y_m: float, s: float, dx: np.ndarray, dy: np.ndarray,
 
 
 def _observe(x_m: float, y_m: float, s: float, dx: np.ndarray, dy: np.ndarray,
-             ranges: np.ndarray, hit: np.ndarray, free_m: np.ndarray, start_m: float,
+             ranges: np.ndarray, range_min_m: float, range_max_m: float, free_tol_m: float,
              width: int, height: int, band_m: float, end_margin_m: float, min_rays: int,
              conflict_ratio: float) -> np.ndarray:
     """One scan's observation of every edge, flat (the horizontal edges then the vertical
     ones): +1 wall, -1 open, 0 unseen or unclear, as :func:`.lidar.classify`."""
     n = (height + 1) * width + (width + 1) * height
     counts = np.zeros(2 * n, dtype=np.int64)
-    _counts_jit(x_m, y_m, s, dx, dy, ranges, hit, free_m, start_m, width, height, band_m,
-                end_margin_m, counts)
+    _counts_jit(x_m, y_m, s, dx, dy, ranges, range_min_m, range_max_m, free_tol_m, width,
+                height, band_m, end_margin_m, counts)
     obs = np.zeros(n, dtype=np.int8)
     for e in range(n):
         hits, passes = counts[e], counts[n + e]
@@ -161,7 +173,11 @@ def kernels() -> Kernels | None:
         log.warning("numba cannot be imported (%s): range detection runs its NumPy "
                     "reference, several times slower", e)
         return None
-    jit = numba.njit(cache=True, nogil=True)
+    # The kernels keep the GIL (no ``nogil``): released, it hands the lockstep tick's
+    # critical path to any other thread of the process, which then keeps it until it
+    # blocks or for the interpreter's switch interval; in a run, a 25 microsecond kernel
+    # took 145.
+    jit = numba.njit(cache=True)
     _counts_jit = jit(_counts)
     _kernels = Kernels(counts=_counts_jit, observe=jit(_observe), fuse=jit(_fuse))
     return _kernels

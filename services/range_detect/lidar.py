@@ -199,21 +199,31 @@ def classify(hits: np.ndarray, passes: np.ndarray, p: DetectorParams) -> np.ndar
 
 
 def observe(rays: Rays, width: int, height: int, cell_size_m: float,
-            p: DetectorParams, *, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Observations (h, v) of every edge from one scan, see :func:`classify`: by the
-    compiled kernel (:mod:`.kernel`) when there is one and ``compiled``, else by the NumPy
-    functions above, the reference, with the same result."""
+            p: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
+    """Observations (h, v) of every edge from one scan, see :func:`classify`."""
+    counts = _counts(rays, width, height, cell_size_m, p)
     n_h = (height + 1) * width
     n = n_h + (width + 1) * height
+    # Both grids classified at once, then cut apart (edge by edge the same as separately).
+    obs = classify(counts[:n], counts[n:], p)
+    return obs[:n_h].reshape(height + 1, width), obs[n_h:].reshape(width + 1, height).T
+
+
+def observe_scan(x_m: float, y_m: float, angles_rad: np.ndarray, ranges_m: np.ndarray, *,
+                 range_min_m: float, range_max_m: float, width: int, height: int,
+                 cell_size_m: float, p: DetectorParams, compiled: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`observe` of the scan's :class:`Rays`, by the compiled kernel
+    (:mod:`.kernel`) when there is one and ``compiled``, else by the NumPy functions above,
+    the reference, with the same result."""
     k = kernel.kernels() if compiled else None
-    if k is not None:
-        obs = k.observe(float(rays.x_m), float(rays.y_m), float(cell_size_m),
-                        np.cos(rays.angles_rad), np.sin(rays.angles_rad), rays.ranges_m,
-                        rays.hit, rays.free_m, float(rays.start_m), width, height,
-                        p.wall_thickness_m / 2.0 + p.hit_tol_m, p.end_margin_m, p.min_rays,
-                        p.conflict_ratio)
-    else:
-        counts = _counts(rays, width, height, cell_size_m, p)
-        # Both grids classified at once, then cut apart (edge by edge the same as separately).
-        obs = classify(counts[:n], counts[n:], p)
+    if k is None:
+        rays = Rays.build(x_m, y_m, angles_rad, ranges_m, range_min_m=range_min_m,
+                          range_max_m=range_max_m, free_tol_m=p.free_tol_m)
+        return observe(rays, width, height, cell_size_m, p)
+    n_h = (height + 1) * width
+    obs = k.observe(float(x_m), float(y_m), float(cell_size_m), np.cos(angles_rad),
+                    np.sin(angles_rad), ranges_m, float(range_min_m), float(range_max_m),
+                    p.free_tol_m, width, height, p.wall_thickness_m / 2.0 + p.hit_tol_m,
+                    p.end_margin_m, p.min_rays, p.conflict_ratio)
     return obs[:n_h].reshape(height + 1, width), obs[n_h:].reshape(width + 1, height).T
