@@ -122,7 +122,8 @@ class RangeDetector:
             lh, lv = lidar_mode.observe_scan(x, y, angles, ranges, range_min_m=scan.range_min_m,
                                              range_max_m=scan.range_max_m, width=w, height=h,
                                              cell_size_m=s, p=p)
-            obs_h, obs_v = lh.astype(float), lv.astype(float)
+            # C order both: the compiled fusion then has one layout to compile for.
+            obs_h, obs_v = lh.astype(float, order="C"), lv.astype(float, order="C")
             self._last_xy = (x, y)
         else:
             obs_h = np.zeros(self.map.h.shape)
