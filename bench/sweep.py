@@ -251,8 +251,11 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
         with _physics_clock() as busy:
             row = sweep(f"stepping-{seed}", 1, str(seed)).rows[0]
         after = bench_maze(maze, SimConfig(), ticks=300, scans=50)
-        # The simulator alone just before and just after the run: its mean time per tick.
-        sim_rtf = 2.0 / (1.0 / before.real_time_factor + 1.0 / after.real_time_factor)
+        # The simulator alone just before and just after the run: its mean time per tick,
+        # over every tick as the run's stepping factor is (the median chunk that
+        # ``mazebot bench sim`` reports leaves out the slow moments the run has to count).
+        tick_ms = (before.ms_per_tick_mean + after.ms_per_tick_mean) / 2.0
+        sim_rtf = SimConfig().tick_s * 1e3 / tick_ms
         if row.stepping_factor and row.sim_time_s:
             pairs.append((sim_rtf, row.stepping_factor))
             shares.append(busy[0] / (row.sim_time_s / row.stepping_factor))

@@ -32,6 +32,9 @@ class SimBench:
     ticks: int
     real_time_factor: float
     ms_per_tick: float
+    #: The mean over every tick (``ms_per_tick`` is the median chunk's): the statistic to
+    #: set against a whole run's stepping factor, which is a mean too.
+    ms_per_tick_mean: float
     ms_per_step_only_tick: float
     ms_per_scan: float
     collisions: int
@@ -77,9 +80,12 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
                 sim.scan()
             per_scan.append((time.perf_counter() - t0) / 50)
         tick_s = _median(full)
+        sizes = [min(c + chunk, ticks) - c for c in range(0, ticks, chunk)]
+        mean_s = sum(f * n for f, n in zip(full, sizes, strict=True)) / ticks
         return SimBench(maze=maze.name or "?", cells=maze.width * maze.height,
                         wall_boxes=len(sim.world.boxes), ticks=ticks,
                         real_time_factor=cfg.tick_s / tick_s, ms_per_tick=tick_s * 1e3,
+                        ms_per_tick_mean=mean_s * 1e3,
                         ms_per_step_only_tick=_median(step_only) * 1e3,
                         ms_per_scan=_median(per_scan) * 1e3,
                         collisions=sim.counters.collisions)

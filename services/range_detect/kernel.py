@@ -140,8 +140,34 @@ def _fuse(score: np.ndarray, obs: np.ndarray, grid: np.ndarray, decide: float,
     return changed
 
 
-# The compiled counts, called by the compiled _observe (Numba resolves it when compiling).
+def _observe_fuse(x_m: float, y_m: float, s: float, dx: np.ndarray, dy: np.ndarray,
+                  ranges: np.ndarray, range_min_m: float, range_max_m: float,
+                  free_tol_m: float, width: int, height: int, band_m: float,
+                  end_margin_m: float, min_rays: int, conflict_ratio: float,
+                  score_h: np.ndarray, score_v: np.ndarray, grid_h: np.ndarray,
+                  grid_v: np.ndarray, decide: float, max_score: float, wall: int,
+                  open_: int) -> bool:
+    """:func:`_observe` then :func:`_fuse` of both grids, in one call: a scan with no cell
+    rule to apply in between (the robot away from a cell centre, or its sides seen)."""
+    obs = _observe_jit(x_m, y_m, s, dx, dy, ranges, range_min_m, range_max_m, free_tol_m,
+                       width, height, band_m, end_margin_m, min_rays, conflict_ratio)
+    n_h = (height + 1) * width
+    obs_h = np.empty((height + 1, width))
+    obs_v = np.empty((height, width + 1))
+    for j in range(height + 1):
+        for i in range(width):
+            obs_h[j, i] = obs[j * width + i]
+    for j in range(height):
+        for i in range(width + 1):
+            obs_v[j, i] = obs[n_h + i * height + j]  # the vertical edges go line by line
+    changed = _fuse_jit(score_h, obs_h, grid_h, decide, max_score, wall, open_)
+    return _fuse_jit(score_v, obs_v, grid_v, decide, max_score, wall, open_) or changed
+
+
+# The compiled functions the compiled ones call (Numba resolves them when compiling).
 _counts_jit: Any = _counts
+_observe_jit: Any = _observe
+_fuse_jit: Any = _fuse
 
 
 @dataclass(frozen=True)
@@ -151,6 +177,7 @@ class Kernels:
     counts: Any
     observe: Any
     fuse: Any
+    observe_fuse: Any
 
 
 _kernels: Kernels | None = None
@@ -160,7 +187,7 @@ _tried = False
 def kernels() -> Kernels | None:
     """The compiled kernels, built on the first call; None when they cannot be (Numba
     missing, or ``MAZEBOT_JIT=0``): the NumPy reference then runs instead."""
-    global _kernels, _tried, _counts_jit
+    global _kernels, _tried, _counts_jit, _observe_jit, _fuse_jit
     if _tried:
         return _kernels
     _tried = True
@@ -178,12 +205,14 @@ def kernels() -> Kernels | None:
     # blocks or for the interpreter's switch interval; in a run, a 25 microsecond kernel
     # took 145.
     jit = numba.njit(cache=True)
-    _counts_jit = jit(_counts)
-    _kernels = Kernels(counts=_counts_jit, observe=jit(_observe), fuse=jit(_fuse))
+    _counts_jit, _observe_jit, _fuse_jit = jit(_counts), jit(_observe), jit(_fuse)
+    _kernels = Kernels(counts=_counts_jit, observe=_observe_jit, fuse=_fuse_jit,
+                       observe_fuse=jit(_observe_fuse))
     return _kernels
 
 
 def reset() -> None:
     """Forget the kernels, so that :func:`kernels` looks at ``MAZEBOT_JIT`` again (tests)."""
-    global _kernels, _tried, _counts_jit
-    _kernels, _tried, _counts_jit = None, False, _counts
+    global _kernels, _tried, _counts_jit, _observe_jit, _fuse_jit
+    _kernels, _tried = None, False
+    _counts_jit, _observe_jit, _fuse_jit = _counts, _observe, _fuse
