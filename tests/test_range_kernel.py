@@ -115,3 +115,32 @@ def test_a_detector_builds_the_same_map_with_and_without_the_kernels(
     for a, b in ((fast.map.h, slow.map.h), (fast.map.v, slow.map.v),
                  (fast._score_h, slow._score_h), (fast._score_v, slow._score_v)):
         assert np.array_equal(a, b)
+
+
+def test_without_a_folder_to_cache_in_the_kernels_are_compiled_uncached(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import numba
+
+    njit = numba.njit
+    asked: list[bool] = []
+
+    def no_cache(*args: object, **kwargs: object) -> object:
+        asked.append(bool(kwargs.get("cache")))
+        if kwargs.get("cache"):  # as numba says when no cache locator fits the file
+            def refuse(f: object) -> object:
+                raise RuntimeError("cannot cache function: no locator available")
+            return refuse
+        return njit(*args, **kwargs)
+
+    monkeypatch.setattr(numba, "njit", no_cache)
+    kernel.reset()
+    try:
+        k = kernel.kernels()
+        assert k is not None and asked[0] is True
+        # The smallest kernel, compiled uncached: the others compile as it does.
+        score, grid = np.array([[1.5, -1.5, 0.0]]), np.full((1, 3), -1, dtype=np.int8)
+        assert k.fuse(score, np.array([[1.0, -1.0, 1.0]]), grid, 2.0, 6.0, 1, 0)
+        assert grid.tolist() == [[1, 0, -1]] and score.tolist() == [[2.5, -2.5, 1.0]]
+    finally:
+        monkeypatch.undo()
+        kernel.reset()

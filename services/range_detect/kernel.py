@@ -187,7 +187,7 @@ _tried = False
 def kernels() -> Kernels | None:
     """The compiled kernels, built on the first call; None when they cannot be (Numba
     missing, or ``MAZEBOT_JIT=0``): the NumPy reference then runs instead."""
-    global _kernels, _tried, _counts_jit, _observe_jit, _fuse_jit
+    global _kernels, _tried
     if _tried:
         return _kernels
     _tried = True
@@ -204,11 +204,20 @@ def kernels() -> Kernels | None:
     # critical path to any other thread of the process, which then keeps it until it
     # blocks or for the interpreter's switch interval; in a run, a 25 microsecond kernel
     # took 145.
-    jit = numba.njit(cache=True)
-    _counts_jit, _observe_jit, _fuse_jit = jit(_counts), jit(_observe), jit(_fuse)
-    _kernels = Kernels(counts=_counts_jit, observe=_observe_jit, fuse=_fuse_jit,
-                       observe_fuse=jit(_observe_fuse))
+    try:
+        _kernels = _build(numba.njit(cache=True))
+    except RuntimeError as e:  # no folder to cache in (a read-only install, no home)
+        log.warning("numba cannot cache the range-detection kernels (%s): they are compiled "
+                    "in each process, a few seconds at its first lidar scan", e)
+        _kernels = _build(numba.njit)
     return _kernels
+
+
+def _build(jit: Any) -> Kernels:
+    global _counts_jit, _observe_jit, _fuse_jit
+    _counts_jit, _observe_jit, _fuse_jit = jit(_counts), jit(_observe), jit(_fuse)
+    return Kernels(counts=_counts_jit, observe=_observe_jit, fuse=_fuse_jit,
+                   observe_fuse=jit(_observe_fuse))
 
 
 def reset() -> None:
