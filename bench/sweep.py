@@ -195,35 +195,58 @@ def dask_rounds(folder: Path, seeds: int, *, rounds: int, reference: Any
     return lines, fails
 
 
+#: The simulator's own work, what ``mazebot bench sim`` times.
+_SIM_WORK = ("apply_command", "step_tick", "scan", "odometry")
+#: Calls to the simulator's own work, in order: (method, arguments, keyword arguments).
+Calls = list[tuple[str, tuple[Any, ...], dict[str, Any]]]
+
+
 @contextlib.contextmanager
-def _physics_clock() -> Iterator[list[float]]:
-    """Seconds spent in the simulator's own work (commands, physics, scans, odometry: what
-    ``mazebot bench sim`` times) while the block runs in this process: the rest of a
-    stepping run's wall time is the stack's, measured at the same moments."""
+def _physics_clock(calls: Calls) -> Iterator[list[float]]:
+    """Seconds spent in the simulator's own work (commands, physics, scans, odometry) while
+    the block runs in this process: the rest of a stepping run's wall time is the stack's,
+    measured at the same moments. Each call is appended to ``calls``, for :func:`_replay`."""
     from mazebot.sim.core import Simulation
 
     busy = [0.0]
-    names = ("apply_command", "step_tick", "scan", "odometry")
-    saved = {n: getattr(Simulation, n) for n in names}
+    saved = {n: getattr(Simulation, n) for n in _SIM_WORK}
 
-    def timed(f: Any) -> Any:
+    def timed(name: str, f: Any) -> Any:
         @functools.wraps(f)
-        def call(*args: Any, **kwargs: Any) -> Any:
+        def call(self: Any, *args: Any, **kwargs: Any) -> Any:
+            calls.append((name, args, kwargs))
             t = time.perf_counter()
             try:
-                return f(*args, **kwargs)
+                return f(self, *args, **kwargs)
             finally:
                 busy[0] += time.perf_counter() - t
 
         return call
 
     for n, f in saved.items():
-        setattr(Simulation, n, timed(f))
+        setattr(Simulation, n, timed(n, f))
     try:
         yield busy
     finally:
         for n, f in saved.items():
             setattr(Simulation, n, f)
+
+
+def _replay(maze: Any, calls: Calls) -> float:
+    """Seconds the simulator alone takes for a run's own calls, in their order (the same
+    commands, so the same drive, scans and contacts): the physics of that run, without the
+    stack beside it."""
+    from mazebot.sim.config import SimConfig
+    from mazebot.sim.core import Simulation
+
+    busy = 0.0
+    with Simulation(maze, SimConfig()) as sim:
+        for name, args, kwargs in calls:
+            f = getattr(sim, name)
+            t = time.perf_counter()
+            f(*args, **kwargs)
+            busy += time.perf_counter() - t
+    return busy
 
 
 def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
@@ -245,12 +268,17 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
     two = sweep("physics2", 2, f"1-{runs}")
     pairs: list[tuple[float, float]] = []
     shares: list[float] = []
+    replays: list[float] = []
     for seed in range(1, runs + 1):
         maze = mazebot.generate_maze(8, 8, seed=seed, braid=0.3)
-        before = bench_maze(maze, SimConfig(), ticks=300, scans=50)
-        with _physics_clock() as busy:
+        before = bench_maze(maze, SimConfig(), ticks=600, scans=50)
+        calls: Calls = []
+        with _physics_clock(calls) as busy:
             row = sweep(f"stepping-{seed}", 1, str(seed)).rows[0]
-        after = bench_maze(maze, SimConfig(), ticks=300, scans=50)
+        # The same calls into the simulator alone, right after the run: the stack's whole
+        # cost (its own work, and what it makes the simulator's cost beside it).
+        alone = _replay(maze, calls)
+        after = bench_maze(maze, SimConfig(), ticks=600, scans=50)
         # The simulator alone just before and just after the run: its mean time per tick,
         # over every tick as the run's stepping factor is (the median chunk that
         # ``mazebot bench sim`` reports leaves out the slow moments the run has to count).
@@ -258,7 +286,9 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
         sim_rtf = SimConfig().tick_s * 1e3 / tick_ms
         if row.stepping_factor and row.sim_time_s:
             pairs.append((sim_rtf, row.stepping_factor))
-            shares.append(busy[0] / (row.sim_time_s / row.stepping_factor))
+            stepping_s = row.sim_time_s / row.stepping_factor
+            shares.append(busy[0] / stepping_s)
+            replays.append(alone / stepping_s)
     ratio = _median_ratio(pairs)
     lines = [f"physics: {one.total} runs (8x8 reach, lidar, braid 0.3, dstar; in-memory bus, "
              "--record summary)",
@@ -273,7 +303,11 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
              f"{statistics.median(shares) if shares else 0:.3f} of its stepping time "
              f"(per run: {', '.join(f'{x:.3f}' for x in shares)}): the stack costs "
              f"{(1 / statistics.median(shares) - 1) if shares else 0:.0%} on top of the "
-             "physics, measured at the same moments"]
+             "physics, measured at the same moments",
+             f"             the run's own calls replayed into the simulator alone, right "
+             f"after: a median {statistics.median(replays) if replays else 0:.2f}x of the "
+             f"run's stepping time (per run: {', '.join(f'{x:.2f}' for x in replays)}): the "
+             "physics of that very drive, without the stack beside it"]
     fails = []
     if two.runs_per_s < PHYSICS_JOBS_FLOOR * one.runs_per_s:
         fails.append(f"physics --jobs 2: {two.runs_per_s / one.runs_per_s:.2f}x < "
