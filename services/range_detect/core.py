@@ -118,23 +118,21 @@ class RangeDetector:
 
         angles = odom.yaw_rad + scan.angle_min_rad + scan.angle_increment_rad * self._ray_index
         w, h, s = self.map.width, self.map.height, self.map.cell_size_m
+        # The scan's limits and the grid: the same for the compiled and the NumPy paths.
+        geometry = (scan.range_min_m, scan.range_max_m, w, h, s, p)
         k = kernel.kernels() if use_lidar and not sense_cell else None
         if k is not None:  # the usual scan, driving: observed and fused in one call
             changed = bool(k.observe_fuse(
-                float(x), float(y), float(s), np.cos(angles), np.sin(angles), ranges,
-                float(scan.range_min_m), float(scan.range_max_m), p.free_tol_m, w, h,
-                p.wall_thickness_m / 2.0 + p.hit_tol_m, p.end_margin_m, p.min_rays,
-                p.conflict_ratio, self._score_h, self._score_v, self.map.h, self.map.v,
-                p.decide_score, p.max_score, WALL, OPEN))
+                *lidar_mode.kernel_args(x, y, angles, ranges, *geometry), self._score_h,
+                self._score_v, self.map.h, self.map.v, p.decide_score, p.max_score, WALL,
+                OPEN))
             self._last_xy = (x, y)
             self.integrated += 1
             if changed:
                 self.version += 1
             return changed
         if use_lidar:
-            lh, lv = lidar_mode.observe_scan(x, y, angles, ranges, range_min_m=scan.range_min_m,
-                                             range_max_m=scan.range_max_m, width=w, height=h,
-                                             cell_size_m=s, p=p)
+            lh, lv = lidar_mode.observe_scan(x, y, angles, ranges, *geometry)
             # C order both: the compiled fusion then has one layout to compile for.
             obs_h, obs_v = lh.astype(float, order="C"), lv.astype(float, order="C")
             self._last_xy = (x, y)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -182,6 +183,8 @@ class Kernels:
 
 _kernels: Kernels | None = None
 _tried = False
+#: Detectors in several threads (a fleet on the in-memory bus) build the kernels once.
+_lock = threading.Lock()
 
 
 def kernels() -> Kernels | None:
@@ -190,7 +193,14 @@ def kernels() -> Kernels | None:
     global _kernels, _tried
     if _tried:
         return _kernels
-    _tried = True
+    with _lock:
+        if not _tried:
+            _kernels = _load()
+            _tried = True
+    return _kernels
+
+
+def _load() -> Kernels | None:
     if os.environ.get(JIT_ENV, "1").strip() == "0":
         log.info("%s=0: range detection runs its NumPy reference", JIT_ENV)
         return None
@@ -205,12 +215,11 @@ def kernels() -> Kernels | None:
     # blocks or for the interpreter's switch interval; in a run, a 25 microsecond kernel
     # took 145.
     try:
-        _kernels = _build(numba.njit(cache=True))
+        return _build(numba.njit(cache=True))
     except RuntimeError as e:  # no folder to cache in (a read-only install, no home)
         log.warning("numba cannot cache the range-detection kernels (%s): they are compiled "
                     "in each process, a few seconds at its first lidar scan", e)
-        _kernels = _build(numba.njit)
-    return _kernels
+        return _build(numba.njit)
 
 
 def _build(jit: Any) -> Kernels:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -209,9 +210,20 @@ def observe(rays: Rays, width: int, height: int, cell_size_m: float,
     return obs[:n_h].reshape(height + 1, width), obs[n_h:].reshape(width + 1, height).T
 
 
-def observe_scan(x_m: float, y_m: float, angles_rad: np.ndarray, ranges_m: np.ndarray, *,
+def kernel_args(x_m: float, y_m: float, angles_rad: np.ndarray, ranges_m: np.ndarray,
+                range_min_m: float, range_max_m: float, width: int, height: int,
+                cell_size_m: float, p: DetectorParams) -> tuple[Any, ...]:
+    """The arguments of one scan for :mod:`.kernel`'s ``observe`` (and the first of its
+    ``observe_fuse``), typed as the kernels are compiled for."""
+    return (float(x_m), float(y_m), float(cell_size_m), np.cos(angles_rad),
+            np.sin(angles_rad), ranges_m, float(range_min_m), float(range_max_m),
+            p.free_tol_m, width, height, p.wall_thickness_m / 2.0 + p.hit_tol_m,
+            p.end_margin_m, p.min_rays, p.conflict_ratio)
+
+
+def observe_scan(x_m: float, y_m: float, angles_rad: np.ndarray, ranges_m: np.ndarray,
                  range_min_m: float, range_max_m: float, width: int, height: int,
-                 cell_size_m: float, p: DetectorParams, compiled: bool = True
+                 cell_size_m: float, p: DetectorParams, *, compiled: bool = True
                  ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`observe` of the scan's :class:`Rays`, by the compiled kernel
     (:mod:`.kernel`) when there is one and ``compiled``, else by the NumPy functions above,
@@ -222,8 +234,7 @@ def observe_scan(x_m: float, y_m: float, angles_rad: np.ndarray, ranges_m: np.nd
                           range_max_m=range_max_m, free_tol_m=p.free_tol_m)
         return observe(rays, width, height, cell_size_m, p)
     n_h = (height + 1) * width
-    obs = k.observe(float(x_m), float(y_m), float(cell_size_m), np.cos(angles_rad),
-                    np.sin(angles_rad), ranges_m, float(range_min_m), float(range_max_m),
-                    p.free_tol_m, width, height, p.wall_thickness_m / 2.0 + p.hit_tol_m,
-                    p.end_margin_m, p.min_rays, p.conflict_ratio)
+    obs = k.observe(*kernel_args(x_m, y_m, angles_rad, ranges_m, range_min_m=range_min_m,
+                                 range_max_m=range_max_m, width=width, height=height,
+                                 cell_size_m=cell_size_m, p=p))
     return obs[:n_h].reshape(height + 1, width), obs[n_h:].reshape(width + 1, height).T
