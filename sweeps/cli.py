@@ -102,10 +102,6 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def _interrupt(_signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def parse_size_arg(text: str) -> tuple[int, int]:
     try:
         return parse_size(text)
@@ -121,7 +117,7 @@ def parse_seeds_arg(text: str) -> list[int]:
 
 
 def cli(argv: list[str] | None = None) -> int:
-    from .engine import run_sweep
+    from .engine import INTERRUPTED, run_sweep
 
     a = parser().parse_args(argv)
     if a.resume and a.out is None:
@@ -130,7 +126,16 @@ def cli(argv: list[str] | None = None) -> int:
         return 2
     # SIGTERM (timeout, a batch scheduler, a supervisor) stops as Ctrl-C does: the rows so
     # far, the tables, exit 130.
-    signal.signal(signal.SIGTERM, _interrupt)
+    def interrupt(_signum: int, _frame: object) -> None:
+        # Raised at once, to stop the run in progress; and remembered, because Python runs
+        # a handler wherever the main thread is, a generator's or an object's finalizer
+        # included, where the exception is printed and swallowed: the sweep then stops at
+        # its next row.
+        INTERRUPTED.set()
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
     diagonal = {"no": [False], "yes": [True], "both": [False, True]}[a.diagonal]
     spec = SweepSpec(mazes=a.mazes, generate=a.generate, seeds=a.seeds, braid=a.braid,
                      planners=a.planners, sensing=a.sensing, tasks=a.task, diagonal=diagonal,

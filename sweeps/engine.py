@@ -5,6 +5,7 @@ at the end (also after Ctrl-C or ``--fail-fast``, with the rows so far)."""
 from __future__ import annotations
 
 import platform
+import threading
 import time
 from datetime import datetime
 from pathlib import Path
@@ -19,6 +20,10 @@ from .executors import Executor, make_executor
 from .progress import PROGRESS_MODES, Progress
 from .runner import Row, provenance
 from .spec import MazeRef, SweepSpec, maze_refs, run_list
+
+#: Set by ``mazebot sweep``'s SIGINT and SIGTERM handler: the sweep stops at its next row
+#: even where the handler's KeyboardInterrupt was swallowed (raised in a finalizer).
+INTERRUPTED = threading.Event()
 
 
 class SweepResult(msgspec.Struct, frozen=True, kw_only=True):
@@ -90,6 +95,8 @@ def run_sweep(spec: SweepSpec, *, out: Path | None = None, jobs: int | None = No
             store.append(row)
             new[row.key] = row
             shown.update(failed=row.status == "failed")
+            if INTERRUPTED.is_set():  # a signal whose KeyboardInterrupt was swallowed
+                raise KeyboardInterrupt
             if fail_fast and row.status == "failed" and not stopped:
                 stopped = f"--fail-fast: {row.key} failed: {row.error}"
                 executor.stop()

@@ -220,6 +220,24 @@ def test_killed_sweep_resumes_with_every_run_exactly_once(tmp_path: Path) -> Non
     assert (tmp_path / "int" / "summary.md").exists()
 
 
+def test_a_signal_whose_interrupt_was_swallowed_still_stops_the_sweep_at_its_next_row(
+        tmp_path: Path) -> None:
+    # Python runs a signal handler wherever the main thread is, a generator's finalizer
+    # included, where its KeyboardInterrupt is printed and dropped: what the handler
+    # remembers stops the sweep all the same.
+    from mazebot.sweeps import engine
+
+    engine.INTERRUPTED.set()
+    try:
+        result = mazebot.sweep(generate="4x4", seeds="1-20", planners=["seed"],
+                               out=tmp_path / "sw", jobs=1, progress="quiet")
+    finally:
+        engine.INTERRUPTED.clear()
+    assert result.stopped == "interrupted"
+    rows, _ = read_rows(tmp_path / "sw" / RESULTS)
+    assert len(rows) == 1 == len(result.rows), "it stopped at its first row"
+
+
 def _await_rows(proc: subprocess.Popen[Any], results: Path, rows: int) -> None:
     """Wait until the running sweep ``proc`` has written ``rows`` rows to ``results``
     (failing at once if it ends first)."""

@@ -19,6 +19,7 @@ from mazebot.common.maze import Maze
 from mazebot.common.mazegen import generate
 from mazebot.common.messages import LaserScan, Odometry
 
+from . import kernel
 from .core import MODES, RangeDetector
 from .params import DetectorParams
 from .synth import ScanSpec, ScanSynth, drive, path_poses
@@ -57,6 +58,8 @@ def time_mode(maze: Maze, pairs: list[tuple[LaserScan, Odometry]], mode: str, *,
 def run(size: int, *, seed: int, braid: float, repeat: int) -> dict[str, dict[str, float]]:
     maze = generate(size, size, seed=seed, braid=braid)
     pairs = workload(maze, seed=seed)
+    # Compiled (or loaded from numba's cache) before the clock: a process does it once.
+    time_mode(maze, pairs[:20], "lidar", params=DetectorParams(min_travel_m=0.0))
     rows: dict[str, dict[str, float]] = {}
     for _ in range(repeat):
         for name, mode, params in (*((m, m, None) for m in MODES),
@@ -76,8 +79,10 @@ def cli(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=3, help="runs per mode; the best is shown")
     args = p.parse_args(argv)
     rows = run(args.size, seed=args.seed, braid=args.braid, repeat=args.repeat)
+    how = ("compiled with numba" if kernel.kernels() is not None else
+           f"the NumPy reference (no numba, or {kernel.JIT_ENV}=0)")
     print(f"range detection on a {args.size}x{args.size} maze (seed {args.seed}, braid "
-          f"{args.braid:g}), 360-ray scans along its shortest path")
+          f"{args.braid:g}), 360-ray scans along its shortest path; lidar evidence {how}")
     print(f"{'mode':<20}{'ms/scan':>9}{'p95':>8}{'max':>8}{'scans':>7}{'used':>6}"
           f"{'known':>7}{'wrong':>7}")
     for name, r in rows.items():
