@@ -251,6 +251,7 @@ for argv in json.loads(sys.argv[1]):
 """
 
 
+@pytest.mark.slow
 def test_a_decompression_bomb_ends_each_command_fast_in_bounded_memory(
         tmp_path: Path) -> None:
     """The default cap, a chunk that declares just under it (so it is inflated) and a frame

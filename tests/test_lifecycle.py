@@ -70,6 +70,7 @@ def test_every_service_stops_on_a_signal_while_still_connecting(tmp_path: Path) 
             proc.stop(timeout_s=2.0)
 
 
+@pytest.mark.slow
 def test_a_router_that_cannot_start_fails_the_run_at_once(tmp_path: Path,
                                                           monkeypatch: pytest.MonkeyPatch,
                                                           capsys: pytest.CaptureFixture[str]

@@ -33,7 +33,8 @@ def next_map(bus: Bus, stamp_ns: int, *, timeout_s: float = 10.0) -> WallMap:
 
 @pytest.mark.system
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize("mode", ["cell", "lidar"])
+# lidar: the process imports numba and loads the compiled kernels (about 2 s more).
+@pytest.mark.parametrize("mode", ["cell", pytest.param("lidar", marks=pytest.mark.slow)])
 def test_range_detect_process_maps_the_seed_maze(service, bus: Bus, mode: str) -> None:
     maze = load_maze()
     proc = service("range_detect", "--sensing", mode)

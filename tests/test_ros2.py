@@ -260,6 +260,7 @@ def test_recorder_ros2_writes_the_same_bag_as_the_export(run_dir: Path, exported
     assert count["/bot/odom"] > 100 and sent > 500
 
 
+@pytest.mark.slow
 def test_a_killed_ros2_recording_keeps_what_was_flushed_and_reindexes_to_a_complete_bag(
         run_dir: Path, exported: Path, tmp_path: Path) -> None:
     """The recorder flushes before each acknowledgement. The bag folder as it is on disk
