@@ -232,7 +232,10 @@ def test_every_reading_command_fails_on_one_line_with_exit_2(
 # The probe runs the commands (argv lists, JSON) one after the other in a fresh interpreter
 # and prints, per command, its exit code, its stderr, the CPU seconds it took (user and
 # system: unlike wall time, not stretched by other tests on the same CPUs) and the process's
-# peak RSS so far in KiB (a peak no command passed is one no command reached).
+# peak RSS so far in KiB (a peak no command passed is one no command reached). The peak is
+# the kernel's high-water mark of this interpreter's own memory (VmHWM), not getrusage's
+# ru_maxrss: Linux carries that one over an exec, so it would report the pytest worker the
+# probe was forked from, if that worker ever had more resident.
 PROBE = """
 import contextlib, io, json, resource, sys
 from mazebot.common.cli import main
@@ -241,13 +244,16 @@ def cpu():
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
 
+def peak_kib():
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmHWM:"))
+
 for argv in json.loads(sys.argv[1]):
     err = io.StringIO()
     before = cpu()
     with contextlib.redirect_stderr(err):
         code = main(argv)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps([code, err.getvalue(), cpu() - before, peak]), flush=True)
+    print(json.dumps([code, err.getvalue(), cpu() - before, peak_kib()]), flush=True)
 """
 
 
