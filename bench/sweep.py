@@ -324,6 +324,27 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
     return lines, fails
 
 
+FAILED = "FLOOR FAILED: "
+
+
+def physics_fresh(runs: int) -> list[str]:
+    """:func:`physics` in a process of its own, as a user's physics sweep runs: its lines
+    printed as they come, its failed floors returned. In the process that had just run the
+    grid rounds, the same runs stepped at 0.52x and 0.59x the simulator alone, against
+    0.71x in a fresh one, the simulator alone being as fast in both."""
+    import subprocess
+
+    done = subprocess.run([sys.executable, "-m", "mazebot.common.cli", "bench", "sweep",
+                           "--physics-only", "--physics-runs", str(runs)],
+                          stdout=None, stderr=subprocess.PIPE, text=True, check=False)
+    fails = [line.removeprefix(FAILED) for line in done.stderr.splitlines()
+             if line.startswith(FAILED)]
+    if done.returncode and not fails:
+        tail = done.stderr.strip().splitlines()[-1:] or [f"exit {done.returncode}"]
+        fails = [f"physics: the bench's physics process failed: {tail[0]}"]
+    return fails
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mazebot bench sweep", description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, default=100,
@@ -332,16 +353,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster")
     p.add_argument("--rounds", type=int, default=3,
                    help="grid rounds of --jobs 1, --jobs 2 and Dask (ratios per round)")
+    # The physics part alone, in the process this bench starts for it (see physics_fresh).
+    p.add_argument("--physics-only", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    if a.physics_only:
+        with tempfile.TemporaryDirectory(prefix="mazebot-bench-physics-") as scratch:
+            lines, fails = physics(Path(scratch), a.physics_runs)
+        print("\n".join(lines), flush=True)
+        for f in fails:
+            print(f"{FAILED}{f}", file=sys.stderr)
+        return 1 if fails else 0
     with tempfile.TemporaryDirectory(prefix="mazebot-bench-sweep-") as scratch:
         print(f"machine: pure-Python work in 2 processes runs {machine_scaling():.2f}x one "
               "(a first look; each grid round measures the ceiling for its workload)", flush=True)
         lines, fails, reference = grid(Path(scratch), a.seeds, rounds=max(1, a.rounds))
         print("\n".join(lines), flush=True)
         if a.physics_runs > 0:
-            more, more_fails = physics(Path(scratch), a.physics_runs)
-            print("\n".join(more), flush=True)
-            fails += more_fails
+            fails += physics_fresh(a.physics_runs)
         if not a.no_dask:
             more, more_fails = dask_rounds(Path(scratch), a.seeds, rounds=max(1, a.rounds),
                                            reference=reference)
@@ -349,5 +377,5 @@ def main(argv: list[str] | None = None) -> int:
             fails += more_fails
     print(f"load average (1 min) at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     for f in fails:
-        print(f"FLOOR FAILED: {f}", file=sys.stderr)
+        print(f"{FAILED}{f}", file=sys.stderr)
     return 1 if fails else 0
