@@ -12,7 +12,8 @@
    simulator's own on the same maze (``mazebot bench sim``'s workload, its mean tick),
    taken just before and just after it: floor 0.7x, the median run. Beside it, the
    simulator's own work timed inside each run (its share of the stepping), and the run's
-   own calls to the simulator replayed into the simulator alone right after.
+   own calls to the simulator replayed into the simulator alone right after. This part
+   runs in a process of its own (:func:`physics_fresh`).
 3. **Dask**: rounds of ``--jobs 1`` and a two-worker Dask ``LocalCluster`` (loopback):
    floor 1.5x, the same rows. Last: the cluster's threads stay in this process, and would
    make the local pools spawn their workers instead of forking them.
@@ -329,9 +330,9 @@ FAILED = "FLOOR FAILED: "
 
 def physics_fresh(runs: int) -> list[str]:
     """:func:`physics` in a process of its own, as a user's physics sweep runs: its lines
-    printed as they come, its failed floors returned. In the process that had just run the
-    grid rounds, the same runs stepped at 0.52x and 0.59x the simulator alone, against
-    0.71x in a fresh one, the simulator alone being as fast in both."""
+    printed as they come, its failed floors returned. (In the process that had just run the
+    grid rounds, the same runs stepped at 0.52x and 0.59x the simulator alone, against 0.67x
+    to 0.72x in fresh ones; docs/sweeps.md.)"""
     import subprocess
 
     done = subprocess.run([sys.executable, "-m", "mazebot.common.cli", "bench", "sweep",
