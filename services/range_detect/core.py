@@ -126,51 +126,51 @@ class RangeDetector:
                 *lidar_mode.kernel_args(x, y, angles, ranges, *geometry), self._score_h,
                 self._score_v, self.map.h, self.map.v, p.decide_score, p.max_score, WALL,
                 OPEN))
-            self._last_xy = (x, y)
-            self.integrated += 1
-            if changed:
-                self.version += 1
-            return changed
-        if use_lidar:
-            lh, lv = lidar_mode.observe_scan(x, y, angles, ranges, *geometry)
-            # C order both: the compiled fusion then has one layout to compile for.
-            obs_h, obs_v = lh.astype(float, order="C"), lv.astype(float, order="C")
-            self._last_xy = (x, y)
         else:
-            obs_h = np.zeros(self.map.h.shape)
-            obs_v = np.zeros(self.map.v.shape)
-        if sense_cell:
-            rays = lidar_mode.Rays.build(x, y, angles, ranges, range_min_m=scan.range_min_m,
-                                         range_max_m=scan.range_max_m, free_tol_m=p.free_tol_m)
-            sides = cell_mode.sense_sides(rays, cell, s, p)
-            for d, o in sides.items():
-                if o == 0 or d in self._visit_seen:
-                    continue
-                self._visit_seen.add(d)
-                grid, j, i = edge_index(cell, d)
-                target = obs_h if grid == "h" else obs_v
-                target[j, i] = o * p.decide_score  # decisive: the seed's own-cell rule
+            if use_lidar:
+                lh, lv = lidar_mode.observe_scan(x, y, angles, ranges, *geometry)
+                # C order both: the compiled fusion then has one layout to compile for.
+                obs_h, obs_v = lh.astype(float, order="C"), lv.astype(float, order="C")
+            else:
+                obs_h = np.zeros(self.map.h.shape)
+                obs_v = np.zeros(self.map.v.shape)
+            if sense_cell:
+                rays = lidar_mode.Rays.build(x, y, angles, ranges,
+                                             range_min_m=scan.range_min_m,
+                                             range_max_m=scan.range_max_m,
+                                             free_tol_m=p.free_tol_m)
+                sides = cell_mode.sense_sides(rays, cell, s, p)
+                for d, o in sides.items():
+                    if o == 0 or d in self._visit_seen:
+                        continue
+                    self._visit_seen.add(d)
+                    grid, j, i = edge_index(cell, d)
+                    target = obs_h if grid == "h" else obs_v
+                    target[j, i] = o * p.decide_score  # decisive: the seed's own-cell rule
+            changed = self._fuse(obs_h, obs_v)
+        if use_lidar:
+            self._last_xy = (x, y)
         self.integrated += 1
-        return self._fuse(obs_h, obs_v)
+        if changed:
+            self.version += 1
+        return changed
 
     def _fuse(self, obs_h: np.ndarray, obs_v: np.ndarray) -> bool:
+        """Add the observations to the clamped scores and decide the edges; True when one
+        changed."""
         p = self.params
         # The compiled fusion where lidar sensing has loaded the kernels (cell sensing
         # integrates a scan only at cell centres: not worth importing a compiler for).
         k = kernel.kernels() if self.mode == "lidar" else None
-        if k is not None:
-            changed = bool(k.fuse(self._score_h, obs_h, self.map.h, p.decide_score,
-                                  p.max_score, WALL, OPEN))
-            changed = bool(k.fuse(self._score_v, obs_v, self.map.v, p.decide_score,
-                                  p.max_score, WALL, OPEN)) or changed
-            if changed:
-                self.version += 1
-            return changed
         changed = False
-        # Ufuncs rather than np.clip, np.array_equal and masked assignment: the same values,
-        # without those functions' Python-level overhead on every integrated scan.
         for score, obs, grid in ((self._score_h, obs_h, self.map.h),
                                  (self._score_v, obs_v, self.map.v)):
+            if k is not None:
+                changed = bool(k.fuse(score, obs, grid, p.decide_score, p.max_score, WALL,
+                                      OPEN)) or changed
+                continue
+            # Ufuncs rather than np.clip, np.array_equal and masked assignment: the same
+            # values, without those functions' Python-level overhead on every scan.
             np.add(score, obs, out=score)
             np.maximum(score, -p.max_score, out=score)
             np.minimum(score, p.max_score, out=score)
@@ -179,8 +179,6 @@ class RangeDetector:
             if (new != grid).any():
                 grid[...] = new
                 changed = True
-        if changed:
-            self.version += 1
         return changed
 
     # ----- output ----------------------------------------------------------------------------

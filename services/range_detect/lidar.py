@@ -112,12 +112,10 @@ def evidence(rays: Rays, width: int, height: int, cell_size_m: float,
              p: DetectorParams) -> Evidence:
     """Hit and pass counts of every edge for one scan."""
     counts = _counts(rays, width, height, cell_size_m, p)
-    n_h = (height + 1) * width
-    n = n_h + (width + 1) * height
-    return Evidence(h_hits=counts[:n_h].reshape(height + 1, width),
-                    h_pass=counts[n:n + n_h].reshape(height + 1, width),
-                    v_hits=counts[n_h:n].reshape(width + 1, height).T,
-                    v_pass=counts[n + n_h:].reshape(width + 1, height).T)
+    n = (height + 1) * width + (width + 1) * height
+    h_hits, v_hits = _grids(counts[:n], width, height)
+    h_pass, v_pass = _grids(counts[n:], width, height)
+    return Evidence(h_hits=h_hits, h_pass=h_pass, v_hits=v_hits, v_pass=v_pass)
 
 
 def _hit_index(ends: np.ndarray, lines: _Families, *, band: float, lo: float, hi: float
@@ -203,11 +201,16 @@ def observe(rays: Rays, width: int, height: int, cell_size_m: float,
             p: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
     """Observations (h, v) of every edge from one scan, see :func:`classify`."""
     counts = _counts(rays, width, height, cell_size_m, p)
-    n_h = (height + 1) * width
-    n = n_h + (width + 1) * height
+    n = (height + 1) * width + (width + 1) * height
     # Both grids classified at once, then cut apart (edge by edge the same as separately).
-    obs = classify(counts[:n], counts[n:], p)
-    return obs[:n_h].reshape(height + 1, width), obs[n_h:].reshape(width + 1, height).T
+    return _grids(classify(counts[:n], counts[n:], p), width, height)
+
+
+def _grids(flat: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (h, v) grids of a flat per-edge array: the horizontal edges row by row, then the
+    vertical ones line by line (the layout of :func:`_counts`)."""
+    n_h = (height + 1) * width
+    return flat[:n_h].reshape(height + 1, width), flat[n_h:].reshape(width + 1, height).T
 
 
 def kernel_args(x_m: float, y_m: float, angles_rad: np.ndarray, ranges_m: np.ndarray,
@@ -233,8 +236,6 @@ def observe_scan(x_m: float, y_m: float, angles_rad: np.ndarray, ranges_m: np.nd
         rays = Rays.build(x_m, y_m, angles_rad, ranges_m, range_min_m=range_min_m,
                           range_max_m=range_max_m, free_tol_m=p.free_tol_m)
         return observe(rays, width, height, cell_size_m, p)
-    n_h = (height + 1) * width
-    obs = k.observe(*kernel_args(x_m, y_m, angles_rad, ranges_m, range_min_m=range_min_m,
-                                 range_max_m=range_max_m, width=width, height=height,
-                                 cell_size_m=cell_size_m, p=p))
-    return obs[:n_h].reshape(height + 1, width), obs[n_h:].reshape(width + 1, height).T
+    return _grids(k.observe(*kernel_args(x_m, y_m, angles_rad, ranges_m, range_min_m,
+                                         range_max_m, width, height, cell_size_m, p)),
+                  width, height)
