@@ -86,13 +86,10 @@ def _ratios(pairs: list[tuple[float, float]]) -> str:
 def _half_sweep(folder: str, seeds: str) -> float:
     """One ``--jobs 1`` sweep of the grid workload on some of its mazes, in a process of its
     own (modules imported before the clock starts): its runs/s."""
-    import mazebot
     from mazebot.sweeps.executors import preload
 
     preload()
-    return mazebot.sweep(generate="16x16", seeds=seeds, braid=0.3, planners=["dstar", "astar"],
-                         sensing=["lidar"], tasks=["competition"], out=folder,
-                         jobs=1).runs_per_s
+    return _grid_sweep(Path(folder), seeds, jobs=1).runs_per_s
 
 
 def two_alone(folder: Path, seeds: int) -> float:
@@ -110,12 +107,13 @@ def two_alone(folder: Path, seeds: int) -> float:
         return sum(rates)
 
 
-def _grid_sweep(folder: Path, seeds: int, name: str, **kw: Any) -> Any:
+def _grid_sweep(out: Path, seeds: str, **kw: Any) -> Any:
+    """The grid workload (16x16 competition, lidar, braid 0.3, dstar and astar) on the
+    mazes of ``seeds``, into ``out``."""
     import mazebot
 
-    return mazebot.sweep(generate="16x16", seeds=f"1-{seeds}", braid=0.3,
-                         planners=["dstar", "astar"], sensing=["lidar"],
-                         tasks=["competition"], out=folder / name, **kw)
+    return mazebot.sweep(generate="16x16", seeds=seeds, braid=0.3, planners=["dstar", "astar"],
+                         sensing=["lidar"], tasks=["competition"], out=out, **kw)
 
 
 def grid(folder: Path, seeds: int, *, rounds: int) -> tuple[list[str], list[str], Any]:
@@ -125,7 +123,7 @@ def grid(folder: Path, seeds: int, *, rounds: int) -> tuple[list[str], list[str]
     from mazebot.sweeps.executors import start_method
 
     def sweep(name: str, **kw: Any) -> Any:
-        return _grid_sweep(folder, seeds, name, **kw)
+        return _grid_sweep(folder / name, f"1-{seeds}", **kw)
 
     fails: list[str] = []
     ones: list[Any] = []
@@ -172,7 +170,7 @@ def dask_rounds(folder: Path, seeds: int, *, rounds: int, reference: Any
     from mazebot.sweeps.executors import preload
 
     def sweep(name: str, **kw: Any) -> Any:
-        return _grid_sweep(folder, seeds, name, **kw)
+        return _grid_sweep(folder / name, f"1-{seeds}", **kw)
 
     fails: list[str] = []
     dasks: list[tuple[float, float]] = []
@@ -338,8 +336,12 @@ def physics_fresh(runs: int) -> list[str]:
     done = subprocess.run([sys.executable, "-m", "mazebot.common.cli", "bench", "sweep",
                            "--physics-only", "--physics-runs", str(runs)],
                           stdout=None, stderr=subprocess.PIPE, text=True, check=False)
-    fails = [line.removeprefix(FAILED) for line in done.stderr.splitlines()
-             if line.startswith(FAILED)]
+    fails = []
+    for line in done.stderr.splitlines():
+        if line.startswith(FAILED):
+            fails.append(line.removeprefix(FAILED))
+        else:  # its warnings, as the part would print them in this process
+            print(line, file=sys.stderr)
     if done.returncode and not fails:
         tail = done.stderr.strip().splitlines()[-1:] or [f"exit {done.returncode}"]
         fails = [f"physics: the bench's physics process failed: {tail[0]}"]

@@ -56,6 +56,7 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
     """
     with Simulation(maze, cfg) as sim:
         full: list[float] = []
+        total_s = 0.0
         for c in range(0, ticks, chunk):
             t0 = time.perf_counter()
             for k in range(c, min(c + chunk, ticks)):
@@ -65,7 +66,9 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
                 if sim.scan_due():
                     sim.scan()
                 sim.odometry()
-            full.append((time.perf_counter() - t0) / (min(c + chunk, ticks) - c))
+            elapsed = time.perf_counter() - t0
+            total_s += elapsed
+            full.append(elapsed / (min(c + chunk, ticks) - c))
         step_only: list[float] = []
         for c in range(0, ticks, chunk):
             t0 = time.perf_counter()
@@ -80,12 +83,10 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
                 sim.scan()
             per_scan.append((time.perf_counter() - t0) / 50)
         tick_s = _median(full)
-        sizes = [min(c + chunk, ticks) - c for c in range(0, ticks, chunk)]
-        mean_s = sum(f * n for f, n in zip(full, sizes, strict=True)) / ticks
         return SimBench(maze=maze.name or "?", cells=maze.width * maze.height,
                         wall_boxes=len(sim.world.boxes), ticks=ticks,
                         real_time_factor=cfg.tick_s / tick_s, ms_per_tick=tick_s * 1e3,
-                        ms_per_tick_mean=mean_s * 1e3,
+                        ms_per_tick_mean=total_s / ticks * 1e3,
                         ms_per_step_only_tick=_median(step_only) * 1e3,
                         ms_per_scan=_median(per_scan) * 1e3,
                         collisions=sim.counters.collisions)
