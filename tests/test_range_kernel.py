@@ -43,9 +43,9 @@ def _kernel_counts(k: kernel.Kernels, rays: L.Rays, maze: Maze, p: DetectorParam
                    spec: ScanSpec) -> np.ndarray:
     w, h = maze.width, maze.height
     out = np.zeros(2 * ((h + 1) * w + (w + 1) * h), dtype=np.int64)
-    k.counts(rays.x_m, rays.y_m, maze.cell_size_m, np.cos(rays.angles_rad),
-             np.sin(rays.angles_rad), rays.ranges_m, spec.range_min_m, spec.range_max_m,
-             p.free_tol_m, w, h, p.wall_thickness_m / 2.0 + p.hit_tol_m, p.end_margin_m, out)
+    args = L.kernel_args(rays.x_m, rays.y_m, rays.angles_rad, rays.ranges_m, spec.range_min_m,
+                         spec.range_max_m, w, h, maze.cell_size_m, p)
+    k.counts(*args[:13], out)  # observe's arguments but the two of the classification
     return out
 
 
