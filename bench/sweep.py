@@ -203,13 +203,12 @@ Calls = list[tuple[str, tuple[Any, ...], dict[str, Any]]]
 
 
 @contextlib.contextmanager
-def _physics_clock(calls: Calls) -> Iterator[list[float]]:
+def _physics_clock(calls: Calls, busy: list[float]) -> Iterator[None]:
     """Seconds spent in the simulator's own work (commands, physics, scans, odometry) while
     the block runs in this process: the rest of a stepping run's wall time is the stack's,
-    measured at the same moments. Each call is appended to ``calls``, for :func:`_replay`."""
+    measured at the same moments. Each call is appended to ``calls``, for :class:`_Alternation`."""
     from mazebot.sim.core import Simulation
 
-    busy = [0.0]
     saved = {n: getattr(Simulation, n) for n in _SIM_WORK}
 
     def timed(name: str, f: Any) -> Any:
@@ -227,38 +226,120 @@ def _physics_clock(calls: Calls) -> Iterator[list[float]]:
     for n, f in saved.items():
         setattr(Simulation, n, timed(n, f))
     try:
-        yield busy
+        yield
     finally:
         for n, f in saved.items():
             setattr(Simulation, n, f)
 
 
-def _replay(maze: Any, calls: Calls) -> float:
-    """Seconds the simulator alone takes for a run's own calls, in their order (the same
-    commands, so the same drive, scans and contacts): the physics of that run, without the
-    stack beside it."""
-    from mazebot.sim.config import SimConfig
-    from mazebot.sim.core import Simulation
+#: Ticks of the run between two turns of the simulator alone (:class:`_Alternation`): about
+#: 40 ms of the run, then as much of each yardstick, well inside a phase of this VM's speed
+#: (it halves and recovers over seconds), long enough for the caches to be the run's own.
+ALTERNATE_TICKS = 20
 
-    busy = 0.0
-    with Simulation(maze, SimConfig()) as sim:
-        for name, args, kwargs in calls:
-            f = getattr(sim, name)
-            t = time.perf_counter()
-            f(*args, **kwargs)
-            busy += time.perf_counter() - t
-    return busy
+
+class _Alternation:
+    """While a physics run steps, every :data:`ALTERNATE_TICKS` ticks, the simulator alone
+    does the same work in the same thread, timed: the run's own calls of those ticks
+    replayed into a world of its own (the same commands: the same drive, scans and
+    contacts), and as many ticks of ``mazebot bench sim``'s workload (spinning in the start
+    cell) in a third. The run and its yardsticks are measured at the same moments, turn by
+    turn, so the VM's speed, which changes over seconds, is the same for both.
+
+    The run's time is its wall time between turns, plus the CPU time other threads of the
+    process (the run's monitor) spent during a turn: their work is the run's, only moved.
+    A yardstick's time is the simulator thread's own CPU time during its turn."""
+
+    def __init__(self, maze: Any, calls: Calls, busy: list[float]) -> None:
+        from mazebot.sim.core import Simulation
+
+        self.maze = maze
+        self.calls = calls
+        #: :func:`_physics_clock`'s: the run's own physics, of which :attr:`physics_s` is
+        #: the part between the first turn and the last.
+        self.busy = busy
+        self.physics_s = 0.0
+        self._busy_mark = 0.0
+        #: The simulator's own methods, untimed: the turns are not the run's physics.
+        self.saved = {n: getattr(Simulation, n) for n in _SIM_WORK}
+        self.run_s = 0.0
+        self.replay_s = 0.0
+        self.spin_s = 0.0
+        self.turns: list[tuple[float, float, float]] = []  # (run, replay, spin) seconds
+        self._worlds: list[Any] = []
+        self._ticks = 0
+        self._done = 0  # calls replayed so far
+        self._spin_k = 0
+        self._mark: float | None = None
+
+    def _turn(self) -> None:
+        """The simulator alone, the two ways, on the ticks the run has just stepped."""
+        from mazebot.sim.config import SimConfig
+        from mazebot.sim.core import Simulation
+
+        now = time.perf_counter()
+        if not self._worlds:  # built in the simulator's thread, which owns its clients
+            self._worlds = [Simulation(self.maze, SimConfig()).__enter__() for _ in range(2)]
+        replay, spin = self._worlds
+        run_s = now - self._mark if self._mark is not None else None
+        cpu0 = time.process_time()
+        t0 = time.thread_time()
+        todo, self._done = self.calls[self._done:], len(self.calls)
+        for name, args, kwargs in todo:
+            self.saved[name](replay, *args, **kwargs)
+        t1 = time.thread_time()
+        step = self.saved["step_tick"]
+        for _ in range(ALTERNATE_TICKS):
+            k = self._spin_k
+            self.saved["apply_command"](spin, 0.0, 1.5 if (k // 20) % 2 == 0 else -1.5)
+            step(spin)
+            if spin.scan_due():
+                self.saved["scan"](spin)
+            self.saved["odometry"](spin)
+            self._spin_k += 1
+        t2 = time.thread_time()
+        others = max(0.0, (time.process_time() - cpu0) - (t2 - t0))
+        if run_s is not None:  # the first turn follows the run's start-up, not its ticks
+            self.physics_s += self.busy[0] - self._busy_mark
+            self.turns.append((run_s + others, t1 - t0, t2 - t1))
+            self.run_s += run_s + others
+            self.replay_s += t1 - t0
+            self.spin_s += t2 - t1
+        self._busy_mark = self.busy[0]
+        self._mark = time.perf_counter()
+
+    @contextlib.contextmanager
+    def during(self) -> Iterator[_Alternation]:
+        """Take turns with every physics run started in this process in the block (one)."""
+        from mazebot.sim.node import SimService
+
+        advance = SimService.advance
+
+        def alternating(service: Any, command: Any) -> Any:
+            if self._ticks % ALTERNATE_TICKS == 0:
+                self._turn()
+            self._ticks += 1
+            return advance(service, command)
+
+        SimService.advance = alternating  # type: ignore[method-assign,assignment]
+        try:
+            yield self
+        finally:
+            SimService.advance = advance  # type: ignore[method-assign]
+            for w in self._worlds:
+                w.__exit__(None, None, None)
+
+    def ratio(self, yardstick_s: float) -> float:
+        """The run's stepping speed as a fraction of the simulator's alone."""
+        return yardstick_s / self.run_s if self.run_s else 0.0
 
 
 def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
     """``runs`` physics runs with ``--jobs 1`` then ``--jobs 2``; then, for the stepping
-    figure, each maze run once more alone, between two runs of the simulator alone on that
-    maze (:func:`~mazebot.sim.bench.bench_maze`: the same world, stepping, scanning and
-    publishing nothing), so that each run's ratio is taken against the simulator at the
-    same moments on the same maze."""
+    figure, each maze run once more, taking turns with the simulator alone
+    (:class:`_Alternation`): the run's stepping against the simulator's own on the same
+    drive, and against ``mazebot bench sim``'s workload on the same maze."""
     import mazebot
-    from mazebot.sim.bench import bench_maze
-    from mazebot.sim.config import SimConfig
 
     def sweep(name: str, jobs: int, seeds: str) -> Any:
         return mazebot.sweep(generate="8x8", seeds=seeds, braid=0.3, planners=["dstar"],
@@ -267,48 +348,46 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
 
     one = sweep("physics1", 1, f"1-{runs}")
     two = sweep("physics2", 2, f"1-{runs}")
-    pairs: list[tuple[float, float]] = []
+    drive: list[float] = []
+    bench: list[float] = []
     shares: list[float] = []
-    replays: list[float] = []
+    same_rows = True
+    by_key = {r.key: r for r in one.rows}
     for seed in range(1, runs + 1):
         maze = mazebot.generate_maze(8, 8, seed=seed, braid=0.3)
-        before = bench_maze(maze, SimConfig(), ticks=600, scans=50)
         calls: Calls = []
-        with _physics_clock(calls) as busy:
+        busy = [0.0]
+        alt = _Alternation(maze, calls, busy)
+        with _physics_clock(calls, busy), alt.during():
             row = sweep(f"stepping-{seed}", 1, str(seed)).rows[0]
-        # The same calls into the simulator alone, right after the run: the stack's whole
-        # cost (its own work, and what it makes the simulator's cost beside it).
-        alone = _replay(maze, calls)
-        after = bench_maze(maze, SimConfig(), ticks=600, scans=50)
-        # The simulator alone just before and just after the run: its mean time per tick,
-        # over every tick as the run's stepping factor is (the median chunk that
-        # ``mazebot bench sim`` reports leaves out the slow moments the run has to count).
-        tick_ms = (before.ms_per_tick_mean + after.ms_per_tick_mean) / 2.0
-        sim_rtf = SimConfig().tick_s * 1e3 / tick_ms
-        if row.stepping_factor and row.sim_time_s:
-            pairs.append((sim_rtf, row.stepping_factor))
-            stepping_s = row.sim_time_s / row.stepping_factor
-            shares.append(busy[0] / stepping_s)
-            replays.append(alone / stepping_s)
-    ratio = _median_ratio(pairs)
+        same_rows = same_rows and row.comparable() == by_key[row.key].comparable()
+        if alt.run_s:
+            drive.append(alt.ratio(alt.replay_s))
+            bench.append(alt.ratio(alt.spin_s))
+            shares.append(alt.physics_s / alt.run_s)
+    ratio = statistics.median(drive) if drive else 0.0
+
+    def per_run(xs: list[float]) -> str:
+        return ", ".join(f"{x:.2f}" for x in xs)
+
     lines = [f"physics: {one.total} runs (8x8 reach, lidar, braid 0.3, dstar; in-memory bus, "
              "--record summary)",
              f"  --jobs 1   {one.runs_per_s:7.3f} runs/s",
              f"  --jobs 2   {two.runs_per_s:7.3f} runs/s = {two.runs_per_s / one.runs_per_s:.2f}x"
              f"; same rows: {_same(one, two)}",
-             f"  stepping   median {ratio:.2f}x the simulator's own on the same maze just "
-             f"before and after (per run: {_ratios(pairs)}; the stack "
-             f"{statistics.median(b for _, b in pairs) if pairs else 0:.1f}x real time, the "
-             f"simulator {statistics.median(a for a, _ in pairs) if pairs else 0:.1f}x)",
-             f"             within each run, the simulator's own work is a median "
-             f"{statistics.median(shares) if shares else 0:.3f} of its stepping time "
+             f"  stepping   each run taking turns with the simulator alone every "
+             f"{ALTERNATE_TICKS} ticks (the same moments):",
+             f"             median {ratio:.2f}x the simulator's own on the same drive (its "
+             f"calls replayed; per run: {per_run(drive)})",
+             f"             median {statistics.median(bench) if bench else 0:.2f}x `mazebot "
+             f"bench sim`'s workload on the same maze (spinning in the start cell; per run: "
+             f"{per_run(bench)})",
+             f"             the simulator's own work is a median "
+             f"{statistics.median(shares) if shares else 0:.3f} of the run's stepping time "
              f"(per run: {', '.join(f'{x:.3f}' for x in shares)}): the stack costs "
              f"{(1 / statistics.median(shares) - 1) if shares else 0:.0%} on top of the "
-             "physics, measured at the same moments",
-             f"             the run's own calls replayed into the simulator alone, right "
-             f"after: a median {statistics.median(replays) if replays else 0:.2f}x of the "
-             f"run's stepping time (per run: {', '.join(f'{x:.2f}' for x in replays)}): the "
-             "physics of that very drive, without the stack beside it"]
+             "physics, inside the run; the same rows as without the turns: "
+             f"{same_rows}"]
     fails = []
     if two.runs_per_s < PHYSICS_JOBS_FLOOR * one.runs_per_s:
         fails.append(f"physics --jobs 2: {two.runs_per_s / one.runs_per_s:.2f}x < "
@@ -317,6 +396,8 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
         fails.append(f"physics stepping: {ratio:.2f}x < {STEPPING_FLOOR}x")
     if not _same(one, two):
         fails.append("physics: --jobs 1 and --jobs 2 rows differ")
+    if not same_rows:
+        fails.append("physics: a run taking turns with the simulator gave another row")
     failed = [r.key for r in one.rows + two.rows if r.status == "failed"]
     if failed:
         fails.append(f"physics: failed runs {failed}")
