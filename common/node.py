@@ -28,6 +28,7 @@ from typing import Any
 
 import msgspec
 
+from . import gcpace
 from . import topics as T
 from .bus import BaseBus, StopFlag, TypedPublisher
 from .checks import Bounds, problem
@@ -434,6 +435,10 @@ class Node(_Runtime):
     def run(self, stop: StopFlag) -> int:
         """Answer ticks until ``stop``; exit code 0. What a step's handling raises outside
         the step (a bug of the runtime's) ends it."""
+        with gcpace.steady():
+            return self._serve(stop)
+
+    def _serve(self, stop: StopFlag) -> int:
         self._running_inline = self.inline
         self.start()
         try:
@@ -569,6 +574,10 @@ class ClockNode(_Runtime):
         self._emit(msgs)
 
     def run(self, stop: StopFlag) -> int:
+        with gcpace.steady():
+            return self._serve(stop)
+
+    def _serve(self, stop: StopFlag) -> int:
         self.start()
         if self.await_services:
             missing = self.bus.wait_alive(self.await_services, timeout_s=self.await_timeout_s,

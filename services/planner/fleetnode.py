@@ -32,6 +32,7 @@ from typing import Any
 
 import msgspec
 
+from mazebot.common import gcpace
 from mazebot.common import topics as T
 from mazebot.common.bus import BaseBus, StopFlag
 from mazebot.common.errors import ConfigError
@@ -159,9 +160,10 @@ class FleetPlanner:
     def run(self, stop: StopFlag) -> int:
         """Until ``stop``: the inputs are handled as they come (in the bus's threads); this
         loop only applies the absent rule."""
-        self.start()
-        while not stop.wait(min(0.2, self.absent_s / 2)):
-            self.check_absent()
+        with gcpace.steady():
+            self.start()
+            while not stop.wait(min(0.2, self.absent_s / 2)):
+                self.check_absent()
         return 0
 
     def summary(self) -> str:
