@@ -8,12 +8,11 @@
    the rounds' ratios).
 2. **Physics**: the whole stack on the in-memory bus, ``--record summary``, on generated 8x8
    braided mazes: runs per second with ``--jobs 1`` and ``--jobs 2`` (floor 1.6x), and each
-   run's stepping factor (simulated seconds per wall second while stepping) against the
-   simulator's own on the same maze (``mazebot bench sim``'s workload, its mean tick),
-   taken just before and just after it: floor 0.7x, the median run. Beside it, the
-   simulator's own work timed inside each run (its share of the stepping), and the run's
-   own calls to the simulator replayed into the simulator alone right after. This part
-   runs in a process of its own (:func:`physics_fresh`).
+   run's stepping (simulated seconds per wall second) against the simulator's own, the two
+   taking turns every few ticks (:class:`_Alternation`): on the same drive (the run's own
+   calls replayed; floor 0.7x, the median run) and on ``mazebot bench sim``'s workload on
+   the same maze. Beside them, the simulator's own work timed inside each run (its share
+   of the stepping). This part runs in a process of its own (:func:`physics_fresh`).
 3. **Dask**: rounds of ``--jobs 1`` and a two-worker Dask ``LocalCluster`` (loopback):
    floor 1.5x, the same rows. Last: the cluster's threads stay in this process, and would
    make the local pools spawn their workers instead of forking them.
