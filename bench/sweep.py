@@ -264,7 +264,6 @@ class _Alternation:
         self.run_s = 0.0
         self.replay_s = 0.0
         self.spin_s = 0.0
-        self.turns: list[tuple[float, float, float]] = []  # (run, replay, spin) seconds
         self._worlds: list[Any] = []
         self._ticks = 0
         self._done = 0  # calls replayed so far
@@ -273,6 +272,7 @@ class _Alternation:
 
     def _turn(self) -> None:
         """The simulator alone, the two ways, on the ticks the run has just stepped."""
+        from mazebot.sim.bench import spin_command
         from mazebot.sim.config import SimConfig
         from mazebot.sim.core import Simulation
 
@@ -289,8 +289,7 @@ class _Alternation:
         t1 = time.thread_time()
         step = self.saved["step_tick"]
         for _ in range(ALTERNATE_TICKS):
-            k = self._spin_k
-            self.saved["apply_command"](spin, 0.0, 1.5 if (k // 20) % 2 == 0 else -1.5)
+            self.saved["apply_command"](spin, *spin_command(self._spin_k))
             step(spin)
             if spin.scan_due():
                 self.saved["scan"](spin)
@@ -300,7 +299,6 @@ class _Alternation:
         others = max(0.0, (time.process_time() - cpu0) - (t2 - t0))
         if run_s is not None:  # the first turn follows the run's start-up, not its ticks
             self.physics_s += self.busy[0] - self._busy_mark
-            self.turns.append((run_s + others, t1 - t0, t2 - t1))
             self.run_s += run_s + others
             self.replay_s += t1 - t0
             self.spin_s += t2 - t1

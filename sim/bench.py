@@ -46,6 +46,12 @@ def _median(values: list[float]) -> float:
     return v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2
 
 
+def spin_command(k: int) -> tuple[float, float]:
+    """The bench's command at tick ``k`` (m/s, rad/s): spinning in place, the direction
+    alternating every 20 ticks, so that no wall is touched and the scans sweep."""
+    return 0.0, 1.5 if (k // 20) % 2 == 0 else -1.5
+
+
 def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
                chunk: int = 50) -> SimBench:
     """Run ``ticks`` ticks (a scan on every scan tick, odometry every tick) with a driving
@@ -60,8 +66,7 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
         for c in range(0, ticks, chunk):
             t0 = time.perf_counter()
             for k in range(c, min(c + chunk, ticks)):
-                # Spin in place, alternating direction: no wall contact, the scans sweep.
-                sim.apply_command(0.0, 1.5 if (k // 20) % 2 == 0 else -1.5)
+                sim.apply_command(*spin_command(k))
                 sim.step_tick()
                 if sim.scan_due():
                     sim.scan()
@@ -73,7 +78,7 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
         for c in range(0, ticks, chunk):
             t0 = time.perf_counter()
             for k in range(c, min(c + chunk, ticks)):
-                sim.apply_command(0.0, 1.5 if (k // 20) % 2 == 0 else -1.5)
+                sim.apply_command(*spin_command(k))
                 sim.step_tick()
             step_only.append((time.perf_counter() - t0) / (min(c + chunk, ticks) - c))
         per_scan: list[float] = []
