@@ -10,13 +10,7 @@ from collections.abc import Iterator
 import pytest
 
 from mazebot.common import gcpace
-from mazebot.common import topics as T
-from mazebot.common.bus import StopFlag
-from mazebot.common.membus import MemoryBus, MemoryRouter
-from mazebot.common.node import Node
-from tests.harness import NS
-from tests.helpers import get_from
-from tests.test_node import Echo, odom, plan
+from tests.test_node import running_echo
 
 
 @pytest.fixture(autouse=True)
@@ -30,23 +24,8 @@ def default_thresholds() -> Iterator[None]:
 
 
 def test_a_running_node_raises_the_young_threshold_and_its_stop_puts_it_back() -> None:
-    router = MemoryRouter()
-    node = Node(Echo(), MemoryBus(router, "echo", namespace=NS), lockstep=True, announce=False)
-    probe = MemoryBus(router, "pytest", namespace=NS)
-    probe.subscribe_many((T.CMD_VEL,))
-    stop = StopFlag()
-    t = threading.Thread(target=node.run, args=(stop,))
-    t.start()
-    try:
-        assert probe.wait_alive(["echo"], timeout_s=10) == set(), "echo's liveliness token"
-        probe.publisher(T.ODOM).put(odom(0))
-        probe.publisher(T.PLANNER).put(plan(0))
-        get_from(probe.inbox, timeout_s=10, what="the answer of tick 0")
+    with running_echo():
         assert gc.get_threshold() == (gcpace.YOUNG_THRESHOLD, 10, 10)
-    finally:
-        stop.set()
-        t.join(5)
-    assert not t.is_alive(), "the node did not stop within 5 s of the stop flag"
     assert gc.get_threshold() == (700, 10, 10)
 
 

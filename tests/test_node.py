@@ -4,10 +4,11 @@ input, step errors reported as error events; the memory bus's Zenoh-like semanti
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import msgspec
 import pytest
@@ -238,7 +239,10 @@ def test_memory_liveliness_appears_and_vanishes_with_the_session() -> None:
     assert watcher.fetch(T.MAP) is None, "nobody serves: no reply, at once"
 
 
-def test_node_run_stops_on_the_stop_flag() -> None:
+@contextlib.contextmanager
+def running_echo() -> Iterator[VelocityCommand]:
+    """An :class:`Echo` node running in a thread of its own, on a memory bus; the block runs
+    once it has answered tick 0 (with that answer), and the node is stopped after it."""
     router = MemoryRouter()
     node = Node(Echo(), MemoryBus(router, "echo", namespace=NS), lockstep=True, announce=False)
     probe = MemoryBus(router, "pytest", namespace=NS)
@@ -246,14 +250,21 @@ def test_node_run_stops_on_the_stop_flag() -> None:
     stop = StopFlag()
     t = threading.Thread(target=node.run, args=(stop,))
     t.start()
-    assert probe.wait_alive(["echo"], timeout_s=10) == set(), "echo's liveliness token"
-    probe.publisher(T.ODOM).put(odom(0))
-    probe.publisher(T.PLANNER).put(plan(0))
-    _, cmd = get_from(probe.inbox, timeout_s=10, what="the answer of tick 0")
-    assert cmd.stamp_ns == 0
-    stop.set()
-    t.join(5)
+    try:
+        assert probe.wait_alive(["echo"], timeout_s=10) == set(), "echo's liveliness token"
+        probe.publisher(T.ODOM).put(odom(0))
+        probe.publisher(T.PLANNER).put(plan(0))
+        _, cmd = get_from(probe.inbox, timeout_s=10, what="the answer of tick 0")
+        yield cmd
+    finally:
+        stop.set()
+        t.join(5)
     assert not t.is_alive(), "the node did not stop within 5 s of the stop flag"
+
+
+def test_node_run_stops_on_the_stop_flag() -> None:
+    with running_echo() as cmd:
+        assert cmd.stamp_ns == 0
 
 
 class Threaded(Echo):
