@@ -3,10 +3,10 @@
 A tick allocates and frees about a thousand container objects (decoded messages and their
 lists, the joiner's slots, the planner's and the controller's small structs), nearly all of
 them freed by reference counting within the tick. At CPython's default threshold (700 net
-allocations), the collector ran about once a tick anyway, every tenth pass over the older
+allocations), the collector ran every few ticks anyway, every tenth pass over the older
 generation too, and now and then over every object the process holds (with NumPy, numba and
-matplotlib imported, a few hundred thousand), evicting the simulator's data from the caches
-as it went. Measured on an 8x8 physics run with the whole stack in one process
+matplotlib imported, about 170,000), evicting the simulator's data from the caches as it
+went. Measured on an 8x8 physics run with the whole stack in one process
 (``mazebot bench sweep``, docs/performance.md): the stepping went from 0.73x to 0.77x the
 simulator's own speed on the same drive.
 
