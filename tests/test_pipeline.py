@@ -147,7 +147,13 @@ def test_default_run_reproduces_the_report(runs: Callable[[str, str], Run]) -> N
     counts = {t: s["messages"].get(f"bot/{t}", 0) for t in
               ("odom", "scan", "obstacles", "planner", "cmd_vel")}
     sim_ticks = int(re.search(r"sim: (\d+) ticks", (out / "logs" / "sim.log").read_text())[1])
-    assert all(sim_ticks - 1 <= n <= sim_ticks + 1 for n in counts.values()), (sim_ticks, counts)
+    # On failure, which ticks (simulated seconds) each topic lacks that another one has.
+    stamps = {t: {m.log_time_ns for m in bag.messages if m.topic == f"bot/{t}"} for t in counts}
+    every = set().union(*stamps.values())
+    missing = {t: sorted(round(x / 1e9, 1) for x in every - got)[:10]
+               for t, got in stamps.items() if every - got}
+    assert all(sim_ticks - 1 <= n <= sim_ticks + 1 for n in counts.values()), \
+        (sim_ticks, counts, missing)
     # The map the robot built through the real sim's noisy LIDAR: no false or missed walls.
     assert wrong_known_edges(out) == 0
     assert_clean_stop(out)
