@@ -32,7 +32,7 @@ import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -202,10 +202,11 @@ Calls = list[tuple[str, tuple[Any, ...], dict[str, Any]]]
 
 
 @contextlib.contextmanager
-def _physics_clock(calls: Calls, busy: list[float]) -> Iterator[None]:
+def _physics_clock(calls: Calls, busy: list[float]) -> Iterator[dict[str, Any]]:
     """Seconds spent in the simulator's own work (commands, physics, scans, odometry) while
     the block runs in this process: the rest of a stepping run's wall time is the stack's,
-    measured at the same moments. Each call is appended to ``calls``, for :class:`_Alternation`."""
+    measured at the same moments. Each call is appended to ``calls``, for :class:`_Alternation`;
+    the block is given the simulator's methods as they were, untimed."""
     from mazebot.sim.core import Simulation
 
     saved = {n: getattr(Simulation, n) for n in _SIM_WORK}
@@ -225,7 +226,7 @@ def _physics_clock(calls: Calls, busy: list[float]) -> Iterator[None]:
     for n, f in saved.items():
         setattr(Simulation, n, timed(n, f))
     try:
-        yield
+        yield dict(saved)
     finally:
         for n, f in saved.items():
             setattr(Simulation, n, f)
@@ -240,19 +241,19 @@ ALTERNATE_TICKS = 20
 class _Alternation:
     """While a physics run steps, every :data:`ALTERNATE_TICKS` ticks, the simulator alone
     does the same work in the same thread, timed: the run's own calls of those ticks
-    replayed into a world of its own (the same commands: the same drive, scans and
-    contacts), and as many ticks of ``mazebot bench sim``'s workload (spinning in the start
-    cell) in a third. The run and its yardsticks are measured at the same moments, turn by
-    turn, so the VM's speed, which changes over seconds, is the same for both.
+    replayed into a world of its own (the same maze, configuration and commands: the same
+    drive, scans and contacts), and as many ticks of ``mazebot bench sim``'s workload
+    (spinning in the start cell) in a third. The run and its yardsticks are measured at the
+    same moments, turn by turn, so the VM's speed, which changes over seconds, is the same
+    for both.
 
-    The run's time is its wall time between turns, plus the CPU time other threads of the
-    process (the run's monitor) spent during a turn: their work is the run's, only moved.
-    A yardstick's time is the simulator thread's own CPU time during its turn."""
+    Both sides are wall time, less or plus what the process's other threads (the run's
+    monitor) did meanwhile: a yardstick's turn is its wall time less their CPU time in it,
+    and the run's time is its wall time between turns plus their CPU time during the turns
+    (work the run made, which would otherwise have shared its wall time; counted in full,
+    although some of it might have overlapped)."""
 
-    def __init__(self, maze: Any, calls: Calls, busy: list[float]) -> None:
-        from mazebot.sim.core import Simulation
-
-        self.maze = maze
+    def __init__(self, calls: Calls, busy: list[float], originals: dict[str, Any]) -> None:
         self.calls = calls
         #: :func:`_physics_clock`'s: the run's own physics, of which :attr:`physics_s` is
         #: the part between the first turn and the last.
@@ -260,61 +261,87 @@ class _Alternation:
         self.physics_s = 0.0
         self._busy_mark = 0.0
         #: The simulator's own methods, untimed: the turns are not the run's physics.
-        self.saved = {n: getattr(Simulation, n) for n in _SIM_WORK}
+        self.originals = originals
         self.run_s = 0.0
         self.replay_s = 0.0
         self.spin_s = 0.0
+        #: What a turn raised: the turns stop, and the bench reports it.
+        self.error: BaseException | None = None
         self._worlds: list[Any] = []
         self._ticks = 0
-        self._done = 0  # calls replayed so far
         self._spin_k = 0
         self._mark: float | None = None
+
+    def _open(self, sim: Any) -> None:
+        """The two worlds, from the run's simulator (its maze and configuration)."""
+        from mazebot.sim.core import Simulation
+
+        for _ in range(2):
+            self._worlds.append(Simulation(sim.maze, sim.cfg).__enter__())
 
     def _turn(self) -> None:
         """The simulator alone, the two ways, on the ticks the run has just stepped."""
         from mazebot.sim.bench import spin_command
-        from mazebot.sim.config import SimConfig
-        from mazebot.sim.core import Simulation
 
         now = time.perf_counter()
-        if not self._worlds:  # built in the simulator's thread, which owns its clients
-            self._worlds = [Simulation(self.maze, SimConfig()).__enter__() for _ in range(2)]
-        replay, spin = self._worlds
         run_s = now - self._mark if self._mark is not None else None
-        cpu0 = time.process_time()
-        t0 = time.thread_time()
-        todo, self._done = self.calls[self._done:], len(self.calls)
-        for name, args, kwargs in todo:
-            self.saved[name](replay, *args, **kwargs)
-        t1 = time.thread_time()
-        step = self.saved["step_tick"]
-        for _ in range(ALTERNATE_TICKS):
-            self.saved["apply_command"](spin, *spin_command(self._spin_k))
-            step(spin)
-            if spin.scan_due():
-                self.saved["scan"](spin)
-            self.saved["odometry"](spin)
-            self._spin_k += 1
-        t2 = time.thread_time()
-        others = max(0.0, (time.process_time() - cpu0) - (t2 - t0))
+        replay, spin = self._worlds
+        call = self.originals
+        others = 0.0
+
+        def timed(work: Callable[[], None]) -> float:
+            nonlocal others
+            w0, c0, t0 = time.perf_counter(), time.process_time(), time.thread_time()
+            work()
+            w1, c1, t1 = time.perf_counter(), time.process_time(), time.thread_time()
+            theirs = max(0.0, (c1 - c0) - (t1 - t0))
+            others += theirs
+            return max(0.0, (w1 - w0) - theirs)
+
+        # The calls the run made since the last turn (this thread appends them), then
+        # dropped: the list stays one turn long.
+        n = len(self.calls)
+        todo = self.calls[:n]
+        del self.calls[:n]
+
+        def replayed() -> None:
+            for name, args, kwargs in todo:
+                call[name](replay, *args, **kwargs)
+
+        def spun() -> None:
+            for _ in range(ALTERNATE_TICKS):
+                call["apply_command"](spin, *spin_command(self._spin_k))
+                call["step_tick"](spin)
+                if spin.scan_due():
+                    call["scan"](spin)
+                call["odometry"](spin)
+                self._spin_k += 1
+
+        replay_s = timed(replayed)
+        spin_s = timed(spun)
         if run_s is not None:  # the first turn follows the run's start-up, not its ticks
             self.physics_s += self.busy[0] - self._busy_mark
             self.run_s += run_s + others
-            self.replay_s += t1 - t0
-            self.spin_s += t2 - t1
+            self.replay_s += replay_s
+            self.spin_s += spin_s
         self._busy_mark = self.busy[0]
         self._mark = time.perf_counter()
 
     @contextlib.contextmanager
     def during(self) -> Iterator[_Alternation]:
-        """Take turns with every physics run started in this process in the block (one)."""
+        """Take turns with the physics run started in this process in the block (one)."""
         from mazebot.sim.node import SimService
 
         advance = SimService.advance
 
         def alternating(service: Any, command: Any) -> Any:
-            if self._ticks % ALTERNATE_TICKS == 0:
-                self._turn()
+            if self.error is None and self._ticks % ALTERNATE_TICKS == 0:
+                try:
+                    if not self._worlds:  # the run's first tick
+                        self._open(service.sim)
+                    self._turn()
+                except Exception as e:  # noqa: BLE001 - the bench's fault, not the run's
+                    self.error = e
             self._ticks += 1
             return advance(service, command)
 
@@ -323,6 +350,7 @@ class _Alternation:
             yield self
         finally:
             SimService.advance = advance  # type: ignore[method-assign]
+            # The run has ended (its simulator's thread with it): nobody steps them now.
             for w in self._worlds:
                 w.__exit__(None, None, None)
 
@@ -350,13 +378,17 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
     shares: list[float] = []
     same_rows = True
     by_key = {r.key: r for r in one.rows}
+    fails: list[str] = []
     for seed in range(1, runs + 1):
-        maze = mazebot.generate_maze(8, 8, seed=seed, braid=0.3)
         calls: Calls = []
         busy = [0.0]
-        alt = _Alternation(maze, calls, busy)
-        with _physics_clock(calls, busy), alt.during():
-            row = sweep(f"stepping-{seed}", 1, str(seed)).rows[0]
+        with _physics_clock(calls, busy) as originals:
+            alt = _Alternation(calls, busy, originals)
+            with alt.during():
+                row = sweep(f"stepping-{seed}", 1, str(seed)).rows[0]
+        if alt.error is not None:
+            fails.append(f"physics: the turns with the simulator alone failed on maze "
+                         f"{seed}: {alt.error!r}")
         same_rows = same_rows and row.comparable() == by_key[row.key].comparable()
         if alt.run_s:
             drive.append(alt.ratio(alt.replay_s))
@@ -385,7 +417,6 @@ def physics(folder: Path, runs: int) -> tuple[list[str], list[str]]:
              f"{(1 / statistics.median(shares) - 1) if shares else 0:.0%} on top of the "
              "physics, inside the run; the same rows as without the turns: "
              f"{same_rows}"]
-    fails = []
     if two.runs_per_s < PHYSICS_JOBS_FLOOR * one.runs_per_s:
         fails.append(f"physics --jobs 2: {two.runs_per_s / one.runs_per_s:.2f}x < "
                      f"{PHYSICS_JOBS_FLOOR}x")

@@ -1,19 +1,20 @@
 """The garbage collector's pace while nodes serve ticks in this process.
 
-A tick allocates and frees about a thousand container objects (decoded messages and their
-lists, the joiner's slots, the planner's and the controller's small structs), nearly all of
-them freed by reference counting within the tick. At CPython's default threshold (700 net
-allocations), the collector ran every few ticks anyway, every tenth pass over the older
-generation too, and now and then over every object the process holds (with NumPy, numba and
-matplotlib imported, about 170,000), evicting the simulator's data from the caches as it
-went. Measured on an 8x8 physics run with the whole stack in one process
+A tick allocates and frees many container objects (decoded messages and their lists, the
+joiner's slots, the planner's and the controller's small structs), nearly all of them freed
+by reference counting within the tick: about 25 a tick outlive it. At CPython's default
+threshold (700 net allocations), the collector ran every few ticks anyway, every tenth pass
+over the older generation too, and now and then over every object the process holds (with
+NumPy, numba and matplotlib imported, about 170,000), evicting the simulator's data from
+the caches as it went. Measured on 8x8 physics runs with the whole stack in one process
 (``mazebot bench sweep``, docs/performance.md): the stepping went from 0.73x to 0.77x the
 simulator's own speed on the same drive.
 
 While any node runs, the first generation's threshold is raised to :data:`YOUNG_THRESHOLD`;
 the collector still runs (a cycle of garbage is still collected), only less often. The
 thresholds in force before are put back when the last node stops, unless someone changed
-them meanwhile, and a threshold already higher (or a collector switched off) is left alone.
+them meanwhile; a threshold already higher, or a collector switched off (``gc.disable()``,
+or a threshold of 0), is left alone.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ YOUNG_THRESHOLD = 10_000
 
 _lock = threading.Lock()
 _depth = 0
-_saved: tuple[int, ...] | None = None
+#: The thresholds before the first block and the ones it set (None: it set none).
+_saved: tuple[tuple[int, ...], tuple[int, ...]] | None = None
 
 
 @contextlib.contextmanager
@@ -40,9 +42,10 @@ def steady() -> Iterator[None]:
     with _lock:
         if _depth == 0:
             now = gc.get_threshold()
-            if 0 < now[0] < YOUNG_THRESHOLD:
-                _saved = now
-                gc.set_threshold(YOUNG_THRESHOLD, *now[1:])
+            if gc.isenabled() and 0 < now[0] < YOUNG_THRESHOLD:
+                ours = (YOUNG_THRESHOLD, *now[1:])
+                gc.set_threshold(*ours)
+                _saved = (now, ours)
         _depth += 1
     try:
         yield
@@ -50,8 +53,9 @@ def steady() -> Iterator[None]:
         with _lock:
             _depth -= 1
             if _depth == 0 and _saved is not None:
-                if gc.get_threshold()[0] == YOUNG_THRESHOLD:
-                    gc.set_threshold(*_saved)
+                before, set_here = _saved
+                if gc.get_threshold() == set_here:  # nobody changed them meanwhile
+                    gc.set_threshold(*before)
                 _saved = None
 
 

@@ -147,7 +147,8 @@ def test_default_run_reproduces_the_report(runs: Callable[[str, str], Run]) -> N
     counts = {t: s["messages"].get(f"bot/{t}", 0) for t in
               ("odom", "scan", "obstacles", "planner", "cmd_vel")}
     sim_ticks = int(re.search(r"sim: (\d+) ticks", (out / "logs" / "sim.log").read_text())[1])
-    # On failure, which ticks (simulated seconds) each topic lacks that another one has.
+    # Which ticks (simulated seconds) each topic lacks that another one has: what the check
+    # says when it fails.
     stamps = {t: {m.log_time_ns for m in bag.messages if m.topic == f"bot/{t}"} for t in counts}
     every = set().union(*stamps.values())
     missing = {t: sorted(round(x / 1e9, 1) for x in every - got)[:10]
