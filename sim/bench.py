@@ -32,9 +32,6 @@ class SimBench:
     ticks: int
     real_time_factor: float
     ms_per_tick: float
-    #: The mean over every tick (``ms_per_tick`` is the median chunk's): the statistic to
-    #: set against a whole run's stepping factor, which is a mean too.
-    ms_per_tick_mean: float
     ms_per_step_only_tick: float
     ms_per_scan: float
     collisions: int
@@ -62,7 +59,6 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
     """
     with Simulation(maze, cfg) as sim:
         full: list[float] = []
-        total_s = 0.0
         for c in range(0, ticks, chunk):
             t0 = time.perf_counter()
             for k in range(c, min(c + chunk, ticks)):
@@ -71,9 +67,7 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
                 if sim.scan_due():
                     sim.scan()
                 sim.odometry()
-            elapsed = time.perf_counter() - t0
-            total_s += elapsed
-            full.append(elapsed / (min(c + chunk, ticks) - c))
+            full.append((time.perf_counter() - t0) / (min(c + chunk, ticks) - c))
         step_only: list[float] = []
         for c in range(0, ticks, chunk):
             t0 = time.perf_counter()
@@ -91,7 +85,6 @@ def bench_maze(maze: Maze, cfg: SimConfig, *, ticks: int, scans: int,
         return SimBench(maze=maze.name or "?", cells=maze.width * maze.height,
                         wall_boxes=len(sim.world.boxes), ticks=ticks,
                         real_time_factor=cfg.tick_s / tick_s, ms_per_tick=tick_s * 1e3,
-                        ms_per_tick_mean=total_s / ticks * 1e3,
                         ms_per_step_only_tick=_median(step_only) * 1e3,
                         ms_per_scan=_median(per_scan) * 1e3,
                         collisions=sim.counters.collisions)

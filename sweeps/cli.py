@@ -134,8 +134,8 @@ def cli(argv: list[str] | None = None) -> int:
         INTERRUPTED.set()
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGINT, interrupt)
-    signal.signal(signal.SIGTERM, interrupt)
+    INTERRUPTED.clear()  # a sweep before this one in the process may have been stopped
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     diagonal = {"no": [False], "yes": [True], "both": [False, True]}[a.diagonal]
     spec = SweepSpec(mazes=a.mazes, generate=a.generate, seeds=a.seeds, braid=a.braid,
                      planners=a.planners, sensing=a.sensing, tasks=a.task, diagonal=diagonal,
@@ -149,6 +149,9 @@ def cli(argv: list[str] | None = None) -> int:
     except MazebotError as e:
         print(f"mazebot sweep: error: {e}", file=sys.stderr)
         return 2
+    finally:
+        for sig, handler in previous.items():  # the caller's, once the sweep is over
+            signal.signal(sig, handler)
     print(f"sweep: {result.done}/{result.total} runs ({result.resumed} resumed), "
           f"{result.failed} failed, {result.runs_per_s:.1f} runs/s on {result.executor}; "
           f"{result.folder}/summary.md")
