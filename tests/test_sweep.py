@@ -238,6 +238,26 @@ def test_a_signal_whose_interrupt_was_swallowed_still_stops_the_sweep_at_its_nex
     assert len(rows) == 1 == len(result.rows), "it stopped at its first row"
 
 
+def test_the_sweep_command_starts_afresh_and_gives_the_signal_handlers_back(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A stop flag left by an earlier sweep of the process does not stop the next one, and
+    the caller's SIGINT and SIGTERM handlers are theirs again once the command returns."""
+    from mazebot.sweeps import engine
+    from mazebot.sweeps.cli import cli
+
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    engine.INTERRUPTED.set()
+    try:
+        code = cli(["--generate", "4x4", "--seeds", "1-3", "--planners", "seed", "--jobs", "1",
+                    "--out", str(tmp_path / "sw"), "--progress", "quiet", "--no-figure"])
+    finally:
+        engine.INTERRUPTED.clear()
+    assert code == 0, capsys.readouterr().err
+    rows, _ = read_rows(tmp_path / "sw" / RESULTS)
+    assert len(rows) == 3, "every run, not stopped at the first row"
+    assert {sig: signal.getsignal(sig) for sig in before} == before
+
+
 def _await_rows(proc: subprocess.Popen[Any], results: Path, rows: int) -> None:
     """Wait until the running sweep ``proc`` has written ``rows`` rows to ``results``
     (failing at once if it ends first)."""
